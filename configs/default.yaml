@@ -1,0 +1,39 @@
+# es_ray default job: every key with its default value. `python -m es_ray.run` runs this file.
+# CartPole-v1 with Canonical ES; finishes in well under a minute on a laptop.
+name: default            # run name, prefix of the run directory runs/<name>-<timestamp>
+seed: 0                  # seeds θ_0, the noise table, noise indices and every episode
+env:
+  id: CartPole-v1        # any gymnasium id; ALE/<Game>-v5 gets the paper's Atari pipeline
+  max_episode_steps: 500 # cap on agent steps per episode (paper: 25000 on Atari)
+  frame_skip: null       # Atari only; null = the paper's choice (4, or 3 for SpaceInvaders)
+  noop_max: 30           # Atari only: up to this many random no-ops at reset
+  sticky_actions: 0.0    # Atari only: repeat_action_probability (0 = deterministic emulator)
+policy:
+  name: auto             # auto | mlp | nature (auto: nature for pixel observations, mlp otherwise)
+  hidden: [32, 32]       # mlp: hidden layer sizes
+  activation: tanh       # mlp: tanh | relu | elu
+  init_std: 0.05         # nature: weights drawn from N(0, init_std), as in the paper
+optimizer:
+  name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
+  lam: 50                # λ, offspring per generation (openai: even, mirrored pairs)
+  mu: 10                 # μ, parents recombined by canonical (1 <= μ <= λ)
+  sigma: 0.1             # σ, mutation step size (> 0)
+  lr: 1.0                # canonical: factor on σ·Σ w ε (paper: 1); openai: Adam/SGD step size
+  csa: false             # canonical: cumulative step-size adaptation of σ
+  step: adam             # openai: adam | sgd (with momentum)
+  momentum: 0.9          # openai: SGD momentum
+  weight_decay: 0.005    # openai: L2 coefficient added to the gradient
+  batch_size: 32         # openai: noise slices stacked per matrix product when summing g
+workers:
+  num: null              # training workers; null = one per CPU minus one for evaluation
+  chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers))
+noise:
+  size: 250000000        # float32 entries in the shared noise table (250M = 1 GB)
+  seed: null             # null = derived from the run seed
+eval:
+  episodes: 2            # episodes of θ_t played by the evaluation worker each generation
+stop:                    # the run stops at the first condition met; null = no limit
+  generations: 100       # generations
+  frames: null           # training frames (agent steps × frame skip)
+  time_s: null           # seconds of wall time
+  eval_return: 475.0     # mean evaluation return of θ_t

@@ -1,0 +1,269 @@
+"""Run configuration: YAML files loaded into frozen, typed dataclasses.
+
+Every key has a default here; `configs/default.yaml` lists them all. Loading checks
+types and ranges and raises `ConfigError(key, problem, allowed)` so that the CLI can
+print one line, `error: <key>: <problem> (allowed: <allowed>)`, and exit with status 2
+before any Ray work starts.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A bad configuration value, named by its dotted key."""
+
+    def __init__(self, key: str, problem: str, allowed: str):
+        self.key, self.problem, self.allowed = key, problem, allowed
+        super().__init__(f"{key}: {problem} (allowed: {allowed})")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    id: str = "CartPole-v1"  # any gymnasium id; ALE/<Game>-v5 gets the paper's Atari pipeline
+    max_episode_steps: int = 500  # cap on agent steps per episode (paper: 25,000 on Atari)
+    frame_skip: int | None = None  # Atari only; None = paper's choice (4, or 3 for SpaceInvaders)
+    noop_max: int = 30  # Atari only: up to this many random no-ops at reset
+    sticky_actions: float = 0.0  # Atari only: repeat_action_probability
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    name: str = "auto"  # auto | mlp | nature (auto: nature for pixel envs, mlp otherwise)
+    hidden: list[int] = field(default_factory=lambda: [32, 32])  # mlp hidden layer sizes
+    activation: str = "tanh"  # mlp activation: tanh | relu | elu
+    init_std: float = 0.05  # nature: weights drawn from N(0, init_std), as in the paper
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    name: str = "canonical"  # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
+    lam: int = 50  # λ, offspring per generation (openai: even, mirrored pairs)
+    mu: int = 10  # μ, parents recombined by canonical
+    sigma: float = 0.1  # σ, mutation step size
+    lr: float = 1.0  # canonical: multiplier of σ·Σ w ε (paper: 1); openai: Adam/SGD step size
+    csa: bool = False  # canonical: cumulative step-size adaptation of σ
+    step: str = "adam"  # openai: adam | sgd (with momentum)
+    momentum: float = 0.9  # openai sgd momentum
+    weight_decay: float = 0.005  # openai: L2 coefficient added to the gradient
+    batch_size: int = 32  # openai: noise slices stacked per matrix product when summing the gradient
+
+
+@dataclass(frozen=True)
+class WorkersConfig:
+    num: int | None = None  # training workers; None = one per CPU minus one for evaluation
+    chunk_size: int | None = None  # offspring per request; None = λ / (4 · workers)
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    size: int = 250_000_000  # float32 entries in the shared noise table (1 GB)
+    seed: int | None = None  # None = derived from the run seed
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    episodes: int = 2  # episodes of θ_t played every generation by the evaluation worker
+
+
+@dataclass(frozen=True)
+class StopConfig:
+    generations: int | None = 100  # stop after this many generations
+    frames: int | None = None  # stop after this many training frames
+    time_s: float | None = None  # stop after this many seconds of wall time
+    eval_return: float | None = 475.0  # stop once the evaluation return reaches this
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str = "default"  # run name, prefix of the run directory
+    seed: int = 0  # seeds θ_0, the noise table, noise indices and episode seeds
+    env: EnvConfig = field(default_factory=EnvConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    workers: WorkersConfig = field(default_factory=WorkersConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    stop: StopConfig = field(default_factory=StopConfig)
+
+
+OPTIMIZERS = ("canonical", "openai")
+POLICIES = ("auto", "mlp", "nature")
+ACTIVATIONS = ("tanh", "relu", "elu")
+STEPS = ("adam", "sgd")
+
+
+# ----------------------------------------------------------------------------- parsing
+def _describe(tp: Any) -> str:
+    args = typing.get_args(tp)
+    if _is_optional(tp):
+        inner = [a for a in args if a is not type(None)][0]
+        return f"{_describe(inner)} or null"
+    if typing.get_origin(tp) is list:
+        return f"a list of {_describe(args[0])}"
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}[tp]
+
+
+def _is_optional(tp: Any) -> bool:
+    return isinstance(tp, types.UnionType) and type(None) in typing.get_args(tp)
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    if _is_optional(tp):
+        if value is None:
+            return None
+        tp = [a for a in typing.get_args(tp) if a is not type(None)][0]
+    if typing.get_origin(tp) is list:
+        if not isinstance(value, list):
+            raise ConfigError(key, f"expected a list, got {value!r}", _describe(tp))
+        return [_coerce(f"{key}[{i}]", v, typing.get_args(tp)[0]) for i, v in enumerate(value)]
+    ok = {
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, (int, float)) and not isinstance(value, bool),
+        str: isinstance(value, str),
+    }[tp]
+    if not ok:
+        raise ConfigError(key, f"wrong type {type(value).__name__} ({value!r})", _describe(tp))
+    return float(value) if tp is float else value
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(prefix.rstrip(".") or "<file>", "expected a mapping", "a YAML mapping of keys")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        if key not in names:
+            raise ConfigError(f"{prefix}{key}", "unknown key", ", ".join(names))
+    kwargs = {}
+    for name in names:
+        if name not in data:
+            continue
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, data[name], f"{prefix}{name}.")
+        else:
+            kwargs[name] = _coerce(f"{prefix}{name}", data[name], tp)
+    return cls(**kwargs)
+
+
+def _set_dotted(data: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node, cls = data, Config
+    for i, part in enumerate(parts):
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        if part not in names:
+            raise ConfigError(".".join(parts[: i + 1]), "unknown key", ", ".join(names))
+        tp = typing.get_type_hints(cls)[part]
+        if i == len(parts) - 1:
+            if dataclasses.is_dataclass(tp):
+                raise ConfigError(key, "is a section, not a value", "one of its keys, e.g. " + f"{key}.{dataclasses.fields(tp)[0].name}")
+            node[part] = value
+        else:
+            if not dataclasses.is_dataclass(tp):
+                raise ConfigError(".".join(parts[: i + 1]), "is a value, not a section", "a key without sub-keys")
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(".".join(parts[: i + 1]), "expected a mapping", "a YAML mapping of keys")
+            cls = tp
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`KEY=VALUE` with VALUE read as YAML (so 0.01, true, null, [64, 64] work)."""
+    if "=" not in text:
+        raise ConfigError(text, "override is not KEY=VALUE", "--set section.key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def load_config(path: str | Path | None, overrides: list[str] = ()) -> Config:
+    """Read a YAML file (None: all defaults), apply `KEY=VALUE` overrides, validate."""
+    data: Any = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError("--config", f"no such file {str(p)!r}", "a path to a YAML file")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            line = getattr(getattr(exc, "problem_mark", None), "line", None)
+            where = f" at line {line + 1}" if line is not None else ""
+            raise ConfigError("--config", f"cannot parse {str(p)!r}{where}", "valid YAML") from None
+    if not isinstance(data, dict):
+        raise ConfigError("--config", f"{path} does not hold a mapping", "a YAML mapping of keys")
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value)
+    config = _build(Config, data, "")
+    validate(config)
+    return config
+
+
+def config_from_dict(data: dict) -> Config:
+    config = _build(Config, data, "")
+    validate(config)
+    return config
+
+
+def _check(ok: bool, key: str, problem: str, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(key, problem, allowed)
+
+
+def validate(c: Config) -> None:
+    o = c.optimizer
+    _check(o.name in OPTIMIZERS, "optimizer.name", f"unknown optimizer {o.name!r}", ", ".join(OPTIMIZERS))
+    _check(o.lam >= 2, "optimizer.lam", f"λ = {o.lam} is below 2", "an integer >= 2")
+    _check(1 <= o.mu <= o.lam, "optimizer.mu", f"μ = {o.mu} is not in [1, λ = {o.lam}]", f"an integer in [1, {o.lam}]")
+    _check(o.sigma > 0, "optimizer.sigma", f"σ = {o.sigma} is not positive", "a number > 0")
+    _check(o.lr > 0, "optimizer.lr", f"{o.lr} is not positive", "a number > 0")
+    _check(o.step in STEPS, "optimizer.step", f"unknown step {o.step!r}", ", ".join(STEPS))
+    _check(0 <= o.momentum < 1, "optimizer.momentum", f"{o.momentum} is not in [0, 1)", "a number in [0, 1)")
+    _check(o.weight_decay >= 0, "optimizer.weight_decay", f"{o.weight_decay} is negative", "a number >= 0")
+    _check(o.batch_size >= 1, "optimizer.batch_size", f"{o.batch_size} is below 1", "an integer >= 1")
+    if o.name == "openai":
+        _check(o.lam % 2 == 0, "optimizer.lam", f"λ = {o.lam} is odd but openai samples mirrored pairs", "an even integer >= 2")
+    w = c.workers
+    _check(w.num is None or w.num >= 1, "workers.num", f"{w.num} workers", "an integer >= 1, or null for one per CPU")
+    _check(w.chunk_size is None or w.chunk_size >= 1, "workers.chunk_size", f"{w.chunk_size}", "an integer >= 1, or null")
+    _check(c.noise.size >= 1000, "noise.size", f"{c.noise.size} entries is too small", "an integer >= 1000")
+    _check(c.eval.episodes >= 0, "eval.episodes", f"{c.eval.episodes} is negative", "an integer >= 0")
+    e = c.env
+    _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
+    _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")
+    _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
+    _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
+    p = c.policy
+    _check(p.name in POLICIES, "policy.name", f"unknown policy {p.name!r}", ", ".join(POLICIES))
+    _check(p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS))
+    _check(all(h >= 1 for h in p.hidden), "policy.hidden", f"{p.hidden}", "a list of positive integers")
+    _check(p.init_std > 0, "policy.init_std", f"{p.init_std} is not positive", "a number > 0")
+    s = c.stop
+    for key in ("generations", "frames", "time_s"):
+        v = getattr(s, key)
+        _check(v is None or v > 0, f"stop.{key}", f"{v} is not positive", "a positive number, or null for no limit")
+    _check(any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),
+           "stop", "no stop condition is set", "at least one of generations, frames, time_s, eval_return")
+    from .envs import check_env_id  # late import: gymnasium's registry is only needed here
+
+    check_env_id(e.id)
+
+
+def to_dict(config: Config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def dump_yaml(config: Config) -> str:
+    return yaml.safe_dump(to_dict(config), sort_keys=False)

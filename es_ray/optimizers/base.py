@@ -1,0 +1,61 @@
+"""The ask/tell interface shared by all ES optimizers.
+
+An optimizer knows θ, σ and the noise table, and nothing of Ray or environments:
+
+    opt = CanonicalES(theta0, NoiseTable(make_table(10**6, seed=0), theta0.size), lam=20, mu=5, sigma=0.1)
+    for generation in range(100):
+        offspring = opt.ask(rng)                                    # list[Perturbation]
+        scores = [objective(opt.candidate(p)) for p in offspring]   # higher is better
+        opt.tell(offspring, scores)                                 # updates opt.theta
+
+The runtime (`es_ray.driver`) does the same with the candidates evaluated on workers.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..noise import NoiseTable, Perturbation
+
+
+def sanitize(scores: Sequence[float]) -> np.ndarray:
+    """Scores as float64 with NaN mapped to -inf, so a broken episode ranks worst."""
+    s = np.asarray(scores, dtype=np.float64).copy()
+    s[np.isnan(s)] = -np.inf
+    return s
+
+
+class ESOptimizer:
+    """θ, σ and the noise table; subclasses implement `ask` and `tell`."""
+
+    def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float):
+        if theta0.ndim != 1 or theta0.size != noise.dim:
+            raise ValueError(f"θ has shape {theta0.shape}, the noise table serves dim {noise.dim}")
+        self.theta = np.array(theta0, dtype=np.float32)
+        self.noise, self.lam, self.sigma = noise, lam, float(sigma)
+
+    def ask(self, rng: np.random.Generator) -> list[Perturbation]:
+        raise NotImplementedError
+
+    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        """Update θ from the scores of `offspring` (as returned by `ask`); return the step."""
+        raise NotImplementedError
+
+    def candidate(self, p: Perturbation) -> np.ndarray:
+        return self.noise.perturb(self.theta, p, self.sigma, out=np.empty_like(self.theta))
+
+    def _check_told(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        if len(offspring) != self.lam or len(scores) != self.lam:
+            raise ValueError(f"tell needs λ = {self.lam} offspring and scores, got {len(offspring)} and {len(scores)}")
+        return sanitize(scores)
+
+    def state_dict(self) -> dict:
+        return {"theta": self.theta.copy(), "sigma": self.sigma}
+
+    def load_state_dict(self, state: dict) -> None:
+        theta = np.asarray(state["theta"], dtype=np.float32)
+        if theta.shape != self.theta.shape:
+            raise ValueError(f"state θ has shape {theta.shape}, expected {self.theta.shape}")
+        self.theta[:] = theta
+        self.sigma = float(state["sigma"])

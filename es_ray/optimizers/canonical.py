@@ -1,0 +1,70 @@
+"""Canonical (μ/μ_w, λ)-ES — Chrabaszcz et al. 2018, Algorithm 2.
+
+    Initialize: w_i = (log(μ + 0.5) − log i) / Σ_j (log(μ + 0.5) − log j)      log_weights
+    for t = 0, 1, ...
+        for i = 1 ... λ: ε_i ~ N(0, I); s_i ← F(θ_t + σ ε_i)                     ask, then the runtime
+        sort (ε_1 ... ε_λ) by s, best first                                       tell
+        θ_{t+1} ← θ_t + σ Σ_{j=1..μ} w_j ε_j          (times lr, 1 in the paper)   tell
+        optionally update σ                                                       _adapt_sigma (CSA)
+
+The ε_i are slices of the shared noise table. CSA is the cumulative step-size adaptation
+of Hansen & Ostermeier (1996) for isotropic mutations; the paper found it changes σ
+negligibly at d = 1.7M, so it is off by default.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..noise import NoiseTable, Perturbation
+from .base import ESOptimizer
+
+
+def log_weights(mu: int) -> np.ndarray:
+    w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+    return w / w.sum()
+
+
+class CanonicalES(ESOptimizer):
+    def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, mu: int, sigma: float,
+                 lr: float = 1.0, csa: bool = False):
+        super().__init__(theta0, noise, lam, sigma)
+        if not 1 <= mu <= lam:
+            raise ValueError(f"μ = {mu} must be in [1, λ = {lam}]")
+        self.mu, self.lr, self.csa = mu, lr, csa
+        self.weights = log_weights(mu)
+        d, mu_eff = theta0.size, 1.0 / np.sum(self.weights**2)
+        self.c_sigma = (mu_eff + 2) / (d + mu_eff + 5)
+        self.d_sigma = 1 + 2 * max(0.0, np.sqrt((mu_eff - 1) / (d + 1)) - 1) + self.c_sigma
+        self.path_scale = np.sqrt(self.c_sigma * (2 - self.c_sigma) * mu_eff)
+        self.chi_d = np.sqrt(d) * (1 - 1 / (4 * d) + 1 / (21 * d * d))  # E‖N(0, I)‖
+        self.path = np.zeros(d, dtype=np.float32)
+
+    def ask(self, rng: np.random.Generator) -> list[Perturbation]:
+        return [Perturbation(int(i), +1) for i in self.noise.sample_indices(rng, self.lam)]
+
+    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        s = self._check_told(offspring, scores)
+        best_first = np.argsort(-s, kind="stable")[: self.mu]
+        z = np.zeros_like(self.theta)  # Σ_j w_j ε_j over the top μ only: μ slices read, never λ
+        for w, k in zip(self.weights, best_first):
+            z += np.float32(w * offspring[k].sign) * self.noise.get(offspring[k].index)
+        step = np.float32(self.lr * self.sigma) * z
+        self.theta += step
+        if self.csa:
+            self._adapt_sigma(z)
+        return step
+
+    def _adapt_sigma(self, z: np.ndarray) -> None:
+        self.path *= np.float32(1 - self.c_sigma)
+        self.path += np.float32(self.path_scale) * z
+        norm = float(np.linalg.norm(self.path.astype(np.float64)))
+        self.sigma *= float(np.exp(self.c_sigma / self.d_sigma * (norm / self.chi_d - 1)))
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "path": self.path.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.path[:] = state["path"]

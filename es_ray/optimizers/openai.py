@@ -1,0 +1,76 @@
+"""OpenAI ES — Salimans et al. 2017, as Chrabaszcz et al. 2018, Algorithm 1.
+
+    for t = 0, 1, ...
+        for i = 1 ... λ/2: ε_i ~ N(0, I)                                          ask (mirrored)
+            s⁺_i ← F(θ_t + σ ε_i);  s⁻_i ← F(θ_t − σ ε_i)                          the runtime
+        r ← centered ranks of s, r_i ∈ [−0.5, 0.5]                                centered_ranks
+        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            weighted_noise_sum
+        θ_{t+1} ← θ_t + optimizer(g)       (Adam or SGD+momentum, L2 decay)       tell
+
+The step minimises −g + weight_decay·θ, as in the OpenAI ES starter code.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..noise import NoiseTable, Perturbation
+from .base import ESOptimizer
+from .steps import Adam, SGDMomentum
+
+
+def centered_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks of x scaled to [−0.5, 0.5]; ties broken by position so the result is deterministic."""
+    ranks = np.empty(x.size, dtype=np.float64)
+    ranks[np.argsort(x, kind="stable")] = np.arange(x.size)
+    return ranks / (x.size - 1) - 0.5
+
+
+def weighted_noise_sum(noise: NoiseTable, indices: np.ndarray, coeffs: np.ndarray, batch_size: int) -> np.ndarray:
+    """Σ_k coeffs_k · ε(indices_k), stacking at most `batch_size` slices at a time (never λ × d)."""
+    total = np.zeros(noise.dim, dtype=np.float32)
+    rows = np.empty((min(batch_size, len(indices)), noise.dim), dtype=np.float32)
+    for start in range(0, len(indices), batch_size):
+        idx, c = indices[start : start + batch_size], coeffs[start : start + batch_size]
+        for row, i in enumerate(idx):
+            rows[row] = noise.get(int(i))
+        total += c.astype(np.float32) @ rows[: len(idx)]
+    return total
+
+
+class OpenAIES(ESOptimizer):
+    def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float, lr: float = 0.01,
+                 step: str = "adam", momentum: float = 0.9, weight_decay: float = 0.005, batch_size: int = 32):
+        super().__init__(theta0, noise, lam, sigma)
+        if lam % 2:
+            raise ValueError(f"λ = {lam} must be even for mirrored sampling")
+        self.weight_decay, self.batch_size = weight_decay, batch_size
+        if step == "adam":
+            self.stepper = Adam(theta0.size, lr)
+        elif step == "sgd":
+            self.stepper = SGDMomentum(theta0.size, lr, momentum)
+        else:
+            raise ValueError(f"unknown step {step!r} (allowed: adam, sgd)")
+
+    def ask(self, rng: np.random.Generator) -> list[Perturbation]:
+        indices = self.noise.sample_indices(rng, self.lam // 2)
+        return [Perturbation(int(i), sign) for i in indices for sign in (+1, -1)]
+
+    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        r = centered_ranks(self._check_told(offspring, scores))
+        # A mirrored pair shares one slice: its coefficient is r⁺ − r⁻, so each slice is read once.
+        unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
+        signs = np.array([p.sign for p in offspring], dtype=np.float64)
+        coeffs = np.bincount(inverse, weights=signs * r, minlength=unique.size)
+        g = weighted_noise_sum(self.noise, unique, coeffs, self.batch_size) / np.float32(self.sigma * self.lam)
+        step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
+        self.theta += step
+        return step
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), **{f"step_{k}": v for k, v in self.stepper.state_dict().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.stepper.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("step_")})

@@ -1,0 +1,47 @@
+"""Messages between the driver and its workers: small, frozen, typed.
+
+Only noise indices, signs, seeds and scores travel; θ goes once per generation as an
+ObjectRef held in `Task.theta` (never a parameter vector per offspring, never one back).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from .noise import Perturbation
+
+
+@dataclass(frozen=True)
+class Offspring:
+    id: int  # position in the generation, 0 .. λ−1 (evaluation episodes: 0 .. episodes−1)
+    perturbation: Perturbation
+    env_seed: int
+
+
+@dataclass(frozen=True)
+class Task:
+    generation: int
+    theta: Any  # ray.ObjectRef to θ_t, put once per generation
+    sigma: float
+    offspring: tuple[Offspring, ...]
+
+
+@dataclass(frozen=True)
+class Score:
+    id: int
+    ret: float  # undiscounted episode return
+    steps: int  # agent steps (frames = steps × frame skip)
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    generation: int
+    worker: int
+    scores: tuple[Score, ...]
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    worker: int
+    node_id: str
+    pid: int

@@ -1,0 +1,97 @@
+"""`python -m es_ray.run`: train a policy with ES on Ray.
+
+    python -m es_ray.run [--config FILE] [--set KEY=VALUE]... [--out DIR] [--address ADDR]
+
+Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .cli import ArgParser, fail
+from .config import Config, ConfigError, load_config
+from .rundir import new_run_dir
+
+DEFAULT_CONFIG = Path("configs/default.yaml")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = ArgParser(prog="python -m es_ray.run", description="Train a policy with Evolution Strategies on Ray.")
+    p.add_argument("--config", help="YAML config (default: configs/default.yaml, or built-in defaults)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    p.add_argument("--out", help="run directory (default: runs/<name>-<timestamp>)")
+    p.add_argument("--address", help="Ray cluster to join: auto or HOST:PORT (default: start Ray locally)")
+    return p.parse_args(argv)
+
+
+def resolve_config(args: argparse.Namespace) -> Config:
+    path = args.config
+    if path is None and DEFAULT_CONFIG.is_file():
+        path = DEFAULT_CONFIG
+    return load_config(path, args.set)
+
+
+def check_out_dir(out: str | None) -> None:
+    if out is None:
+        return
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise ConfigError("--out", f"{out!r} exists and is not an empty directory",
+                          "a new or empty directory (nothing there is overwritten)")
+
+
+def format_line(m: dict) -> str:
+    fps = m["frames"] / m["time_s"] if m["time_s"] > 0 else 0.0
+    return (f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {fps:8,.0f} f/s | "
+            f"train mean {m['train_mean']:9.2f} max {m['train_max']:9.2f} | eval {m['eval_return']:9.2f} | "
+            f"σ {m['sigma']:.4g} | {m['time_s']:7.1f} s")
+
+
+def train(config: Config, out: Path, address: str | None = None, echo=print) -> dict:
+    """Start or join Ray, run the driver until a stop condition, return the last metrics row."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    from .driver import Driver
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is None:
+            ray.init(include_dashboard=False, logging_level=logging.WARNING)
+        else:
+            ray.init(address=address, logging_level=logging.WARNING)
+    try:
+        # The driver runs beside this process, so the run directory is written on this machine.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()))
+        while True:
+            m = ray.get(driver.step.remote())
+            for event in m["events"]:
+                echo(f"note: {event}")
+            echo(format_line(m))
+            if m["stop"]:
+                echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
+                ray.get(driver.shutdown.remote())
+                return m
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        config = resolve_config(args)
+        check_out_dir(args.out)
+    except ConfigError as exc:
+        return fail(exc)
+    out = Path(args.out) if args.out else new_run_dir(config.name)
+    train(config, out, args.address)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""The files of a run directory: config.yaml, run.json, metrics.jsonl, theta.npy."""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config, dump_yaml
+
+PACKAGES = ("es_ray", "ray", "torch", "gymnasium", "ale-py", "numpy", "opencv-python-headless")
+
+
+def new_run_dir(name: str, root: str = "runs") -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path, n = Path(root) / f"{name}-{stamp}", 1
+    while path.exists():
+        n += 1
+        path = Path(root) / f"{name}-{stamp}-{n}"
+    return path
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in PACKAGES:
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN/inf; null keeps every line parseable
+    return value
+
+
+class RunDir:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def create(self, config: Config, run_info: dict) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        (self.path / "config.yaml").write_text(dump_yaml(config))
+        self.write_json("run.json", run_info)
+
+    def write_json(self, name: str, data: dict) -> None:
+        tmp = self.path / f".{name}.tmp"
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        tmp.replace(self.path / name)
+
+    def append_metrics(self, row: dict) -> None:
+        with open(self.path / "metrics.jsonl", "a") as f:
+            f.write(json.dumps({k: _json_safe(v) for k, v in row.items()}) + "\n")
+
+    def save_theta(self, theta: np.ndarray) -> None:
+        tmp = self.path / ".theta.tmp.npy"
+        np.save(tmp, theta)
+        tmp.replace(self.path / "theta.npy")
+
+    def read_metrics(self) -> list[dict]:
+        p = self.path / "metrics.jsonl"
+        return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
