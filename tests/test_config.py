@@ -1,0 +1,92 @@
+"""Configuration loading, overrides, and the one-line errors of bad input."""
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from es_ray.config import Config, ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_default_yaml_lists_every_key_with_its_default():
+    assert load_config(ROOT / "configs/default.yaml") == Config()
+    text = (ROOT / "configs/default.yaml").read_text()
+    for section in dataclasses.fields(Config):
+        value = getattr(Config(), section.name)
+        keys = [f.name for f in dataclasses.fields(value)] if dataclasses.is_dataclass(value) else [section.name]
+        for key in keys:
+            assert f"{key}:" in text, f"{section.name}.{key} missing from default.yaml"
+    for line in text.splitlines():
+        if ":" in line and not line.lstrip().startswith("#") and not line.rstrip().endswith(":"):
+            assert "#" in line, f"no comment on {line!r}"
+
+
+@pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml", "default.yaml"])
+def test_shipped_configs_load(name):
+    load_config(ROOT / "configs" / name)
+
+
+def test_overrides_are_typed_yaml():
+    c = load_config(None, ["optimizer.sigma=0.02", "policy.hidden=[8, 8]", "stop.eval_return=null",
+                           "optimizer.name=openai", "optimizer.lam=10", "optimizer.csa=true"])
+    assert c.optimizer.sigma == 0.02 and isinstance(c.optimizer.sigma, float)
+    assert c.policy.hidden == [8, 8] and c.stop.eval_return is None
+    assert c.optimizer.name == "openai" and c.optimizer.csa is True
+
+
+def test_int_accepted_where_float_expected():
+    assert load_config(None, ["optimizer.sigma=1"]).optimizer.sigma == 1.0
+
+
+def test_error_names_key_and_allowed_values():
+    with pytest.raises(ConfigError) as e:
+        load_config(None, ["optimizer.mu=60"])
+    assert str(e.value) == "optimizer.mu: μ = 60 is not in [1, λ = 50] (allowed: an integer in [1, 50])"
+
+
+BAD_INPUTS = {
+    "missing file": (["--config", "does/not/exist.yaml"], "--config"),
+    "unparsable file": (["--config", "{bad}"], "--config"),
+    "unknown key": (["--set", "optimizer.sigmaa=0.1"], "optimizer.sigmaa"),
+    "unknown section": (["--set", "foo.bar=1"], "foo"),
+    "wrong type": (["--set", "optimizer.lam=ten"], "optimizer.lam"),
+    "sigma zero": (["--set", "optimizer.sigma=0"], "optimizer.sigma"),
+    "sigma negative": (["--set", "optimizer.sigma=-0.1"], "optimizer.sigma"),
+    "mu above lambda": (["--set", "optimizer.mu=51"], "optimizer.mu"),
+    "lambda below 2": (["--set", "optimizer.lam=1", "--set", "optimizer.mu=1"], "optimizer.lam"),
+    "odd lambda for openai": (["--set", "optimizer.name=openai", "--set", "optimizer.lam=51"], "optimizer.lam"),
+    "negative workers": (["--set", "workers.num=-2"], "workers.num"),
+    "unknown optimizer": (["--set", "optimizer.name=cma"], "optimizer.name"),
+    "unknown env": (["--set", "env.id=NoSuchEnv-v9"], "env.id"),
+    "no stop condition": (["--set", "stop.generations=null", "--set", "stop.eval_return=null"], "stop"),
+    "bad override syntax": (["--set", "optimizer.sigma"], "optimizer.sigma"),
+    "unknown flag": (["--frobnicate"], "unrecognized arguments"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_exits_2_with_one_error_line(case, tmp_path):
+    args, needle = BAD_INPUTS[case]
+    args = [str(tmp_path / "bad.yaml") if a == "{bad}" else a for a in args]
+    (tmp_path / "bad.yaml").write_text("optimizer: [unclosed\n")
+    proc = subprocess.run([sys.executable, "-m", "es_ray.run", *args], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
+    assert "(allowed: " in lines[0] or "--help" in lines[0]
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert not (tmp_path / "runs").exists()  # nothing started, nothing written
+
+
+def test_out_dir_with_files_is_refused_and_kept(tmp_path):
+    out = tmp_path / "old_run"
+    out.mkdir()
+    (out / "metrics.jsonl").write_text('{"generation": 0}\n')
+    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml"),
+                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --out:")
+    assert (out / "metrics.jsonl").read_text() == '{"generation": 0}\n'

@@ -1,0 +1,85 @@
+"""The Ray runtime end to end: reproducibility, the shared noise table, run outputs, CartPole."""
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from es_ray.config import load_config
+from es_ray.run import train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def small(optimizer="canonical", workers=1, **extra):
+    sets = [f"optimizer.name={optimizer}", "optimizer.lam=12", "optimizer.mu=4", f"workers.num={workers}",
+            "workers.chunk_size=1", "noise.size=1000000", "stop.generations=3", "stop.eval_return=null",
+            "eval.episodes=1", "policy.hidden=[8]", "env.max_episode_steps=200"]
+    return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
+
+
+@pytest.mark.parametrize("optimizer,workers", [("canonical", (1, 2, 3)), ("openai", (1, 2))])
+def test_theta_identical_whatever_the_number_of_workers(ray_local, tmp_path, optimizer, workers):
+    thetas = []
+    for n in workers:
+        out = tmp_path / f"w{n}"
+        train(small(optimizer, n), out, echo=lambda _: None)
+        thetas.append(np.load(out / "theta.npy", allow_pickle=False))
+        assert len(json.loads((out / "run.json").read_text())["workers"]) == n
+    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+    assert np.linalg.norm(thetas[0]) > 0
+
+
+def test_run_directory_outputs(ray_local, tmp_path):
+    out = tmp_path / "run"
+    last = train(small(), out, echo=lambda _: None)
+    assert last["stop"] == "generations"
+    assert load_config(out / "config.yaml") == small()
+    info = json.loads((out / "run.json").read_text())
+    assert info["num_params"] == 4 * 8 + 8 + 8 * 2 + 2
+    assert info["versions"]["ray"] and info["versions"]["torch"]
+    assert all(len(w["node_id"]) > 10 for w in info["workers"]) and info["eval_worker"]["node_id"]
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["generation"] for r in rows] == [0, 1, 2]
+    keys = {"generation", "frames", "episodes", "time_s", "train_mean", "train_max", "train_min",
+            "eval_return", "sigma", "theta_norm", "step_norm"}
+    assert all(keys <= set(r) for r in rows)
+    assert all(r["episodes"] == 12 for r in rows)
+    assert rows[0]["frames"] < rows[1]["frames"] < rows[2]["frames"]
+    assert all(r["train_min"] <= r["train_mean"] <= r["train_max"] for r in rows)
+    theta = np.load(out / "theta.npy", allow_pickle=False)
+    assert theta.dtype == np.float32 and np.linalg.norm(theta) == pytest.approx(rows[-1]["theta_norm"], rel=1e-5)
+
+
+def plasma_usage():
+    from ray._private.internal_api import memory_summary
+
+    m = re.search(r"Plasma memory usage (\d+) MiB, (\d+) objects", memory_summary(stats_only=True))
+    return int(m.group(1)), int(m.group(2))
+
+
+def test_noise_table_is_put_once_and_mapped_zero_copy(ray_local, tmp_path):
+    from es_ray.driver import Driver
+
+    before_mib, _ = plasma_usage()
+    size = 50_000_000  # 200 MB: large enough that a second copy would show
+    config = small(workers=3, **{"noise.size": size})
+    driver = Driver.remote(config, str(tmp_path / "run"))
+    ray_local.get(driver.step.remote())
+    flags = ray_local.get(driver.worker_noise_flags.remote())
+    assert len(flags) == 3
+    for f in flags:  # a read-only view of the object store, not a private copy
+        assert f == {"writeable": False, "owndata": False, "size": size}
+    used_mib, _ = plasma_usage()
+    table_mib = size * 4 / 2**20
+    assert table_mib * 0.95 <= used_mib - before_mib < table_mib * 1.5
+    ray_local.get(driver.shutdown.remote())
+    ray_local.kill(driver)
+
+
+@pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml"])
+def test_cartpole_configs_solve_the_task(ray_local, tmp_path, name):
+    config = load_config(ROOT / "configs" / name, ["stop.time_s=null"])
+    last = train(config, tmp_path / "run", echo=lambda _: None)
+    assert last["stop"] == "eval_return" and last["eval_return"] >= 475
