@@ -13,6 +13,8 @@ policy:
   hidden: [32, 32]       # mlp: hidden layer sizes
   activation: tanh       # mlp: tanh | relu | elu
   init_std: 0.05         # nature: weights drawn from N(0, init_std), as in the paper
+  reference_size: 128    # nature: states in the virtual-batch-norm reference batch
+  reference_prob: 0.01   # nature: chance to keep each state seen while playing randomly
 optimizer:
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
   lam: 50                # λ, offspring per generation (openai: even, mirrored pairs)
@@ -32,6 +34,7 @@ noise:
   seed: null             # null = derived from the run seed
 eval:
   episodes: 2            # episodes of θ_t played by the evaluation worker each generation
+  num_cpus: 1.0          # CPUs reserved for the evaluation worker (0: it shares the training CPUs)
 stop:                    # the run stops at the first condition met; null = no limit
   generations: 100       # generations
   frames: null           # training frames (agent steps × frame skip)

@@ -40,6 +40,8 @@ class PolicyConfig:
     hidden: list[int] = field(default_factory=lambda: [32, 32])  # mlp hidden layer sizes
     activation: str = "tanh"  # mlp activation: tanh | relu | elu
     init_std: float = 0.05  # nature: weights drawn from N(0, init_std), as in the paper
+    reference_size: int = 128  # nature: states in the virtual-batch-norm reference batch
+    reference_prob: float = 0.01  # nature: chance to keep each state seen while playing randomly
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,7 @@ class NoiseConfig:
 @dataclass(frozen=True)
 class EvalConfig:
     episodes: int = 2  # episodes of θ_t played every generation by the evaluation worker
+    num_cpus: float = 1.0  # CPUs reserved for the evaluation worker (0 shares the training CPUs)
 
 
 @dataclass(frozen=True)
@@ -250,6 +253,9 @@ def validate(c: Config) -> None:
     _check(p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS))
     _check(all(h >= 1 for h in p.hidden), "policy.hidden", f"{p.hidden}", "a list of positive integers")
     _check(p.init_std > 0, "policy.init_std", f"{p.init_std} is not positive", "a number > 0")
+    _check(p.reference_size >= 2, "policy.reference_size", f"{p.reference_size}", "an integer >= 2")
+    _check(0 < p.reference_prob <= 1, "policy.reference_prob", f"{p.reference_prob}", "a probability in (0, 1]")
+    _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
     s = c.stop
     for key in ("generations", "frames", "time_s"):
         v = getattr(s, key)

@@ -14,6 +14,7 @@ from collections import deque
 
 import numpy as np
 import ray
+import torch
 from ray.exceptions import RayActorError
 
 from .config import Config, to_dict
@@ -21,17 +22,17 @@ from .envs import frames_per_step, make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
 from .protocol import Offspring, Score, Task
-from .rollout import build_policy
+from .rollout import build_policy, collect_reference_batch
 from .rundir import RunDir, versions
-from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, TRAIN_EPISODE, episode_seed, stream
+from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
 from .worker import Worker
 
 IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
 
 
-def default_num_workers() -> int:
-    """One per CPU in the cluster, minus the one that evaluates θ_t (as in the paper)."""
-    return max(1, int(ray.cluster_resources().get("CPU", 1)) - 1)
+def default_num_workers(eval_cpus: float) -> int:
+    """One per CPU in the cluster, minus those reserved to evaluate θ_t (one, as in the paper)."""
+    return max(1, int(ray.cluster_resources().get("CPU", 1) - eval_cpus))
 
 
 @ray.remote(num_cpus=0)
@@ -39,11 +40,18 @@ class Driver:
     def __init__(self, config: Config, run_dir: str):
         self.cfg, self.run = config, RunDir(run_dir)
         self.t_start = time.time()
+        torch.set_num_threads(1)
         probe = make_env(config.env)
         policy = build_policy(config, probe)
-        probe.close()
         theta0 = policy.init_theta(stream(config.seed, INIT))
         self.num_params = policy.num_params
+        self.reference = None
+        if policy.needs_reference:  # fixed for the whole run, saved beside its metrics
+            self.reference = collect_reference_batch(probe, config.policy.reference_size,
+                                                     config.policy.reference_prob, stream(config.seed, REFERENCE))
+            self.run.save_array("reference_batch.npy", self.reference)
+        probe.close()
+        reference_ref = ray.put(self.reference) if self.reference is not None else None
 
         noise_seed = config.seed if config.noise.seed is None else config.noise.seed
         table = make_table(config.noise.size, noise_seed)
@@ -53,9 +61,12 @@ class Driver:
         self.opt = make_optimizer(config.optimizer, theta0, self.noise)
         self.rng = stream(config.seed, NOISE_INDICES)
 
-        n = config.workers.num or default_num_workers()
-        self.workers = [Worker.remote(config, [self.noise_ref], i) for i in range(n)]
-        self.eval_worker = Worker.remote(config, [self.noise_ref], n) if config.eval.episodes else None
+        n = config.workers.num or default_num_workers(config.eval.num_cpus if config.eval.episodes else 0)
+        refs = [self.noise_ref, reference_ref]
+        self.workers = [Worker.remote(config, refs, i) for i in range(n)]
+        self.eval_worker = None
+        if config.eval.episodes:
+            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, refs, n)
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.frames_per_step = frames_per_step(config.env)
         self.generation, self.frames, self.episodes = 0, 0, 0

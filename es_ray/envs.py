@@ -13,6 +13,7 @@ def is_atari(env_id: str) -> bool:
 def _register_ale() -> None:
     import ale_py  # the ROMs ship inside ale-py
 
+    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner from every worker
     gym.register_envs(ale_py)
 
 

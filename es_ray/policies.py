@@ -39,6 +39,11 @@ class FlatPolicy(nn.Module):
     def act(self, obs: np.ndarray):
         raise NotImplementedError
 
+    needs_reference = False  # True for networks with virtual batch norm
+
+    def refresh(self) -> None:
+        """Called after new parameters were written into `flat_numpy`."""
+
 
 class MLPPolicy(FlatPolicy):
     """Vector observations → hidden layers → one output per action (greedy argmax), or
@@ -80,6 +85,95 @@ class MLPPolicy(FlatPolicy):
         return self.low + (a + 1) * 0.5 * (self.high - self.low)
 
 
+class VirtualBatchNorm(nn.Module):
+    """Batch norm whose statistics come from a fixed reference batch (Salimans et al. 2016).
+
+    `update_stats` normalises the reference batch by its own statistics and stores them;
+    every other forward uses the stored ones, so an action never depends on what else is in
+    a batch. The shift β is trainable; with `scale` the output is (1 + a)·x̂ + β, so that
+    weight decay pulls the scale towards 1, as in the paper's code.
+    """
+
+    def __init__(self, channels: int, scale: bool = False, eps: float = 1e-8):
+        super().__init__()
+        self.eps = eps
+        self.beta = nn.Parameter(torch.zeros(channels))
+        self.scale = nn.Parameter(torch.zeros(channels)) if scale else None
+        self.register_buffer("mean", torch.zeros(channels))
+        self.register_buffer("inv_std", torch.ones(channels))
+        self.update_stats = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        shape = (1, -1) + (1,) * (x.dim() - 2)  # per channel for conv maps, per unit for vectors
+        if self.update_stats:
+            dims = [0] + list(range(2, x.dim()))
+            self.mean.copy_(x.mean(dim=dims))
+            self.inv_std.copy_(torch.rsqrt(x.var(dim=dims, unbiased=False) + self.eps))
+        y = (x - self.mean.view(shape)) * self.inv_std.view(shape)
+        if self.scale is not None:
+            y = y * (1 + self.scale.view(shape))
+        return y + self.beta.view(shape)
+
+
+class NaturePolicy(FlatPolicy):
+    """The DQN "Nature" network with ELU and virtual batch norm after every layer
+    (Chrabaszcz et al. 2018, Fig. 3): conv 32×8×8/4 → conv 64×4×4/2 → conv 64×3×3/1 →
+    fc 512 → fc |A|. Layers have no bias (each VBN's β shifts); the last VBN also scales.
+    Input: uint8 frames (4, 84, 84) scaled to [0, 1] by /255."""
+
+    needs_reference = True
+
+    def __init__(self, in_channels: int, num_actions: int, init_std: float = 0.05):
+        super().__init__()
+        self.init_std = init_std
+        self.features = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 8, stride=4, bias=False), VirtualBatchNorm(32), nn.ELU(),
+            nn.Conv2d(32, 64, 4, stride=2, bias=False), VirtualBatchNorm(64), nn.ELU(),
+            nn.Conv2d(64, 64, 3, stride=1, bias=False), VirtualBatchNorm(64), nn.ELU(),
+            nn.Flatten(),
+            nn.Linear(64 * 7 * 7, 512, bias=False), VirtualBatchNorm(512), nn.ELU(),
+            nn.Linear(512, num_actions, bias=False), VirtualBatchNorm(num_actions, scale=True),
+        )
+        self.vbn = [m for m in self.features if isinstance(m, VirtualBatchNorm)]
+        self.reference: torch.Tensor | None = None
+        self._obs = torch.zeros(1, in_channels, 84, 84)
+        self._flatten()
+
+    def init_theta(self, rng: np.random.Generator) -> np.ndarray:
+        """Weights from N(0, init_std) as in the paper; VBN shifts and scale offsets 0."""
+        parts = []
+        for p in self.parameters():
+            is_weight = p.dim() > 1
+            parts.append(rng.standard_normal(p.numel()) * self.init_std if is_weight else np.zeros(p.numel()))
+        return np.concatenate(parts).astype(np.float32)
+
+    def set_reference(self, batch: np.ndarray) -> None:
+        self.reference = torch.tensor(np.asarray(batch), dtype=torch.float32).div_(255.0)  # a private copy
+
+    @torch.inference_mode()
+    def refresh(self) -> None:
+        """Recompute the VBN statistics of the reference batch for the current θ."""
+        if self.reference is None:
+            raise RuntimeError("NaturePolicy needs a reference batch (set_reference) before use")
+        for m in self.vbn:
+            m.update_stats = True
+        try:
+            self.features(self.reference)
+        finally:
+            for m in self.vbn:
+                m.update_stats = False
+
+    @torch.inference_mode()
+    def forward_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Outputs for a batch of uint8 states; row i equals the output for state i alone."""
+        return self.features(torch.from_numpy(np.asarray(obs)).float().div_(255.0)).numpy()
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray) -> int:
+        self._obs[0].copy_(torch.as_tensor(np.asarray(obs))).div_(255.0)
+        return int(torch.argmax(self.features(self._obs)[0]))
+
+
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:
     name = cfg.name
     pixels = len(observation_space.shape) == 3
@@ -89,4 +183,8 @@ def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: g
         if len(observation_space.shape) != 1:
             raise ValueError(f"mlp needs vector observations, got shape {observation_space.shape}")
         return MLPPolicy(observation_space.shape[0], action_space, cfg.hidden, cfg.activation)
+    if name == "nature":
+        if not pixels or tuple(observation_space.shape[1:]) != (84, 84):
+            raise ValueError(f"nature needs stacked 84×84 frames, got shape {observation_space.shape}")
+        return NaturePolicy(observation_space.shape[0], int(action_space.n), cfg.init_std)
     raise ValueError(f"policy {name!r} is not available")

@@ -27,17 +27,38 @@ def build_policy(config: Config, env) -> FlatPolicy:
     return make_policy(config.policy, env.observation_space, env.action_space)
 
 
-class Evaluator:
-    """What a worker holds for its whole life: env, policy, noise table."""
+def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Generator) -> np.ndarray:
+    """States seen while playing uniformly random actions, each kept with probability
+    `keep_prob`, until `size` are kept (the paper: 128 states at 1%)."""
+    env.action_space.seed(int(rng.integers(2**31)))
+    kept = []
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    while len(kept) < size:
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if rng.random() < keep_prob:
+            kept.append(np.array(obs))
+        if terminated or truncated:
+            obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    return np.stack(kept)
 
-    def __init__(self, config: Config, table: np.ndarray):
+
+class Evaluator:
+    """What a worker holds for its whole life: env, policy, noise table (and the VBN
+    reference batch for networks that need one)."""
+
+    def __init__(self, config: Config, table: np.ndarray, reference: np.ndarray | None = None):
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
         self.env = make_env(config.env)
         self.policy = build_policy(config, self.env)
+        if self.policy.needs_reference:
+            if reference is None:
+                raise ValueError("this policy uses virtual batch norm and needs a reference batch")
+            self.policy.set_reference(reference)
         self.noise = NoiseTable(table, self.policy.num_params)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
         self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
+        self.policy.refresh()
         ret, steps = run_episode(self.env, self.policy, offspring.env_seed)
         return Score(offspring.id, ret, steps)
 

@@ -58,10 +58,18 @@ class RunDir:
         with open(self.path / "metrics.jsonl", "a") as f:
             f.write(json.dumps({k: _json_safe(v) for k, v in row.items()}) + "\n")
 
+    def save_array(self, name: str, array: np.ndarray) -> None:
+        """`np.save` to a temporary name, then rename: a reader never sees half a file."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        tmp = self.path / f".{name}.tmp.npy"
+        np.save(tmp, array)
+        tmp.replace(self.path / name)
+
     def save_theta(self, theta: np.ndarray) -> None:
-        tmp = self.path / ".theta.tmp.npy"
-        np.save(tmp, theta)
-        tmp.replace(self.path / "theta.npy")
+        self.save_array("theta.npy", theta)
+
+    def load_array(self, name: str) -> np.ndarray:
+        return np.load(self.path / name, allow_pickle=False)
 
     def read_metrics(self) -> list[dict]:
         p = self.path / "metrics.jsonl"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE = 0, 1, 2, 3
+NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE, REFERENCE = 0, 1, 2, 3, 4
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:

@@ -13,11 +13,14 @@ from .rollout import Evaluator
 
 @ray.remote(num_cpus=1, max_restarts=-1)
 class Worker:
-    def __init__(self, config: Config, noise_ref: list, index: int):
-        # The ref arrives inside a list so Ray hands it over unresolved; ray.get then maps
-        # the table read-only from this node's object store (zero-copy, one copy per node).
+    def __init__(self, config: Config, refs: list, index: int):
+        # refs = [noise table, VBN reference batch or None], inside a list so Ray hands them
+        # over unresolved; ray.get then maps them read-only from this node's object store
+        # (zero-copy, one copy per node).
         self.index = index
-        self.evaluator = Evaluator(config, ray.get(noise_ref[0]))
+        noise_ref, reference_ref = refs
+        reference = ray.get(reference_ref) if reference_ref is not None else None
+        self.evaluator = Evaluator(config, ray.get(noise_ref), reference)
         self._theta_generation, self._theta = None, None
 
     def info(self) -> WorkerInfo:

@@ -53,9 +53,11 @@ def test_run_directory_outputs(ray_local, tmp_path):
 
 
 def plasma_usage():
+    import ray
     from ray._private.internal_api import memory_summary
 
-    m = re.search(r"Plasma memory usage (\d+) MiB, (\d+) objects", memory_summary(stats_only=True))
+    summary = memory_summary(address=ray.get_runtime_context().gcs_address, stats_only=True)
+    m = re.search(r"Plasma memory usage (\d+) MiB, (\d+) objects", summary)
     return int(m.group(1)), int(m.group(2))
 
 

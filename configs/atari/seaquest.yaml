@@ -1,0 +1,28 @@
+# Seaquest from pixels on a laptop (2 cores): Canonical ES with the paper's network, σ and
+# preprocessing, scaled down: λ 20 / μ 5 (the paper's μ/λ ≈ 1/16 is 50/798; log weights need
+# μ ≥ a few), a 2,000-step episode cap instead of 25,000 so one generation takes seconds,
+# and the evaluation worker sharing the two training CPUs (eval.num_cpus 0).
+name: seaquest
+seed: 0
+env:
+  id: ALE/Seaquest-v5
+  max_episode_steps: 2000
+policy:
+  name: nature
+optimizer:
+  name: canonical
+  lam: 20
+  mu: 5
+  sigma: 0.01
+  lr: 1.0
+workers:
+  num: 2
+noise:
+  size: 50000000
+eval:
+  episodes: 2
+  num_cpus: 0.0
+stop:
+  generations: null
+  time_s: 3600
+  eval_return: null

@@ -1,0 +1,33 @@
+# Alien, canonical: the paper's setting for a 400-CPU cluster (Chrabaszcz et al. 2018, Sec. 4):
+# λ = 798 on 399 training workers + 1 evaluation worker, 25k-step episodes, 30 random no-ops,
+# 5-hour budget with a checkpoint at the 1-hour / 1-billion-frame mark.
+name: alien_canonical
+seed: 0
+env:
+  id: ALE/Alien-v5
+  max_episode_steps: 25000
+  noop_max: 30
+policy:
+  name: nature
+  init_std: 0.05
+  reference_size: 128
+  reference_prob: 0.01
+optimizer:
+  name: canonical
+  lam: 798          # the paper's population
+  mu: 50            # the paper's μ after its sweep over 10 … 400
+  sigma: 0.01       # σ of the paper's code (configurations/sample_configuration.json)
+  lr: 1.0           # the paper: θ ← θ + σ Σ w ε
+  csa: false        # the paper found CSA negligible at d = 1.7M
+workers:
+  num: null         # one per CPU minus the evaluation worker
+noise:
+  size: 250000000   # 1 GB, as in the OpenAI work
+eval:
+  episodes: 2       # the paper plays θ_t twice per iteration on one CPU
+  num_cpus: 1.0
+stop:
+  generations: null
+  frames: null
+  time_s: 18000     # 5 hours
+  eval_return: null

@@ -1,0 +1,147 @@
+"""The paper's Atari pipeline and the Nature network with virtual batch norm."""
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from es_ray.config import EnvConfig, PolicyConfig, load_config
+from es_ray.envs import make_env
+from es_ray.policies import NaturePolicy, make_policy
+from es_ray.rollout import Evaluator, collect_reference_batch
+from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def gymnasium_reference_env(env_id, frame_skip):
+    import ale_py
+
+    gym.register_envs(ale_py)
+    env = gym.make(env_id, frameskip=1, repeat_action_probability=0.0)
+    env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=frame_skip, screen_size=84,
+                                          grayscale_obs=True, scale_obs=False)
+    return gym.wrappers.FrameStackObservation(env, 4)
+
+
+@pytest.mark.parametrize("game,skip", [("Pong", 4), ("SpaceInvaders", 3), ("Qbert", 4)])
+@pytest.mark.parametrize("seed", [0, 7])
+def test_pipeline_equals_gymnasium_wrappers(game, skip, seed):
+    ours = make_env(EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=25000))
+    theirs = gymnasium_reference_env(f"ALE/{game}-v5", skip)
+    o1, _ = ours.reset(seed=seed)
+    o2, _ = theirs.reset(seed=seed)
+    assert o1.shape == (4, 84, 84) and o1.dtype == np.uint8
+    np.testing.assert_array_equal(o1, o2)
+    actions = np.random.default_rng(seed).integers(ours.action_space.n, size=300)
+    for a in actions:
+        o1, r1, t1, u1, _ = ours.step(int(a))
+        o2, r2, t2, u2, _ = theirs.step(int(a))
+        np.testing.assert_array_equal(o1, o2)
+        assert r1 == r2 and t1 == t2
+        if t1:
+            break
+    assert np.any(o1 != o1[0])  # the frames of the stack differ: the screen moved
+
+
+def test_episode_cap_and_raw_rewards():
+    env = make_env(EnvConfig(id="ALE/Pong-v5", max_episode_steps=50))
+    env.reset(seed=0)
+    steps, truncated = 0, False
+    while not truncated:
+        _, reward, terminated, truncated, _ = env.step(0)
+        assert reward in (-1.0, 0.0, 1.0)  # Pong's raw points, not clipped or scaled
+        steps += 1
+        assert not terminated
+    assert steps == 50
+
+
+def nature(actions=6):
+    env = make_env(EnvConfig(id="ALE/Pong-v5"))
+    return make_policy(PolicyConfig(name="nature"), env.observation_space, env.action_space), env
+
+
+def test_nature_network_size_and_layout():
+    torch.set_num_threads(1)
+    policy, _ = nature()
+    assert isinstance(policy, NaturePolicy)
+    assert 1_600_000 <= policy.num_params <= 1_800_000
+    expected = 4 * 32 * 64 + 32 * 64 * 16 + 64 * 64 * 9 + 3136 * 512 + 512 * 6 + (32 + 64 + 64 + 512 + 6) + 6
+    assert policy.num_params == expected
+    theta = policy.init_theta(np.random.default_rng(0))
+    weights = theta[: 4 * 32 * 64]
+    assert abs(weights.std() - 0.05) < 0.002 and abs(weights.mean()) < 0.005
+
+
+def test_action_does_not_depend_on_the_rest_of_the_batch():
+    torch.set_num_threads(1)
+    policy, env = nature()
+    rng = np.random.default_rng(0)
+    reference = collect_reference_batch(env, 128, 0.05, rng)
+    states = collect_reference_batch(env, 16, 0.05, rng)
+    policy.set_reference(reference)
+    policy.set_flat(policy.init_theta(rng))
+    policy.refresh()
+    together = policy.forward_batch(states)
+    for i in range(len(states)):
+        alone = policy.forward_batch(states[i : i + 1])[0]
+        np.testing.assert_allclose(alone, together[i], rtol=1e-5, atol=1e-5)
+        assert policy.act(states[i]) == int(np.argmax(together[i]))
+    # and the output does depend on θ through the VBN statistics: a new θ moves the outputs
+    policy.set_flat(policy.init_theta(np.random.default_rng(1)))
+    policy.refresh()
+    assert not np.allclose(policy.forward_batch(states), together)
+
+
+def test_vbn_normalises_the_reference_batch():
+    torch.set_num_threads(1)
+    policy, env = nature()
+    rng = np.random.default_rng(3)
+    policy.set_reference(collect_reference_batch(env, 64, 0.1, rng))
+    policy.set_flat(policy.init_theta(rng))
+    policy.refresh()
+    out = policy.forward_batch((policy.reference * 255).round().numpy().astype(np.uint8))
+    # last layer: VBN with scale 1 + 0 and shift 0 → the reference batch has mean 0, std 1 per action
+    np.testing.assert_allclose(out.mean(axis=0), 0, atol=1e-3)
+    np.testing.assert_allclose(out.std(axis=0), 1, atol=1e-3)
+
+
+def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path):
+    from es_ray.run import train
+
+    sets = ["env.id=ALE/Pong-v5", "env.max_episode_steps=100", "optimizer.lam=4", "optimizer.mu=2",
+            "optimizer.sigma=0.01", "noise.size=3000000", "eval.episodes=1", "stop.generations=1",
+            "stop.eval_return=null", "workers.num=1", "policy.reference_prob=0.2", "policy.reference_size=32"]
+    config = load_config(None, sets)
+    train(config, tmp_path / "run", echo=lambda _: None)
+    saved = np.load(tmp_path / "run" / "reference_batch.npy", allow_pickle=False)
+    assert saved.shape == (32, 4, 84, 84) and saved.dtype == np.uint8
+    # The same run seed collects the same batch again.
+    env = make_env(config.env)
+    again = collect_reference_batch(env, 32, 0.2, stream(config.seed, REFERENCE))
+    np.testing.assert_array_equal(saved, again)
+    # Reloaded, it reproduces exactly the evaluation the workers made of θ_0 with it.
+    from es_ray.noise import make_table
+
+    evaluator = Evaluator(config, make_table(config.noise.size, config.seed), saved)
+    theta0 = evaluator.policy.init_theta(stream(config.seed, INIT))
+    score = evaluator.score_theta(theta0, episode_seed(config.seed, EVAL_EPISODE, 0, 0))
+    row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[0])
+    assert score.ret == row["eval_return"]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["num_params"] == evaluator.policy.num_params
+
+
+def test_pong_smoke_run(ray_local, tmp_path):
+    """The CI smoke run: 2 generations of λ = 4 on Pong with a 200-step cap."""
+    from es_ray.run import train
+
+    config = load_config(ROOT / "configs/atari/pong.yaml", [
+        "env.max_episode_steps=200", "optimizer.lam=4", "optimizer.mu=2", "stop.generations=2",
+        "stop.time_s=null", "noise.size=5000000", "eval.episodes=1", "policy.reference_prob=0.2"])
+    last = train(config, tmp_path / "run", echo=lambda _: None)
+    assert last["stop"] == "generations" and last["generation"] == 1
+    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["frames"] == 2 * 4 * 200 * 4  # every Pong episode hits the cap; skip 4
+    assert np.isfinite(np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)).all()
