@@ -29,12 +29,19 @@ optimizer:
 workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
   chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers))
+  timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
+  episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
 noise:
   size: 250000000        # float32 entries in the shared noise table (250M = 1 GB)
   seed: null             # null = derived from the run seed
 eval:
   episodes: 2            # episodes of θ_t played by the evaluation worker each generation
   num_cpus: 1.0          # CPUs reserved for the evaluation worker (0: it shares the training CPUs)
+checkpoint:
+  every: 10              # checkpoint every this many generations (and always at the end)
+  keep: 3                # keep the newest this many (marked ones always stay); null = keep all
+  mark_frames: 1000000000  # the paper's early mark: a checkpoint at 1 billion frames ...
+  mark_time_s: 3600.0    # ... or at 1 hour, whichever comes first
 stop:                    # the run stops at the first condition met; null = no limit
   generations: 100       # generations
   frames: null           # training frames (agent steps × frame skip)

@@ -62,6 +62,8 @@ class OptimizerConfig:
 class WorkersConfig:
     num: int | None = None  # training workers; None = one per CPU minus one for evaluation
     chunk_size: int | None = None  # offspring per request; None = λ / (4 · workers)
+    timeout_s: float | None = None  # a request unanswered this long: restart its worker, hand out again
+    episode_retries: int = 3  # an episode whose environment raises is retried this often, then the run stops
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,14 @@ class NoiseConfig:
 class EvalConfig:
     episodes: int = 2  # episodes of θ_t played every generation by the evaluation worker
     num_cpus: float = 1.0  # CPUs reserved for the evaluation worker (0 shares the training CPUs)
+
+
+@dataclass(frozen=True)
+class CheckpointConfig:
+    every: int | None = 10  # checkpoint every this many generations (and always at the end)
+    keep: int | None = 3  # keep the newest this many (marked ones are always kept); None = all
+    mark_frames: int | None = 1_000_000_000  # the paper's early mark: 1 billion frames ...
+    mark_time_s: float | None = 3600.0  # ... or 1 hour, whichever comes first
 
 
 @dataclass(frozen=True)
@@ -94,6 +104,7 @@ class Config:
     workers: WorkersConfig = field(default_factory=WorkersConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     stop: StopConfig = field(default_factory=StopConfig)
 
 
@@ -241,6 +252,13 @@ def validate(c: Config) -> None:
     w = c.workers
     _check(w.num is None or w.num >= 1, "workers.num", f"{w.num} workers", "an integer >= 1, or null for one per CPU")
     _check(w.chunk_size is None or w.chunk_size >= 1, "workers.chunk_size", f"{w.chunk_size}", "an integer >= 1, or null")
+    _check(w.timeout_s is None or w.timeout_s > 0, "workers.timeout_s", f"{w.timeout_s}", "a number > 0, or null")
+    _check(w.episode_retries >= 0, "workers.episode_retries", f"{w.episode_retries}", "an integer >= 0")
+    k = c.checkpoint
+    _check(k.every is None or k.every >= 1, "checkpoint.every", f"{k.every}", "an integer >= 1, or null")
+    _check(k.keep is None or k.keep >= 1, "checkpoint.keep", f"{k.keep}", "an integer >= 1, or null for all")
+    _check(k.mark_frames is None or k.mark_frames > 0, "checkpoint.mark_frames", f"{k.mark_frames}", "an integer > 0, or null")
+    _check(k.mark_time_s is None or k.mark_time_s > 0, "checkpoint.mark_time_s", f"{k.mark_time_s}", "a number > 0, or null")
     _check(c.noise.size >= 1000, "noise.size", f"{c.noise.size} entries is too small", "an integer >= 1000")
     _check(c.eval.episodes >= 0, "eval.episodes", f"{c.eval.episodes} is negative", "an integer >= 0")
     e = c.env

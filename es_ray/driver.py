@@ -3,10 +3,13 @@
 Each generation: ask the optimizer for λ perturbations, put θ_t once, hand the offspring
 out in small chunks to whichever worker is free (episode lengths vary 100×, so a static
 split would wait on the slowest worker), let the evaluation worker play θ_t meanwhile,
-collect the scores in offspring order, tell the optimizer, log, check the stop conditions.
+collect the scores in offspring order, tell the optimizer, log, checkpoint, check the
+stop conditions. A worker that dies or hangs has its chunk handed out again, so every
+generation is scored in full.
 """
 from __future__ import annotations
 
+import json
 import math
 import socket
 import time
@@ -15,16 +18,18 @@ from collections import deque
 import numpy as np
 import ray
 import torch
-from ray.exceptions import RayActorError
+from ray.exceptions import RayActorError, RayTaskError
 
+from . import checkpoint as ckpt
 from .config import Config, to_dict
 from .envs import frames_per_step, make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
 from .protocol import Offspring, Score, Task
-from .rollout import build_policy, collect_reference_batch
+from .rollout import EpisodeError, build_policy, collect_reference_batch
 from .rundir import RunDir, versions
 from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
+from .tensorboard import ScalarLog
 from .worker import Worker
 
 IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
@@ -35,18 +40,28 @@ def default_num_workers(eval_cpus: float) -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1) - eval_cpus))
 
 
+class RunFailed(RuntimeError):
+    """The run cannot go on (an environment kept raising); the message says why."""
+
+
 @ray.remote(num_cpus=0)
 class Driver:
-    def __init__(self, config: Config, run_dir: str):
+    def __init__(self, config: Config, run_dir: str, resume: bool = False):
         self.cfg, self.run = config, RunDir(run_dir)
-        self.t_start = time.time()
+        self.events: list[str] = []
         torch.set_num_threads(1)
+        resumed = ckpt.latest_valid(run_dir, warn=self.events.append) if resume else None
+        if resume and resumed is None:
+            raise RunFailed(f"{run_dir}: no valid checkpoint to resume from")
+
         probe = make_env(config.env)
         policy = build_policy(config, probe)
         theta0 = policy.init_theta(stream(config.seed, INIT))
         self.num_params = policy.num_params
         self.reference = None
-        if policy.needs_reference:  # fixed for the whole run, saved beside its metrics
+        if resumed is not None:
+            self.reference = resumed.reference
+        elif policy.needs_reference:  # fixed for the whole run, saved beside its metrics
             self.reference = collect_reference_batch(probe, config.policy.reference_size,
                                                      config.policy.reference_prob, stream(config.seed, REFERENCE))
             self.run.save_array("reference_batch.npy", self.reference)
@@ -60,34 +75,51 @@ class Driver:
         self.noise = NoiseTable(ray.get(self.noise_ref), self.num_params)
         self.opt = make_optimizer(config.optimizer, theta0, self.noise)
         self.rng = stream(config.seed, NOISE_INDICES)
+        self.generation, self.frames, self.episodes, elapsed = 0, 0, 0, 0.0
+        self.mark_done = False
+        if resumed is not None:
+            self.opt.load_state_dict(resumed.optimizer)
+            self.rng.bit_generator.state = resumed.rng_state
+            self.generation, self.frames, self.episodes = resumed.generation, resumed.frames, resumed.episodes
+            elapsed = resumed.time_s
+            self.mark_done = any(_is_marked(p) for p in ckpt.list_checkpoints(run_dir))
+            self.run.truncate_metrics(resumed.generation)  # later rows are replayed identically
+            self.events.append(f"resumed from checkpoint gen_{resumed.generation:06d} "
+                               f"({resumed.frames:,} frames, {resumed.time_s:.0f} s)")
+        self.t_start = time.time() - elapsed
 
         n = config.workers.num or default_num_workers(config.eval.num_cpus if config.eval.episodes else 0)
-        refs = [self.noise_ref, reference_ref]
-        self.workers = [Worker.remote(config, refs, i) for i in range(n)]
+        self.refs = [self.noise_ref, reference_ref]
+        self.workers = [Worker.remote(config, self.refs, i) for i in range(n)]
         self.eval_worker = None
         if config.eval.episodes:
-            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, refs, n)
+            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, self.refs, n)
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.frames_per_step = frames_per_step(config.env)
-        self.generation, self.frames, self.episodes = 0, 0, 0
-        self.events: list[str] = []
+        self.scalars = ScalarLog(run_dir)
 
         infos = ray.get([w.info.remote() for w in self.workers])
         eval_info = ray.get(self.eval_worker.info.remote()) if self.eval_worker else None
-        self.run.create(config, {
+        run_info = {
             "num_params": self.num_params,
             "versions": versions(),
             "driver_host": socket.gethostname(),
+            "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
             "noise_table": {"size": config.noise.size, "seed": noise_seed, "bytes": config.noise.size * 4},
             "chunk_size": self.chunk_size,
             "workers": [vars(i) for i in infos],
             "eval_worker": vars(eval_info) if eval_info else None,
             "config": to_dict(config),
-        })
+        }
+        if resumed is None:
+            self.run.create(config, run_info)
+        else:
+            self.run.record_resume(config, run_info, resumed.generation)
 
     # ------------------------------------------------------------------ one generation
     def step(self) -> dict:
         gen, cfg = self.generation, self.cfg
+        t_gen = time.time()
         perturbations = self.opt.ask(self.rng)
         offspring = [Offspring(k, p, episode_seed(cfg.seed, TRAIN_EPISODE, gen, k))
                      for k, p in enumerate(perturbations)]
@@ -100,9 +132,10 @@ class Driver:
 
         scores = self._dispatch(gen, theta_ref, offspring)
         returns = np.array([s.ret for s in scores])
-        eval_return = float(np.mean([s.ret for s in ray.get(eval_ref).scores])) if eval_ref else float("nan")
+        eval_return = self._eval_result(eval_ref)
 
-        self.frames += sum(s.steps for s in scores) * self.frames_per_step
+        gen_frames = sum(s.steps for s in scores) * self.frames_per_step
+        self.frames += gen_frames
         self.episodes += len(scores)
         elapsed = time.time() - self.t_start
         stop = self._stop_reason(gen + 1, elapsed, eval_return)
@@ -112,50 +145,92 @@ class Driver:
         else:
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns)))
         self.generation = gen + 1
+        finite = returns[np.isfinite(returns)]
         row = {
             "generation": gen, "frames": self.frames, "episodes": len(scores), "time_s": round(elapsed, 3),
-            "train_mean": float(np.nanmean(returns)) if np.isfinite(returns).any() else float("nan"),
-            "train_max": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
-            "train_min": float(np.nanmin(returns)) if np.isfinite(returns).any() else float("nan"),
+            "train_mean": float(finite.mean()) if finite.size else float("nan"),
+            "train_max": float(finite.max()) if finite.size else float("nan"),
+            "train_min": float(finite.min()) if finite.size else float("nan"),
             "eval_return": eval_return, "sigma": sigma,
             "theta_norm": float(np.linalg.norm(self.opt.theta)), "step_norm": step_norm,
+            "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
         }
         self.run.append_metrics(row)
+        self.scalars.add(row)
+        self._maybe_checkpoint(stop, elapsed)
         if stop:
             self.run.save_theta(self.opt.theta)
+            self.scalars.close()
         events, self.events = self.events, []
-        return {**row, "stop": stop, "events": events}
+        return {**row, "stop": stop, "events": events, "budget": self._budget_fraction(elapsed)}
+
+    def _eval_result(self, eval_ref) -> float:
+        if eval_ref is None:
+            return float("nan")
+        try:
+            return float(np.mean([s.ret for s in ray.get(eval_ref).scores]))
+        except RayActorError:
+            self.events.append("evaluation worker died; this generation has no eval_return")
+            return float("nan")
+        except RayTaskError as exc:
+            raise self._run_failed(exc) from None
 
     def _dispatch(self, gen: int, theta_ref, offspring: list[Offspring]) -> list[Score]:
-        """Chunks go to whichever worker is free; a chunk whose worker died is handed out again."""
-        sigma = self.opt.sigma
-        c = self.chunk_size
+        """Chunks go to whichever worker is free. A chunk whose worker died, or that ran past
+        `workers.timeout_s`, is handed out again; Ray restarts the worker, which rejoins."""
+        sigma, c, timeout = self.opt.sigma, self.chunk_size, self.cfg.workers.timeout_s
         chunks = deque(tuple(offspring[i : i + c]) for i in range(0, len(offspring), c))
-        inflight: dict = {}
+        inflight: dict = {}  # ref -> (worker, chunk, submit time)
+        load = [0] * len(self.workers)
         results: dict[int, Score] = {}
 
-        def submit(w: int) -> None:
-            chunk = chunks.popleft()
-            inflight[self.workers[w].evaluate.remote(Task(gen, theta_ref, sigma, chunk))] = (w, chunk)
-
-        for _ in range(IN_FLIGHT_PER_WORKER):
+        def fill() -> None:
             for w in range(len(self.workers)):
-                if chunks:
-                    submit(w)
-        while inflight:
-            ready, _ = ray.wait(list(inflight), num_returns=1)
+                while chunks and load[w] < IN_FLIGHT_PER_WORKER:
+                    chunk = chunks.popleft()
+                    ref = self.workers[w].evaluate.remote(Task(gen, theta_ref, sigma, chunk))
+                    inflight[ref] = (w, chunk, time.time())
+                    load[w] += 1
+
+        def requeue(ref) -> None:
+            w, chunk, _ = inflight.pop(ref)
+            load[w] -= 1
+            chunks.appendleft(chunk)
+
+        fill()
+        while inflight or chunks:
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0 if timeout else None)
             for ref in ready:
-                w, chunk = inflight.pop(ref)
+                w, chunk, _ = inflight[ref]
                 try:
-                    for s in ray.get(ref).scores:
-                        results[s.id] = s
+                    reply = ray.get(ref)
                 except RayActorError as exc:
-                    chunks.appendleft(chunk)  # Ray restarts the actor; its calls queue until then
+                    requeue(ref)
                     self.events.append(f"worker {w} died in generation {gen} ({type(exc).__name__}); "
-                                       f"{len(chunk)} offspring handed out again")
-                if chunks:
-                    submit(w)
+                                       f"{len(chunk)} offspring handed out again, the worker restarts")
+                    continue
+                except RayTaskError as exc:
+                    raise self._run_failed(exc) from None
+                del inflight[ref]
+                load[w] -= 1
+                for s in reply.scores:
+                    results[s.id] = s
+            if timeout:
+                now = time.time()
+                for w in {w for w, _, t0 in inflight.values() if now - t0 > timeout}:
+                    for ref in [r for r, (x, _, _) in inflight.items() if x == w]:
+                        requeue(ref)
+                    ray.kill(self.workers[w], no_restart=False)
+                    self.events.append(f"worker {w} exceeded workers.timeout_s = {timeout:g} s in generation "
+                                       f"{gen}; restarted, its offspring handed out again")
+            fill()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def _run_failed(self, exc: RayTaskError) -> RunFailed:
+        cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+        if isinstance(cause, EpisodeError):
+            return RunFailed(str(cause.args[0]) if cause.args else str(cause))
+        return RunFailed(f"env {self.cfg.env.id}: worker raised {type(cause).__name__}: {cause}")
 
     def _stop_reason(self, generations: int, elapsed: float, eval_return: float) -> str | None:
         s = self.cfg.stop
@@ -169,13 +244,50 @@ class Driver:
             return "time_s"
         return None
 
+    def _budget_fraction(self, elapsed: float) -> float | None:
+        """Share of the nearest stop budget used so far, for the console's ETA."""
+        s, fractions = self.cfg.stop, []
+        if s.generations is not None:
+            fractions.append(self.generation / s.generations)
+        if s.frames is not None:
+            fractions.append(self.frames / s.frames)
+        if s.time_s is not None:
+            fractions.append(elapsed / s.time_s)
+        return max(fractions) if fractions else None
+
+    def _maybe_checkpoint(self, stop: str | None, elapsed: float) -> None:
+        k, mark = self.cfg.checkpoint, None
+        if not self.mark_done and ((k.mark_frames is not None and self.frames >= k.mark_frames)
+                                   or (k.mark_time_s is not None and elapsed >= k.mark_time_s)):
+            mark, self.mark_done = "1h/1B frames", True
+        periodic = k.every is not None and self.generation % k.every == 0
+        if not (stop or mark or periodic):
+            return
+        path = ckpt.save(self.run.path, ckpt.Checkpoint(
+            self.generation, self.frames, self.episodes, round(elapsed, 3), self.opt.theta.copy(),
+            self.opt.state_dict(), self.rng.bit_generator.state, self.cfg, self.reference, mark))
+        ckpt.prune(self.run.path, k.keep)
+        if mark:
+            self.events.append(f"checkpoint {path.name} marks the paper's 1-hour / 1-billion-frame point")
+
     # ------------------------------------------------------------------ queries for tests and tools
     def theta(self) -> np.ndarray:
         return self.opt.theta.copy()
+
+    def worker_pids(self) -> list[int]:
+        return [i.pid for i in ray.get([w.info.remote() for w in self.workers])]
 
     def worker_noise_flags(self) -> list[dict]:
         return ray.get([w.noise_table_flags.remote() for w in self.workers])
 
     def shutdown(self) -> None:
+        self.scalars.close()
         for w in self.workers + ([self.eval_worker] if self.eval_worker else []):
             ray.kill(w)
+
+
+def _is_marked(path) -> bool:
+    try:
+        return bool(json.loads((path / "state.json").read_text()).get("mark"))
+    except (OSError, ValueError):
+        return False

@@ -42,13 +42,19 @@ def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Gen
     return np.stack(kept)
 
 
+class EpisodeError(RuntimeError):
+    """An environment kept raising after its retries; carries the env id and the cause."""
+
+
 class Evaluator:
     """What a worker holds for its whole life: env, policy, noise table (and the VBN
     reference batch for networks that need one)."""
 
-    def __init__(self, config: Config, table: np.ndarray, reference: np.ndarray | None = None):
+    def __init__(self, config: Config, table: np.ndarray, reference: np.ndarray | None = None,
+                 render_mode: str | None = None):
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
-        self.env = make_env(config.env)
+        self.config, self.render_mode = config, render_mode
+        self.env = make_env(config.env, render_mode=render_mode)
         self.policy = build_policy(config, self.env)
         if self.policy.needs_reference:
             if reference is None:
@@ -59,8 +65,20 @@ class Evaluator:
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
         self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
         self.policy.refresh()
-        ret, steps = run_episode(self.env, self.policy, offspring.env_seed)
-        return Score(offspring.id, ret, steps)
+        retries = self.config.workers.episode_retries
+        for attempt in range(retries + 1):
+            try:
+                ret, steps = run_episode(self.env, self.policy, offspring.env_seed)
+                return Score(offspring.id, ret, steps)
+            except Exception as exc:  # an emulator or user env may raise anything
+                error = exc
+                try:  # a fresh environment for the retry: the old one may be in a broken state
+                    self.env.close()
+                except Exception:
+                    pass
+                self.env = make_env(self.config.env, render_mode=self.render_mode)
+        raise EpisodeError(f"env {self.config.env.id}: episode (seed {offspring.env_seed}) raised "
+                           f"{type(error).__name__}: {error} on {retries + 1} attempts")
 
     def score_theta(self, theta: np.ndarray, seed: int) -> Score:
         return self.score(theta, 0.0, Offspring(0, Perturbation(0, 0), seed))

@@ -1,6 +1,7 @@
 """`python -m es_ray.run`: train a policy with ES on Ray.
 
     python -m es_ray.run [--config FILE] [--set KEY=VALUE]... [--out DIR] [--address ADDR]
+    python -m es_ray.run --resume RUN_DIR [--set stop.KEY=VALUE]... [--address ADDR]
 
 Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job).
 """
@@ -24,7 +25,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.add_argument("--out", help="run directory (default: runs/<name>-<timestamp>)")
     p.add_argument("--address", help="Ray cluster to join: auto or HOST:PORT (default: start Ray locally)")
-    return p.parse_args(argv)
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its newest valid checkpoint")
+    args = p.parse_args(argv)
+    if args.resume and (args.config or args.out):
+        p.error("--resume takes the config and directory of the run; drop --config/--out")
+    return args
+
+
+RESUME_KEYS = ("stop.", "workers.", "checkpoint.", "eval.num_cpus")
+
+
+def resume_config(args: argparse.Namespace) -> Config:
+    run = Path(args.resume)
+    if not (run / "config.yaml").is_file():
+        raise ConfigError("--resume", f"{str(run)!r} holds no config.yaml", "the directory of an es_ray run")
+    for text in args.set:
+        key = text.split("=", 1)[0].strip()
+        if not key.startswith(RESUME_KEYS):
+            raise ConfigError(key, "cannot change when resuming (θ would no longer match an uninterrupted run)",
+                              "stop.*, workers.*, checkpoint.*, eval.num_cpus")
+    return load_config(run / "config.yaml", args.set)
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
@@ -44,13 +64,16 @@ def check_out_dir(out: str | None) -> None:
 
 
 def format_line(m: dict) -> str:
-    fps = m["frames"] / m["time_s"] if m["time_s"] > 0 else 0.0
-    return (f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {fps:8,.0f} f/s | "
+    line = (f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {m['gen_fps']:8,.0f} f/s | "
             f"train mean {m['train_mean']:9.2f} max {m['train_max']:9.2f} | eval {m['eval_return']:9.2f} | "
             f"σ {m['sigma']:.4g} | {m['time_s']:7.1f} s")
+    budget = m.get("budget")
+    if budget and 0 < budget < 1 and not m["stop"]:
+        line += f" | ETA {m['time_s'] * (1 - budget) / budget:6.0f} s"
+    return line
 
 
-def train(config: Config, out: Path, address: str | None = None, echo=print) -> dict:
+def train(config: Config, out: Path, address: str | None = None, echo=print, resume: bool = False) -> dict:
     """Start or join Ray, run the driver until a stop condition, return the last metrics row."""
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -66,7 +89,7 @@ def train(config: Config, out: Path, address: str | None = None, echo=print) -> 
     try:
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()))
+        driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
         while True:
             m = ray.get(driver.step.remote())
             for event in m["events"]:
@@ -84,12 +107,22 @@ def train(config: Config, out: Path, address: str | None = None, echo=print) -> 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
-        config = resolve_config(args)
-        check_out_dir(args.out)
+        if args.resume:
+            config, out = resume_config(args), Path(args.resume)
+        else:
+            config = resolve_config(args)
+            check_out_dir(args.out)
+            out = Path(args.out) if args.out else new_run_dir(config.name)
     except ConfigError as exc:
         return fail(exc)
-    out = Path(args.out) if args.out else new_run_dir(config.name)
-    train(config, out, args.address)
+    import ray
+
+    try:
+        train(config, out, args.address, resume=bool(args.resume))
+    except ray.exceptions.RayTaskError as exc:
+        cause = exc.as_instanceof_cause()
+        print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -71,6 +71,23 @@ class RunDir:
     def load_array(self, name: str) -> np.ndarray:
         return np.load(self.path / name, allow_pickle=False)
 
+    def truncate_metrics(self, generations: int) -> None:
+        """Keep the rows of the first `generations` generations (resume replays the rest)."""
+        rows = [r for r in self.read_metrics() if r["generation"] < generations]
+        tmp = self.path / ".metrics.jsonl.tmp"
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        tmp.replace(self.path / "metrics.jsonl")
+
+    def record_resume(self, config: Config, run_info: dict, generation: int) -> None:
+        """run.json keeps the first start's record and lists each resume with its workers."""
+        info = json.loads((self.path / "run.json").read_text())
+        info.setdefault("resumes", []).append({"from_generation": generation, "time": time.time(),
+                                               "workers": run_info["workers"],
+                                               "eval_worker": run_info["eval_worker"]})
+        info["workers"], info["eval_worker"] = run_info["workers"], run_info["eval_worker"]
+        (self.path / "config.yaml").write_text(dump_yaml(config))
+        self.write_json("run.json", info)
+
     def read_metrics(self) -> list[dict]:
         p = self.path / "metrics.jsonl"
         return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []

@@ -39,8 +39,16 @@ def test_canonical_exact_update_by_hand():
 def test_canonical_nan_scores_rank_worst():
     t = np.array([1, 0, 0, 2, 0, 1], dtype=np.float32)
     opt = CanonicalES(np.zeros(3, np.float32), NoiseTable(t, 3), lam=4, mu=1, sigma=1.0)
-    opt.tell([Perturbation(i, +1) for i in range(4)], [np.nan, 0.5, np.inf * 0, -3.0])
+    opt.tell([Perturbation(i, +1) for i in range(4)], [np.nan, 0.5, np.inf, -3.0])
     np.testing.assert_allclose(opt.theta, [0, 0, 2])  # only ε(1) (score 0.5) is recombined
+
+
+def test_openai_nan_and_inf_rank_worst():
+    from es_ray.optimizers.base import sanitize
+
+    s = sanitize([1.0, np.nan, np.inf, -np.inf, -5.0])
+    r = centered_ranks(s)
+    assert r[0] == 0.5 and r[4] == 0.25 and max(r[1], r[2], r[3]) < 0.25
 
 
 def test_centered_ranks():

@@ -20,9 +20,9 @@ from ..noise import NoiseTable, Perturbation
 
 
 def sanitize(scores: Sequence[float]) -> np.ndarray:
-    """Scores as float64 with NaN mapped to -inf, so a broken episode ranks worst."""
+    """Scores as float64 with NaN and ±inf mapped to -inf, so a broken episode ranks worst."""
     s = np.asarray(scores, dtype=np.float64).copy()
-    s[np.isnan(s)] = -np.inf
+    s[~np.isfinite(s)] = -np.inf
     return s
 
 
