@@ -17,9 +17,17 @@ def _register_ale() -> None:
     gym.register_envs(ale_py)
 
 
-def check_env_id(env_id: str) -> None:
+def _register(env_id: str) -> None:
     if is_atari(env_id):
         _register_ale()
+    elif env_id.startswith("es_ray/"):
+        from . import testing_envs
+
+        testing_envs.register()
+
+
+def check_env_id(env_id: str) -> None:
+    _register(env_id)
     if env_id not in gym.envs.registry:
         raise ConfigError("env.id", f"unknown environment {env_id!r}",
                           "a registered gymnasium id, e.g. CartPole-v1, Acrobot-v1, ALE/Pong-v5")
@@ -38,9 +46,9 @@ def frames_per_step(cfg: EnvConfig) -> int:
 
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps."""
+    _register(cfg.id)
     if not is_atari(cfg.id):
         return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
-    _register_ale()
     # Emulator frames one at a time: AtariPreprocessing does the skipping, the max over the
     # last two frames, grayscale and resize; an episode spans all lives (no life-loss terminal).
     env = gym.make(cfg.id, frameskip=1, repeat_action_probability=cfg.sticky_actions,

@@ -50,8 +50,9 @@ class Evaluator:
     """What a worker holds for its whole life: env, policy, noise table (and the VBN
     reference batch for networks that need one)."""
 
-    def __init__(self, config: Config, table: np.ndarray, reference: np.ndarray | None = None,
+    def __init__(self, config: Config, table: np.ndarray | None, reference: np.ndarray | None = None,
                  render_mode: str | None = None):
+        """`table` may be None for an evaluator that only plays θ itself (sign 0)."""
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
         self.config, self.render_mode = config, render_mode
         self.env = make_env(config.env, render_mode=render_mode)
@@ -60,10 +61,15 @@ class Evaluator:
             if reference is None:
                 raise ValueError("this policy uses virtual batch norm and needs a reference batch")
             self.policy.set_reference(reference)
-        self.noise = NoiseTable(table, self.policy.num_params)
+        self.noise = NoiseTable(table, self.policy.num_params) if table is not None else None
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
-        self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
+        if self.noise is None:
+            if offspring.perturbation.sign != 0:
+                raise ValueError("this evaluator has no noise table: it plays θ itself only")
+            self.policy.set_flat(theta)
+        else:
+            self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
         self.policy.refresh()
         retries = self.config.workers.episode_retries
         for attempt in range(retries + 1):

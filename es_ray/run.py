@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         cause = exc.as_instanceof_cause()
         print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)
         return 1
+    except ray.exceptions.RayActorError as exc:  # the driver could not start (its constructor raised)
+        lines = [line for line in str(exc).splitlines() if line.strip()]
+        print(f"error: the run could not start: {lines[-1].strip() if lines else exc}", file=sys.stderr)
+        return 1
     return 0
 
 

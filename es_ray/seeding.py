@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE, REFERENCE = 0, 1, 2, 3, 4
+NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE, REFERENCE, EVALUATE = 0, 1, 2, 3, 4, 5
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:
@@ -12,6 +12,7 @@ def stream(seed: int, *key: int) -> np.random.Generator:
 
 
 def episode_seed(seed: int, kind: int, generation: int, index: int) -> int:
-    """Environment seed of episode `index` of `generation`, for TRAIN_EPISODE or EVAL_EPISODE."""
+    """Environment seed of episode `index` of `generation`, for TRAIN_EPISODE, EVAL_EPISODE
+    (θ_t during training) or EVALUATE (`es_ray.evaluate`, generation = its --seed)."""
     ss = np.random.SeedSequence(seed, spawn_key=(kind, generation, index))
     return int(ss.generate_state(1, dtype=np.uint32)[0])

@@ -20,7 +20,7 @@ class Worker:
         self.index = index
         noise_ref, reference_ref = refs
         reference = ray.get(reference_ref) if reference_ref is not None else None
-        self.evaluator = Evaluator(config, ray.get(noise_ref), reference)
+        self.evaluator = Evaluator(config, ray.get(noise_ref) if noise_ref is not None else None, reference)
         self._theta_generation, self._theta = None, None
 
     def info(self) -> WorkerInfo:

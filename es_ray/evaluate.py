@@ -1,0 +1,164 @@
+"""`python -m es_ray.evaluate`: the paper's evaluation protocol for a trained θ.
+
+    python -m es_ray.evaluate RUN_DIR_OR_CHECKPOINT [--episodes 30] [--seed S] [--max-steps 25000]
+                              [--out FILE.json] [--video DIR] [--video-episodes 1] [--address ADDR]
+
+30 episodes with up to 30 random no-ops at reset and the full 25,000-step cap, played in
+parallel by Ray workers. Writes a JSON with one return and one length per episode, their
+mean and std, and the checkpoint used. `--video` also records episodes in colour as MP4.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .cli import ArgParser, fail
+from .config import Config, ConfigError
+from .envs import frames_per_step, is_atari
+from .noise import Perturbation
+from .policy_source import load_source
+from .protocol import Offspring
+from .seeding import EVALUATE, episode_seed
+
+
+def parse_args(argv):
+    p = ArgParser(prog="python -m es_ray.evaluate", description="Evaluate a trained policy (paper protocol).")
+    p.add_argument("source", help="run directory or checkpoints/gen_<N> directory")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (no-op starts)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="episode cap in agent steps (default: 25,000 on Atari as in the paper, else the run's cap)")
+    p.add_argument("--out", help="JSON file (default: <run dir>/evaluation_seed<S>.json)")
+    p.add_argument("--video", metavar="DIR", help="record episodes as colour MP4 files in DIR")
+    p.add_argument("--video-episodes", type=int, default=1, help="how many of the episodes to record")
+    p.add_argument("--workers", type=int, default=None, help="Ray workers (default: one per CPU)")
+    p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
+    args = p.parse_args(argv)
+    for name, low in (("episodes", 1), ("max_steps", 1), ("video_episodes", 0)):
+        if getattr(args, name) is not None and getattr(args, name) < low:
+            raise ConfigError(f"--{name.replace('_', '-')}", f"{getattr(args, name)}", f"an integer >= {low}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", f"{args.workers}", "an integer >= 1")
+    return args
+
+
+def eval_config(config: Config, max_steps: int | None) -> Config:
+    if max_steps is None:
+        max_steps = 25_000 if is_atari(config.env.id) else config.env.max_episode_steps
+    return dataclasses.replace(config, env=dataclasses.replace(config.env, max_episode_steps=max_steps))
+
+
+def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: int, seed: int,
+                      num_workers: int | None = None) -> list:
+    """Scores of `episodes` episodes of θ, spread over Ray workers (Ray must be initialised)."""
+    import ray
+
+    from .protocol import Task
+    from .worker import Worker
+
+    n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    n = min(n, episodes)
+    refs = [None, ray.put(reference) if reference is not None else None]
+    workers = [Worker.remote(config, refs, i) for i in range(n)]
+    theta_ref = ray.put(theta)
+    offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
+    # One episode per request, each to the next free worker: episode lengths differ a lot.
+    pending, inflight, scores = list(reversed(offspring)), {}, {}
+    for w in range(n):
+        if pending:
+            inflight[workers[w].evaluate.remote(Task(0, theta_ref, 0.0, (pending.pop(),)))] = w
+    while inflight:
+        (ref,), _ = ray.wait(list(inflight), num_returns=1)
+        w = inflight.pop(ref)
+        for s in ray.get(ref).scores:
+            scores[s.id] = s
+        if pending:
+            inflight[workers[w].evaluate.remote(Task(0, theta_ref, 0.0, (pending.pop(),)))] = w
+    for w in workers:
+        ray.kill(w)
+    return [scores[k] for k in range(episodes)]
+
+
+def record_video(config: Config, theta: np.ndarray, reference, seed: int, index: int, path: Path) -> tuple[float, int]:
+    """Play episode `index` of the evaluation again with colour frames and write an MP4."""
+    import cv2
+
+    from .rollout import Evaluator
+
+    ev = Evaluator(config, None, reference, render_mode="rgb_array")
+    ev.policy.set_flat(theta)
+    ev.policy.refresh()
+    env = ev.env
+    obs, _ = env.reset(seed=episode_seed(seed, EVALUATE, 0, index))
+    frame = env.render()
+    fps = 60 / frames_per_step(config.env) if is_atari(config.env.id) else 30
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frame.shape[1], frame.shape[0]))
+    if not writer.isOpened():
+        raise RuntimeError(f"opencv cannot write {path}")
+    total, steps = 0.0, 0
+    try:
+        while True:
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+            obs, reward, terminated, truncated, _ = env.step(ev.policy.act(obs))
+            total, steps = total + float(reward), steps + 1
+            frame = env.render()
+            if terminated or truncated:
+                writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+                return total, steps
+    finally:
+        writer.release()
+
+
+def summarise(result: dict) -> str:
+    r = result["returns"]
+    return (f"{result['env']}: {len(r)} episodes of {result['source']}\n"
+            f"return {result['mean']:.2f} ± {result['std']:.2f} (min {min(r):g}, max {max(r):g}), "
+            f"mean length {np.mean(result['lengths']):.0f} steps")
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+        source = load_source(args.source, warn=lambda m: print(m, file=sys.stderr))
+    except ConfigError as exc:
+        return fail(exc)
+    import ray
+
+    config = eval_config(source.config, args.max_steps)
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=args.address, include_dashboard=False if args.address is None else None,
+                 logging_level=logging.WARNING)
+    try:
+        scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers)
+    finally:
+        if started:
+            ray.shutdown()
+    returns = [s.ret for s in scores]
+    result = {
+        "source": source.label, "env": config.env.id, "episodes": args.episodes, "seed": args.seed,
+        "max_episode_steps": config.env.max_episode_steps, "noop_max": config.env.noop_max,
+        "returns": returns, "lengths": [s.steps for s in scores],
+        "mean": float(np.mean(returns)), "std": float(np.std(returns)), "videos": [],
+    }
+    if args.video:
+        Path(args.video).mkdir(parents=True, exist_ok=True)
+        for k in range(min(args.video_episodes, args.episodes)):
+            path = Path(args.video) / f"episode_{k:02d}.mp4"
+            ret, steps = record_video(config, source.theta, source.reference, args.seed, k, path)
+            result["videos"].append({"episode": k, "path": str(path), "return": ret, "steps": steps})
+    out = Path(args.out) if args.out else Path(args.source) / f"evaluation_seed{args.seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(summarise(result))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""`python -m es_ray.plot RUN_DIR... [--out FILE.png]`: training curves like the paper's Fig. 4.
+
+Evaluation return and train mean against training frames and against wall-clock time,
+one line per run, read from each run's metrics.jsonl.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .cli import ArgParser, fail
+from .config import ConfigError
+from .rundir import RunDir
+
+
+def smooth(y: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(y) < window:
+        return y
+    kernel = np.ones(window) / window
+    valid = np.convolve(np.nan_to_num(y), kernel, mode="valid")
+    return np.concatenate([y[: window - 1], valid])
+
+
+def plot(runs: list[Path], out: Path, window: int = 1) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharey="row")
+    for run in runs:
+        rows = RunDir(run).read_metrics()
+        if not rows:
+            raise ConfigError(str(run), "has no metrics.jsonl rows", "a run directory of es_ray.run")
+        frames = np.array([r["frames"] for r in rows], dtype=float)
+        hours = np.array([r["time_s"] for r in rows], dtype=float) / 3600
+        for row, key in enumerate(("eval_return", "train_mean")):
+            y = np.array([np.nan if r.get(key) is None else r[key] for r in rows], dtype=float)
+            for col, x in enumerate((frames, hours)):
+                axes[row, col].plot(x, smooth(y, window), label=run.name)
+    for row, key in enumerate(("evaluation return (θ_t)", "train mean return")):
+        axes[row, 0].set_ylabel(key)
+    for col, label in enumerate(("training frames", "wall-clock hours")):
+        axes[1, col].set_xlabel(label)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv=None) -> int:
+    p = ArgParser(prog="python -m es_ray.plot", description="Plot training curves of runs.")
+    p.add_argument("runs", nargs="+", help="run directories")
+    p.add_argument("--out", help="PNG file (default: <first run>/curves.png)")
+    p.add_argument("--smooth", type=int, default=1, help="moving-average window in generations")
+    args = p.parse_args(argv)
+    try:
+        runs = [Path(r) for r in args.runs]
+        for r in runs:
+            if not (r / "metrics.jsonl").is_file():
+                raise ConfigError(str(r), "has no metrics.jsonl", "a run directory of es_ray.run")
+        out = plot(runs, Path(args.out) if args.out else runs[0] / "curves.png", args.smooth)
+    except ConfigError as exc:
+        return fail(exc)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""Checkpoints, exact resume, fault tolerance, evaluation, comparison, plots and video."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from es_ray import checkpoint as ckpt
+from es_ray.config import load_config
+from es_ray.run import train
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = dict(echo=lambda _: None)
+
+
+def cartpole(*sets):
+    base = ["optimizer.lam=12", "optimizer.mu=4", "workers.num=2", "workers.chunk_size=1", "noise.size=1000000",
+            "stop.eval_return=null", "eval.episodes=1", "policy.hidden=[8]", "checkpoint.every=1",
+            "checkpoint.keep=null"]
+    return load_config(None, base + list(sets))
+
+
+def make_checkpoint(run, generation, theta):
+    config = cartpole()
+    return ckpt.save(run, ckpt.Checkpoint(generation, 10 * generation, 12 * generation, 1.5, theta,
+                                          {"theta": theta, "sigma": 0.1, "path": np.zeros_like(theta)},
+                                          {"state": {"state": 1, "inc": 3}}, config))
+
+
+def test_checkpoint_round_trip_and_no_pickle(tmp_path):
+    theta = np.arange(5, dtype=np.float32)
+    path = make_checkpoint(tmp_path, 3, theta)
+    assert path.name == "gen_000003"
+    assert {p.suffix for p in path.iterdir()} <= {".npy", ".npz", ".json", ".yaml"}
+    c = ckpt.load(path)
+    assert c.generation == 3 and c.frames == 30 and c.theta.tobytes() == theta.tobytes()
+    assert c.optimizer["sigma"] == 0.1 and c.rng_state == {"state": {"state": 1, "inc": 3}}
+    assert c.config == cartpole()
+    with np.load(path / "optimizer.npz", allow_pickle=False) as z:
+        assert set(z.files) == {"theta", "sigma", "path"}
+
+
+def test_crash_during_save_leaves_previous_checkpoint_newest(tmp_path, monkeypatch):
+    make_checkpoint(tmp_path, 1, np.ones(4, np.float32))
+
+    def crash(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", crash)
+    with pytest.raises(OSError):
+        make_checkpoint(tmp_path, 2, np.full(4, 2, np.float32))
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["gen_000001"]  # the half-written one is hidden
+    assert ckpt.latest_valid(tmp_path).generation == 1
+
+
+def test_corrupt_checkpoint_is_reported_and_skipped(tmp_path):
+    make_checkpoint(tmp_path, 1, np.ones(4, np.float32))
+    newest = make_checkpoint(tmp_path, 2, np.full(4, 2, np.float32))
+    data = bytearray((newest / "theta.npy").read_bytes())
+    data[-1] ^= 0xFF
+    (newest / "theta.npy").write_bytes(bytes(data))
+    with pytest.raises(ckpt.CheckpointError, match="checksum"):
+        ckpt.load(newest)
+    warnings = []
+    c = ckpt.latest_valid(tmp_path, warn=warnings.append)
+    assert c.generation == 1 and c.theta.tolist() == [1, 1, 1, 1]
+    assert len(warnings) == 1 and "gen_000002" in warnings[0] and "checksum" in warnings[0]
+    (tmp_path / "checkpoints" / "gen_000001" / "state.json").write_text("{not json")
+    assert ckpt.latest_valid(tmp_path, warn=warnings.append) is None
+
+
+def test_prune_keeps_newest_and_marked(tmp_path):
+    for g in range(1, 6):
+        make_checkpoint(tmp_path, g, np.ones(3, np.float32))
+    state = tmp_path / "checkpoints" / "gen_000002" / "state.json"
+    s = json.loads(state.read_text())
+    s["mark"] = "1h/1B frames"
+    state.write_text(json.dumps(s))
+    ckpt.prune(tmp_path, 2)
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["gen_000002", "gen_000004", "gen_000005"]
+
+
+def test_stop_and_resume_is_bit_identical(ray_local, tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), full, **QUIET)
+    train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **QUIET)
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **QUIET)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
+    assert [r["generation"] for r in rows] == list(range(6))
+    full_rows = [json.loads(l) for l in (full / "metrics.jsonl").read_text().splitlines()]
+    assert [r["train_mean"] for r in rows] == [r["train_mean"] for r in full_rows]
+    assert len(json.loads((part / "run.json").read_text())["resumes"]) == 1
+
+
+def session_pids(sid):
+    out = subprocess.run(["ps", "-e", "-o", "pid=,sid="], capture_output=True, text=True).stdout
+    return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
+
+
+def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
+    sets = ["--set", "stop.generations=30", "--set", "optimizer.lam=12", "--set", "workers.num=1",
+            "--set", "noise.size=1000000", "--set", "stop.eval_return=null", "--set", "checkpoint.every=1",
+            "--set", "eval.episodes=1", "--set", "policy.hidden=[8]", "--set", "eval.num_cpus=0"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "es_ray.run", "--out", str(killed), *sets],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, cwd=ROOT)
+    try:
+        deadline = time.time() + 120
+        while not (killed / "checkpoints" / "gen_000002").exists():
+            assert time.time() < deadline and proc.poll() is None, "the run never reached generation 2"
+            time.sleep(0.02)
+    finally:
+        for pid in session_pids(proc.pid):  # the run and the Ray processes it started, by id
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.wait()
+    assert not (killed / "theta.npy").exists()  # it really died before the end
+    rc = subprocess.run([sys.executable, "-m", "es_ray.run", "--resume", str(killed)], cwd=ROOT,
+                        capture_output=True, text=True, timeout=300)
+    assert rc.returncode == 0, rc.stderr
+    assert "resumed from checkpoint" in rc.stdout
+    straight = tmp_path / "straight"
+    train(load_config(killed / "config.yaml"), straight, **QUIET)
+    assert np.load(killed / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+
+
+def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
+    run = tmp_path / "run"
+    train(cartpole("stop.generations=4"), run, **QUIET)
+    newest = ckpt.list_checkpoints(run)[-1]
+    (newest / "optimizer.npz").write_bytes(b"garbage")
+    lines = []
+    train(cartpole("stop.generations=4"), run, resume=True, echo=lines.append)
+    assert any("skipping corrupt checkpoint" in l and newest.name in l for l in lines)
+    assert any("resumed from checkpoint gen_000003" in l for l in lines)
+    straight = tmp_path / "straight"
+    train(cartpole("stop.generations=4"), straight, **QUIET)
+    assert np.load(run / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+
+
+def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
+    from es_ray.driver import Driver
+
+    config = load_config(None, ["env.id=Acrobot-v1", "optimizer.lam=40", "optimizer.mu=10", "workers.num=2",
+                                "workers.chunk_size=1", "noise.size=1000000", "stop.eval_return=null",
+                                "stop.generations=5", "eval.episodes=1", "policy.hidden=[8]"])
+    driver = Driver.remote(config, str(tmp_path / "run"))
+    ray_local.get(driver.step.remote())
+    pids = ray_local.get(driver.worker_pids.remote())
+    ref = driver.step.remote()
+    time.sleep(0.3)  # an Acrobot generation of 40 capped episodes takes about a second here
+    os.kill(pids[0], signal.SIGKILL)
+    m = ray_local.get(ref)
+    assert m["episodes"] == 40
+    assert any("worker 0 died" in e for e in m["events"])
+    m = ray_local.get(driver.step.remote())  # the restarted worker takes part again
+    assert m["episodes"] == 40 and not m["events"]
+    new_pids = ray_local.get(driver.worker_pids.remote())
+    assert new_pids[0] != pids[0] and new_pids[1] == pids[1]
+    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["episodes"] for r in rows] == [40, 40, 40]
+    ray_local.get(driver.shutdown.remote())
+
+
+def test_straggler_timeout_restarts_a_hung_worker(ray_local, tmp_path):
+    from es_ray.testing_envs import HangOnceEnv
+
+    Path(HangOnceEnv.MARKER).unlink(missing_ok=True)
+    try:
+        lines = []
+        t0 = time.time()
+        last = train(load_config(None, ["env.id=es_ray/HangOnce-v0", "optimizer.lam=8", "optimizer.mu=2",
+                                        "workers.num=2", "workers.chunk_size=1", "workers.timeout_s=2",
+                                        "noise.size=10000", "stop.eval_return=null", "stop.generations=2",
+                                        "eval.episodes=0", "policy.hidden=[4]"]),
+                     tmp_path / "run", echo=lines.append)
+        assert time.time() - t0 < 50  # not the 60 s the hung episode sleeps
+        assert last["episodes"] == 8
+        assert any("exceeded workers.timeout_s" in l for l in lines)
+    finally:
+        Path(HangOnceEnv.MARKER).unlink(missing_ok=True)
+
+
+def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path):
+    last = train(load_config(None, ["env.id=es_ray/NanReward-v0", "optimizer.lam=20", "optimizer.mu=5",
+                                    "workers.num=2", "noise.size=10000", "stop.eval_return=null",
+                                    "stop.generations=3", "eval.episodes=1", "policy.hidden=[4]"]),
+                 tmp_path / "run", **QUIET)
+    assert last["episodes"] == 20
+    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(r["train_max"] is None or 0 <= r["train_max"] <= 10 for r in rows)
+    assert np.isfinite(np.load(tmp_path / "run" / "theta.npy")).all()
+
+
+def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--set", "env.id=es_ray/Crashing-v0",
+                           "--set", "noise.size=10000", "--set", "workers.num=1", "--set", "eval.num_cpus=0",
+                           "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 1
+    err = [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+    assert len(err) == 1
+    assert "es_ray/Crashing-v0" in err[0] and "RuntimeError: emulator exploded" in err[0] and "4 attempts" in err[0]
+    assert (tmp_path / "run" / "config.yaml").exists()
+
+
+def test_evaluate_30_episodes_compare_and_plot(ray_local, tmp_path):
+    from es_ray import compare, evaluate, plot
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(cartpole("stop.generations=2"), a, **QUIET)
+    train(cartpole("stop.generations=2", "seed=5"), b, **QUIET)
+    assert evaluate.main([str(a), "--out", str(tmp_path / "a.json")]) == 0
+    result = json.loads((tmp_path / "a.json").read_text())
+    assert len(result["returns"]) == 30 and len(result["lengths"]) == 30
+    assert result["mean"] == pytest.approx(np.mean(result["returns"]))
+    assert result["source"].endswith("theta.npy") and result["max_episode_steps"] == 500
+    assert len(set(result["returns"])) > 1  # different no-op / start states per episode
+    assert evaluate.main([str(ckpt.list_checkpoints(b)[-1]), "--episodes", "30", "--out", str(tmp_path / "b.json")]) == 0
+    assert json.loads((tmp_path / "b.json").read_text())["source"].endswith("gen_000002")
+
+
+def write_eval(path, returns):
+    path.write_text(json.dumps({"env": "ALE/Pong-v5", "returns": list(returns)}))
+    return str(path)
+
+
+def test_compare_prints_table_with_p_values(tmp_path, capsys):
+    from scipy.stats import mannwhitneyu
+
+    from es_ray import compare
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(10, 2, 30)
+    b = rng.normal(14, 2, 30)
+    c = rng.normal(10.1, 2, 30)
+    files = [write_eval(tmp_path / f"{n}.json", x) for n, x in (("canonical", a), ("openai", b), ("other", c))]
+    assert compare.main(files) == 0
+    out = capsys.readouterr().out
+    p_b = mannwhitneyu(b, a, alternative="two-sided").pvalue
+    p_c = mannwhitneyu(c, a, alternative="two-sided").pvalue
+    assert p_b < 0.05 < p_c
+    assert f"{p_b:.3g} †" in out and f"{p_c:.3g} (" in out
+    assert f"**{b.mean():.1f} ± {b.std():.1f}** †" in out
+    assert "| env | canonical (n=30) | openai (n=30) | other (n=30) |" in out
+
+
+def test_compare_bad_input(tmp_path, capsys):
+    from es_ray import compare
+
+    (tmp_path / "x.json").write_text("[]")
+    assert compare.main([str(tmp_path / "x.json"), str(tmp_path / "x.json")]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
+
+
+def test_plot_writes_png(ray_local, tmp_path):
+    from es_ray import plot
+
+    run = tmp_path / "run"
+    train(cartpole("stop.generations=3"), run, **QUIET)
+    assert plot.main([str(run), str(run), "--out", str(tmp_path / "curves.png")]) == 0
+    data = (tmp_path / "curves.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_video_is_a_playable_colour_mp4(ray_local, tmp_path):
+    import cv2
+
+    from es_ray import evaluate
+
+    run = tmp_path / "pong"
+    train(load_config(ROOT / "configs/atari/pong.yaml", [
+        "env.max_episode_steps=50", "optimizer.lam=2", "optimizer.mu=1", "stop.generations=1", "stop.time_s=null",
+        "noise.size=3000000", "eval.episodes=1", "policy.reference_prob=0.3", "policy.reference_size=16"]), run, **QUIET)
+    assert evaluate.main([str(run), "--episodes", "2", "--max-steps", "60", "--video", str(tmp_path / "video"),
+                          "--out", str(tmp_path / "e.json")]) == 0
+    result = json.loads((tmp_path / "e.json").read_text())
+    video = result["videos"][0]
+    assert video["return"] == result["returns"][0] and video["steps"] == result["lengths"][0] == 60
+    cap = cv2.VideoCapture(video["path"])
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    assert len(frames) == 61  # the reset frame and one per agent step
+    assert frames[0].shape == (210, 160, 3)
+    colour = frames[30].astype(int)
+    assert np.abs(colour[..., 0] - colour[..., 2]).max() > 30  # a colour image, not grayscale
