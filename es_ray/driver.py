@@ -94,6 +94,10 @@ class Driver:
         self.eval_worker = None
         if config.eval.episodes:
             self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, self.refs, n)
+        # A worker whose process died is out until Ray has restarted it and it answers a ping:
+        # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
+        self.available = [True] * (n + 1)  # index n: the evaluation worker
+        self.pings: dict = {}  # ping ref -> worker index
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.frames_per_step = frames_per_step(config.env)
         self.scalars = ScalarLog(run_dir)
@@ -125,7 +129,10 @@ class Driver:
                      for k, p in enumerate(perturbations)]
         theta_ref = ray.put(self.opt.theta)  # once per generation, shared by every worker
         eval_ref = None
-        if self.eval_worker is not None:
+        self._collect_pings(timeout=0)
+        if self.eval_worker is not None and not self.available[-1]:
+            self.events.append(f"evaluation worker not back yet; generation {gen} has no eval_return")
+        elif self.eval_worker is not None:
             eval_offspring = tuple(Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
                                    for k in range(cfg.eval.episodes))
             eval_ref = self.eval_worker.evaluate.remote(Task(gen, theta_ref, 0.0, eval_offspring))
@@ -170,6 +177,7 @@ class Driver:
         try:
             return float(np.mean([s.ret for s in ray.get(eval_ref).scores]))
         except RayActorError:
+            self._lost(len(self.workers))
             self.events.append("evaluation worker died; this generation has no eval_return")
             return float("nan")
         except RayTaskError as exc:
@@ -186,7 +194,7 @@ class Driver:
 
         def fill() -> None:
             for w in range(len(self.workers)):
-                while chunks and load[w] < IN_FLIGHT_PER_WORKER:
+                while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
                     chunk = chunks.popleft()
                     ref = self.workers[w].evaluate.remote(Task(gen, theta_ref, sigma, chunk))
                     inflight[ref] = (w, chunk, time.time())
@@ -199,15 +207,21 @@ class Driver:
 
         fill()
         while inflight or chunks:
-            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0 if timeout else None)
+            waiting = list(inflight) + list(self.pings)
+            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings else None)
             for ref in ready:
+                if ref in self.pings:
+                    self._answer_ping(ref)
+                    continue
                 w, chunk, _ = inflight[ref]
                 try:
                     reply = ray.get(ref)
                 except RayActorError as exc:
                     requeue(ref)
-                    self.events.append(f"worker {w} died in generation {gen} ({type(exc).__name__}); "
-                                       f"{len(chunk)} offspring handed out again, the worker restarts")
+                    if self.available[w]:
+                        self._lost(w)
+                        self.events.append(f"worker {w} died in generation {gen} ({type(exc).__name__}); "
+                                           f"its offspring are handed out again, the worker restarts")
                     continue
                 except RayTaskError as exc:
                     raise self._run_failed(exc) from None
@@ -221,10 +235,35 @@ class Driver:
                     for ref in [r for r, (x, _, _) in inflight.items() if x == w]:
                         requeue(ref)
                     ray.kill(self.workers[w], no_restart=False)
+                    self._lost(w)
                     self.events.append(f"worker {w} exceeded workers.timeout_s = {timeout:g} s in generation "
                                        f"{gen}; restarted, its offspring handed out again")
             fill()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def _handle(self, w: int):
+        return self.workers[w] if w < len(self.workers) else self.eval_worker
+
+    def _lost(self, w: int) -> None:
+        self.available[w] = False
+        self.pings[self._handle(w).info.remote()] = w
+
+    def _answer_ping(self, ref) -> None:
+        w = self.pings.pop(ref)
+        try:
+            info = ray.get(ref)
+        except RayActorError:
+            self.pings[self._handle(w).info.remote()] = w  # died again while restarting: ask again
+            return
+        self.available[w] = True
+        self.events.append(f"{'worker ' + str(w) if w < len(self.workers) else 'evaluation worker'} "
+                           f"rejoined (pid {info.pid}, node {info.node_id[:12]})")
+
+    def _collect_pings(self, timeout: float) -> None:
+        if self.pings:
+            ready, _ = ray.wait(list(self.pings), num_returns=len(self.pings), timeout=timeout)
+            for ref in ready:
+                self._answer_ping(ref)
 
     def _run_failed(self, exc: RayTaskError) -> RunFailed:
         cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc

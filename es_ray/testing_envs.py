@@ -54,6 +54,19 @@ class CrashingEnv(NullEnv):
         raise RuntimeError("emulator exploded")
 
 
+class SlowEnv(NullEnv):
+    """Twenty steps of 5 ms each: a 0.1 s episode whose length does not depend on the policy."""
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        time.sleep(0.005)
+        self.t += 1
+        return np.zeros(4, np.float32), float(action), self.t >= 20, False, {}
+
+
 class HangOnceEnv(NullEnv):
     """The first episode played on this machine (per marker file) hangs for 60 s; the rest are
     instant. The marker `<tmp>/es_ray_hang_once` is created on hanging; delete it to re-arm."""
@@ -71,7 +84,7 @@ class HangOnceEnv(NullEnv):
 
 
 def register() -> None:
-    for name, cls in (("Null", NullEnv), ("NanReward", NanRewardEnv), ("Crashing", CrashingEnv),
+    for name, cls in (("Null", NullEnv), ("NanReward", NanRewardEnv), ("Crashing", CrashingEnv), ("Slow", SlowEnv),
                       ("HangOnce", HangOnceEnv)):
         env_id = f"es_ray/{name}-v0"
         if env_id not in gym.envs.registry:

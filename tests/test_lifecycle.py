@@ -150,20 +150,22 @@ def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
 def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
     from es_ray.driver import Driver
 
-    config = load_config(None, ["env.id=Acrobot-v1", "optimizer.lam=40", "optimizer.mu=10", "workers.num=2",
+    config = load_config(None, ["env.id=es_ray/Slow-v0", "optimizer.lam=40", "optimizer.mu=10", "workers.num=2",
                                 "workers.chunk_size=1", "noise.size=1000000", "stop.eval_return=null",
                                 "stop.generations=5", "eval.episodes=1", "policy.hidden=[8]"])
     driver = Driver.remote(config, str(tmp_path / "run"))
     ray_local.get(driver.step.remote())
     pids = ray_local.get(driver.worker_pids.remote())
     ref = driver.step.remote()
-    time.sleep(0.3)  # an Acrobot generation of 40 capped episodes takes about a second here
+    time.sleep(0.5)  # a generation: 40 episodes of 0.1 s on 2 workers, about 2 s
     os.kill(pids[0], signal.SIGKILL)
     m = ray_local.get(ref)
     assert m["episodes"] == 40
-    assert any("worker 0 died" in e for e in m["events"])
+    assert any("worker 0 died" in e for e in m["events"]), m["events"]
+    events = m["events"]
     m = ray_local.get(driver.step.remote())  # the restarted worker takes part again
-    assert m["episodes"] == 40 and not m["events"]
+    assert m["episodes"] == 40
+    assert any("worker 0 rejoined" in e for e in events + m["events"]), events + m["events"]
     new_pids = ray_local.get(driver.worker_pids.remote())
     assert new_pids[0] != pids[0] and new_pids[1] == pids[1]
     rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
