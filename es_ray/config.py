@@ -24,6 +24,9 @@ class ConfigError(ValueError):
         self.key, self.problem, self.allowed = key, problem, allowed
         super().__init__(f"{key}: {problem} (allowed: {allowed})")
 
+    def __reduce__(self):  # picklable, so Ray can carry it back from a worker
+        return ConfigError, (self.key, self.problem, self.allowed)
+
 
 @dataclass(frozen=True)
 class EnvConfig:

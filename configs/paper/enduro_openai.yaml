@@ -20,7 +20,7 @@ optimizer:
   step: adam
   weight_decay: 0.005  # L2 coefficient of the OpenAI ES starter code
 workers:
-  num: null         # one per CPU minus the evaluation worker
+  num: 399          # 399 training workers + 1 evaluation worker = 400 CPUs (the autoscaler adds nodes)
 noise:
   size: 250000000   # 1 GB, as in the OpenAI work
 eval:

@@ -20,7 +20,7 @@ optimizer:
   lr: 1.0           # the paper: θ ← θ + σ Σ w ε
   csa: false        # the paper found CSA negligible at d = 1.7M
 workers:
-  num: null         # one per CPU minus the evaluation worker
+  num: 399          # 399 training workers + 1 evaluation worker = 400 CPUs (the autoscaler adds nodes)
 noise:
   size: 250000000   # 1 GB, as in the OpenAI work
 eval:

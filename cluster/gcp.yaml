@@ -1,0 +1,73 @@
+# es_ray on Google Cloud: `ray up cluster/gcp.yaml` (see cluster/README.md).
+# The same layout as cluster.yaml: 6 × n2-highcpu-80 worker nodes (80 vCPU each, 72 used
+# by Ray so the OS and the object store keep some room) = 432 worker CPUs, plus 8 on the head.
+cluster_name: es-ray
+
+max_workers: 6
+upscaling_speed: 1.0
+idle_timeout_minutes: 10
+
+provider:
+  type: gcp
+  region: us-west1
+  availability_zone: us-west1-a
+  project_id: your-gcp-project-id       # set this to your project
+
+auth:
+  ssh_user: ubuntu
+
+available_node_types:
+  head:
+    resources: {CPU: 8}
+    min_workers: 0
+    max_workers: 0
+    node_config:
+      machineType: n2-standard-16
+      disks:
+        - boot: true
+          autoDelete: true
+          type: PERSISTENT
+          initializeParams:
+            diskSizeGb: 100
+            sourceImage: projects/ubuntu-os-cloud/global/images/family/ubuntu-2204-lts
+  cpu_worker:
+    resources: {CPU: 72}
+    min_workers: 0
+    max_workers: 6
+    node_config:
+      machineType: n2-highcpu-80
+      disks:
+        - boot: true
+          autoDelete: true
+          type: PERSISTENT
+          initializeParams:
+            diskSizeGb: 100
+            sourceImage: projects/ubuntu-os-cloud/global/images/family/ubuntu-2204-lts
+      scheduling:
+        - preemptible: true                # es_ray survives lost workers and resumes runs
+
+head_node_type: head
+
+file_mounts:
+  ~/es_ray: .
+rsync_exclude: [".git", ".venv", ".venv-ci", "runs"]
+
+setup_commands:
+  - sudo apt-get update -y && sudo apt-get install -y python3-venv python3-dev build-essential
+  - test -d ~/venv || python3 -m venv ~/venv
+  - ~/venv/bin/pip install --upgrade pip
+  - ~/venv/bin/pip install torch --index-url https://download.pytorch.org/whl/cpu
+  - ~/venv/bin/pip install -e ~/es_ray
+  - grep -q 'venv/bin/activate' ~/.bashrc || echo 'source ~/venv/bin/activate' >> ~/.bashrc
+
+head_setup_commands: []
+worker_setup_commands: []
+
+# Dashboard on loopback only: `ray dashboard cluster/gcp.yaml` forwards it over SSH.
+head_start_ray_commands:
+  - ~/venv/bin/ray stop
+  - ulimit -n 65536; ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
+
+worker_start_ray_commands:
+  - ~/venv/bin/ray stop
+  - ulimit -n 65536; ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076

@@ -1,0 +1,224 @@
+"""`python -m es_ray.tune`: Ray Tune sweeps where every trial is a full ES run.
+
+    python -m es_ray.tune --config FILE --grid optimizer.mu=10,20,50 --grid optimizer.sigma=0.005,0.01
+                          [--samples K] [--set KEY=VALUE]... [--scheduler asha] [--out DIR] [--address ADDR]
+
+Each trial reserves its driver and all its workers together (a PlacementGroupFactory:
+an empty head bundle for the trial function and the driver, one CPU bundle per worker),
+so trials never starve each other. Each trial writes an ordinary run directory under
+`<out>/runs/<trial>`, reports eval_return and frames to Tune every generation, and hands
+every es_ray checkpoint to Tune. Rerunning the same command with the same --out resumes an
+interrupted sweep: unfinished trials continue from their newest checkpoint, exactly.
+
+A sweep can also live in a file with a top-level `sweep:` section (see
+configs/tune/paper_mu.yaml): `sweep.base` names the run config, `sweep.grid` maps keys to
+lists, `sweep.samples` repeats the grid over seeds; other top-level keys override the base.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import yaml
+
+from .cli import ArgParser, fail
+from .config import Config, ConfigError, load_config, to_dict
+
+EXPERIMENT = "sweep"
+
+
+def parse_grid(text: str) -> tuple[str, list]:
+    if "=" not in text or not text.split("=", 1)[1].strip():
+        raise ConfigError("--grid", f"{text!r} is not KEY=V1,V2,...", "--grid optimizer.mu=10,20,50")
+    key, values = text.split("=", 1)
+    return key.strip(), [yaml.safe_load(v) for v in values.split(",")]
+
+
+def flatten(data: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out += flatten(v, f"{prefix}{k}.")
+        else:
+            out.append(f"{prefix}{k}={json.dumps(v)}")
+    return out
+
+
+def read_sweep(args) -> tuple[str | None, list[str], dict[str, list], int]:
+    """(base config path, --set overrides, grid, samples) from the command line and sweep file."""
+    base, sets, grid, samples = args.config, list(args.set), dict(parse_grid(g) for g in args.grid), args.samples
+    if base and Path(base).is_file():
+        try:
+            data = yaml.safe_load(Path(base).read_text()) or {}
+        except yaml.YAMLError:
+            raise ConfigError("--config", f"cannot parse {base!r}", "valid YAML") from None
+        if isinstance(data, dict) and "sweep" in data:
+            spec = data.pop("sweep") or {}
+            unknown = set(spec) - {"base", "grid", "samples"}
+            if unknown:
+                raise ConfigError(f"sweep.{sorted(unknown)[0]}", "unknown key", "base, grid, samples")
+            base = spec.get("base")  # relative to the working directory, else to the sweep file
+            if base and not Path(base).is_file():
+                base = str(Path(args.config).parent / base)
+            sets = flatten(data) + sets
+            grid = {**{k: list(v) for k, v in (spec.get("grid") or {}).items()}, **grid}
+            samples = args.samples if args.samples != 1 else int(spec.get("samples", 1))
+    if samples < 1:
+        raise ConfigError("--samples", f"{samples}", "an integer >= 1")
+    if not grid and samples == 1:
+        raise ConfigError("--grid", "nothing to sweep", "at least one --grid KEY=V1,V2 or --samples K > 1")
+    return base, sets, grid, samples
+
+
+def trial_config(base: str | None, sets: list[str], overrides: dict) -> Config:
+    return load_config(base, sets + [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
+
+
+def resolved_sets(base: str | None, sets: list[str]) -> list[str]:
+    """The base config and overrides as KEY=VALUE lines, so trials need no file (they run in
+    other directories, maybe on other nodes)."""
+    return flatten(to_dict(load_config(base, sets)))
+
+
+def trial_resources(config: Config):
+    from ray.tune import PlacementGroupFactory
+
+    bundles = [{}] + [{"CPU": 1}] * (config.workers.num or 1)
+    if config.eval.episodes and config.eval.num_cpus > 0:
+        bundles.append({"CPU": config.eval.num_cpus})
+    return PlacementGroupFactory(bundles)
+
+
+def run_trial(params: dict) -> None:
+    """One Tune trial: a Driver (in the trial's placement group) stepped to its stop condition."""
+    import ray
+    from ray import tune
+
+    from . import checkpoint as ckpt
+    from .driver import Driver
+
+    config = trial_config(None, params["sets"], params["overrides"])
+    run_dir = Path(params["runs_root"]) / tune.get_context().get_trial_name()
+    resume = ckpt.latest_valid(run_dir, warn=lambda _: None) is not None
+    restored = tune.get_checkpoint()
+    if not resume and restored is not None:  # the local run dir is gone: start from Tune's copy
+        with restored.as_directory() as d:
+            target = run_dir / "checkpoints" / Path(d).name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copytree(d, target, dirs_exist_ok=True)
+        resume = True
+    driver = Driver.remote(config, str(run_dir), resume)
+    reported = None
+    while True:
+        m = ray.get(driver.step.remote())
+        metrics = {k: m[k] for k in ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")}
+        newest = ckpt.list_checkpoints(run_dir)
+        if newest and newest[-1] != reported:
+            reported = newest[-1]
+            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(reported)))
+        else:
+            tune.report(metrics)
+        if m["stop"]:
+            break
+    ray.get(driver.shutdown.remote())
+    ray.kill(driver)  # before the trial ends, so its end does not look like a driver crash
+
+
+def results_table(grid_keys: list[str], results) -> str:
+    head = ["trial"] + grid_keys + ["generations", "frames", "last eval", "best eval", "status"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in sorted(results, key=lambda r: r.path):
+        over = r.config["overrides"]
+        df = r.metrics_dataframe
+        best = df["eval_return"].max() if df is not None and "eval_return" in df else math.nan
+        m = r.metrics or {}
+        status = "error" if r.error else "done"
+        cells = [str(m.get("trial_id", Path(r.path).name))] + [str(over.get(k)) for k in grid_keys]
+        cells += [str(int(m.get("generation", -1)) + 1), f"{int(m.get('frames', 0)):,}",
+                  f"{m.get('eval_return', math.nan):.2f}", f"{best:.2f}", status]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def parse_args(argv):
+    p = ArgParser(prog="python -m es_ray.tune", description="Ray Tune sweep of full ES runs.")
+    p.add_argument("--config", help="run config, or a sweep file with a top-level 'sweep:' section")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2", help="grid-search a key")
+    p.add_argument("--samples", type=int, default=1, help="repeat the grid over this many seeds")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every trial")
+    p.add_argument("--scheduler", choices=["fifo", "asha"], default="fifo")
+    p.add_argument("--out", default="runs/tune", help="sweep directory (rerun with the same --out to resume)")
+    p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        base, sets, grid, samples = read_sweep(args)
+        if samples > 1:
+            if "seed" in grid:
+                raise ConfigError("--samples", "given together with a seed grid", "one of --samples or --grid seed=…")
+            seed0 = trial_config(base, sets, {}).seed
+            grid["seed"] = list(range(seed0, seed0 + samples))
+        configs = [trial_config(base, sets, {k: v[0] if k != key else value for k, v in grid.items()})
+                   for key, values in grid.items() for value in values]  # every grid value must be valid
+        first = configs[0]
+        if first.eval.episodes < 1:
+            raise ConfigError("eval.episodes", "is 0 but Tune ranks trials by eval_return", "an integer >= 1")
+    except ConfigError as exc:
+        return fail(exc)
+
+    import ray
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler
+
+    out = Path(args.out).resolve()
+    if ray.is_initialized():
+        started = False
+    else:
+        ray.init(address=args.address, include_dashboard=False if args.address is None else None,
+                 logging_level=logging.WARNING)
+        started = True
+    try:
+        trainable = tune.with_resources(run_trial, trial_resources(first))
+        experiment = out / "tune" / EXPERIMENT
+        if tune.Tuner.can_restore(str(experiment)):
+            print(f"resuming the sweep in {experiment}")
+            tuner = tune.Tuner.restore(str(experiment), trainable=trainable, resume_unfinished=True,
+                                       resume_errored=True)
+        else:
+            scheduler = None
+            if args.scheduler == "asha":
+                scheduler = ASHAScheduler(time_attr="training_iteration", max_t=first.stop.generations or 10**6,
+                                          grace_period=max(1, (first.stop.generations or 20) // 10))
+            param_space = {"sets": resolved_sets(base, sets), "runs_root": str(out / "runs"),
+                           "overrides": {k: tune.grid_search(v) for k, v in grid.items()}}
+            tuner = tune.Tuner(
+                trainable, param_space=param_space,
+                tune_config=tune.TuneConfig(metric="eval_return", mode="max", scheduler=scheduler),
+                run_config=tune.RunConfig(name=EXPERIMENT, storage_path=str(out / "tune"), verbose=0,
+                                          checkpoint_config=tune.CheckpointConfig(num_to_keep=2)))
+        results = tuner.fit()
+    finally:
+        if started:
+            ray.shutdown()
+    keys = sorted({k for r in results for k in r.config["overrides"]})
+    print(results_table(keys, results))
+    try:
+        best = results.get_best_result(metric="eval_return", mode="max", scope="all")
+    except RuntimeError:
+        print("error: no trial reported eval_return", file=sys.stderr)
+        return 1
+    print(f"best trial: {Path(best.path).name} with {best.config['overrides']} "
+          f"(eval_return {best.metrics_dataframe['eval_return'].max():.2f}); "
+          f"run directories under {out / 'runs'}")
+    return 0 if not results.errors else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

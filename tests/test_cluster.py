@@ -1,0 +1,121 @@
+"""Scaling out: cluster files, a multi-node run that loses a node, and a Ray Tune grid."""
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from es_ray.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_CPUS = 400  # 399 training workers + 1 evaluation worker
+
+
+@pytest.mark.parametrize("name", ["cluster.yaml", "gcp.yaml"])
+def test_cluster_file_is_valid_and_fits_the_paper_layout(name):
+    from ray.autoscaler._private.util import fillout_defaults, validate_config
+
+    config = yaml.safe_load((ROOT / "cluster" / name).read_text())
+    validate_config(fillout_defaults(config))  # Ray's own autoscaler schema and checks
+    types = config["available_node_types"]
+    assert config["head_node_type"] in types
+    workers = {k: v for k, v in types.items() if k != config["head_node_type"]}
+    assert workers, "no worker node type"
+    capacity = types[config["head_node_type"]]["resources"]["CPU"]
+    for t in types.values():
+        assert {"resources", "node_config", "min_workers", "max_workers"} <= set(t)
+        assert 0 <= t["min_workers"] <= t["max_workers"]
+    capacity += sum(t["max_workers"] * t["resources"]["CPU"] for t in workers.values())
+    assert capacity >= PAPER_CPUS
+    assert sum(t["max_workers"] for t in workers.values()) <= config["max_workers"]
+    assert config["provider"]["type"] == ("aws" if name == "cluster.yaml" else "gcp")
+    # es_ray is installed on every node from this repository
+    assert "." in config["file_mounts"].values()
+    assert any("pip install -e ~/es_ray" in c for c in config["setup_commands"])
+    assert any("torch" in c and "cpu" in c for c in config["setup_commands"])
+    # the dashboard is bound to loopback only, never to a public interface
+    head = " ".join(config["head_start_ray_commands"])
+    assert "--dashboard-host=127.0.0.1" in head and "0.0.0.0" not in head
+
+
+def test_paper_configs_fill_the_cluster():
+    for path in sorted((ROOT / "configs" / "paper").glob("*.yaml")):
+        c = load_config(path)
+        assert c.optimizer.lam == 798 and c.env.max_episode_steps == 25_000
+        assert c.workers.num + c.eval.num_cpus == PAPER_CPUS
+        assert c.stop.time_s == 5 * 3600 and c.checkpoint.mark_time_s == 3600
+        if c.optimizer.name == "canonical":
+            assert c.optimizer.mu == 50
+
+
+def test_multi_node_run_survives_a_lost_node(tmp_path):
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from es_ray.run import train
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    doomed = cluster.add_node(num_cpus=2)
+    cluster.add_node(num_cpus=2)
+    try:
+        ray.init(address=cluster.address, logging_level="WARNING")
+        lam, generations = 16, 12
+        config = load_config(None, ["env.id=es_ray/Slow-v0", f"optimizer.lam={lam}", "optimizer.mu=4",
+                                    "workers.num=4", "workers.chunk_size=1", "noise.size=100000",
+                                    "stop.eval_return=null", f"stop.generations={generations}",
+                                    "eval.episodes=1", "policy.hidden=[4]"])
+        out, lines, result = tmp_path / "run", [], {}
+
+        def run():
+            result["last"] = train(config, out, echo=lines.append)
+
+        thread = threading.Thread(target=run)
+        thread.start()
+        deadline = time.time() + 180
+        while not (out / "metrics.jsonl").exists() or len((out / "metrics.jsonl").read_text().splitlines()) < 3:
+            assert time.time() < deadline and thread.is_alive(), lines
+            time.sleep(0.05)
+        info = json.loads((out / "run.json").read_text())
+        cluster.remove_node(doomed)
+        thread.join(timeout=300)
+        assert not thread.is_alive() and result["last"]["stop"] == "generations", lines
+        nodes = {w["node_id"] for w in info["workers"]} | {info["eval_worker"]["node_id"]}
+        assert len(nodes) == 3  # the five actors were spread over all three nodes
+        assert doomed.node_id in nodes  # and the removed node did host some of them
+        rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+        assert [r["generation"] for r in rows] == list(range(generations))
+        assert all(r["episodes"] == lam for r in rows)  # every generation fully scored
+        assert any("died" in l for l in lines), lines
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+def test_tune_grid_names_the_best_trial_and_resumes(tmp_path):
+    cmd = [sys.executable, "-m", "es_ray.tune", "--config", str(ROOT / "configs/cartpole.yaml"),
+           "--grid", "optimizer.mu=5,10", "--grid", "optimizer.sigma=0.05,0.1",
+           "--set", "stop.generations=3", "--set", "stop.time_s=null", "--set", "noise.size=1000000",
+           "--set", "workers.num=1", "--set", "eval.num_cpus=0", "--set", "checkpoint.every=1",
+           "--out", str(tmp_path / "sweep")]
+    env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    table = [l for l in proc.stdout.splitlines() if l.startswith("| ") and "optimizer.mu" not in l]
+    assert len(table) == 4 and all(l.rstrip().endswith("| done |") for l in table)
+    best = [l for l in proc.stdout.splitlines() if l.startswith("best trial: ")]
+    assert len(best) == 1 and "optimizer.mu" in best[0] and "optimizer.sigma" in best[0]
+    runs = sorted((tmp_path / "sweep" / "runs").iterdir())
+    assert len(runs) == 4
+    for run in runs:
+        rows = (run / "metrics.jsonl").read_text().splitlines()
+        assert len(rows) == 3 and (run / "config.yaml").exists() and (run / "checkpoints").is_dir()
+    mus = sorted(load_config(r / "config.yaml").optimizer.mu for r in runs)
+    assert mus == [5, 5, 10, 10]
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert again.returncode == 0 and "resuming the sweep" in again.stdout
+    assert [l for l in again.stdout.splitlines() if l.startswith("best trial: ")] == best
