@@ -29,7 +29,8 @@ def load_eval(path: str) -> dict:
                           "JSON written by python -m es_ray.evaluate") from None
     if not returns:
         raise ConfigError(path, "holds no returns", "an evaluation with at least one episode")
-    return {"name": p.stem if p.stem != "evaluation_seed0" else p.parent.name, "env": data.get("env", "?"),
+    name = f"{p.parent.name}/{p.stem}" if p.stem.startswith("evaluation") else p.stem  # the default names
+    return {"name": name, "env": data.get("env", "?"),
             "returns": np.array(returns)}
 
 

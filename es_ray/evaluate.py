@@ -36,6 +36,8 @@ def parse_args(argv):
     p.add_argument("--out", help="JSON file (default: <run dir>/evaluation_seed<S>.json)")
     p.add_argument("--video", metavar="DIR", help="record episodes as colour MP4 files in DIR")
     p.add_argument("--video-episodes", type=int, default=1, help="how many of the episodes to record")
+    p.add_argument("--random", action="store_true",
+                   help="play uniformly random actions instead of θ (the baseline of the paper's tables)")
     p.add_argument("--workers", type=int, default=None, help="Ray workers (default: one per CPU)")
     p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
     args = p.parse_args(argv)
@@ -84,6 +86,24 @@ def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: in
     return [scores[k] for k in range(episodes)]
 
 
+def evaluate_random(config: Config, episodes: int, seed: int) -> list:
+    """Uniformly random actions from the same episode starts as `evaluate_parallel`."""
+    from .envs import make_env
+    from .protocol import Score
+
+    env, scores = make_env(config.env), []
+    for k in range(episodes):
+        s = episode_seed(seed, EVALUATE, 0, k)
+        env.action_space.seed(s)
+        env.reset(seed=s)
+        total, steps, done = 0.0, 0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, steps, done = total + float(reward), steps + 1, terminated or truncated
+        scores.append(Score(k, total, steps))
+    return scores
+
+
 def record_video(config: Config, theta: np.ndarray, reference, seed: int, index: int, path: Path) -> tuple[float, int]:
     """Play episode `index` of the evaluation again with colour frames and write an MP4."""
     import cv2
@@ -130,6 +150,11 @@ def main(argv=None) -> int:
     import ray
 
     config = eval_config(source.config, args.max_steps)
+    if args.random:
+        if args.video:
+            return fail(ConfigError("--video", "not available with --random", "--video for a trained θ"))
+        scores = evaluate_random(config, args.episodes, args.seed)
+        return finish(args, config, "random actions", scores)
     started = not ray.is_initialized()
     if started:
         ray.init(address=args.address, include_dashboard=False if args.address is None else None,
@@ -139,9 +164,13 @@ def main(argv=None) -> int:
     finally:
         if started:
             ray.shutdown()
+    return finish(args, config, source.label, scores, source)
+
+
+def finish(args, config: Config, label: str, scores: list, source=None) -> int:
     returns = [s.ret for s in scores]
     result = {
-        "source": source.label, "env": config.env.id, "episodes": args.episodes, "seed": args.seed,
+        "source": label, "env": config.env.id, "episodes": args.episodes, "seed": args.seed,
         "max_episode_steps": config.env.max_episode_steps, "noop_max": config.env.noop_max,
         "returns": returns, "lengths": [s.steps for s in scores],
         "mean": float(np.mean(returns)), "std": float(np.std(returns)), "videos": [],
@@ -152,7 +181,8 @@ def main(argv=None) -> int:
             path = Path(args.video) / f"episode_{k:02d}.mp4"
             ret, steps = record_video(config, source.theta, source.reference, args.seed, k, path)
             result["videos"].append({"episode": k, "path": str(path), "return": ret, "steps": steps})
-    out = Path(args.out) if args.out else Path(args.source) / f"evaluation_seed{args.seed}.json"
+    name = f"evaluation_random_seed{args.seed}.json" if args.random else f"evaluation_seed{args.seed}.json"
+    out = Path(args.out) if args.out else Path(args.source) / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(summarise(result))
