@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 
 from .config import ConfigError, EnvConfig
 
@@ -58,3 +59,61 @@ def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
                                           grayscale_obs=True, scale_obs=False)
     env = gym.wrappers.FrameStackObservation(env, 4)
     return gym.wrappers.TimeLimit(env, max_episode_steps=cfg.max_episode_steps)
+
+
+class FastAtariStep(gym.Wrapper):
+    """The same observations, rewards and flags as `make_env`'s Atari stack, with less work per
+    step: `reset` (seeding, random no-ops) goes through the gymnasium wrappers unchanged, while
+    `step` drives the emulator directly — gymnasium's AtariEnv copies a full RGB screen on
+    every emulator frame, of which AtariPreprocessing keeps two grayscale ones. The frame
+    skip, the two-frame max and the resize reuse AtariPreprocessing's own buffers and
+    `_get_obs`, so the output is the library's. The observation returned is an internal
+    buffer, valid until the next call (copy it to keep it). Tests keep it equal to the stack.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        pre = env
+        while not isinstance(pre, gym.wrappers.AtariPreprocessing):
+            pre = pre.env
+        self.pre, self.ale = pre, env.unwrapped.ale
+        self.action_set = env.unwrapped._action_set
+        self.skip, self.max_steps = pre.frame_skip, env.spec.max_episode_steps if env.spec else None
+        if isinstance(env, gym.wrappers.TimeLimit):
+            self.max_steps = env._max_episode_steps
+        self.stack = np.zeros(env.observation_space.shape, dtype=np.uint8)
+        self.t = 0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.stack[:] = obs
+        self.t = 0
+        return self.stack, info
+
+    def step(self, action):
+        ale, pre, skip = self.ale, self.pre, self.skip
+        ale_action = self.action_set[action]
+        reward, terminated, truncated = 0.0, False, False
+        for t in range(skip):
+            reward += ale.act(ale_action, 1.0)
+            terminated = ale.game_over(with_truncation=False)
+            truncated = ale.game_truncated()
+            pre.game_over = terminated
+            if terminated or truncated:
+                break
+            if t == skip - 2:
+                ale.getScreenGrayscale(pre.obs_buffer[1])
+            elif t == skip - 1:
+                ale.getScreenGrayscale(pre.obs_buffer[0])
+        self.stack[:-1] = self.stack[1:]
+        self.stack[-1] = pre._get_obs()
+        self.t += 1
+        if self.max_steps is not None and self.t >= self.max_steps:
+            truncated = True
+        return self.stack, reward, terminated, truncated, {}
+
+
+def make_fast_env(cfg: EnvConfig, fast: bool = True) -> gym.Env:
+    """`make_env`, with the faster Atari step when `fast` (what workers play with)."""
+    env = make_env(cfg)
+    return FastAtariStep(env) if fast and is_atari(cfg.id) else env

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from .config import PolicyConfig
 
@@ -100,6 +101,7 @@ class VirtualBatchNorm(nn.Module):
         self.beta = nn.Parameter(torch.zeros(channels))
         self.scale = nn.Parameter(torch.zeros(channels)) if scale else None
         self.register_buffer("mean", torch.zeros(channels))
+        self.register_buffer("var", torch.ones(channels))
         self.register_buffer("inv_std", torch.ones(channels))
         self.update_stats = False
 
@@ -108,7 +110,8 @@ class VirtualBatchNorm(nn.Module):
         if self.update_stats:
             dims = [0] + list(range(2, x.dim()))
             self.mean.copy_(x.mean(dim=dims))
-            self.inv_std.copy_(torch.rsqrt(x.var(dim=dims, unbiased=False) + self.eps))
+            self.var.copy_(x.var(dim=dims, unbiased=False))
+            self.inv_std.copy_(torch.rsqrt(self.var + self.eps))
         y = (x - self.mean.view(shape)) * self.inv_std.view(shape)
         if self.scale is not None:
             y = y * (1 + self.scale.view(shape))
@@ -123,9 +126,10 @@ class NaturePolicy(FlatPolicy):
 
     needs_reference = True
 
-    def __init__(self, in_channels: int, num_actions: int, init_std: float = 0.05):
+    def __init__(self, in_channels: int, num_actions: int, init_std: float = 0.05, fast: bool = True):
         super().__init__()
-        self.init_std = init_std
+        self.init_std, self.fast = init_std, fast
+        self.folded: list[tuple[torch.Tensor, torch.Tensor]] = []
         self.features = nn.Sequential(
             nn.Conv2d(in_channels, 32, 8, stride=4, bias=False), VirtualBatchNorm(32), nn.ELU(),
             nn.Conv2d(32, 64, 4, stride=2, bias=False), VirtualBatchNorm(64), nn.ELU(),
@@ -162,15 +166,39 @@ class NaturePolicy(FlatPolicy):
         finally:
             for m in self.vbn:
                 m.update_stats = False
+        if self.fast:
+            self._fold()
+
+    def _fold(self) -> None:
+        """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
+        subtraction of the mean stays before the scaling, so the result matches the plain path
+        (folding the mean into a bias instead loses ~1e-5 to cancellation)."""
+        layers = [m for m in self.features if isinstance(m, (nn.Conv2d, nn.Linear))]
+        self.folded = []
+        for layer, bn in zip(layers, self.vbn):
+            scale = None if bn.scale is None else 1 + bn.scale
+            self.folded.append((layer.weight, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
+
+    def _forward_folded(self, x: torch.Tensor) -> torch.Tensor:
+        (w1, *n1), (w2, *n2), (w3, *n3), (w4, *n4), (w5, *n5) = self.folded
+        x = F.elu(F.batch_norm(F.conv2d(x, w1, stride=4), *n1))
+        x = F.elu(F.batch_norm(F.conv2d(x, w2, stride=2), *n2))
+        x = F.elu(F.batch_norm(F.conv2d(x, w3, stride=1), *n3))
+        x = F.elu(F.batch_norm(F.linear(x.flatten(1), w4), *n4))
+        return F.batch_norm(F.linear(x, w5), *n5)
 
     @torch.inference_mode()
-    def forward_batch(self, obs: np.ndarray) -> np.ndarray:
-        """Outputs for a batch of uint8 states; row i equals the output for state i alone."""
-        return self.features(torch.from_numpy(np.asarray(obs)).float().div_(255.0)).numpy()
+    def forward_batch(self, obs: np.ndarray, folded: bool = False) -> np.ndarray:
+        """Outputs for a batch of uint8 states; row i equals the output for state i alone.
+        `folded` uses the fast path of `act` (VBN folded into the weights)."""
+        x = torch.as_tensor(np.asarray(obs)).float().div_(255.0)
+        return (self._forward_folded(x) if folded else self.features(x)).numpy()
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> int:
         self._obs[0].copy_(torch.as_tensor(np.asarray(obs))).div_(255.0)
+        if self.fast:
+            return int(torch.argmax(self._forward_folded(self._obs)[0]))
         return int(torch.argmax(self.features(self._obs)[0]))
 
 
@@ -186,5 +214,5 @@ def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: g
     if name == "nature":
         if not pixels or tuple(observation_space.shape[1:]) != (84, 84):
             raise ValueError(f"nature needs stacked 84×84 frames, got shape {observation_space.shape}")
-        return NaturePolicy(observation_space.shape[0], int(action_space.n), cfg.init_std)
+        return NaturePolicy(observation_space.shape[0], int(action_space.n), cfg.init_std, cfg.fast)
     raise ValueError(f"policy {name!r} is not available")

@@ -1,11 +1,12 @@
 """Playing episodes: one environment, one policy network, the noise table. No Ray here."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 
 from .config import Config
-from .envs import make_env
+from .envs import make_env, make_fast_env
 from .noise import NoiseTable, Perturbation
 from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
@@ -54,14 +55,20 @@ class Evaluator:
                  render_mode: str | None = None):
         """`table` may be None for an evaluator that only plays θ itself (sign 0)."""
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
+        cv2.setNumThreads(1)  # opencv's resize pool would oversubscribe the cores too
         self.config, self.render_mode = config, render_mode
-        self.env = make_env(config.env, render_mode=render_mode)
+        self.env = self._make_env()
         self.policy = build_policy(config, self.env)
         if self.policy.needs_reference:
             if reference is None:
                 raise ValueError("this policy uses virtual batch norm and needs a reference batch")
             self.policy.set_reference(reference)
         self.noise = NoiseTable(table, self.policy.num_params) if table is not None else None
+
+    def _make_env(self):
+        if self.render_mode is not None:  # videos render through the plain wrapper stack
+            return make_env(self.config.env, render_mode=self.render_mode)
+        return make_fast_env(self.config.env, self.config.policy.fast)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
         if self.noise is None:
@@ -82,7 +89,7 @@ class Evaluator:
                     self.env.close()
                 except Exception:
                     pass
-                self.env = make_env(self.config.env, render_mode=self.render_mode)
+                self.env = self._make_env()
         raise EpisodeError(f"env {self.config.env.id}: episode (seed {offspring.env_seed}) raised "
                            f"{type(error).__name__}: {error} on {retries + 1} attempts")
 

@@ -145,3 +145,59 @@ def test_pong_smoke_run(ray_local, tmp_path):
     rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["frames"] == 2 * 4 * 200 * 4  # every Pong episode hits the cap; skip 4
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)).all()
+
+
+@pytest.mark.parametrize("game", ["Pong", "SpaceInvaders", "Qbert"])
+def test_fast_step_equals_the_wrapper_stack(game):
+    from es_ray.envs import FastAtariStep, make_fast_env
+
+    config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=250)
+    plain, fast = make_env(config), make_fast_env(config)
+    assert isinstance(fast, FastAtariStep)
+    for seed in (0, 7):
+        o1, _ = plain.reset(seed=seed)
+        o2, _ = fast.reset(seed=seed)
+        np.testing.assert_array_equal(o1, o2)
+        rng = np.random.default_rng(seed)
+        for step in range(1000):
+            a = int(rng.integers(plain.action_space.n))
+            o1, r1, t1, u1, _ = plain.step(a)
+            o2, r2, t2, u2, _ = fast.step(a)
+            np.testing.assert_array_equal(o1, o2)
+            assert (r1, t1, u1) == (r2, t2, u2), (game, seed, step)
+            if t1 or u1:
+                break
+        assert u1 or t1  # the episode reached its end (cap 250 or game over) on both
+
+
+def test_folded_forward_matches_the_module_path():
+    torch.set_num_threads(1)
+    policy, env = nature()
+    rng = np.random.default_rng(5)
+    policy.set_reference(collect_reference_batch(env, 128, 0.05, rng))
+    states = collect_reference_batch(env, 32, 0.05, rng)
+    for _ in range(3):
+        policy.set_flat(policy.init_theta(rng))
+        policy.refresh()
+        plain = policy.forward_batch(states)
+        fast = policy.forward_batch(states, folded=True)
+        np.testing.assert_allclose(fast, plain, rtol=1e-5, atol=1e-5)
+        for i in range(4):
+            policy.fast = False
+            a = policy.act(states[i])
+            policy.fast = True
+            assert policy.act(states[i]) == a == int(np.argmax(plain[i]))
+
+
+def test_fast_paths_give_the_same_run(ray_local, tmp_path):
+    from es_ray.run import train
+
+    sets = ["env.max_episode_steps=150", "optimizer.lam=4", "optimizer.mu=2", "stop.generations=2",
+            "stop.time_s=null", "noise.size=3000000", "eval.episodes=1", "policy.reference_prob=0.2",
+            "policy.reference_size=32"]
+    thetas = []
+    for fast in ("true", "false"):
+        out = tmp_path / fast
+        train(load_config(ROOT / "configs/atari/pong.yaml", sets + [f"policy.fast={fast}"]), out, echo=lambda _: None)
+        thetas.append(np.load(out / "theta.npy"))
+    assert thetas[0].tobytes() == thetas[1].tobytes()

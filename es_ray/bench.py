@@ -1,0 +1,223 @@
+"""`python -m es_ray.bench [--quick] [--json FILE]`: throughput, driver cost and memory.
+
+    a. the plain limit: one process, one thread, Pong with the paper's preprocessing and the
+       Nature+VBN network at batch 1, no Ray — frames/s with the library path (gymnasium
+       wrappers, torch modules) and with es_ray's fast paths (the ones workers use);
+    b. es_ray itself: full ES generations on Pong on all cores — training frames/s per core,
+       and b / a;
+    c. the driver: one update (tell) at d ≈ 1.7M, λ = 798 for both optimizers, and the
+       dispatch-and-collect cost per offspring with a null environment at λ = 10,000;
+    d. memory: the noise table (1 GB) and N workers — resident memory per worker process and
+       for the node, with the table counted once (PSS / USS from /proc).
+
+`--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .cli import ArgParser
+
+PAPER_LAMBDA, PAPER_MU = 798, 50
+
+
+def _pong_config(sets: list[str]):
+    from .config import load_config
+
+    base = ["env.id=ALE/Pong-v5", "policy.name=nature", "optimizer.sigma=0.01", "stop.eval_return=null",
+            "policy.reference_prob=0.2", "checkpoint.every=null"]
+    return load_config(None, base + sets)
+
+
+def plain_limit(steps: int, fast: bool) -> dict:
+    """Agent steps of a random-initialised Nature net on Pong in this process, one thread."""
+    import cv2
+    import torch
+
+    from .envs import make_env, make_fast_env
+    from .rollout import build_policy, collect_reference_batch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    config = _pong_config([f"policy.fast={str(fast).lower()}", "env.max_episode_steps=100000"])
+    env = make_fast_env(config.env, fast) if fast else make_env(config.env)
+    policy = build_policy(config, env)
+    rng = np.random.default_rng(0)
+    policy.set_reference(collect_reference_batch(make_env(config.env), 128, 0.2, rng))
+    policy.set_flat(policy.init_theta(rng))
+    policy.refresh()
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):  # warm-up
+        obs, *_ = env.step(policy.act(obs))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    elapsed = time.perf_counter() - t0
+    return {"frames_per_s": steps * 4 / elapsed, "ms_per_step": elapsed / steps * 1e3, "steps": steps}
+
+
+def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size: int, run_dir: str) -> tuple:
+    """Full ES generations on Pong with one worker per core; returns (result, driver handle)."""
+    import ray
+
+    from .driver import Driver
+
+    config = _pong_config([f"optimizer.lam={lam}", f"optimizer.mu={max(1, lam // 16)}", f"workers.num={cores}",
+                           f"env.max_episode_steps={cap}", f"noise.size={noise_size}", "eval.episodes=0",
+                           f"stop.generations={generations + 10}"])
+    driver = Driver.remote(config, run_dir)
+    rows = [ray.get(driver.step.remote()) for _ in range(generations)]
+    fps = [r["gen_fps"] for r in rows[1:]] or [rows[0]["gen_fps"]]  # the first generation warms up
+    median = statistics.median(fps)
+    return {"workers": cores, "lambda": lam, "episode_cap": cap, "generations": generations,
+            "frames_per_s": median, "frames_per_s_per_core": median / cores,
+            "per_generation_fps": [round(f) for f in fps]}, driver
+
+
+def optimizer_updates(noise_size: int, repeats: int) -> dict:
+    from .noise import NoiseTable, make_table
+    from .optimizers import CanonicalES, OpenAIES
+
+    dim = 1_687_212  # the Nature network with 6 actions
+    noise = NoiseTable(make_table(noise_size, 0), dim)
+    rng = np.random.default_rng(0)
+    theta0 = np.zeros(dim, np.float32)
+    out = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size}
+    for name, opt in (("canonical", CanonicalES(theta0, noise, PAPER_LAMBDA, PAPER_MU, 0.01)),
+                      ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01))):
+        times = []
+        for _ in range(repeats):
+            offspring = opt.ask(rng)
+            scores = rng.standard_normal(PAPER_LAMBDA)
+            t0 = time.perf_counter()
+            opt.tell(offspring, scores)
+            times.append(time.perf_counter() - t0)
+        out[f"{name}_update_s"] = statistics.median(times)
+    return out
+
+
+def dispatch_cost(cores: int, lam: int, run_dir: str) -> dict:
+    import ray
+
+    from .config import load_config
+    from .driver import Driver
+
+    config = load_config(None, ["env.id=es_ray/Null-v0", f"optimizer.lam={lam}", "optimizer.mu=10",
+                                f"workers.num={cores}", "noise.size=100000", "eval.episodes=0",
+                                "stop.eval_return=null", "policy.hidden=[4]", "checkpoint.every=null"])
+    driver = Driver.remote(config, run_dir)
+    ray.get(driver.step.remote())  # warm-up
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        ray.get(driver.step.remote())
+        times.append(time.perf_counter() - t0)
+    ray.get(driver.shutdown.remote())
+    ray.kill(driver)
+    per = statistics.median(times) / lam
+    return {"lambda": lam, "workers": cores, "generation_s": statistics.median(times), "per_offspring_us": per * 1e6}
+
+
+def _mem(pid: int) -> dict:
+    import psutil
+
+    info = psutil.Process(pid).memory_full_info()
+    return {"rss": info.rss, "pss": info.pss, "uss": info.uss}
+
+
+def memory(driver, noise_bytes: int) -> dict:
+    """Resident memory of the workers and of every Ray process of this node."""
+    import psutil
+    import ray
+    from ray._private.internal_api import memory_summary
+
+    workers = [_mem(pid) for pid in ray.get(driver.worker_pids.remote())]
+    session = []
+    for proc in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(proc.info["cmdline"] or [])
+        if "ray::" in cmd or "raylet" in cmd or "gcs_server" in cmd or proc.pid == os.getpid():
+            try:
+                session.append(_mem(proc.pid))
+            except (psutil.Error, OSError):
+                pass
+    summary = memory_summary(address=ray.get_runtime_context().gcs_address, stats_only=True)
+    line = next((l for l in summary.splitlines() if "Plasma memory usage" in l), "")
+    mib = 2**20
+    return {
+        "noise_table_mib": noise_bytes / mib, "workers": len(workers), "object_store": line.strip(),
+        "worker_rss_mib": [round(w["rss"] / mib) for w in workers],
+        "worker_uss_mib": [round(w["uss"] / mib) for w in workers],
+        "node_pss_mib": round(sum(p["pss"] for p in session) / mib),
+        "node_pss_if_table_copied_per_worker_mib": round((sum(p["pss"] for p in session) + (len(workers) - 1) * noise_bytes) / mib),
+    }
+
+
+def main(argv=None) -> int:
+    p = ArgParser(prog="python -m es_ray.bench", description="Benchmark es_ray on this machine.")
+    p.add_argument("--quick", action="store_true", help="small sizes: a smoke test, not the targets")
+    p.add_argument("--json", help="also write the results to this JSON file")
+    args = p.parse_args(argv)
+    quick = args.quick
+    cores = os.cpu_count() or 1
+    results: dict = {"quick": quick, "cpus": cores, "machine": os.uname().machine}
+
+    def show(key, text):
+        print(f"{key}: {text}", flush=True)
+
+    a_plain = plain_limit(300 if quick else 3000, fast=False)
+    a_fast = plain_limit(300 if quick else 3000, fast=True)
+    results["a_plain_limit"] = {"library_path": a_plain, "fast_path": a_fast}
+    show("a. plain limit (1 process, 1 thread, Pong, Nature+VBN)",
+         f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
+         f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths")
+
+    import ray
+
+    ray.init(num_cpus=cores, include_dashboard=False, logging_level=logging.WARNING)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            noise_size = 25_000_000 if quick else 250_000_000
+            b, driver = es_generations(cores, lam=2 * cores if quick else 8 * cores, cap=200 if quick else 1000,
+                                       generations=2 if quick else 4, noise_size=noise_size, run_dir=f"{tmp}/b")
+            b["ratio_to_plain_library_path"] = b["frames_per_s_per_core"] / a_plain["frames_per_s"]
+            b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast["frames_per_s"]
+            results["b_es_ray"] = b
+            show("b. es_ray ES generations on Pong", f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
+                 f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
+                 f"{b['ratio_to_plain_fast_path']:.2f} (fast path)")
+            d = memory(driver, noise_size * 4)
+            results["d_memory"] = d
+            show("d. memory", f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
+                 f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
+                 f"{d['node_pss_mib']} MiB vs {d['node_pss_if_table_copied_per_worker_mib']} MiB if each worker "
+                 f"copied the table; {d['object_store']}")
+            ray.get(driver.shutdown.remote())
+            ray.kill(driver)
+            del driver
+            c = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
+            c.update(dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c"))
+            results["c_driver"] = c
+            show("c. driver", f"update at d={c['dim']:,}, λ={PAPER_LAMBDA}: canonical {c['canonical_update_s']:.3f} s, "
+                 f"openai {c['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
+                 f"(null env, λ={c['lambda']:,})")
+    finally:
+        ray.shutdown()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
