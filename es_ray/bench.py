@@ -159,7 +159,7 @@ def memory(driver, noise_bytes: int) -> dict:
         "worker_rss_mib": [round(w["rss"] / mib) for w in workers],
         "worker_uss_mib": [round(w["uss"] / mib) for w in workers],
         "node_pss_mib": round(sum(p["pss"] for p in session) / mib),
-        "node_pss_if_table_copied_per_worker_mib": round((sum(p["pss"] for p in session) + (len(workers) - 1) * noise_bytes) / mib),
+        "node_pss_if_each_worker_copied_the_table_mib": round((sum(p["pss"] for p in session) + (len(workers) - 1) * noise_bytes) / mib),
     }
 
 
@@ -200,16 +200,16 @@ def main(argv=None) -> int:
             results["d_memory"] = d
             show("d. memory", f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
                  f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
-                 f"{d['node_pss_mib']} MiB vs {d['node_pss_if_table_copied_per_worker_mib']} MiB if each worker "
+                 f"{d['node_pss_mib']} MiB vs {d['node_pss_if_each_worker_copied_the_table_mib']} MiB if each worker "
                  f"copied the table; {d['object_store']}")
             ray.get(driver.shutdown.remote())
             ray.kill(driver)
             del driver
-            c = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
-            c.update(dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c"))
-            results["c_driver"] = c
-            show("c. driver", f"update at d={c['dim']:,}, λ={PAPER_LAMBDA}: canonical {c['canonical_update_s']:.3f} s, "
-                 f"openai {c['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
+            u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
+            c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
+            results["c_driver"] = {"update": u, "dispatch": c}
+            show("c. driver", f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: canonical {u['canonical_update_s']:.3f} s, "
+                 f"openai {u['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
                  f"(null env, λ={c['lambda']:,})")
     finally:
         ray.shutdown()

@@ -109,8 +109,9 @@ class VirtualBatchNorm(nn.Module):
         shape = (1, -1) + (1,) * (x.dim() - 2)  # per channel for conv maps, per unit for vectors
         if self.update_stats:
             dims = [0] + list(range(2, x.dim()))
-            self.mean.copy_(x.mean(dim=dims))
-            self.var.copy_(x.var(dim=dims, unbiased=False))
+            var, mean = torch.var_mean(x, dim=dims, unbiased=False)  # one pass over the batch
+            self.mean.copy_(mean)
+            self.var.copy_(var)
             self.inv_std.copy_(torch.rsqrt(self.var + self.eps))
         y = (x - self.mean.view(shape)) * self.inv_std.view(shape)
         if self.scale is not None:
