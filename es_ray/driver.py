@@ -30,7 +30,7 @@ from .rollout import EpisodeError, build_policy, collect_reference_batch
 from .rundir import RunDir, versions
 from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
 from .tensorboard import ScalarLog
-from .worker import Worker
+from .worker import NotAttached, Worker
 
 IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
 
@@ -90,10 +90,10 @@ class Driver:
 
         n = config.workers.num or default_num_workers(config.eval.num_cpus if config.eval.episodes else 0)
         self.refs = [self.noise_ref, reference_ref]
-        self.workers = [Worker.remote(config, self.refs, i) for i in range(n)]
+        self.workers = [Worker.remote(config, i) for i in range(n)]
         self.eval_worker = None
         if config.eval.episodes:
-            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, self.refs, n)
+            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, n)
         # A worker whose process died is out until Ray has restarted it and it answers a ping:
         # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
         self.available = [True] * (n + 1)  # index n: the evaluation worker
@@ -102,8 +102,8 @@ class Driver:
         self.frames_per_step = frames_per_step(config.env)
         self.scalars = ScalarLog(run_dir)
 
-        infos = ray.get([w.info.remote() for w in self.workers])
-        eval_info = ray.get(self.eval_worker.info.remote()) if self.eval_worker else None
+        infos = ray.get([w.attach.remote(self.refs) for w in self.workers])
+        eval_info = ray.get(self.eval_worker.attach.remote(self.refs)) if self.eval_worker else None
         run_info = {
             "num_params": self.num_params,
             "versions": versions(),
@@ -181,7 +181,11 @@ class Driver:
             self.events.append("evaluation worker died; this generation has no eval_return")
             return float("nan")
         except RayTaskError as exc:
-            raise self._run_failed(exc) from None
+            if not isinstance(exc.as_instanceof_cause(), NotAttached):
+                raise self._run_failed(exc) from None
+            self._lost(len(self.workers))
+            self.events.append("evaluation worker was restarted by Ray; this generation has no eval_return")
+            return float("nan")
 
     def _dispatch(self, gen: int, theta_ref, offspring: list[Offspring]) -> list[Score]:
         """Chunks go to whichever worker is free. A chunk whose worker died, or that ran past
@@ -224,7 +228,13 @@ class Driver:
                                            f"its offspring are handed out again, the worker restarts")
                     continue
                 except RayTaskError as exc:
-                    raise self._run_failed(exc) from None
+                    if not isinstance(exc.as_instanceof_cause(), NotAttached):
+                        raise self._run_failed(exc) from None
+                    requeue(ref)  # it was restarted while idle: attach it again first
+                    if self.available[w]:
+                        self._lost(w)
+                        self.events.append(f"worker {w} was restarted by Ray; attaching it again")
+                    continue
                 del inflight[ref]
                 load[w] -= 1
                 for s in reply.scores:
@@ -246,14 +256,14 @@ class Driver:
 
     def _lost(self, w: int) -> None:
         self.available[w] = False
-        self.pings[self._handle(w).info.remote()] = w
+        self.pings[self._handle(w).attach.remote(self.refs)] = w  # answers once restarted and attached
 
     def _answer_ping(self, ref) -> None:
         w = self.pings.pop(ref)
         try:
             info = ray.get(ref)
         except RayActorError:
-            self.pings[self._handle(w).info.remote()] = w  # died again while restarting: ask again
+            self.pings[self._handle(w).attach.remote(self.refs)] = w  # died again while restarting: ask again
             return
         self.available[w] = True
         self.events.append(f"{'worker ' + str(w) if w < len(self.workers) else 'evaluation worker'} "

@@ -66,7 +66,8 @@ def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: in
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     n = min(n, episodes)
     refs = [None, ray.put(reference) if reference is not None else None]
-    workers = [Worker.remote(config, refs, i) for i in range(n)]
+    workers = [Worker.remote(config, i) for i in range(n)]
+    ray.get([w.attach.remote(refs) for w in workers])
     theta_ref = ray.put(theta)
     offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
     # One episode per request, each to the next free worker: episode lengths differ a lot.

@@ -11,17 +11,32 @@ from .protocol import Task, TaskResult, WorkerInfo
 from .rollout import Evaluator
 
 
+class NotAttached(RuntimeError):
+    """The worker was restarted by Ray and has not been given the shared arrays again."""
+
+
 @ray.remote(num_cpus=1, max_restarts=-1)
 class Worker:
-    def __init__(self, config: Config, refs: list, index: int):
-        # refs = [noise table, VBN reference batch or None], inside a list so Ray hands them
-        # over unresolved; ray.get then maps them read-only from this node's object store
-        # (zero-copy, one copy per node).
-        self.index = index
-        noise_ref, reference_ref = refs
-        reference = ray.get(reference_ref) if reference_ref is not None else None
-        self.evaluator = Evaluator(config, ray.get(noise_ref) if noise_ref is not None else None, reference)
+    """Holds one environment and one network for its whole life; `attach` hands it the noise
+    table and VBN reference batch. They come by a method call, not the constructor, so that
+    Ray can restart the actor without keeping constructor arguments in the object store; the
+    driver attaches a restarted worker again before it gets work."""
+
+    def __init__(self, config: Config, index: int):
+        self.config, self.index = config, index
+        self.evaluator: Evaluator | None = None
         self._theta_generation, self._theta = None, None
+
+    def attach(self, refs: list) -> WorkerInfo:
+        # refs = [noise table or None, VBN reference batch or None], inside a list so Ray hands
+        # them over unresolved; ray.get maps them read-only from this node's object store
+        # (zero-copy, one copy per node).
+        noise_ref, reference_ref = refs
+        table = ray.get(noise_ref) if noise_ref is not None else None
+        reference = ray.get(reference_ref) if reference_ref is not None else None
+        if self.evaluator is None:
+            self.evaluator = Evaluator(self.config, table, reference)
+        return self.info()
 
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
@@ -32,6 +47,8 @@ class Worker:
         return self._theta
 
     def evaluate(self, task: Task) -> TaskResult:
+        if self.evaluator is None:
+            raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
         theta = self._theta_for(task)
         scores = tuple(self.evaluator.score(theta, task.sigma, o) for o in task.offspring)
         return TaskResult(task.generation, self.index, scores)
