@@ -3,7 +3,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -54,46 +53,50 @@ def test_paper_configs_fill_the_cluster():
 
 
 def test_multi_node_run_survives_a_lost_node(tmp_path):
-    import ray
+    """`python -m es_ray.run --address` joins a 3-node cluster; one node is removed mid-run."""
     from ray.cluster_utils import Cluster
-
-    from es_ray.run import train
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     doomed = cluster.add_node(num_cpus=2)
     cluster.add_node(num_cpus=2)
     try:
-        ray.init(address=cluster.address, logging_level="WARNING")
+        cluster.wait_for_nodes()
         lam, generations = 16, 12
-        config = load_config(None, ["env.id=es_ray/Slow-v0", f"optimizer.lam={lam}", "optimizer.mu=4",
-                                    "workers.num=4", "workers.chunk_size=1", "noise.size=100000",
-                                    "stop.eval_return=null", f"stop.generations={generations}",
-                                    "eval.episodes=1", "policy.hidden=[4]"])
-        out, lines, result = tmp_path / "run", [], {}
-
-        def run():
-            result["last"] = train(config, out, echo=lines.append)
-
-        thread = threading.Thread(target=run)
-        thread.start()
+        sets = ["env.id=es_ray/Slow-v0", f"optimizer.lam={lam}", "optimizer.mu=4", "workers.num=4",
+                "workers.chunk_size=1", "noise.size=100000", "stop.eval_return=null",
+                f"stop.generations={generations}", "eval.episodes=1", "policy.hidden=[4]"]
+        out = tmp_path / "run"
+        cmd = [sys.executable, "-m", "es_ray.run", "--address", cluster.address, "--out", str(out)]
+        proc = subprocess.Popen(cmd + [a for s in sets for a in ("--set", s)], cwd=ROOT, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         deadline = time.time() + 180
         while not (out / "metrics.jsonl").exists() or len((out / "metrics.jsonl").read_text().splitlines()) < 3:
-            assert time.time() < deadline and thread.is_alive(), lines
+            assert time.time() < deadline and proc.poll() is None, proc.stdout.read() if proc.poll() else ""
             time.sleep(0.05)
         info = json.loads((out / "run.json").read_text())
         cluster.remove_node(doomed)
-        thread.join(timeout=300)
-        assert not thread.is_alive() and result["last"]["stop"] == "generations", lines
+        stdout, _ = proc.communicate(timeout=300)
+        lines = stdout.splitlines()
+        assert proc.returncode == 0 and any(l.startswith("stopped: generations") for l in lines), stdout[-3000:]
         nodes = {w["node_id"] for w in info["workers"]} | {info["eval_worker"]["node_id"]}
         assert len(nodes) == 3  # the five actors were spread over all three nodes
         assert doomed.node_id in nodes  # and the removed node did host some of them
         rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
         assert [r["generation"] for r in rows] == list(range(generations))
         assert all(r["episodes"] == lam for r in rows)  # every generation fully scored
-        assert any("died" in l for l in lines), lines
+        assert any("died" in l for l in lines), stdout[-3000:]
+        assert info["ray_nodes"] == 3
     finally:
-        ray.shutdown()
         cluster.shutdown()
+
+
+def test_paper_mu_sweep_file():
+    from es_ray.tune import parse_args, read_sweep
+
+    base, sets, grid, samples = read_sweep(parse_args(["--config", str(ROOT / "configs/tune/paper_mu.yaml")]))
+    assert grid == {"optimizer.mu": [10, 20, 50, 100, 200, 400]} and samples == 3
+    config = load_config(base, sets)
+    assert config.optimizer.lam == 798 and config.optimizer.name == "canonical"
 
 
 def test_tune_grid_names_the_best_trial_and_resumes(tmp_path):

@@ -50,6 +50,22 @@ def test_run_directory_outputs(ray_local, tmp_path):
     assert all(r["train_min"] <= r["train_mean"] <= r["train_max"] for r in rows)
     theta = np.load(out / "theta.npy", allow_pickle=False)
     assert theta.dtype == np.float32 and np.linalg.norm(theta) == pytest.approx(rows[-1]["theta_norm"], rel=1e-5)
+    events = list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(events) == 1
+    data = events[0].read_bytes()  # TFRecord of scalar summaries, tags stored as plain bytes
+    assert b"es/eval_return" in data and b"es/train_mean" in data and b"es/sigma" in data
+
+
+def test_progress_line_shows_eta_while_a_budget_runs():
+    from es_ray.run import format_line
+
+    row = {"generation": 3, "frames": 12_000, "gen_fps": 4000.0, "train_mean": 1.0, "train_max": 2.0,
+           "eval_return": 3.0, "sigma": 0.1, "time_s": 30.0, "stop": None, "budget": 0.25}
+    line = format_line(row)
+    assert "gen    3" in line and "4,000 f/s" in line and "eval      3.00" in line
+    assert line.endswith("ETA     90 s")  # 30 s spent for a quarter of the budget
+    assert "ETA" not in format_line({**row, "budget": None})
+    assert "ETA" not in format_line({**row, "stop": "time_s", "budget": 1.0})
 
 
 def plasma_usage():

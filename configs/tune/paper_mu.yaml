@@ -3,7 +3,7 @@
 #   python -m es_ray.tune --config configs/tune/paper_mu.yaml --out runs/paper_mu --address auto
 # Each trial reserves its 400 CPUs; pick the game with --set env.id=ALE/<Game>-v5.
 sweep:
-  base: configs/paper/qbert_canonical.yaml
+  base: ../paper/qbert_canonical.yaml    # relative to this file
   grid:
     optimizer.mu: [10, 20, 50, 100, 200, 400]
   samples: 3
