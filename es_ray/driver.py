@@ -18,7 +18,7 @@ from collections import deque
 import numpy as np
 import ray
 import torch
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
 from . import checkpoint as ckpt
 from .config import Config, to_dict
@@ -175,7 +175,12 @@ class Driver:
         if eval_ref is None:
             return float("nan")
         try:
-            return float(np.mean([s.ret for s in ray.get(eval_ref).scores]))
+            return float(np.mean([s.ret for s in ray.get(eval_ref, timeout=self.cfg.workers.timeout_s).scores]))
+        except GetTimeoutError:
+            ray.kill(self.eval_worker, no_restart=False)
+            self._lost(len(self.workers))
+            self.events.append(f"evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation")
+            return float("nan")
         except RayActorError:
             self._lost(len(self.workers))
             self.events.append("evaluation worker died; this generation has no eval_return")
