@@ -324,6 +324,12 @@ class Driver:
         if mark:
             self.events.append(f"checkpoint {path.name} marks the paper's 1-hour / 1-billion-frame point")
 
+    def stop_reached(self) -> str | None:
+        """The stop condition already met before any step (a resumed, finished run), if any."""
+        if self.generation == 0:
+            return None
+        return self._stop_reason(self.generation, time.time() - self.t_start, float("nan"))
+
     # ------------------------------------------------------------------ queries for tests and tools
     def theta(self) -> np.ndarray:
         return self.opt.theta.copy()

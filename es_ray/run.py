@@ -90,6 +90,11 @@ def train(config: Config, out: Path, address: str | None = None, echo=print, res
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
+        done = ray.get(driver.stop_reached.remote())
+        if done:  # a finished run resumed without a larger budget: another generation would change θ
+            echo(f"nothing to do: the checkpoint already meets stop.{done}; raise it with --set stop.{done}=…")
+            ray.get(driver.shutdown.remote())
+            return {"stop": done}
         while True:
             m = ray.get(driver.step.remote())
             for event in m["events"]:

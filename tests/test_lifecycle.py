@@ -97,6 +97,11 @@ def test_stop_and_resume_is_bit_identical(ray_local, tmp_path):
     full_rows = [json.loads(l) for l in (full / "metrics.jsonl").read_text().splitlines()]
     assert [r["train_mean"] for r in rows] == [r["train_mean"] for r in full_rows]
     assert len(json.loads((part / "run.json").read_text())["resumes"]) == 1
+    lines = []  # resuming a finished run without a larger budget changes nothing
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, echo=lines.append)
+    assert any(l.startswith("nothing to do") for l in lines)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert len((part / "metrics.jsonl").read_text().splitlines()) == 6
 
 
 def session_pids(sid):
