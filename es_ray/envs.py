@@ -84,8 +84,10 @@ class FastAtariStep(gym.Wrapper):
         self.stack = np.zeros(env.observation_space.shape, dtype=np.uint8)
         self.t = 0
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+    def reset(self, *, seed: int | None = None, options=None):
+        # Through the wrappers: AtariEnv reloads the ROM to seed the emulator (≈0.1 s). Skipping
+        # the reload was measured equal on five games but not on BeamRider, so it stays.
+        obs, info = self.env.reset(seed=seed, options=options)
         self.stack[:] = obs
         self.t = 0
         return self.stack, info

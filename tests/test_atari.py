@@ -147,14 +147,19 @@ def test_pong_smoke_run(ray_local, tmp_path):
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)).all()
 
 
-@pytest.mark.parametrize("game", ["Pong", "SpaceInvaders", "Qbert"])
+PAPER_GAMES = ["Alien", "BeamRider", "Breakout", "Enduro", "Pong", "Qbert", "Seaquest", "SpaceInvaders"]
+
+
+@pytest.mark.parametrize("game", PAPER_GAMES)
 def test_fast_step_equals_the_wrapper_stack(game):
+    """One fast env reused over episodes (as a worker does) against a fresh wrapper stack each."""
     from es_ray.envs import FastAtariStep, make_fast_env
 
     config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=250)
-    plain, fast = make_env(config), make_fast_env(config)
+    fast = make_fast_env(config)
     assert isinstance(fast, FastAtariStep)
-    for seed in (0, 7):
+    for seed in (0, 7, 123):
+        plain = make_env(config)
         o1, _ = plain.reset(seed=seed)
         o2, _ = fast.reset(seed=seed)
         np.testing.assert_array_equal(o1, o2)
