@@ -108,12 +108,16 @@ class VirtualBatchNorm(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = (1, -1) + (1,) * (x.dim() - 2)  # per channel for conv maps, per unit for vectors
         if self.update_stats:
+            # Two passes, mean then mean square of the centred batch: as exact as var_mean and,
+            # on CPU, several times faster than its reduction over (N, H, W).
             dims = [0] + list(range(2, x.dim()))
-            var, mean = torch.var_mean(x, dim=dims, unbiased=False)  # one pass over the batch
-            self.mean.copy_(mean)
-            self.var.copy_(var)
+            self.mean.copy_(x.mean(dim=dims))
+            centred = x - self.mean.view(shape)
+            self.var.copy_((centred * centred).mean(dim=dims))
             self.inv_std.copy_(torch.rsqrt(self.var + self.eps))
-        y = (x - self.mean.view(shape)) * self.inv_std.view(shape)
+        else:
+            centred = x - self.mean.view(shape)
+        y = centred * self.inv_std.view(shape)
         if self.scale is not None:
             y = y * (1 + self.scale.view(shape))
         return y + self.beta.view(shape)
