@@ -15,7 +15,7 @@ policy:
   init_std: 0.05         # nature: weights drawn from N(0, init_std), as in the paper
   reference_size: 128    # nature: states in the virtual-batch-norm reference batch
   reference_prob: 0.01   # nature: chance to keep each state seen while playing randomly
-  fast: true             # fast paths: VBN folded into the weights, a leaner Atari step (tested equal)
+  fast: true             # fast paths: fused VBN forward, a leaner Atari step (tested equal)
 optimizer:
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
   lam: 50                # λ, offspring per generation (openai: even, mirrored pairs)

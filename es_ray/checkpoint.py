@@ -123,15 +123,18 @@ def latest_valid(run_dir: str | Path, warn=print) -> Checkpoint | None:
     return None
 
 
+def is_marked(path: Path) -> bool:
+    """Whether the checkpoint is the paper's 1-hour / 1-billion-frame one."""
+    try:
+        return bool(json.loads((path / "state.json").read_text()).get("mark"))
+    except (OSError, ValueError):
+        return False
+
+
 def prune(run_dir: str | Path, keep: int | None) -> None:
     """Keep the newest `keep` checkpoints and every marked one (the paper's 1-hour point)."""
     if keep is None:
         return
-    paths = list_checkpoints(run_dir)
-    for path in paths[:-keep] if keep else paths:
-        try:
-            if json.loads((path / "state.json").read_text()).get("mark"):
-                continue
-        except (OSError, ValueError):
-            pass
-        shutil.rmtree(path, ignore_errors=True)
+    for path in list_checkpoints(run_dir)[:-keep]:
+        if not is_marked(path):
+            shutil.rmtree(path, ignore_errors=True)

@@ -45,7 +45,7 @@ class PolicyConfig:
     init_std: float = 0.05  # nature: weights drawn from N(0, init_std), as in the paper
     reference_size: int = 128  # nature: states in the virtual-batch-norm reference batch
     reference_prob: float = 0.01  # nature: chance to keep each state seen while playing randomly
-    fast: bool = True  # fast paths: VBN folded into the weights, a leaner Atari step (tested equal)
+    fast: bool = True  # fast paths: fused VBN forward, a leaner Atari step (tested equal)
 
 
 @dataclass(frozen=True)

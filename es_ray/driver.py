@@ -9,7 +9,6 @@ generation is scored in full.
 """
 from __future__ import annotations
 
-import json
 import math
 import socket
 import time
@@ -82,7 +81,7 @@ class Driver:
             self.rng.bit_generator.state = resumed.rng_state
             self.generation, self.frames, self.episodes = resumed.generation, resumed.frames, resumed.episodes
             elapsed = resumed.time_s
-            self.mark_done = any(_is_marked(p) for p in ckpt.list_checkpoints(run_dir))
+            self.mark_done = any(ckpt.is_marked(p) for p in ckpt.list_checkpoints(run_dir))
             self.run.truncate_metrics(resumed.generation)  # later rows are replayed identically
             self.events.append(f"resumed from checkpoint gen_{resumed.generation:06d} "
                                f"({resumed.frames:,} frames, {resumed.time_s:.0f} s)")
@@ -345,9 +344,3 @@ class Driver:
         for w in self.workers + ([self.eval_worker] if self.eval_worker else []):
             ray.kill(w)
 
-
-def _is_marked(path) -> bool:
-    try:
-        return bool(json.loads((path / "state.json").read_text()).get("mark"))
-    except (OSError, ValueError):
-        return False

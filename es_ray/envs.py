@@ -78,9 +78,8 @@ class FastAtariStep(gym.Wrapper):
             pre = pre.env
         self.pre, self.ale = pre, env.unwrapped.ale
         self.action_set = env.unwrapped._action_set
-        self.skip, self.max_steps = pre.frame_skip, env.spec.max_episode_steps if env.spec else None
-        if isinstance(env, gym.wrappers.TimeLimit):
-            self.max_steps = env._max_episode_steps
+        self.skip = pre.frame_skip
+        self.max_steps = env._max_episode_steps if isinstance(env, gym.wrappers.TimeLimit) else None
         self.stack = np.zeros(env.observation_space.shape, dtype=np.uint8)
         self.t = 0
 

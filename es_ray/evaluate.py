@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checkpoint import MANIFEST
 from .cli import ArgParser, fail
 from .config import Config, ConfigError
 from .envs import frames_per_step, is_atari
@@ -33,7 +34,7 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (no-op starts)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="episode cap in agent steps (default: 25,000 on Atari as in the paper, else the run's cap)")
-    p.add_argument("--out", help="JSON file (default: <run dir>/evaluation_seed<S>.json)")
+    p.add_argument("--out", help="JSON file (default: <run dir>/evaluation[_gen_<N>][_random]_seed<S>.json)")
     p.add_argument("--video", metavar="DIR", help="record episodes as colour MP4 files in DIR")
     p.add_argument("--video-episodes", type=int, default=1, help="how many of the episodes to record")
     p.add_argument("--random", action="store_true",
@@ -182,8 +183,12 @@ def finish(args, config: Config, label: str, scores: list, source=None) -> int:
             path = Path(args.video) / f"episode_{k:02d}.mp4"
             ret, steps = record_video(config, source.theta, source.reference, args.seed, k, path)
             result["videos"].append({"episode": k, "path": str(path), "return": ret, "steps": steps})
-    name = f"evaluation_random_seed{args.seed}.json" if args.random else f"evaluation_seed{args.seed}.json"
-    out = Path(args.out) if args.out else Path(args.source) / name
+    src = Path(args.source)
+    if (src / MANIFEST).is_file():  # a checkpoint: write beside the run's files, not into the checkpoint
+        folder, prefix = src.parent.parent, f"evaluation_{src.name}"
+    else:
+        folder, prefix = src, "evaluation"
+    out = Path(args.out) if args.out else folder / f"{prefix}{'_random' if args.random else ''}_seed{args.seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(summarise(result))

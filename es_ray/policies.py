@@ -134,7 +134,7 @@ class NaturePolicy(FlatPolicy):
     def __init__(self, in_channels: int, num_actions: int, init_std: float = 0.05, fast: bool = True):
         super().__init__()
         self.init_std, self.fast = init_std, fast
-        self.folded: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.fused: list[tuple] = []  # per layer: weight and F.batch_norm arguments
         self.features = nn.Sequential(
             nn.Conv2d(in_channels, 32, 8, stride=4, bias=False), VirtualBatchNorm(32), nn.ELU(),
             nn.Conv2d(32, 64, 4, stride=2, bias=False), VirtualBatchNorm(64), nn.ELU(),
@@ -172,20 +172,20 @@ class NaturePolicy(FlatPolicy):
             for m in self.vbn:
                 m.update_stats = False
         if self.fast:
-            self._fold()
+            self._pack_fused()
 
-    def _fold(self) -> None:
+    def _pack_fused(self) -> None:
         """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
         subtraction of the mean stays before the scaling, so the result matches the plain path
         (folding the mean into a bias instead loses ~1e-5 to cancellation)."""
         layers = [m for m in self.features if isinstance(m, (nn.Conv2d, nn.Linear))]
-        self.folded = []
+        self.fused = []
         for layer, bn in zip(layers, self.vbn):
             scale = None if bn.scale is None else 1 + bn.scale
-            self.folded.append((layer.weight, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
+            self.fused.append((layer.weight, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
 
-    def _forward_folded(self, x: torch.Tensor) -> torch.Tensor:
-        (w1, *n1), (w2, *n2), (w3, *n3), (w4, *n4), (w5, *n5) = self.folded
+    def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        (w1, *n1), (w2, *n2), (w3, *n3), (w4, *n4), (w5, *n5) = self.fused
         x = F.elu(F.batch_norm(F.conv2d(x, w1, stride=4), *n1))
         x = F.elu(F.batch_norm(F.conv2d(x, w2, stride=2), *n2))
         x = F.elu(F.batch_norm(F.conv2d(x, w3, stride=1), *n3))
@@ -193,17 +193,17 @@ class NaturePolicy(FlatPolicy):
         return F.batch_norm(F.linear(x, w5), *n5)
 
     @torch.inference_mode()
-    def forward_batch(self, obs: np.ndarray, folded: bool = False) -> np.ndarray:
+    def forward_batch(self, obs: np.ndarray, fused: bool = False) -> np.ndarray:
         """Outputs for a batch of uint8 states; row i equals the output for state i alone.
-        `folded` uses the fast path of `act` (VBN folded into the weights)."""
+        `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
         x = torch.as_tensor(np.asarray(obs)).float().div_(255.0)
-        return (self._forward_folded(x) if folded else self.features(x)).numpy()
+        return (self._forward_fused(x) if fused else self.features(x)).numpy()
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> int:
         self._obs[0].copy_(torch.as_tensor(np.asarray(obs))).div_(255.0)
         if self.fast:
-            return int(torch.argmax(self._forward_folded(self._obs)[0]))
+            return int(torch.argmax(self._forward_fused(self._obs)[0]))
         return int(torch.argmax(self.features(self._obs)[0]))
 
 

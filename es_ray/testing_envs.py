@@ -34,10 +34,9 @@ class NanRewardEnv(NullEnv):
     """Ten steps; the return is NaN when the first action is 1, else the number of 0 actions."""
 
     def reset(self, *, seed=None, options=None):
-        self.t, self.nan = 0, False
-        obs = self.np_random.uniform(-1, 1, 4).astype(np.float32) if seed is not None else np.ones(4, np.float32)
         super().reset(seed=seed)
-        return obs, {}
+        self.t, self.nan = 0, False
+        return self.np_random.uniform(-1, 1, 4).astype(np.float32), {}
 
     def step(self, action):
         if self.t == 0 and action == 1:

@@ -175,7 +175,7 @@ def test_fast_step_equals_the_wrapper_stack(game):
         assert u1 or t1  # the episode reached its end (cap 250 or game over) on both
 
 
-def test_folded_forward_matches_the_module_path():
+def test_fused_forward_matches_the_module_path():
     torch.set_num_threads(1)
     policy, env = nature()
     rng = np.random.default_rng(5)
@@ -185,7 +185,7 @@ def test_folded_forward_matches_the_module_path():
         policy.set_flat(policy.init_theta(rng))
         policy.refresh()
         plain = policy.forward_batch(states)
-        fast = policy.forward_batch(states, folded=True)
+        fast = policy.forward_batch(states, fused=True)
         np.testing.assert_allclose(fast, plain, rtol=1e-5, atol=1e-5)
         for i in range(4):
             policy.fast = False

@@ -231,8 +231,11 @@ def test_evaluate_30_episodes_compare_and_plot(ray_local, tmp_path):
     assert result["mean"] == pytest.approx(np.mean(result["returns"]))
     assert result["source"].endswith("theta.npy") and result["max_episode_steps"] == 500
     assert len(set(result["returns"])) > 1  # different no-op / start states per episode
-    assert evaluate.main([str(ckpt.list_checkpoints(b)[-1]), "--episodes", "30", "--out", str(tmp_path / "b.json")]) == 0
-    assert json.loads((tmp_path / "b.json").read_text())["source"].endswith("gen_000002")
+    newest = ckpt.list_checkpoints(b)[-1]
+    assert evaluate.main([str(newest), "--episodes", "30"]) == 0
+    # the default output goes beside the run's files; the checkpoint stays as written
+    assert json.loads((b / "evaluation_gen_000002_seed0.json").read_text())["source"].endswith("gen_000002")
+    assert not list(newest.glob("*evaluation*")) and ckpt.load(newest).generation == 2
 
 
 def write_eval(path, returns):
