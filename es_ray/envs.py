@@ -85,7 +85,8 @@ class FastAtariStep(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options=None):
         # Through the wrappers: AtariEnv reloads the ROM to seed the emulator (≈0.1 s). Skipping
-        # the reload was measured equal on five games but not on BeamRider, so it stays.
+        # the reload was measured equal on five games but not on BeamRider, and restoring a state
+        # cloned after one reload equal on seven but not on Qbert, so the reload stays.
         obs, info = self.env.reset(seed=seed, options=options)
         self.stack[:] = obs
         self.t = 0
