@@ -178,7 +178,7 @@ class Driver:
         except GetTimeoutError:
             ray.kill(self.eval_worker, no_restart=False)
             self._lost(len(self.workers))
-            self.events.append(f"evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation")
+            self.events.append("evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation")
             return float("nan")
         except RayActorError:
             self._lost(len(self.workers))

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from .checkpoint import MANIFEST
-from .cli import ArgParser, fail
+from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError
 from .envs import frames_per_step, is_atari
 from .noise import Perturbation
@@ -157,10 +156,7 @@ def main(argv=None) -> int:
             return fail(ConfigError("--video", "not available with --random", "--video for a trained θ"))
         scores = evaluate_random(config, args.episodes, args.seed)
         return finish(args, config, "random actions", scores)
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=args.address, include_dashboard=False if args.address is None else None,
-                 logging_level=logging.WARNING)
+    started = connect_ray(args.address)
     try:
         scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers)
     finally:

@@ -8,11 +8,10 @@ Without --config it runs configs/default.yaml (the built-in defaults, a CartPole
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
-from .cli import ArgParser, fail
+from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError, load_config
 from .rundir import new_run_dir
 
@@ -80,12 +79,7 @@ def train(config: Config, out: Path, address: str | None = None, echo=print, res
 
     from .driver import Driver
 
-    started_here = not ray.is_initialized()
-    if started_here:
-        if address is None:
-            ray.init(include_dashboard=False, logging_level=logging.WARNING)
-        else:
-            ray.init(address=address, logging_level=logging.WARNING)
+    started_here = connect_ray(address)
     try:
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)

@@ -17,7 +17,6 @@ lists, `sweep.samples` repeats the grid over seeds; other top-level keys overrid
 from __future__ import annotations
 
 import json
-import logging
 import math
 import shutil
 import sys
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from .cli import ArgParser, fail
+from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError, load_config, to_dict
 
 EXPERIMENT = "sweep"
@@ -178,12 +177,7 @@ def main(argv=None) -> int:
     from ray.tune.schedulers import ASHAScheduler
 
     out = Path(args.out).resolve()
-    if ray.is_initialized():
-        started = False
-    else:
-        ray.init(address=args.address, include_dashboard=False if args.address is None else None,
-                 logging_level=logging.WARNING)
-        started = True
+    started = connect_ray(args.address)
     try:
         trainable = tune.with_resources(run_trial, trial_resources(first))
         experiment = out / "tune" / EXPERIMENT

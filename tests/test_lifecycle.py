@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -219,8 +218,8 @@ def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(tmp_path):
     assert (tmp_path / "run" / "config.yaml").exists()
 
 
-def test_evaluate_30_episodes_compare_and_plot(ray_local, tmp_path):
-    from es_ray import compare, evaluate, plot
+def test_evaluate_30_episodes(ray_local, tmp_path):
+    from es_ray import evaluate
 
     a, b = tmp_path / "a", tmp_path / "b"
     train(cartpole("stop.generations=2"), a, **QUIET)
