@@ -15,6 +15,7 @@ from torch.nn import functional as F
 from .config import PolicyConfig
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+CONV_STRIDES = (4, 2, 1)  # the Nature network's three convolutions
 
 
 class FlatPolicy(nn.Module):
@@ -144,7 +145,9 @@ class NaturePolicy(FlatPolicy):
             nn.Linear(512, num_actions, bias=False), VirtualBatchNorm(num_actions, scale=True),
         )
         self.vbn = [m for m in self.features if isinstance(m, VirtualBatchNorm)]
+        self.layers = [m for m in self.features if isinstance(m, (nn.Conv2d, nn.Linear))]
         self.reference: torch.Tensor | None = None
+        self._reference_nhwc: torch.Tensor | None = None
         self._obs = torch.zeros(1, in_channels, 84, 84)
         self._flatten()
 
@@ -158,12 +161,16 @@ class NaturePolicy(FlatPolicy):
 
     def set_reference(self, batch: np.ndarray) -> None:
         self.reference = torch.tensor(np.asarray(batch), dtype=torch.float32).div_(255.0)  # a private copy
+        self._reference_nhwc = None  # the fused path's channels-last copy, made on first use
 
     @torch.inference_mode()
     def refresh(self) -> None:
         """Recompute the VBN statistics of the reference batch for the current θ."""
         if self.reference is None:
             raise RuntimeError("NaturePolicy needs a reference batch (set_reference) before use")
+        if self.fast:
+            self._refresh_fused()
+            return
         for m in self.vbn:
             m.update_stats = True
         try:
@@ -171,26 +178,52 @@ class NaturePolicy(FlatPolicy):
         finally:
             for m in self.vbn:
                 m.update_stats = False
-        if self.fast:
-            self._pack_fused()
 
     def _pack_fused(self) -> None:
         """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
         subtraction of the mean stays before the scaling, so the result matches the plain path
-        (folding the mean into a bias instead loses ~1e-5 to cancellation)."""
-        layers = [m for m in self.features if isinstance(m, (nn.Conv2d, nn.Linear))]
+        (folding the mean into a bias instead loses ~1e-5 to cancellation). Conv weights are
+        copied to channels-last: oneDNN runs these convolutions 20–40 % faster in NHWC, at
+        batch 1 and for the reference batch alike."""
         self.fused = []
-        for layer, bn in zip(layers, self.vbn):
+        for layer, bn in zip(self.layers, self.vbn):
+            w = layer.weight
+            if w.dim() == 4:
+                w = w.contiguous(memory_format=torch.channels_last)
             scale = None if bn.scale is None else 1 + bn.scale
-            self.fused.append((layer.weight, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
+            self.fused.append((w, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
+
+    @staticmethod
+    def _linear_map(i: int, w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        if i < 3:
+            return F.conv2d(x, w, stride=CONV_STRIDES[i])
+        return F.linear(x.flatten(1) if i == 3 else x, w)
+
+    def _refresh_fused(self) -> None:
+        """`VirtualBatchNorm.update_stats` for every layer (the same two-pass mean and variance),
+        on the fused channels-last layers; tests keep it equal to the module path."""
+        self._pack_fused()  # its statistics tensors are the VBN buffers, filled in below
+        if self._reference_nhwc is None:
+            self._reference_nhwc = self.reference.contiguous(memory_format=torch.channels_last)
+        x = self._reference_nhwc
+        for i, ((w, mean, var, *rest), bn) in enumerate(zip(self.fused, self.vbn)):
+            y = self._linear_map(i, w, x)
+            dims = [0] + list(range(2, y.dim()))
+            shape = (1, -1) + (1,) * (y.dim() - 2)
+            mean.copy_(y.mean(dim=dims))
+            centred = y - mean.view(shape)
+            var.copy_((centred * centred).mean(dim=dims))
+            bn.inv_std.copy_(torch.rsqrt(var + bn.eps))
+            if i < len(self.fused) - 1:
+                x = F.elu(F.batch_norm(y, mean, var, *rest), inplace=True)
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
-        (w1, *n1), (w2, *n2), (w3, *n3), (w4, *n4), (w5, *n5) = self.fused
-        x = F.elu(F.batch_norm(F.conv2d(x, w1, stride=4), *n1))
-        x = F.elu(F.batch_norm(F.conv2d(x, w2, stride=2), *n2))
-        x = F.elu(F.batch_norm(F.conv2d(x, w3, stride=1), *n3))
-        x = F.elu(F.batch_norm(F.linear(x.flatten(1), w4), *n4))
-        return F.batch_norm(F.linear(x, w5), *n5)
+        last = len(self.fused) - 1
+        for i, (w, *norm) in enumerate(self.fused):
+            x = F.batch_norm(self._linear_map(i, w, x), *norm)
+            if i < last:
+                x = F.elu(x, inplace=True)
+        return x
 
     @torch.inference_mode()
     def forward_batch(self, obs: np.ndarray, fused: bool = False) -> np.ndarray:

@@ -176,6 +176,8 @@ def test_fast_step_equals_the_wrapper_stack(game):
 
 
 def test_fused_forward_matches_the_module_path():
+    """Statistics (refresh) and outputs (act, forward_batch) of the fused channels-last path
+    against the torch modules, each path computing its own VBN statistics."""
     torch.set_num_threads(1)
     policy, env = nature()
     rng = np.random.default_rng(5)
@@ -183,15 +185,22 @@ def test_fused_forward_matches_the_module_path():
     states = collect_reference_batch(env, 32, 0.05, rng)
     for _ in range(3):
         policy.set_flat(policy.init_theta(rng))
+        policy.fast = False
         policy.refresh()
+        stats = [(m.mean.clone(), m.var.clone(), m.inv_std.clone()) for m in policy.vbn]
         plain = policy.forward_batch(states)
+        actions = [policy.act(s) for s in states[:8]]
+        policy.fast = True
+        policy.refresh()
+        for (mean, var, inv_std), m in zip(stats, policy.vbn):
+            # The mean matters relative to the spread it is normalised by.
+            assert (np.abs(m.mean.numpy() - mean.numpy()) <= 1e-5 * np.sqrt(var.numpy())).all()
+            np.testing.assert_allclose(m.var, var, rtol=1e-5)
+            np.testing.assert_allclose(m.inv_std, inv_std, rtol=1e-5)
         fast = policy.forward_batch(states, fused=True)
         np.testing.assert_allclose(fast, plain, rtol=1e-5, atol=1e-5)
-        for i in range(4):
-            policy.fast = False
-            a = policy.act(states[i])
-            policy.fast = True
-            assert policy.act(states[i]) == a == int(np.argmax(plain[i]))
+        assert [policy.act(s) for s in states[:8]] == actions == list(np.argmax(plain[:8], axis=1))
+        assert policy.fused[0][0].is_contiguous(memory_format=torch.channels_last)
 
 
 def test_fast_paths_give_the_same_run(ray_local, tmp_path):
