@@ -160,8 +160,8 @@ class NaturePolicy(FlatPolicy):
         return np.concatenate(parts).astype(np.float32)
 
     def set_reference(self, batch: np.ndarray) -> None:
-        self.reference = torch.tensor(np.asarray(batch), dtype=torch.float32).div_(255.0)  # a private copy
-        self._reference_nhwc = None  # the fused path's channels-last copy, made on first use
+        self.reference = torch.tensor(np.asarray(batch), dtype=torch.uint8)  # a private copy
+        self._reference_nhwc = None  # the fused path's input (raw pixels, channels-last), made on first use
 
     @torch.inference_mode()
     def refresh(self) -> None:
@@ -174,7 +174,7 @@ class NaturePolicy(FlatPolicy):
         for m in self.vbn:
             m.update_stats = True
         try:
-            self.features(self.reference)
+            self.features(self.reference.float().div_(255.0))
         finally:
             for m in self.vbn:
                 m.update_stats = False
@@ -182,21 +182,26 @@ class NaturePolicy(FlatPolicy):
     def _pack_fused(self) -> None:
         """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
         subtraction of the mean stays before the scaling, so the result matches the plain path
-        (folding the mean into a bias instead loses ~1e-5 to cancellation). Conv weights are
-        copied to channels-last: oneDNN runs these convolutions 20–40 % faster in NHWC, at
-        batch 1 and for the reference batch alike."""
+        (folding the mean into a bias instead loses ~1e-5 to cancellation). Each convolution
+        gets the memory format its fastest batch-1 kernel wants (measured, README): oneDNN
+        runs the first two 30–40 % faster in channels-last, while the 9×9 third one goes to
+        torch's own kernel, which is fastest on plain NCHW."""
         self.fused = []
-        for layer, bn in zip(self.layers, self.vbn):
+        for i, (layer, bn) in enumerate(zip(self.layers, self.vbn)):
             w = layer.weight
-            if w.dim() == 4:
+            if i == 0:  # takes raw pixel values: the /255 of the input moves into the weight
+                w = w * (1.0 / 255.0)
+            if i < 2:
                 w = w.contiguous(memory_format=torch.channels_last)
             scale = None if bn.scale is None else 1 + bn.scale
             self.fused.append((w, bn.mean, bn.var, scale, bn.beta, False, 0.0, bn.eps))
 
     @staticmethod
     def _linear_map(i: int, w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        if i < 3:
+        if i < 2:
             return F.conv2d(x, w, stride=CONV_STRIDES[i])
+        if i == 2:  # NCHW in, so that the flatten below is a view and not a copy
+            return F.conv2d(x.contiguous(), w, stride=CONV_STRIDES[i])
         return F.linear(x.flatten(1) if i == 3 else x, w)
 
     def _refresh_fused(self) -> None:
@@ -204,7 +209,7 @@ class NaturePolicy(FlatPolicy):
         on the fused channels-last layers; tests keep it equal to the module path."""
         self._pack_fused()  # its statistics tensors are the VBN buffers, filled in below
         if self._reference_nhwc is None:
-            self._reference_nhwc = self.reference.contiguous(memory_format=torch.channels_last)
+            self._reference_nhwc = self.reference.float().contiguous(memory_format=torch.channels_last)
         x = self._reference_nhwc
         for i, ((w, mean, var, *rest), bn) in enumerate(zip(self.fused, self.vbn)):
             y = self._linear_map(i, w, x)
@@ -218,6 +223,7 @@ class NaturePolicy(FlatPolicy):
                 x = F.elu(F.batch_norm(y, mean, var, *rest), inplace=True)
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """The network on raw pixel values 0–255 (as float), with the packed layers."""
         last = len(self.fused) - 1
         for i, (w, *norm) in enumerate(self.fused):
             x = F.batch_norm(self._linear_map(i, w, x), *norm)
@@ -229,15 +235,16 @@ class NaturePolicy(FlatPolicy):
     def forward_batch(self, obs: np.ndarray, fused: bool = False) -> np.ndarray:
         """Outputs for a batch of uint8 states; row i equals the output for state i alone.
         `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
-        x = torch.as_tensor(np.asarray(obs)).float().div_(255.0)
-        return (self._forward_fused(x) if fused else self.features(x)).numpy()
+        x = torch.as_tensor(np.asarray(obs)).float()
+        return (self._forward_fused(x) if fused else self.features(x.div_(255.0))).numpy()
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> int:
-        self._obs[0].copy_(torch.as_tensor(np.asarray(obs))).div_(255.0)
-        if self.fast:
-            return int(torch.argmax(self._forward_fused(self._obs)[0]))
-        return int(torch.argmax(self.features(self._obs)[0]))
+        x = self._obs
+        x[0].copy_(torch.as_tensor(np.asarray(obs)))
+        if self.fast:  # raw pixels: the fused first layer carries the /255
+            return int(self._forward_fused(x).numpy().argmax())
+        return int(torch.argmax(self.features(x.div_(255.0))[0]))
 
 
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:

@@ -101,11 +101,13 @@ def test_vbn_normalises_the_reference_batch():
     rng = np.random.default_rng(3)
     policy.set_reference(collect_reference_batch(env, 64, 0.1, rng))
     policy.set_flat(policy.init_theta(rng))
-    policy.refresh()
-    out = policy.forward_batch((policy.reference * 255).round().numpy().astype(np.uint8))
-    # last layer: VBN with scale 1 + 0 and shift 0 → the reference batch has mean 0, std 1 per action
-    np.testing.assert_allclose(out.mean(axis=0), 0, atol=1e-3)
-    np.testing.assert_allclose(out.std(axis=0), 1, atol=1e-3)
+    for fast in (False, True):
+        policy.fast = fast
+        policy.refresh()
+        out = policy.forward_batch(policy.reference.numpy(), fused=fast)
+        # last layer: VBN with scale 1 + 0 and shift 0 → the reference batch has mean 0, std 1 per action
+        np.testing.assert_allclose(out.mean(axis=0), 0, atol=1e-3)
+        np.testing.assert_allclose(out.std(axis=0), 1, atol=1e-3)
 
 
 def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path):
