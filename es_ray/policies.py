@@ -223,13 +223,14 @@ class NaturePolicy(FlatPolicy):
                 x = F.elu(F.batch_norm(y, mean, var, *rest), inplace=True)
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
-        """The network on raw pixel values 0–255 (as float), with the packed layers."""
-        last = len(self.fused) - 1
-        for i, (w, *norm) in enumerate(self.fused):
-            x = F.batch_norm(self._linear_map(i, w, x), *norm)
-            if i < last:
-                x = F.elu(x, inplace=True)
-        return x
+        """The network on raw pixel values 0–255 (as float), with the packed layers; written
+        out layer by layer, which is a few per cent faster at batch 1 than a loop."""
+        (w1, *n1), (w2, *n2), (w3, *n3), (w4, *n4), (w5, *n5) = self.fused
+        x = F.elu(F.batch_norm(F.conv2d(x, w1, stride=4), *n1), inplace=True)
+        x = F.elu(F.batch_norm(F.conv2d(x, w2, stride=2), *n2), inplace=True)
+        x = F.elu(F.batch_norm(F.conv2d(x.contiguous(), w3, stride=1), *n3), inplace=True)
+        x = F.elu(F.batch_norm(F.linear(x.flatten(1), w4), *n4), inplace=True)
+        return F.batch_norm(F.linear(x, w5), *n5)
 
     @torch.inference_mode()
     def forward_batch(self, obs: np.ndarray, fused: bool = False) -> np.ndarray:
