@@ -28,6 +28,7 @@ import numpy as np
 from .cli import ArgParser
 
 PAPER_LAMBDA, PAPER_MU = 798, 50
+PHASES = ("play", "reset", "refresh", "perturb")  # fields of rollout.Timings
 
 
 def _pong_config(sets: list[str]):
@@ -77,12 +78,26 @@ def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size:
                            f"env.max_episode_steps={cap}", f"noise.size={noise_size}", "eval.episodes=0",
                            f"stop.generations={generations + 10}"])
     driver = Driver.remote(config, run_dir)
-    rows = [ray.get(driver.step.remote()) for _ in range(generations)]
-    fps = [r["gen_fps"] for r in rows[1:]] or [rows[0]["gen_fps"]]  # the first generation warms up
+    first = ray.get(driver.step.remote())  # warms up: imports, first ROM loads, page faults
+    ray.get(driver.worker_timings.remote())
+    rows = [ray.get(driver.step.remote()) for _ in range(generations - 1)] or [first]
+    fps = [r["gen_fps"] for r in rows]
     median = statistics.median(fps)
     return {"workers": cores, "lambda": lam, "episode_cap": cap, "generations": generations,
             "frames_per_s": median, "frames_per_s_per_core": median / cores,
-            "per_generation_fps": [round(f) for f in fps]}, driver
+            "per_generation_fps": [round(f) for f in fps],
+            "worker_time": _time_split(ray.get(driver.worker_timings.remote()))}, driver
+
+
+def _time_split(timings: list[dict]) -> dict:
+    """Where the workers' wall time went over the measured generations, summed over workers."""
+    total = {k: sum(t[k] for t in timings) for k in timings[0]}
+    episodes = max(total["episodes"], 1)
+    share = {k: round(total[k] / total["wall"], 4) for k in PHASES}
+    share["waiting_or_ray"] = round(1.0 - total["busy"] / total["wall"], 4)
+    return {"share": share, "episodes": total["episodes"],
+            "ms_per_step_playing": 1e3 * total["play"] / max(total["steps"], 1),
+            "ms_per_episode": {k: round(1e3 * total[k] / episodes, 1) for k in PHASES if k != "play"}}
 
 
 def optimizer_updates(noise_size: int, repeats: int) -> dict:
@@ -190,12 +205,20 @@ def main(argv=None) -> int:
             noise_size = 25_000_000 if quick else 250_000_000
             b, driver = es_generations(cores, lam=2 * cores if quick else 8 * cores, cap=200 if quick else 1000,
                                        generations=2 if quick else 4, noise_size=noise_size, run_dir=f"{tmp}/b")
+            # a again right after b: this machine's speed drifts by tens of per cent over
+            # minutes, so b is compared with the mean of the a measured on either side of it.
+            a_after = plain_limit(300 if quick else 3000, fast=True)
+            results["a_plain_limit"]["fast_path_after_b"] = a_after
+            a_fast_mean = (a_fast["frames_per_s"] + a_after["frames_per_s"]) / 2
             b["ratio_to_plain_library_path"] = b["frames_per_s_per_core"] / a_plain["frames_per_s"]
-            b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast["frames_per_s"]
+            b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast_mean
             results["b_es_ray"] = b
+            share = b["worker_time"]["share"]
             show("b. es_ray ES generations on Pong", f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
                  f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
-                 f"{b['ratio_to_plain_fast_path']:.2f} (fast path)")
+                 f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
+                 f"{a_after['frames_per_s']:,.0f} after b); worker time: "
+                 + ", ".join(f"{k} {v:.1%}" for k, v in share.items()))
             d = memory(driver, noise_size * 4)
             results["d_memory"] = d
             show("d. memory", f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "

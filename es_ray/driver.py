@@ -336,6 +336,10 @@ class Driver:
     def worker_pids(self) -> list[int]:
         return [i.pid for i in ray.get([w.info.remote() for w in self.workers])]
 
+    def worker_timings(self) -> list[dict]:
+        """Each training worker's time split since the last call (see `Worker.take_timings`)."""
+        return ray.get([w.take_timings.remote() for w in self.workers])
+
     def worker_noise_flags(self) -> list[dict]:
         return ray.get([w.noise_table_flags.remote() for w in self.workers])
 

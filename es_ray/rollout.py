@@ -1,9 +1,13 @@
 """Playing episodes: one environment, one policy network, the noise table. No Ray here."""
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 import torch
+
+from dataclasses import dataclass
 
 from .config import Config
 from .envs import make_env, make_fast_env
@@ -12,15 +16,38 @@ from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
 
 
-def run_episode(env, policy: FlatPolicy, seed: int) -> tuple[float, int]:
+@dataclass
+class Timings:
+    """Where an evaluator's time went, in seconds: what `python -m es_ray.bench` reports per
+    worker (a perf_counter pair per phase of an episode; nothing per step)."""
+    perturb: float = 0.0  # θ + σε into the network
+    refresh: float = 0.0  # VBN statistics of the reference batch
+    reset: float = 0.0  # env.reset(seed): ALE reloads the ROM to seed the emulator
+    play: float = 0.0  # the steps: network forward and emulator
+    episodes: int = 0
+    steps: int = 0
+
+    def busy(self) -> float:
+        return self.perturb + self.refresh + self.reset + self.play
+
+
+def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = None) -> tuple[float, int]:
     """Greedy episode from `env.reset(seed=seed)` until termination or the env's step cap."""
+    t0 = time.perf_counter()
     obs, _ = env.reset(seed=int(seed))
+    if timings is not None:
+        t1 = time.perf_counter()
+        timings.reset += t1 - t0
     total, steps = 0.0, 0
     while True:
         obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
         total += float(reward)
         steps += 1
         if terminated or truncated:
+            if timings is not None:
+                timings.play += time.perf_counter() - t1
+                timings.episodes += 1
+                timings.steps += steps
             return total, steps
 
 
@@ -64,6 +91,7 @@ class Evaluator:
                 raise ValueError("this policy uses virtual batch norm and needs a reference batch")
             self.policy.set_reference(reference)
         self.noise = NoiseTable(table, self.policy.num_params) if table is not None else None
+        self.timings = Timings()
 
     def _make_env(self):
         if self.render_mode is not None:  # videos render through the plain wrapper stack
@@ -71,17 +99,21 @@ class Evaluator:
         return make_fast_env(self.config.env, self.config.policy.fast)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
+        t0 = time.perf_counter()
         if self.noise is None:
             if offspring.perturbation.sign != 0:
                 raise ValueError("this evaluator has no noise table: it plays θ itself only")
             self.policy.set_flat(theta)
         else:
             self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
+        t1 = time.perf_counter()
         self.policy.refresh()
+        self.timings.perturb += t1 - t0
+        self.timings.refresh += time.perf_counter() - t1
         retries = self.config.workers.episode_retries
         for attempt in range(retries + 1):
             try:
-                ret, steps = run_episode(self.env, self.policy, offspring.env_seed)
+                ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings)
                 return Score(offspring.id, ret, steps)
             except Exception as exc:  # an emulator or user env may raise anything
                 error = exc

@@ -1,7 +1,9 @@
 """The Ray worker actor: a persistent `Evaluator` serving chunks of offspring."""
 from __future__ import annotations
 
+import dataclasses
 import os
+import time
 
 import numpy as np
 import ray
@@ -26,6 +28,7 @@ class Worker:
         self.config, self.index = config, index
         self.evaluator: Evaluator | None = None
         self._theta_generation, self._theta = None, None
+        self._timings_since = time.perf_counter()
 
     def attach(self, refs: list) -> WorkerInfo:
         # refs = [noise table or None, VBN reference batch or None], inside a list so Ray hands
@@ -52,6 +55,15 @@ class Worker:
         theta = self._theta_for(task)
         scores = tuple(self.evaluator.score(theta, task.sigma, o) for o in task.offspring)
         return TaskResult(task.generation, self.index, scores)
+
+    def take_timings(self) -> dict:
+        """The evaluator's `Timings` since the last call, plus the wall time they cover (the
+        difference is time spent waiting for work or in Ray), then start counting afresh."""
+        now, t = time.perf_counter(), self.evaluator.timings
+        out = {**dataclasses.asdict(t), "busy": t.busy(), "wall": now - self._timings_since}
+        self.evaluator.timings = type(t)()
+        self._timings_since = now
+        return out
 
     def noise_table_flags(self) -> dict:
         t = self.evaluator.noise.table

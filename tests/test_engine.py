@@ -101,3 +101,21 @@ def test_cartpole_configs_solve_the_task(ray_local, tmp_path, name):
     config = load_config(ROOT / "configs" / name, ["stop.time_s=null"])
     last = train(config, tmp_path / "run", echo=lambda _: None)
     assert last["stop"] == "eval_return" and last["eval_return"] >= 475
+
+
+def test_evaluator_timings_account_for_each_episode():
+    """The bench's per-worker time split: one episode adds one count, its steps, and time to
+    every phase; a fresh Timings starts from zero."""
+    from es_ray.noise import Perturbation, make_table
+    from es_ray.protocol import Offspring
+    from es_ray.rollout import Evaluator, Timings
+
+    config = load_config(None, ["env.id=CartPole-v1", "noise.size=100000"])
+    evaluator = Evaluator(config, make_table(100_000, 0), None)
+    theta = evaluator.policy.init_theta(np.random.default_rng(0))
+    scores = [evaluator.score(theta, 0.1, Offspring(k, Perturbation(17 * k, 1), k)) for k in range(3)]
+    t = evaluator.timings
+    assert t.episodes == 3 and t.steps == sum(s.steps for s in scores)
+    assert t.play > 0 and t.reset > 0 and t.perturb > 0 and t.refresh >= 0
+    assert t.busy() == pytest.approx(t.play + t.reset + t.perturb + t.refresh)
+    assert Timings().busy() == 0.0
