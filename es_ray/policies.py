@@ -171,6 +171,7 @@ class NaturePolicy(FlatPolicy):
         if self.fast:
             self._refresh_fused()
             return
+        self.fused = []  # packed copies of the old weights must not outlive them
         for m in self.vbn:
             m.update_stats = True
         try:
@@ -206,7 +207,7 @@ class NaturePolicy(FlatPolicy):
 
     def _refresh_fused(self) -> None:
         """`VirtualBatchNorm.update_stats` for every layer (the same two-pass mean and variance),
-        on the fused channels-last layers; tests keep it equal to the module path."""
+        computed on the packed layers of the fast path; tests keep it equal to the module path."""
         self._pack_fused()  # its statistics tensors are the VBN buffers, filled in below
         if self._reference_nhwc is None:
             self._reference_nhwc = self.reference.float().contiguous(memory_format=torch.channels_last)
@@ -237,6 +238,8 @@ class NaturePolicy(FlatPolicy):
         """Outputs for a batch of uint8 states; row i equals the output for state i alone.
         `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
         x = torch.as_tensor(np.asarray(obs)).float()
+        if fused and not self.fused:  # statistics from a module-path refresh: pack them now
+            self._pack_fused()
         return (self._forward_fused(x) if fused else self.features(x.div_(255.0))).numpy()
 
     @torch.inference_mode()

@@ -217,3 +217,20 @@ def test_fast_paths_give_the_same_run(ray_local, tmp_path):
         train(load_config(ROOT / "configs/atari/pong.yaml", sets + [f"policy.fast={fast}"]), out, echo=lambda _: None)
         thetas.append(np.load(out / "theta.npy"))
     assert thetas[0].tobytes() == thetas[1].tobytes()
+
+
+def test_fused_pack_never_outlives_its_weights():
+    """A module-path refresh drops the packed copies, so a later fused forward packs the
+    current θ rather than running on the copies of an older one."""
+    torch.set_num_threads(1)
+    policy, env = nature()
+    rng = np.random.default_rng(11)
+    policy.set_reference(collect_reference_batch(env, 32, 0.1, rng))
+    states = collect_reference_batch(env, 4, 0.1, rng)
+    policy.set_flat(policy.init_theta(rng))
+    policy.refresh()  # fast: packs θ_1
+    policy.fast = False
+    policy.set_flat(policy.init_theta(rng))
+    policy.refresh()  # module path: θ_2
+    np.testing.assert_allclose(policy.forward_batch(states, fused=True), policy.forward_batch(states),
+                               rtol=1e-5, atol=1e-5)
