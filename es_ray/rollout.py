@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import torch
-
-from dataclasses import dataclass
 
 from .config import Config
 from .envs import make_env, make_fast_env
@@ -30,14 +29,18 @@ class Timings:
     def busy(self) -> float:
         return self.perturb + self.refresh + self.reset + self.play
 
+    def add_episode(self, reset: float, play: float, steps: int) -> None:
+        self.reset += reset
+        self.play += play
+        self.episodes += 1
+        self.steps += steps
+
 
 def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = None) -> tuple[float, int]:
     """Greedy episode from `env.reset(seed=seed)` until termination or the env's step cap."""
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=int(seed))
-    if timings is not None:
-        t1 = time.perf_counter()
-        timings.reset += t1 - t0
+    t1 = time.perf_counter()
     total, steps = 0.0, 0
     while True:
         obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
@@ -45,9 +48,7 @@ def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = No
         steps += 1
         if terminated or truncated:
             if timings is not None:
-                timings.play += time.perf_counter() - t1
-                timings.episodes += 1
-                timings.steps += steps
+                timings.add_episode(t1 - t0, time.perf_counter() - t1, steps)
             return total, steps
 
 
