@@ -171,7 +171,6 @@ class NaturePolicy(FlatPolicy):
         if self.fast:
             self._refresh_fused()
             return
-        self.fused = []  # packed copies of the old weights must not outlive them
         for m in self.vbn:
             m.update_stats = True
         try:
@@ -179,6 +178,7 @@ class NaturePolicy(FlatPolicy):
         finally:
             for m in self.vbn:
                 m.update_stats = False
+        self._pack_fused()  # so that a fused forward never runs on copies of an older θ
 
     def _pack_fused(self) -> None:
         """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
@@ -238,8 +238,6 @@ class NaturePolicy(FlatPolicy):
         """Outputs for a batch of uint8 states; row i equals the output for state i alone.
         `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
         x = torch.as_tensor(np.asarray(obs)).float()
-        if fused and not self.fused:  # statistics from a module-path refresh: pack them now
-            self._pack_fused()
         return (self._forward_fused(x) if fused else self.features(x.div_(255.0))).numpy()
 
     @torch.inference_mode()

@@ -10,7 +10,7 @@ import ray
 
 from .config import Config
 from .protocol import Task, TaskResult, WorkerInfo
-from .rollout import Evaluator
+from .rollout import Evaluator, Timings
 
 
 class NotAttached(RuntimeError):
@@ -61,7 +61,7 @@ class Worker:
         difference is time spent waiting for work or in Ray), then start counting afresh."""
         now, t = time.perf_counter(), self.evaluator.timings
         out = {**dataclasses.asdict(t), "busy": t.busy(), "wall": now - self._timings_since}
-        self.evaluator.timings = type(t)()
+        self.evaluator.timings = Timings()
         self._timings_since = now
         return out
 

@@ -220,8 +220,8 @@ def test_fast_paths_give_the_same_run(ray_local, tmp_path):
 
 
 def test_fused_pack_never_outlives_its_weights():
-    """A module-path refresh drops the packed copies, so a later fused forward packs the
-    current θ rather than running on the copies of an older one."""
+    """A module-path refresh repacks the fused layers too, so a later fused forward runs on
+    the current θ rather than on the copies of an older one."""
     torch.set_num_threads(1)
     policy, env = nature()
     rng = np.random.default_rng(11)
