@@ -25,7 +25,11 @@ optimizer:
   csa: false             # canonical: cumulative step-size adaptation of σ
   step: adam             # openai: adam | sgd (with momentum)
   momentum: 0.9          # openai: SGD momentum
-  weight_decay: 0.005    # openai: L2 coefficient added to the gradient
+  weight_decay: 0.005    # openai: c in −g + c·θ, the quantity Adam/SGD minimise (the starter's l2coeff);
+                         #   it multiplies θ, and only its ratio to g counts (Adam ignores scale), so with
+                         #   divide_by_sigma: true the decay is σ times weaker than the starter's
+  divide_by_sigma: true  # openai: g = Σ r_i ε_i / (λσ) as in the paper's Algorithm 1; false: Σ r_i ε_i / λ
+                         #   as in the OpenAI starter code (es.py), which configs/paper/*_openai.yaml use
   batch_size: 32         # openai: noise slices stacked per matrix product when summing g
 workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
@@ -41,8 +45,8 @@ eval:
 checkpoint:
   every: 10              # checkpoint every this many generations (and always at the end)
   keep: 3                # keep the newest this many (marked ones always stay); null = keep all
-  mark_frames: 1000000000  # the paper's early mark: a checkpoint at 1 billion frames ...
-  mark_time_s: 3600.0    # ... or at 1 hour, whichever comes first
+  mark_frames: 1000000000  # the paper's early ("1 hour") mark: a checkpoint at 1 billion frames ...
+  mark_time_s: 7200.0    # ... or at 2 hours of wall time, whichever comes first
 stop:                    # the run stops at the first condition met; null = no limit
   generations: 100       # generations
   frames: null           # training frames (agent steps × frame skip)

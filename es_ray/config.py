@@ -58,7 +58,8 @@ class OptimizerConfig:
     csa: bool = False  # canonical: cumulative step-size adaptation of σ
     step: str = "adam"  # openai: adam | sgd (with momentum)
     momentum: float = 0.9  # openai sgd momentum
-    weight_decay: float = 0.005  # openai: L2 coefficient added to the gradient
+    weight_decay: float = 0.005  # openai: c in the minimised −g + c·θ handed to Adam/SGD (the starter's l2coeff)
+    divide_by_sigma: bool = True  # openai: g = Σ r ε / (λσ) (paper Alg. 1); false: / λ (the OpenAI starter)
     batch_size: int = 32  # openai: noise slices stacked per matrix product when summing the gradient
 
 
@@ -86,8 +87,8 @@ class EvalConfig:
 class CheckpointConfig:
     every: int | None = 10  # checkpoint every this many generations (and always at the end)
     keep: int | None = 3  # keep the newest this many (marked ones are always kept); None = all
-    mark_frames: int | None = 1_000_000_000  # the paper's early mark: 1 billion frames ...
-    mark_time_s: float | None = 3600.0  # ... or 1 hour, whichever comes first
+    mark_frames: int | None = 1_000_000_000  # the paper's early mark ("1 hour"): 1 billion frames ...
+    mark_time_s: float | None = 7200.0  # ... or 2 hours of wall time, whichever comes first
 
 
 @dataclass(frozen=True)

@@ -312,7 +312,7 @@ class Driver:
         k, mark = self.cfg.checkpoint, None
         if not self.mark_done and ((k.mark_frames is not None and self.frames >= k.mark_frames)
                                    or (k.mark_time_s is not None and elapsed >= k.mark_time_s)):
-            mark, self.mark_done = "1h/1B frames", True
+            mark, self.mark_done = "paper 1-hour mark (2 h / 1B frames)", True
         periodic = k.every is not None and self.generation % k.every == 0
         if not (stop or mark or periodic):
             return
@@ -321,7 +321,8 @@ class Driver:
             self.opt.state_dict(), self.rng.bit_generator.state, self.cfg, self.reference, mark))
         ckpt.prune(self.run.path, k.keep)
         if mark:
-            self.events.append(f"checkpoint {path.name} marks the paper's 1-hour / 1-billion-frame point")
+            self.events.append(f"checkpoint {path.name} marks the paper's '1 hour' solution "
+                               f"(2 h or 1 billion frames, whichever came first)")
 
     def stop_reached(self) -> str | None:
         """The stop condition already met before any step (a resumed, finished run), if any."""

@@ -44,11 +44,19 @@ def test_canonical_nan_scores_rank_worst():
 
 
 def test_openai_nan_and_inf_rank_worst():
-    from es_ray.optimizers.base import sanitize
-
-    s = sanitize([1.0, np.nan, np.inf, -np.inf, -5.0])
-    r = centered_ranks(s)
-    assert r[0] == 0.5 and r[4] == 0.25 and max(r[1], r[2], r[3]) < 0.25
+    """An OpenAIES told NaN and ±inf scores steps exactly as if those offspring had scored
+    worst: ranks by hand, g by hand, one SGD step without momentum or decay."""
+    t = np.array([1, 0, 0, 2, 0, 1], dtype=np.float32)  # ε(0) = [1, 0, 0], ε(3) = [2, 0, 1]
+    noise = NoiseTable(t, 3)
+    opt = OpenAIES(np.zeros(3, np.float32), noise, lam=4, sigma=0.5, lr=1.0, step="sgd", momentum=0.0,
+                   weight_decay=0.0)
+    offspring = [Perturbation(0, +1), Perturbation(0, -1), Perturbation(3, +1), Perturbation(3, -1)]
+    opt.tell(offspring, [1.0, np.nan, np.inf, -5.0])
+    # worst first: NaN (position 1), inf (position 2, ties keep position order), -5, then 1.0
+    ranks = np.array([3, 0, 1, 2]) / 3 - 0.5
+    g = ((ranks[0] - ranks[1]) * np.array([1, 0, 0]) + (ranks[2] - ranks[3]) * np.array([2, 0, 1])) / (0.5 * 4)
+    np.testing.assert_allclose(opt.theta, g, rtol=1e-6)  # SGD(momentum 0): θ ← θ − lr·(−g)
+    assert opt.theta[0] > 0 > opt.theta[2]  # towards the finite best (+ε(0)), away from +ε(3)
 
 
 def test_centered_ranks():
@@ -91,6 +99,78 @@ def test_openai_batched_sum_equals_plain_sum():
     plain = sum(r[k] * p.sign * noise.get(p.index) for k, p in enumerate(offspring)) / (0.1 * 50)
     for step in results:
         np.testing.assert_allclose(step, plain, rtol=1e-4, atol=1e-6)
+
+
+def starter_update_by_hand(theta0, eps, returns, sigma, stepsize, l2coeff, generations):
+    """The OpenAI ES starter's update written out (es_distributed/es.py and optimizers.py):
+    centered ranks over all 2n returns, g = Σ (r⁺ − r⁻) ε / (2n) with no 1/σ, then its Adam
+    on −g + l2coeff·θ. `eps[t]` is (n, d), `returns(t, θ, eps)` is (n, 2) = [F(θ+σε), F(θ−σε)]."""
+    theta = theta0.astype(np.float32).copy()
+    m = np.zeros_like(theta)
+    v = np.zeros_like(theta)
+    beta1, beta2, epsilon = 0.9, 0.999, 1e-8
+    for t in range(generations):
+        r = returns(t, theta, eps[t])
+        ranks = np.empty(r.size, dtype=int)
+        ranks[r.ravel().argsort(kind="stable")] = np.arange(r.size)
+        proc = (ranks.reshape(r.shape) / (r.size - 1) - 0.5).astype(np.float32)
+        g = np.dot(proc[:, 0] - proc[:, 1], eps[t]).astype(np.float32) / r.size
+        globalg = -g + l2coeff * theta
+        a = stepsize * np.sqrt(1 - beta2 ** (t + 1)) / (1 - beta1 ** (t + 1))
+        m = beta1 * m + (1 - beta1) * globalg
+        v = beta2 * v + (1 - beta2) * (globalg * globalg)
+        theta = theta + (-a * m / (np.sqrt(v) + epsilon))
+    return theta
+
+
+def test_paper_openai_configs_make_the_starter_update():
+    """Every configs/paper/*_openai.yaml builds the starter's update: 20 generations on a toy
+    problem with θ of order 1 against the starter's formulas computed by hand."""
+    from pathlib import Path
+
+    from es_ray.config import load_config
+    from es_ray.optimizers import make_optimizer
+
+    dim, generations = 6, 20
+    target = np.linspace(-1, 2, dim)
+
+    def f(x):
+        return -float(np.sum((np.asarray(x, np.float64) - target) ** 2))
+
+    paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "paper").glob("*_openai.yaml"))
+    assert len(paths) == 8
+    for path in paths:
+        cfg = load_config(path, ["optimizer.lam=10"]).optimizer  # λ 798 → 10 for a toy problem
+        assert (cfg.sigma, cfg.lr, cfg.step, cfg.weight_decay) == (0.02, 0.01, "adam", 0.005)
+        theta0 = np.ones(dim, np.float32)
+        noise = table(dim, size=10_000)
+        opt = make_optimizer(cfg, theta0, noise)
+        rng = np.random.default_rng(0)
+        eps = []
+        for _ in range(generations):
+            offspring = opt.ask(rng)
+            eps.append(np.stack([noise.get(p.index) for p in offspring[::2]]))
+            opt.tell(offspring, [f(opt.candidate(p)) for p in offspring])
+
+        def returns(t, theta, e, sigma=cfg.sigma):  # F at the hand-computed θ ± σε
+            return np.array([[f(theta + np.float32(sigma) * x), f(theta - np.float32(sigma) * x)] for x in e])
+
+        expected = starter_update_by_hand(theta0, eps, returns, cfg.sigma, cfg.lr, cfg.weight_decay, generations)
+        np.testing.assert_allclose(opt.theta, expected, rtol=1e-5, atol=1e-6)
+        assert np.abs(opt.theta - theta0).max() > 0.1  # it moved: the comparison is not vacuous
+    # The paper's 1/σ instead changes θ visibly: the decay is 50× weaker relative to g.
+    opt = make_optimizer(dataclasses_replace(cfg, divide_by_sigma=True), theta0, noise)
+    rng = np.random.default_rng(0)
+    for _ in range(generations):
+        offspring = opt.ask(rng)
+        opt.tell(offspring, [f(opt.candidate(p)) for p in offspring])
+    assert np.abs(opt.theta - expected).max() > 1e-3
+
+
+def dataclasses_replace(obj, **changes):
+    import dataclasses
+
+    return dataclasses.replace(obj, **changes)
 
 
 def sphere(x):

@@ -1,6 +1,7 @@
 # Enduro, openai: the paper's setting for a 400-CPU cluster (Chrabaszcz et al. 2018, Sec. 4):
 # λ = 798 on 399 training workers + 1 evaluation worker, 25k-step episodes, 30 random no-ops,
-# 5-hour budget with a checkpoint at the 1-hour / 1-billion-frame mark.
+# 10 hours of wall time (the paper's "5 hours": each of its 400 CPUs played 2 offspring), with a
+# marked checkpoint at 2 hours or 1 billion frames, whichever comes first (its "1 hour").
 name: enduro_openai
 seed: 0
 env:
@@ -18,7 +19,8 @@ optimizer:
   sigma: 0.02       # noise_stdev of the OpenAI ES starter code
   lr: 0.01          # Adam step size of the OpenAI ES starter code
   step: adam
-  weight_decay: 0.005  # L2 coefficient of the OpenAI ES starter code
+  weight_decay: 0.005  # l2coeff of the OpenAI ES starter code ...
+  divide_by_sigma: false  # ... with the starter's g = Σ r ε / λ, so the decay balances g as there
 workers:
   num: 399          # 399 training workers + 1 evaluation worker = 400 CPUs (the autoscaler adds nodes)
 noise:
@@ -26,8 +28,11 @@ noise:
 eval:
   episodes: 2       # the paper plays θ_t twice per iteration on one CPU
   num_cpus: 1.0
+checkpoint:
+  mark_time_s: 7200        # 2 hours, the paper's "1 hour" solution ...
+  mark_frames: 1000000000  # ... or 1 billion training frames, whichever comes first
 stop:
   generations: null
   frames: null
-  time_s: 18000     # 5 hours
+  time_s: 36000     # 10 hours on 400 CPUs, the paper's "5 hours"
   eval_return: null

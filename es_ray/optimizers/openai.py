@@ -5,9 +5,13 @@
             s⁺_i ← F(θ_t + σ ε_i);  s⁻_i ← F(θ_t − σ ε_i)                          the runtime
         r ← centered ranks of s, r_i ∈ [−0.5, 0.5]                                centered_ranks
         g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            weighted_noise_sum
-        θ_{t+1} ← θ_t + optimizer(g)       (Adam or SGD+momentum, L2 decay)       tell
+        θ_{t+1} ← θ_t + optimizer(−g + c·θ_t)   (Adam or SGD+momentum; c = weight_decay)    tell
 
-The step minimises −g + weight_decay·θ, as in the OpenAI ES starter code.
+The step minimises −g + c·θ, as in the OpenAI ES starter code (es.py: `optimizer.update(-g +
+config.l2coeff * theta)`). The starter's g carries 1/λ, not the paper's 1/(σλ): with
+`divide_by_sigma=False` es_ray computes the starter's g, so its l2coeff means the same here.
+Adam is nearly blind to the scale of what it is given, so only the ratio of c to g counts:
+with the paper's 1/σ at σ = 0.02, c = 0.005 decays 50× less than in the starter.
 """
 from __future__ import annotations
 
@@ -41,8 +45,10 @@ def weighted_noise_sum(noise: NoiseTable, indices: np.ndarray, coeffs: np.ndarra
 
 class OpenAIES(ESOptimizer):
     def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float, lr: float = 0.01,
-                 step: str = "adam", momentum: float = 0.9, weight_decay: float = 0.005, batch_size: int = 32):
+                 step: str = "adam", momentum: float = 0.9, weight_decay: float = 0.005, batch_size: int = 32,
+                 divide_by_sigma: bool = True):
         super().__init__(theta0, noise, lam, sigma)
+        self.divide_by_sigma = divide_by_sigma
         if lam % 2:
             raise ValueError(f"λ = {lam} must be even for mirrored sampling")
         self.weight_decay, self.batch_size = weight_decay, batch_size
@@ -63,7 +69,8 @@ class OpenAIES(ESOptimizer):
         unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
         signs = np.array([p.sign for p in offspring], dtype=np.float64)
         coeffs = np.bincount(inverse, weights=signs * r, minlength=unique.size)
-        g = weighted_noise_sum(self.noise, unique, coeffs, self.batch_size) / np.float32(self.sigma * self.lam)
+        scale = self.sigma * self.lam if self.divide_by_sigma else self.lam
+        g = weighted_noise_sum(self.noise, unique, coeffs, self.batch_size) / np.float32(scale)
         step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
         self.theta += step
         return step
