@@ -3,7 +3,9 @@
 name: default            # run name, prefix of the run directory runs/<name>-<timestamp>
 seed: 0                  # seeds θ_0, the noise table, noise indices and every episode
 env:
-  id: CartPole-v1        # any gymnasium id; ALE/<Game>-v5 gets the paper's Atari pipeline
+  id: CartPole-v1        # any gymnasium id; ALE/<Game>-v5 gets the Atari pipeline named below
+  preprocessing: paper   # Atari only: paper (the published code's wrappers: RGB max, luma, 84×110 crop,
+                         #   FIRE at reset and on life change) | gymnasium (gymnasium's AtariPreprocessing)
   max_episode_steps: 500 # cap on agent steps per episode (paper: 25000 on Atari)
   frame_skip: null       # Atari only; null = the paper's choice (4, or 3 for SpaceInvaders)
   noop_max: 30           # Atari only: up to this many random no-ops at reset
@@ -49,6 +51,6 @@ checkpoint:
   mark_time_s: 7200.0    # ... or at 2 hours of wall time, whichever comes first
 stop:                    # the run stops at the first condition met; null = no limit
   generations: 100       # generations
-  frames: null           # training frames (agent steps × frame skip)
+  frames: null           # training frames (emulator frames on Atari, agent steps elsewhere)
   time_s: null           # seconds of wall time
   eval_return: 475.0     # mean evaluation return of θ_t

@@ -30,7 +30,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class EnvConfig:
-    id: str = "CartPole-v1"  # any gymnasium id; ALE/<Game>-v5 gets the paper's Atari pipeline
+    id: str = "CartPole-v1"  # any gymnasium id; ALE/<Game>-v5 gets an Atari pipeline (preprocessing)
+    preprocessing: str = "paper"  # Atari only: paper (the published code's wrappers) | gymnasium (AtariPreprocessing)
     max_episode_steps: int = 500  # cap on agent steps per episode (paper: 25,000 on Atari)
     frame_skip: int | None = None  # Atari only; None = paper's choice (4, or 3 for SpaceInvaders)
     noop_max: int = 30  # Atari only: up to this many random no-ops at reset
@@ -117,6 +118,7 @@ OPTIMIZERS = ("canonical", "openai")
 POLICIES = ("auto", "mlp", "nature")
 ACTIVATIONS = ("tanh", "relu", "elu")
 STEPS = ("adam", "sgd")
+PREPROCESSING = ("paper", "gymnasium")
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -269,6 +271,8 @@ def validate(c: Config) -> None:
     e = c.env
     _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
     _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")
+    _check(e.preprocessing in PREPROCESSING, "env.preprocessing", f"unknown preprocessing {e.preprocessing!r}",
+           ", ".join(PREPROCESSING))
     _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
     _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
     p = c.policy

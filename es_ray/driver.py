@@ -21,7 +21,7 @@ from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
 from . import checkpoint as ckpt
 from .config import Config, to_dict
-from .envs import frames_per_step, make_env
+from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
 from .protocol import Offspring, Score, Task
@@ -98,7 +98,6 @@ class Driver:
         self.available = [True] * (n + 1)  # index n: the evaluation worker
         self.pings: dict = {}  # ping ref -> worker index
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
-        self.frames_per_step = frames_per_step(config.env)
         self.scalars = ScalarLog(run_dir)
 
         infos = ray.get([w.attach.remote(self.refs) for w in self.workers])
@@ -140,7 +139,7 @@ class Driver:
         returns = np.array([s.ret for s in scores])
         eval_return = self._eval_result(eval_ref)
 
-        gen_frames = sum(s.steps for s in scores) * self.frames_per_step
+        gen_frames = sum(s.frames for s in scores)
         self.frames += gen_frames
         self.episodes += len(scores)
         elapsed = time.time() - self.t_start

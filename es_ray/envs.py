@@ -1,10 +1,13 @@
-"""Environments: gymnasium ids pass through; ALE ids get the paper's Atari pipeline."""
+"""Environments: gymnasium ids pass through; ALE ids get an Atari pipeline, chosen by
+`env.preprocessing`: `paper` (the published code's wrappers, `paper_atari`) or `gymnasium`
+(gymnasium's AtariPreprocessing, below)."""
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
 
 from .config import ConfigError, EnvConfig
+from .paper_atari import FastPaperStep, make_paper_env
 
 
 def is_atari(env_id: str) -> bool:
@@ -45,11 +48,23 @@ def frames_per_step(cfg: EnvConfig) -> int:
     return cfg.frame_skip or paper_frame_skip(cfg.id)
 
 
+def episode_frames(cfg: EnvConfig, env: gym.Env, steps: int) -> int:
+    """Frames of the episode `env` just played in `steps` agent steps. The paper pipeline asks
+    the emulator (every frame since its reset: the no-ops and the FIRE steps count too);
+    the gymnasium pipeline counts agent steps × frame skip, as before; other envs, steps."""
+    if is_atari(cfg.id) and cfg.preprocessing == "paper":
+        return int(env.unwrapped.ale.getEpisodeFrameNumber())
+    return steps * frames_per_step(cfg)
+
+
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps."""
     _register(cfg.id)
     if not is_atari(cfg.id):
         return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
+    if cfg.preprocessing == "paper":
+        return make_paper_env(cfg.id, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps,
+                              cfg.sticky_actions, render_mode)
     # Emulator frames one at a time: AtariPreprocessing does the skipping, the max over the
     # last two frames, grayscale and resize; an episode spans all lives (no life-loss terminal).
     env = gym.make(cfg.id, frameskip=1, repeat_action_probability=cfg.sticky_actions,
@@ -62,7 +77,7 @@ def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
 
 
 class FastAtariStep(gym.Wrapper):
-    """The same observations, rewards and flags as `make_env`'s Atari stack, with less work per
+    """For `preprocessing: gymnasium`: the same observations, rewards and flags as `make_env`'s Atari stack, with less work per
     step: `reset` (seeding, random no-ops) goes through the gymnasium wrappers unchanged, while
     `step` drives the emulator directly — gymnasium's AtariEnv copies a full RGB screen on
     every emulator frame, of which AtariPreprocessing keeps two grayscale ones. The frame
@@ -119,4 +134,8 @@ class FastAtariStep(gym.Wrapper):
 def make_fast_env(cfg: EnvConfig, fast: bool = True) -> gym.Env:
     """`make_env`, with the faster Atari step when `fast` (what workers play with)."""
     env = make_env(cfg)
-    return FastAtariStep(env) if fast and is_atari(cfg.id) else env
+    if not (fast and is_atari(cfg.id)):
+        return env
+    if cfg.preprocessing == "paper":
+        return FastPaperStep(env, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps)
+    return FastAtariStep(env)

@@ -19,7 +19,7 @@ import numpy as np
 from .checkpoint import MANIFEST
 from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError
-from .envs import frames_per_step, is_atari
+from .envs import episode_frames, frames_per_step, is_atari
 from .noise import Perturbation
 from .policy_source import load_source
 from .protocol import Offspring
@@ -101,7 +101,7 @@ def evaluate_random(config: Config, episodes: int, seed: int) -> list:
         while not done:
             _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
             total, steps, done = total + float(reward), steps + 1, terminated or truncated
-        scores.append(Score(k, total, steps))
+        scores.append(Score(k, total, steps, episode_frames(config.env, env, steps)))
     return scores
 
 

@@ -30,7 +30,8 @@ class Task:
 class Score:
     id: int
     ret: float  # undiscounted episode return
-    steps: int  # agent steps (frames = steps × frame skip)
+    steps: int  # agent steps
+    frames: int  # emulator frames on Atari (envs.episode_frames), else agent steps
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from .config import Config
-from .envs import make_env, make_fast_env
+from .envs import episode_frames, make_env, make_fast_env
 from .noise import NoiseTable, Perturbation
 from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
@@ -115,7 +115,7 @@ class Evaluator:
         for attempt in range(retries + 1):
             try:
                 ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings)
-                return Score(offspring.id, ret, steps)
+                return Score(offspring.id, ret, steps, episode_frames(self.config.env, self.env, steps))
             except Exception as exc:  # an emulator or user env may raise anything
                 error = exc
                 try:  # a fresh environment for the retry: the old one may be in a broken state

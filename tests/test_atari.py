@@ -1,5 +1,6 @@
 """The paper's Atari pipeline and the Nature network with virtual batch norm."""
 import json
+from collections import deque
 from pathlib import Path
 
 import gymnasium as gym
@@ -16,34 +17,182 @@ from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def gymnasium_reference_env(env_id, frame_skip):
+def raw_atari(env_id, seed):
+    """gymnasium's AtariEnv, one emulator frame per call, seeded: only for the ROM, the seeds and
+    the ALE handle; everything the pipelines do on top is written out by hand below."""
     import ale_py
 
     gym.register_envs(ale_py)
-    env = gym.make(env_id, frameskip=1, repeat_action_probability=0.0)
-    env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=frame_skip, screen_size=84,
-                                          grayscale_obs=True, scale_obs=False)
-    return gym.wrappers.FrameStackObservation(env, 4)
+    atari = gym.make(env_id, frameskip=1, repeat_action_probability=0.0).unwrapped
+    atari.reset(seed=seed)
+    return atari, atari.ale, atari._action_set
+
+
+def atari_preprocessing_by_hand(env_id, seed, actions, skip, noop_max=30):
+    """gymnasium's AtariPreprocessing(noop_max, frame_skip=skip, screen_size=84, grayscale) and a
+    4-frame stack, step by step on the emulator: grayscale screens of the last two frames of
+    each step (stale on an early stop, the max kept in place), INTER_AREA to 84×84.
+    Yields (stack, reward, terminated, truncated), the reset first."""
+    import cv2
+
+    atari, ale, action_set = raw_atari(env_id, seed)
+    for _ in range(int(atari.np_random.integers(1, noop_max + 1))):
+        ale.act(action_set[0], 1.0)
+        if ale.game_over():
+            atari.reset(seed=seed)
+    newest, older = ale.getScreenGrayscale().copy(), np.zeros((210, 160), np.uint8)
+
+    def observe():
+        np.maximum(newest, older, out=newest)
+        return cv2.resize(newest, (84, 84), interpolation=cv2.INTER_AREA)
+
+    frames = [observe()] * 4
+    yield np.stack(frames), 0.0, False, False
+    for a in actions:
+        reward = 0.0
+        for t in range(skip):
+            reward += ale.act(action_set[a], 1.0)
+            terminated, truncated = ale.game_over(with_truncation=False), ale.game_truncated()
+            if terminated or truncated:
+                break
+            if t == skip - 2:
+                older[:] = ale.getScreenGrayscale()
+            elif t == skip - 1:
+                newest[:] = ale.getScreenGrayscale()
+        frames = frames[1:] + [observe()]
+        yield np.stack(frames), reward, terminated, truncated
+        if terminated or truncated:
+            return
+
+
+def published_code_by_hand(env_id, seed, actions, skip, noop_max=30):
+    """The paper's `wrap_dqn` (NoopResetEnv → MaxAndSkipEnv → FireResetEnvLife → ProcessFrame84 →
+    FrameStack(4)), step by step on the emulator, with the life count seen starting at 0 in
+    each episode. Yields (stack, reward, terminated, truncated, frames), the reset first."""
+    import cv2
+
+    atari, ale, action_set = raw_atari(env_id, seed)
+    seen = deque(maxlen=2)  # MaxAndSkipEnv._obs_buffer
+
+    def noop_reset(reload):
+        if reload:
+            ale.reset_game()
+        for _ in range(int(atari.np_random.integers(1, noop_max + 1))):
+            ale.act(action_set[0], 1.0)
+            if ale.game_over():
+                ale.reset_game()
+        seen.clear()
+        seen.append(ale.getScreenRGB().copy())
+
+    def skip_step(a):
+        total = 0.0
+        for _ in range(skip):
+            total += ale.act(action_set[a], 1.0)
+            seen.append(ale.getScreenRGB().copy())
+            if ale.game_over():
+                break
+        return np.max(np.stack(seen), axis=0), total, ale.game_over()
+
+    def process(frame):  # ProcessFrame84.process
+        img = frame.astype(np.float32)
+        img = img[:, :, 0] * 0.299 + img[:, :, 1] * 0.587 + img[:, :, 2] * 0.114
+        return cv2.resize(img, (84, 110), interpolation=cv2.INTER_AREA)[18:102, :].astype(np.uint8)
+
+    noop_reset(reload=False)
+    obs, _, done = skip_step(1)
+    if done:
+        noop_reset(reload=True)
+    obs, _, done = skip_step(2)
+    if done:
+        noop_reset(reload=True)
+    frames, lives_seen = [process(obs)] * 4, 0
+    yield np.stack(frames), 0.0, False, False, ale.getEpisodeFrameNumber()
+    for a in actions:
+        obs, reward, done = skip_step(a)
+        if ale.lives() != lives_seen:
+            lives_seen = ale.lives()
+            obs, _, done = skip_step(1)
+            if not done:
+                obs, _, done = skip_step(2)
+        frames = frames[1:] + [process(obs)]
+        terminated = ale.game_over(with_truncation=False)
+        yield np.stack(frames), reward, terminated, done and not terminated, ale.getEpisodeFrameNumber()
+        if done:
+            return
+
+
+def play(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    yield np.array(obs), 0.0, False, False
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(int(a))
+        yield np.array(obs), reward, terminated, truncated
+        if terminated or truncated:
+            return
 
 
 @pytest.mark.parametrize("game,skip", [("Pong", 4), ("SpaceInvaders", 3), ("Qbert", 4)])
 @pytest.mark.parametrize("seed", [0, 7])
-def test_pipeline_equals_gymnasium_wrappers(game, skip, seed):
-    ours = make_env(EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=25000))
-    theirs = gymnasium_reference_env(f"ALE/{game}-v5", skip)
-    o1, _ = ours.reset(seed=seed)
-    o2, _ = theirs.reset(seed=seed)
-    assert o1.shape == (4, 84, 84) and o1.dtype == np.uint8
-    np.testing.assert_array_equal(o1, o2)
-    actions = np.random.default_rng(seed).integers(ours.action_space.n, size=300)
-    for a in actions:
-        o1, r1, t1, u1, _ = ours.step(int(a))
-        o2, r2, t2, u2, _ = theirs.step(int(a))
+def test_gymnasium_pipeline_equals_a_step_by_step_computation(game, skip, seed):
+    env = make_env(EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=25000, preprocessing="gymnasium"))
+    actions = np.random.default_rng(seed).integers(env.action_space.n, size=300)
+    ours = list(play(env, seed, actions))
+    theirs = list(atari_preprocessing_by_hand(f"ALE/{game}-v5", seed, actions, skip))
+    assert len(ours) == len(theirs) and ours[0][0].shape == (4, 84, 84) and ours[0][0].dtype == np.uint8
+    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs)):
+        np.testing.assert_array_equal(o1, o2, err_msg=f"step {k}")
+        assert rest1 == rest2, k
+    assert np.any(ours[-1][0] != ours[-1][0][0])  # the frames of the stack differ: the screen moved
+
+
+@pytest.mark.parametrize("game,skip", [("Breakout", 4), ("SpaceInvaders", 3), ("Qbert", 4), ("Pong", 4)])
+@pytest.mark.parametrize("seed", [0, 7])
+def test_paper_pipeline_equals_the_published_code_step_by_step(game, skip, seed):
+    """Observations, rewards, flags and emulator frames of `preprocessing: paper` (the default
+    for ALE ids) against the published wrappers written out by hand; Breakout and Qbert lose
+    lives within 400 random steps, so the FIRE-on-life-change path is exercised."""
+    config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=25000)
+    assert config.preprocessing == "paper"
+    env = make_env(config)
+    actions = np.random.default_rng(seed).integers(env.action_space.n, size=400)
+    ours = [(o, r, t, u, env.unwrapped.ale.getEpisodeFrameNumber()) for o, r, t, u in play(env, seed, actions)]
+    theirs = list(published_code_by_hand(f"ALE/{game}-v5", seed, actions, skip))
+    assert len(ours) == len(theirs) and ours[0][0].shape == (4, 84, 84) and ours[0][0].dtype == np.uint8
+    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs)):
+        np.testing.assert_array_equal(o1, o2, err_msg=f"step {k}")
+        assert rest1 == rest2, k
+    assert np.any(ours[-1][0] != ours[-1][0][0])
+
+
+def test_paper_frames_count_the_fire_steps_and_no_life_history():
+    """Breakout: FIRE + action 2 after reset, FIRE + 2 again after the first step (5 lives ≠ the
+    0 seen); every one of those emulator frames counts. An episode does not depend on the one
+    played before it on the same env (here: one cut by the step cap with lives left)."""
+    from es_ray.envs import episode_frames
+
+    config = EnvConfig(id="ALE/Breakout-v5", max_episode_steps=3)
+    env = make_env(config)
+    env.reset(seed=1)
+    after_reset = env.unwrapped.ale.getEpisodeFrameNumber()
+    assert 8 < after_reset <= 30 + 8  # 1-30 no-ops, then two agent steps of 4 frames
+    env.step(0)
+    assert env.unwrapped.ale.getEpisodeFrameNumber() == after_reset + 4 + 8
+    env.step(0)
+    *_, truncated, _ = env.step(0)
+    assert truncated and env.unwrapped.ale.lives() == 5
+    assert episode_frames(config, env, 3) == after_reset + 3 * 4 + 8
+    again = list(play(env, 1, [0, 3, 2]))
+    fresh = list(play(make_env(config), 1, [0, 3, 2]))
+    for (o1, *r1), (o2, *r2) in zip(again, fresh):
         np.testing.assert_array_equal(o1, o2)
-        assert r1 == r2 and t1 == t2
-        if t1:
-            break
-    assert np.any(o1 != o1[0])  # the frames of the stack differ: the screen moved
+        assert r1 == r2
+
+
+def test_unknown_preprocessing_is_a_config_error():
+    from es_ray.config import ConfigError
+
+    with pytest.raises(ConfigError, match="env.preprocessing: unknown preprocessing 'dqn'"):
+        load_config(None, ["env.id=ALE/Pong-v5", "env.preprocessing=dqn"])
 
 
 def test_episode_cap_and_raw_rewards():
@@ -145,21 +294,26 @@ def test_pong_smoke_run(ray_local, tmp_path):
     last = train(config, tmp_path / "run", echo=lambda _: None)
     assert last["stop"] == "generations" and last["generation"] == 1
     rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["frames"] == 2 * 4 * 200 * 4  # every Pong episode hits the cap; skip 4
+    # Every Pong episode hits the cap (200 agent steps of 4 frames); the paper pipeline also counts
+    # its 1-30 no-op frames and the 2 FIRE steps at reset (Pong has no lives to lose).
+    episodes = 2 * 4
+    assert episodes * (200 * 4 + 8 + 1) <= rows[-1]["frames"] <= episodes * (200 * 4 + 8 + 30)
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)).all()
 
 
 PAPER_GAMES = ["Alien", "BeamRider", "Breakout", "Enduro", "Pong", "Qbert", "Seaquest", "SpaceInvaders"]
 
 
+@pytest.mark.parametrize("preprocessing", ["paper", "gymnasium"])
 @pytest.mark.parametrize("game", PAPER_GAMES)
-def test_fast_step_equals_the_wrapper_stack(game):
+def test_fast_step_equals_the_wrapper_stack(game, preprocessing):
     """One fast env reused over episodes (as a worker does) against a fresh wrapper stack each."""
-    from es_ray.envs import FastAtariStep, make_fast_env
+    from es_ray.envs import FastAtariStep, episode_frames, make_fast_env
+    from es_ray.paper_atari import FastPaperStep
 
-    config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=250)
+    config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=250, preprocessing=preprocessing)
     fast = make_fast_env(config)
-    assert isinstance(fast, FastAtariStep)
+    assert isinstance(fast, FastPaperStep if preprocessing == "paper" else FastAtariStep)
     for seed in (0, 7, 123):
         plain = make_env(config)
         o1, _ = plain.reset(seed=seed)
@@ -175,6 +329,7 @@ def test_fast_step_equals_the_wrapper_stack(game):
             if t1 or u1:
                 break
         assert u1 or t1  # the episode reached its end (cap 250 or game over) on both
+        assert episode_frames(config, plain, step + 1) == episode_frames(config, fast, step + 1)
 
 
 def test_fused_forward_matches_the_module_path():
@@ -195,8 +350,11 @@ def test_fused_forward_matches_the_module_path():
         policy.fast = True
         policy.refresh()
         for (mean, var, inv_std), m in zip(stats, policy.vbn):
-            # The mean matters relative to the spread it is normalised by.
-            assert (np.abs(m.mean.numpy() - mean.numpy()) <= 1e-5 * np.sqrt(var.numpy())).all()
+            # The mean matters relative to the spread it is normalised by; where it is large
+            # against that spread (conv1 on the paper's bright frames: |mean| ≈ 30–40 std) both
+            # paths round it in float32, so a few ulps of |mean| are allowed as well.
+            bound = 1e-5 * np.sqrt(var.numpy()) + 1e-6 * np.abs(mean.numpy())
+            assert (np.abs(m.mean.numpy() - mean.numpy()) <= bound).all()
             np.testing.assert_allclose(m.var, var, rtol=1e-5)
             np.testing.assert_allclose(m.inv_std, inv_std, rtol=1e-5)
         fast = policy.forward_batch(states, fused=True)

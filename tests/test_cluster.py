@@ -47,7 +47,8 @@ def test_paper_configs_fill_the_cluster():
         c = load_config(path)
         assert c.optimizer.lam == 798 and c.env.max_episode_steps == 25_000
         assert c.workers.num + c.eval.num_cpus == PAPER_CPUS
-        assert c.stop.time_s == 5 * 3600 and c.checkpoint.mark_time_s == 3600
+        assert c.stop.time_s == 10 * 3600  # the paper's "5 hours": 10 h on 400 CPUs, 2 offspring each
+        assert c.checkpoint.mark_time_s == 2 * 3600 and c.checkpoint.mark_frames == 10**9  # its "1 hour"
         if c.optimizer.name == "canonical":
             assert c.optimizer.mu == 50
 
