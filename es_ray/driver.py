@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 from collections import deque
 
@@ -43,7 +44,7 @@ class RunFailed(RuntimeError):
     """The run cannot go on (an environment kept raising); the message says why."""
 
 
-@ray.remote(num_cpus=0)
+@ray.remote(num_cpus=0, max_concurrency=2)  # a second thread: save_interrupted runs beside step
 class Driver:
     def __init__(self, config: Config, run_dir: str, resume: bool = False):
         self.cfg, self.run = config, RunDir(run_dir)
@@ -86,6 +87,11 @@ class Driver:
             self.events.append(f"resumed from checkpoint gen_{resumed.generation:06d} "
                                f"({resumed.frames:,} frames, {resumed.time_s:.0f} s)")
         self.t_start = time.time() - elapsed
+        # What a checkpoint of the last finished generation holds, kept apart from the state that
+        # step() moves while a generation is in flight (the noise-index RNG, the elapsed time);
+        # the lock makes save_interrupted wait for a generation that is being committed.
+        self.commit_lock = threading.Lock()
+        self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
 
         n = config.workers.num or default_num_workers(config.eval.num_cpus if config.eval.episodes else 0)
         self.refs = [self.noise_ref, reference_ref]
@@ -100,8 +106,23 @@ class Driver:
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.scalars = ScalarLog(run_dir)
 
-        infos = ray.get([w.attach.remote(self.refs) for w in self.workers])
-        eval_info = ray.get(self.eval_worker.attach.remote(self.refs)) if self.eval_worker else None
+        # Workers start in the background: on a cluster they may wait for CPUs (see `start`).
+        handles = self.workers + ([self.eval_worker] if self.eval_worker else [])
+        self.starting = [h.attach.remote(self.refs) for h in handles]
+        self.resumed_generation = resumed.generation if resumed is not None else None
+
+    def start(self, timeout: float) -> int:
+        """Wait up to `timeout` s for the workers to start; return how many are still pending.
+        At 0 the run directory has been written and `step` may be called."""
+        if not self.starting:
+            return 0
+        ready, pending = ray.wait(self.starting, num_returns=len(self.starting), timeout=timeout)
+        if pending:
+            return len(pending)
+        infos = ray.get(self.starting)
+        self.starting = []
+        eval_info = infos.pop() if self.eval_worker else None
+        config, noise_seed = self.cfg, self.cfg.seed if self.cfg.noise.seed is None else self.cfg.noise.seed
         run_info = {
             "num_params": self.num_params,
             "versions": versions(),
@@ -113,10 +134,11 @@ class Driver:
             "eval_worker": vars(eval_info) if eval_info else None,
             "config": to_dict(config),
         }
-        if resumed is None:
+        if self.resumed_generation is None:
             self.run.create(config, run_info)
         else:
-            self.run.record_resume(config, run_info, resumed.generation)
+            self.run.record_resume(config, run_info, self.resumed_generation)
+        return 0
 
     # ------------------------------------------------------------------ one generation
     def step(self) -> dict:
@@ -138,7 +160,11 @@ class Driver:
         scores = self._dispatch(gen, theta_ref, offspring)
         returns = np.array([s.ret for s in scores])
         eval_return = self._eval_result(eval_ref)
+        with self.commit_lock:
+            return self._commit(gen, t_gen, perturbations, scores, returns, eval_return)
 
+    def _commit(self, gen: int, t_gen: float, perturbations, scores, returns, eval_return) -> dict:
+        """The end of a generation: counters, the update, metrics, checkpoints."""
         gen_frames = sum(s.frames for s in scores)
         self.frames += gen_frames
         self.episodes += len(scores)
@@ -150,6 +176,7 @@ class Driver:
         else:
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns)))
         self.generation = gen + 1
+        self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
         finite = returns[np.isfinite(returns)]
         row = {
             "generation": gen, "frames": self.frames, "episodes": len(scores), "time_s": round(elapsed, 3),
@@ -315,13 +342,26 @@ class Driver:
         periodic = k.every is not None and self.generation % k.every == 0
         if not (stop or mark or periodic):
             return
-        path = ckpt.save(self.run.path, ckpt.Checkpoint(
-            self.generation, self.frames, self.episodes, round(elapsed, 3), self.opt.theta.copy(),
-            self.opt.state_dict(), self.rng.bit_generator.state, self.cfg, self.reference, mark))
+        path = self._save_checkpoint(mark)
         ckpt.prune(self.run.path, k.keep)
         if mark:
             self.events.append(f"checkpoint {path.name} marks the paper's '1 hour' solution "
                                f"(2 h or 1 billion frames, whichever came first)")
+
+    def _save_checkpoint(self, mark: str | None = None):
+        """A checkpoint of the last finished generation (call with the commit lock held)."""
+        return ckpt.save(self.run.path, ckpt.Checkpoint(
+            self.generation, self.frames, self.episodes, round(self.committed_elapsed, 3), self.opt.theta.copy(),
+            self.opt.state_dict(), self.committed_rng_state, self.cfg, self.reference, mark))
+
+    def save_interrupted(self) -> tuple[int, str]:
+        """Runs beside a step in flight (the run was interrupted): checkpoint the last finished
+        generation unless its checkpoint exists already; return (generation, path)."""
+        with self.commit_lock:
+            newest = ckpt.list_checkpoints(self.run.path)
+            if newest and newest[-1].name == f"gen_{self.generation:06d}":
+                return self.generation, str(newest[-1])
+            return self.generation, str(self._save_checkpoint())
 
     def stop_reached(self) -> str | None:
         """The stop condition already met before any step (a resumed, finished run), if any."""

@@ -56,18 +56,22 @@ def eval_config(config: Config, max_steps: int | None) -> Config:
 
 
 def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: int, seed: int,
-                      num_workers: int | None = None) -> list:
-    """Scores of `episodes` episodes of θ, spread over Ray workers (Ray must be initialised)."""
+                      num_workers: int | None = None, joined: bool = True) -> list:
+    """Scores of `episodes` episodes of θ, spread over Ray workers (Ray must be initialised).
+    More workers than a Ray started here (`joined` False) has CPUs is a ConfigError."""
     import ray
 
+    from . import resources
     from .protocol import Task
     from .worker import Worker
 
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     n = min(n, episodes)
+    resources.check_cpus(n, f"{n} evaluation workers", joined,
+                         f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)")
     refs = [None, ray.put(reference) if reference is not None else None]
     workers = [Worker.remote(config, i) for i in range(n)]
-    ray.get([w.attach.remote(refs) for w in workers])
+    resources.wait_for_actors([w.attach.remote(refs) for w in workers], n)
     theta_ref = ray.put(theta)
     offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
     # One episode per request, each to the next free worker: episode lengths differ a lot.
@@ -158,7 +162,10 @@ def main(argv=None) -> int:
         return finish(args, config, "random actions", scores)
     started = connect_ray(args.address)
     try:
-        scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers)
+        scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers,
+                                   joined=not started)
+    except ConfigError as exc:  # more --workers than this Ray has CPUs
+        return fail(exc)
     finally:
         if started:
             ray.shutdown()

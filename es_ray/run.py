@@ -8,6 +8,7 @@ Without --config it runs configs/default.yaml (the built-in defaults, a CartPole
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -72,18 +73,53 @@ def format_line(m: dict) -> str:
     return line
 
 
-def train(config: Config, out: Path, address: str | None = None, echo=print, resume: bool = False) -> dict:
-    """Start or join Ray, run the driver until a stop condition, return the last metrics row."""
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+        self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
+
+
+def raise_interrupted(signum, frame):
+    # A second signal while the checkpoint is being written is ignored, so that it completes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
+def catch_signals() -> None:
+    """SIGINT and SIGTERM raise `Interrupted` (after ray.init, which installs its own SIGTERM handler)."""
+    signal.signal(signal.SIGINT, raise_interrupted)
+    signal.signal(signal.SIGTERM, raise_interrupted)
+
+
+def train(config: Config, out: Path, address: str | None = None, echo=print, resume: bool = False,
+          handle_signals: bool = False) -> dict:
+    """Start or join Ray, run the driver until a stop condition, return the last metrics row.
+    With `handle_signals`, SIGINT or SIGTERM checkpoints the last finished generation and
+    raises `Interrupted` carrying the line that says how to resume."""
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from .driver import Driver
+    from . import resources
+    from .driver import Driver, default_num_workers
 
     started_here = connect_ray(address)
+    if handle_signals:
+        catch_signals()
+    driver, started = None, False
     try:
+        n = config.workers.num or default_num_workers(resources.eval_cpus(config))
+        needed, what = resources.training_cpus(config, n)
+        resources.check_cpus(needed, what, joined=not started_here, fixes=resources.run_fixes(config), echo=echo)
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
+        while pending := ray.get(driver.start.remote(resources.REPORT_S)):
+            echo(resources.pending_line(pending, n + (1 if config.eval.episodes else 0), needed))
+        started = True
         done = ray.get(driver.stop_reached.remote())
         if done:  # a finished run resumed without a larger budget: another generation would change θ
             echo(f"nothing to do: the checkpoint already meets stop.{done}; raise it with --set stop.{done}=…")
@@ -98,7 +134,17 @@ def train(config: Config, out: Path, address: str | None = None, echo=print, res
                 echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
                 ray.get(driver.shutdown.remote())
                 return m
+    except Interrupted as stop:
+        if started:
+            generation, path = ray.get(driver.save_interrupted.remote())
+            stop.resume_line = (f"interrupted ({stop}) in generation {generation}: checkpoint {Path(path).name} holds "
+                                f"the {generation} finished ones; continue with: python -m es_ray.run --resume {out}")
+        else:
+            stop.resume_line = f"interrupted ({stop}) before the first generation: nothing to resume"
+        raise
     finally:
+        if driver is not None:
+            ray.kill(driver)  # its workers go with it (it owns them)
         if started_here:
             ray.shutdown()
 
@@ -116,8 +162,14 @@ def main(argv: list[str] | None = None) -> int:
         return fail(exc)
     import ray
 
+    catch_signals()  # until Ray starts; train() sets them again after ray.init
     try:
-        train(config, out, args.address, resume=bool(args.resume))
+        train(config, out, args.address, resume=bool(args.resume), handle_signals=True)
+    except Interrupted as exc:
+        print(exc.resume_line, file=sys.stderr)
+        return exc.exit_code
+    except ConfigError as exc:  # asked for more CPUs than this Ray has
+        return fail(exc)
     except ray.exceptions.RayTaskError as exc:
         cause = exc.as_instanceof_cause()
         print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)

@@ -111,6 +111,8 @@ def run_trial(params: dict) -> None:
             shutil.copytree(d, target, dirs_exist_ok=True)
         resume = True
     driver = Driver.remote(config, str(run_dir), resume)
+    while ray.get(driver.start.remote(60.0)):  # inside the trial's placement group: its CPUs are reserved
+        pass
     reported = None
     while True:
         m = ray.get(driver.step.remote())
@@ -176,9 +178,19 @@ def main(argv=None) -> int:
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
 
+    from . import resources
+
     out = Path(args.out).resolve()
     started = connect_ray(args.address)
+    watcher = None
     try:
+        needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)
+        what = f"{first.workers.num or 1} training workers + {resources.eval_cpus(first):g} for evaluation, per trial"
+        try:
+            resources.check_cpus(needed, what, joined=not started, fixes=resources.run_fixes(first))
+        except ConfigError as exc:
+            return fail(exc)
+        watcher = resources.PendingWatch(needed, "each trial")
         trainable = tune.with_resources(run_trial, trial_resources(first))
         experiment = out / "tune" / EXPERIMENT
         if tune.Tuner.can_restore(str(experiment)):
@@ -199,6 +211,8 @@ def main(argv=None) -> int:
                                           checkpoint_config=tune.CheckpointConfig(num_to_keep=2)))
         results = tuner.fit()
     finally:
+        if watcher is not None:
+            watcher.stop()
         if started:
             ray.shutdown()
     keys = sorted({k for r in results for k in r.config["overrides"]})

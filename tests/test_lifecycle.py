@@ -137,6 +137,61 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
     assert np.load(killed / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
 
 
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local, tmp_path, signum, code):
+    """SIGINT / SIGTERM to `python -m es_ray.run`: a checkpoint of the last finished generation
+    (no periodic ones here), one line naming --resume, exit 128 + signal, no Ray process left;
+    the resumed run ends on the θ of an uninterrupted one."""
+    sets = ["stop.generations=40", "optimizer.lam=12", "workers.num=1", "noise.size=1000000",
+            "stop.eval_return=null", "checkpoint.every=null", "eval.episodes=1", "policy.hidden=[8]",
+            "eval.num_cpus=0"]
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "es_ray.run", "--out", str(run), *[a for s in sets for a in ("--set", s)]],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            cwd=ROOT)
+    try:
+        deadline = time.time() + 120
+        metrics = run / "metrics.jsonl"
+        while not metrics.exists() or len(metrics.read_text().splitlines()) < 3:
+            assert time.time() < deadline and proc.poll() is None, "the run never reached generation 3"
+            time.sleep(0.02)
+        os.kill(proc.pid, signum)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, stderr
+    assert stderr.strip().splitlines()[-1].endswith(f"continue with: python -m es_ray.run --resume {run}"), stderr
+    deadline = time.time() + 30  # ray.shutdown() has returned; its processes may take a moment to exit
+    while session_pids(proc.pid):
+        assert time.time() < deadline, f"Ray processes left behind: {session_pids(proc.pid)}"
+        time.sleep(0.1)
+    assert not (run / "theta.npy").exists()
+    finished = len(metrics.read_text().splitlines())
+    assert [p.name for p in ckpt.list_checkpoints(run)] == [f"gen_{finished:06d}"]
+    rc = subprocess.run([sys.executable, "-m", "es_ray.run", "--resume", str(run)], cwd=ROOT,
+                        capture_output=True, text=True, timeout=300)
+    assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
+    straight = tmp_path / "straight"
+    train(load_config(run / "config.yaml"), straight, **QUIET)
+    assert np.load(run / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+
+
+def test_more_workers_than_cpus_is_an_error_within_seconds(tmp_path):
+    """On a Ray that es_ray starts, training workers + the evaluation worker's CPU beyond the
+    machine's CPUs: exit 2 and one error line with both numbers and both fixes."""
+    cpus = len(os.sched_getaffinity(0))  # Ray sees at most these; the run asks for one more
+    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml"),
+                           "--set", f"workers.num={cpus}", "--out", str(tmp_path / "run")],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: workers.num: the job needs"), proc.stderr
+    assert f"{cpus + 1} CPUs ({cpus} training workers + 1 for the evaluation worker)" in lines[0]
+    assert "but Ray has" in lines[0] and "eval.num_cpus: 0" in lines[0] and "workers.num <=" in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
 def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
     run = tmp_path / "run"
     train(cartpole("stop.generations=4"), run, **QUIET)
