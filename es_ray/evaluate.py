@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     started = connect_ray(args.address)
     try:
         scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers,
-                                   joined=not started)
+                                   joined=args.address is not None or not started)
     except ConfigError as exc:  # more --workers than this Ray has CPUs
         return fail(exc)
     finally:

@@ -113,7 +113,8 @@ def train(config: Config, out: Path, address: str | None = None, echo=print, res
     try:
         n = config.workers.num or default_num_workers(resources.eval_cpus(config))
         needed, what = resources.training_cpus(config, n)
-        resources.check_cpus(needed, what, joined=not started_here, fixes=resources.run_fixes(config), echo=echo)
+        joined = address is not None or not started_here  # not a Ray that this call started on this machine
+        resources.check_cpus(needed, what, joined, fixes=resources.run_fixes(config), echo=echo)
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)

@@ -187,7 +187,8 @@ def main(argv=None) -> int:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)
         what = f"{first.workers.num or 1} training workers + {resources.eval_cpus(first):g} for evaluation, per trial"
         try:
-            resources.check_cpus(needed, what, joined=not started, fixes=resources.run_fixes(first))
+            resources.check_cpus(needed, what, joined=args.address is not None or not started,
+                                 fixes=resources.run_fixes(first))
         except ConfigError as exc:
             return fail(exc)
         watcher = resources.PendingWatch(needed, "each trial")

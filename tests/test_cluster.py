@@ -91,6 +91,47 @@ def test_multi_node_run_survives_a_lost_node(tmp_path):
         cluster.shutdown()
 
 
+def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(tmp_path, monkeypatch):
+    """On a cluster joined with --address the run asks for more CPUs than there are: it says so,
+    repeats what is pending, and goes on once a node with the missing CPU joins."""
+    from ray.cluster_utils import Cluster
+
+    from es_ray import resources
+    from es_ray.run import train
+
+    monkeypatch.setattr(resources, "REPORT_S", 0.5)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        lines, added = [], []
+
+        def echo(line):
+            lines.append(line)
+            if line.startswith("waiting for") and not added:  # the event: the run says what it waits for
+                added.append(cluster.add_node(num_cpus=1))
+
+        config = load_config(None, ["workers.num=1", "eval.num_cpus=1", "eval.episodes=1", "optimizer.lam=8",
+                                    "optimizer.mu=2", "noise.size=100000", "stop.generations=2",
+                                    "stop.eval_return=null", "policy.hidden=[4]"])
+        last = train(config, tmp_path / "run", address=cluster.address, echo=echo)
+        assert last["stop"] == "generations" and added
+        assert any(l.startswith("note: the job needs 2 CPUs") and "the cluster has 1 now" in l for l in lines), lines
+        waiting = [l for l in lines if l.startswith("waiting for")]
+        assert waiting and all(l.endswith("of 2 workers to start: the job asks for 2 CPUs, the cluster has 1")
+                               for l in waiting[:1]), lines
+    finally:
+        cluster.shutdown()
+
+
+def test_tune_trial_larger_than_this_machine_is_an_error():
+    cpus = len(os.sched_getaffinity(0))
+    proc = subprocess.run([sys.executable, "-m", "es_ray.tune", "--config", str(ROOT / "configs/cartpole.yaml"),
+                           "--grid", "optimizer.mu=5,10", "--set", f"workers.num={cpus}"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    err = [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+    assert len(err) == 1 and f"needs {cpus + 1} CPUs" in err[0] and "per trial" in err[0], proc.stderr[-2000:]
+
+
 def test_paper_mu_sweep_file():
     from es_ray.tune import parse_args, read_sweep
 
