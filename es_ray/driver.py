@@ -142,6 +142,8 @@ class Driver:
 
     # ------------------------------------------------------------------ one generation
     def step(self) -> dict:
+        if self.starting:  # not started by the caller: wait for the workers however long it takes
+            self.start(None)
         gen, cfg = self.generation, self.cfg
         t_gen = time.time()
         perturbations = self.opt.ask(self.rng)

@@ -54,10 +54,17 @@ class CrashingEnv(NullEnv):
 
 
 class SlowEnv(NullEnv):
-    """Twenty steps of 5 ms each: a 0.1 s episode whose length does not depend on the policy."""
+    """Twenty steps of 5 ms each: a 0.1 s episode whose length does not depend on the policy.
+    Each reset touches `<STARTED>/<pid>`, so that a test can wait until a given worker process
+    is playing (an event, not a sleep)."""
+
+    STARTED = os.path.join(tempfile.gettempdir(), "es_ray_slow_started")
 
     def reset(self, *, seed=None, options=None):
         self.t = 0
+        os.makedirs(self.STARTED, exist_ok=True)
+        with open(os.path.join(self.STARTED, str(os.getpid())), "a"):
+            pass
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
@@ -67,10 +74,13 @@ class SlowEnv(NullEnv):
 
 
 class HangOnceEnv(NullEnv):
-    """The first episode played on this machine (per marker file) hangs for 60 s; the rest are
-    instant. The marker `<tmp>/es_ray_hang_once` is created on hanging; delete it to re-arm."""
+    """The first episode played on this machine (per marker file) hangs until `RELEASE` exists,
+    for at most `LIMIT_S`, and then creates `EXPIRED`; the rest are instant. The marker
+    `<tmp>/es_ray_hang_once` is created on hanging; delete it (and the other two) to re-arm."""
 
     MARKER = os.path.join(tempfile.gettempdir(), "es_ray_hang_once")
+    RELEASE, EXPIRED = MARKER + ".release", MARKER + ".expired"
+    LIMIT_S = 120.0
 
     def step(self, action):
         try:
@@ -78,7 +88,12 @@ class HangOnceEnv(NullEnv):
         except FileExistsError:
             return super().step(action)
         os.close(fd)
-        time.sleep(60)
+        deadline = time.monotonic() + self.LIMIT_S
+        while not os.path.exists(self.RELEASE):
+            if time.monotonic() > deadline:
+                open(self.EXPIRED, "w").close()  # nobody ended this hang: the runtime waited it out
+                break
+            time.sleep(0.05)
         return super().step(action)
 
 

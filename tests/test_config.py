@@ -12,13 +12,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_default_yaml_lists_every_key_with_its_default():
-    assert load_config(ROOT / "configs/default.yaml") == Config()
+    """Every key of every section, in its own section, with the default value and a comment."""
+    import yaml
+
     text = (ROOT / "configs/default.yaml").read_text()
-    for section in dataclasses.fields(Config):
-        value = getattr(Config(), section.name)
-        keys = [f.name for f in dataclasses.fields(value)] if dataclasses.is_dataclass(value) else [section.name]
-        for key in keys:
-            assert f"{key}:" in text, f"{section.name}.{key} missing from default.yaml"
+    data = yaml.safe_load(text)
+    defaults = dataclasses.asdict(Config())
+    assert list(data) == list(defaults), "top-level keys and sections differ from Config"
+    for name, value in defaults.items():
+        if isinstance(value, dict):
+            assert isinstance(data[name], dict) and list(data[name]) == list(value), f"section {name}"
+            for key, default in value.items():
+                assert data[name][key] == default, f"{name}.{key}: {data[name][key]!r} is not the default {default!r}"
+        else:
+            assert data[name] == value, f"{name}: {data[name]!r} is not the default {value!r}"
+    assert load_config(ROOT / "configs/default.yaml") == Config()
     for line in text.splitlines():
         if ":" in line and not line.lstrip().startswith("#") and not line.rstrip().endswith(":"):
             assert "#" in line, f"no comment on {line!r}"

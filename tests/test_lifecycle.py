@@ -212,11 +212,18 @@ def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
     config = load_config(None, ["env.id=es_ray/Slow-v0", "optimizer.lam=40", "optimizer.mu=10", "workers.num=2",
                                 "workers.chunk_size=1", "noise.size=1000000", "stop.eval_return=null",
                                 "stop.generations=5", "eval.episodes=1", "policy.hidden=[8]"])
+    from es_ray.testing_envs import SlowEnv
+
     driver = Driver.remote(config, str(tmp_path / "run"))
     ray_local.get(driver.step.remote())
     pids = ray_local.get(driver.worker_pids.remote())
+    started = Path(SlowEnv.STARTED) / str(pids[0])
+    started.unlink(missing_ok=True)
     ref = driver.step.remote()
-    time.sleep(0.5)  # a generation: 40 episodes of 0.1 s on 2 workers, about 2 s
+    deadline = time.time() + 60
+    while not started.exists():  # the event: worker 0 has begun an episode of this generation
+        assert time.time() < deadline, "worker 0 never started an episode"
+        time.sleep(0.005)
     os.kill(pids[0], signal.SIGKILL)
     m = ray_local.get(ref)
     assert m["episodes"] == 40
@@ -235,29 +242,41 @@ def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
 def test_straggler_timeout_restarts_a_hung_worker(ray_local, tmp_path):
     from es_ray.testing_envs import HangOnceEnv
 
-    Path(HangOnceEnv.MARKER).unlink(missing_ok=True)
+    markers = [Path(HangOnceEnv.MARKER), Path(HangOnceEnv.RELEASE), Path(HangOnceEnv.EXPIRED)]
+    for m in markers:
+        m.unlink(missing_ok=True)
     try:
         lines = []
-        t0 = time.time()
         last = train(load_config(None, ["env.id=es_ray/HangOnce-v0", "optimizer.lam=8", "optimizer.mu=2",
                                         "workers.num=2", "workers.chunk_size=1", "workers.timeout_s=2",
                                         "noise.size=10000", "stop.eval_return=null", "stop.generations=2",
                                         "eval.episodes=0", "policy.hidden=[4]"]),
                      tmp_path / "run", echo=lines.append)
-        assert time.time() - t0 < 50  # not the 60 s the hung episode sleeps
+        # The hung episode is released only below, after the run: it ended without waiting for it.
+        assert Path(HangOnceEnv.MARKER).exists() and not Path(HangOnceEnv.EXPIRED).exists()
         assert last["episodes"] == 8
         assert any("exceeded workers.timeout_s" in l for l in lines)
     finally:
-        Path(HangOnceEnv.MARKER).unlink(missing_ok=True)
+        Path(HangOnceEnv.RELEASE).touch()
+        for m in markers:
+            m.unlink(missing_ok=True)
 
 
-def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path):
-    last = train(load_config(None, ["env.id=es_ray/NanReward-v0", "optimizer.lam=20", "optimizer.mu=5",
-                                    "workers.num=2", "noise.size=10000", "stop.eval_return=null",
-                                    "stop.generations=3", "eval.episodes=1", "policy.hidden=[4]"]),
+@pytest.mark.parametrize("optimizer", ["canonical", "openai"])
+def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path, optimizer):
+    """NanReward: an episode whose first action is 1 returns NaN, else the count of 0 actions
+    (at most 10). θ_0 opens with 1 (its evaluation is NaN); only if NaN ranks worst does ES
+    move θ to the policy that plays 0 throughout (with NaN ranked best it stays NaN)."""
+    lr = "optimizer.lr=0.1" if optimizer == "openai" else "optimizer.lr=1.0"
+    last = train(load_config(None, ["env.id=es_ray/NanReward-v0", f"optimizer.name={optimizer}", lr,
+                                    "optimizer.lam=20", "optimizer.mu=5", "optimizer.sigma=0.5", "workers.num=2",
+                                    "noise.size=10000", "stop.eval_return=null", "stop.generations=8",
+                                    "eval.episodes=4", "policy.hidden=[4]"]),
                  tmp_path / "run", **QUIET)
     assert last["episodes"] == 20
     rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["eval_return"] is None  # θ_0 itself scores NaN: the test is not vacuous
+    assert rows[-1]["eval_return"] == 10.0
     assert all(r["train_max"] is None or 0 <= r["train_max"] <= 10 for r in rows)
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy")).all()
 
