@@ -1,8 +1,14 @@
-"""`python -m es_ray.compare A.json B.json [...]`: a table in the form of the paper's Table 1.
+"""`python -m es_ray.compare`: evaluations side by side.
 
-Each file is an `es_ray.evaluate` result. The table shows mean ± std of every evaluation,
-the best mean in bold, and for every evaluation after the first the two-sided
-Mann–Whitney U test against the first (scipy.stats.mannwhitneyu); p < 0.05 is marked †.
+    python -m es_ray.compare A.json B.json [...]
+    python -m es_ray.compare --algorithm canonical C1.json C2.json ... --algorithm openai O1.json ... \
+                             --random R_PONG.json R_QBERT.json ... [--human GAME=SCORE] [--reps 50000]
+
+The first form is the paper's Table 1: mean ± std of every evaluation, the best mean in bold,
+and for every evaluation after the first the two-sided Mann–Whitney U test against the first
+(scipy.stats.mannwhitneyu); p < 0.05 is marked †. The second compares algorithms over several
+runs and games as Agarwal et al. (2021) recommend (`es_ray.aggregate`, with rliable), and adds
+the paper's row-wise per-game table.
 """
 from __future__ import annotations
 
@@ -62,10 +68,20 @@ def table(evals: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = ArgParser(prog="python -m es_ray.compare", description="Compare evaluations (paper Table 1 form).")
-    p.add_argument("files", nargs="+", help="evaluation JSON files from es_ray.evaluate")
+    from . import aggregate
+
+    p = ArgParser(prog="python -m es_ray.compare", description="Compare evaluations (paper Table 1 form), or "
+                  "algorithms over runs and games (IQM, probability of improvement).")
+    p.add_argument("files", nargs="*", help="evaluation JSON files from es_ray.evaluate")
+    aggregate.add_arguments(p)
     args = p.parse_args(argv)
     try:
+        if args.algorithm:
+            if args.files:
+                raise ConfigError("files", "given together with --algorithm", "either FILE... or --algorithm NAME FILE...")
+            suite = aggregate.suite_from_args(args)
+            print(aggregate.report(suite, args.reps, args.reps_improvement, args.seed))
+            return 0
         if len(args.files) < 2:
             raise ConfigError("files", f"{len(args.files)} given", "two or more evaluation files")
         evals = [load_eval(f) for f in args.files]

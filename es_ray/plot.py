@@ -1,7 +1,13 @@
-"""`python -m es_ray.plot RUN_DIR... [--out FILE.png]`: training curves like the paper's Fig. 4.
+"""`python -m es_ray.plot`: figures as PNG.
 
-Evaluation return and train mean against training frames and against wall-clock time,
-one line per run, read from each run's metrics.jsonl.
+    python -m es_ray.plot RUN_DIR... [--out FILE.png] [--smooth N]
+    python -m es_ray.plot --algorithm NAME FILE... --algorithm NAME FILE... --random FILE... [--out FILE.png]
+
+The first draws training curves like the paper's Fig. 4: evaluation return and train mean
+against training frames and against wall-clock time, one line per run, read from each run's
+metrics.jsonl. The second draws rliable's interval estimates (median, IQM, mean, optimality gap
+of human-normalised scores, 95 % stratified-bootstrap CIs), the figure of `es_ray.compare
+--algorithm` (see es_ray.aggregate).
 """
 from __future__ import annotations
 
@@ -54,12 +60,25 @@ def plot(runs: list[Path], out: Path, window: int = 1) -> Path:
 
 
 def main(argv=None) -> int:
-    p = ArgParser(prog="python -m es_ray.plot", description="Plot training curves of runs.")
-    p.add_argument("runs", nargs="+", help="run directories")
-    p.add_argument("--out", help="PNG file (default: <first run>/curves.png)")
+    from . import aggregate
+
+    p = ArgParser(prog="python -m es_ray.plot", description="Plot training curves of runs, or interval "
+                  "estimates of algorithms over runs and games.")
+    p.add_argument("runs", nargs="*", help="run directories")
+    p.add_argument("--out", help="PNG file (default: <first run>/curves.png; with --algorithm, intervals.png)")
     p.add_argument("--smooth", type=int, default=1, help="moving-average window in generations")
+    aggregate.add_arguments(p)
     args = p.parse_args(argv)
     try:
+        if args.algorithm:
+            if args.runs:
+                raise ConfigError("runs", "given together with --algorithm", "either RUN_DIR... or --algorithm ...")
+            out = aggregate.plot_intervals(aggregate.suite_from_args(args), Path(args.out or "intervals.png"),
+                                           args.reps, args.seed)
+            print(f"wrote {out}")
+            return 0
+        if not args.runs:
+            raise ConfigError("runs", "none given", "one or more run directories, or --algorithm NAME FILE...")
         runs = [Path(r) for r in args.runs]
         for r in runs:
             if not (r / "metrics.jsonl").is_file():

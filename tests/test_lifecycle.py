@@ -344,6 +344,87 @@ def test_compare_bad_input(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("error: ")
 
 
+def write_suite(tmp_path):
+    """3 runs of two algorithms on Pong and Qbert, and random play on each game."""
+    rng = np.random.default_rng(1)
+    files = {"a": [], "b": []}
+    randoms = [write_eval_env(tmp_path / "random_pong.json", "ALE/Pong-v5", rng.normal(-20.5, 0.6, 30)),
+               write_eval_env(tmp_path / "random_qbert.json", "ALE/Qbert-v5", rng.normal(160, 40, 30))]
+    for k in range(3):
+        for name, shift in (("a", 2.0), ("b", 0.0)):
+            files[name].append(write_eval_env(tmp_path / f"{name}_pong_{k}.json", "ALE/Pong-v5",
+                                              rng.normal(-12 + 3 * k + shift, 2, 30)))
+            files[name].append(write_eval_env(tmp_path / f"{name}_qbert_{k}.json", "ALE/Qbert-v5",
+                                              rng.normal(600 + 200 * k + 300 * shift, 50, 30)))
+    return files, randoms
+
+
+def write_eval_env(path, env, returns):
+    path.write_text(json.dumps({"env": env, "returns": [float(x) for x in returns]}))
+    return str(path)
+
+
+def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
+    """IQM of human-normalised scores (random play from the --random files as 0) and the
+    probability of improvement, against the definitions computed by hand."""
+    import re
+
+    from scipy.stats import trim_mean
+
+    from es_ray import compare
+
+    files, randoms = write_suite(tmp_path)
+    assert compare.main(["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"], "--random", *randoms,
+                         "--reps", "2000", "--reps-improvement", "200"]) == 0
+    out = capsys.readouterr().out
+
+    def scores(name):  # (runs, games), games in name order: Pong, Qbert
+        low = {g: np.mean(json.loads((tmp_path / f"random_{g}.json").read_text())["returns"]) for g in ("pong", "qbert")}
+        human = {"pong": 14.6, "qbert": 13455.0}
+        return np.array([[(np.mean(json.loads((tmp_path / f"{name}_{g}_{k}.json").read_text())["returns"]) - low[g])
+                          / (human[g] - low[g]) for g in ("pong", "qbert")] for k in range(3)])
+
+    a, b = scores("a"), scores("b")
+    for name, m in (("a", a), ("b", b)):
+        row = re.search(rf"^\| {name} \| (.*) \|$", out, re.M).group(1).split(" | ")
+        point, lo, hi = map(float, re.match(r"(\S+) \[(\S+), (\S+)\]", row[1]).groups())  # the IQM column
+        assert point == pytest.approx(trim_mean(m.ravel(), 0.25), abs=5e-4)
+        assert lo <= point <= hi
+        assert float(row[2].split()[0]) == pytest.approx(m.mean(), abs=5e-4)
+    # P(a > b): per game, the share of run pairs where a's run beats b's, then the mean over games
+    by_hand = np.mean([np.mean(a[:, g][:, None] > b[:, g][None, :]) for g in range(2)])
+    point = float(re.search(r"^\| a over b \| (\S+) \|", out, re.M).group(1))
+    assert point == pytest.approx(by_hand, abs=5e-4) and 0.5 < point < 1
+    assert "| Pong | 1 |" in out and "| Qbert | 3 |" in out  # the paper's row-wise table too
+
+
+def test_compare_aggregate_bad_input(tmp_path, capsys):
+    from es_ray import compare
+
+    files, randoms = write_suite(tmp_path)
+    cases = [
+        (["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"]], "--random: no random-play evaluation"),
+        (["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"][:-1], "--random", *randoms],
+         "the same number of runs"),
+        (["--algorithm", "a", *files["a"], "--random", *randoms], "two or more --algorithm"),
+    ]
+    for args, needle in cases:
+        assert compare.main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], err
+
+
+def test_plot_interval_estimates_png(tmp_path):
+    from es_ray import plot
+
+    files, randoms = write_suite(tmp_path)
+    out = tmp_path / "intervals.png"
+    assert plot.main(["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"], "--random", *randoms,
+                      "--reps", "500", "--out", str(out)]) == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
 def test_plot_writes_png(ray_local, tmp_path):
     from es_ray import plot
 
