@@ -8,7 +8,10 @@
     c. the driver: one update (tell) at d ≈ 1.7M, λ = 798 for both optimizers, and the
        dispatch-and-collect cost per offspring with a null environment at λ = 10,000;
     d. memory: the noise table (1 GB) and N workers — resident memory per worker process and
-       for the node, with the table counted once (PSS / USS from /proc).
+       for the node, with the table counted once (PSS / USS from /proc);
+    e. the Atari step alone (no network), Pong, random actions, resets not counted: ms per
+       agent step of both pipelines (env.preprocessing paper | gymnasium), library wrappers and
+       fast step, measured in turns (each combination once per round, median of the rounds).
 
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
@@ -66,6 +69,34 @@ def plain_limit(steps: int, fast: bool) -> dict:
             obs, _ = env.reset()
     elapsed = time.perf_counter() - t0
     return {"frames_per_s": steps * 4 / elapsed, "ms_per_step": elapsed / steps * 1e3, "steps": steps}
+
+
+def atari_steps(steps: int, rounds: int) -> dict:
+    """ms per agent step of each Atari pipeline and path, in turns so drift hits all alike."""
+    import cv2
+
+    from .config import EnvConfig
+    from .envs import make_env, make_fast_env
+
+    cv2.setNumThreads(1)
+    times: dict = {}
+    for _ in range(rounds):
+        for pre in ("paper", "gymnasium"):
+            for fast in (False, True):
+                cfg = EnvConfig(id="ALE/Pong-v5", max_episode_steps=100_000, preprocessing=pre)
+                env = make_fast_env(cfg) if fast else make_env(cfg)
+                env.reset(seed=0)
+                actions = np.random.default_rng(0).integers(env.action_space.n, size=steps)
+                played = 0.0
+                for a in actions:
+                    t0 = time.perf_counter()
+                    _, _, terminated, truncated, _ = env.step(int(a))
+                    played += time.perf_counter() - t0
+                    if terminated or truncated:
+                        env.reset(seed=0)
+                times.setdefault(f"{pre}_{'fast' if fast else 'library'}", []).append(1e3 * played / steps)
+                env.close()
+    return {k: {"ms_per_step": statistics.median(v), "rounds": [round(x, 4) for x in v]} for k, v in times.items()}
 
 
 def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size: int, run_dir: str) -> tuple:
@@ -189,6 +220,11 @@ def main(argv=None) -> int:
 
     def show(key, text):
         print(f"{key}: {text}", flush=True)
+
+    e = atari_steps(300 if quick else 3000, rounds=1 if quick else 5)
+    results["e_atari_step"] = e
+    show("e. Atari step alone (Pong, ms per agent step, median of rounds)",
+         ", ".join(f"{k.replace('_', ' ')} {v['ms_per_step']:.3f}" for k, v in e.items()))
 
     a_plain = plain_limit(300 if quick else 3000, fast=False)
     a_fast = plain_limit(300 if quick else 3000, fast=True)
