@@ -26,6 +26,7 @@ from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
 from .protocol import Offspring, Score, Task
+from .resources import eval_cpus
 from .rollout import EpisodeError, build_policy, collect_reference_batch
 from .rundir import RunDir, versions
 from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
@@ -93,7 +94,7 @@ class Driver:
         self.commit_lock = threading.Lock()
         self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
 
-        n = config.workers.num or default_num_workers(config.eval.num_cpus if config.eval.episodes else 0)
+        n = config.workers.num or default_num_workers(eval_cpus(config))
         self.refs = [self.noise_ref, reference_ref]
         self.workers = [Worker.remote(config, i) for i in range(n)]
         self.eval_worker = None
