@@ -10,6 +10,7 @@ Dopamine's Atari data): (score − random) / (human − random), where `random` 
 algorithm: interquartile mean (and median, mean, optimality gap) with 95 % stratified-bootstrap
 confidence intervals, and the probability that one algorithm improves on another.
 """
+
 from __future__ import annotations
 
 import sys
@@ -22,8 +23,16 @@ from .compare import load_eval, u_test
 from .config import ConfigError
 
 # Human reference scores of the paper's 8 games (more with --human GAME=SCORE).
-HUMAN = {"Alien": 7127.7, "BeamRider": 16926.5, "Breakout": 30.5, "Enduro": 860.5, "Pong": 14.6,
-         "Qbert": 13455.0, "Seaquest": 42054.7, "SpaceInvaders": 1668.7}
+HUMAN = {
+    "Alien": 7127.7,
+    "BeamRider": 16926.5,
+    "Breakout": 30.5,
+    "Enduro": 860.5,
+    "Pong": 14.6,
+    "Qbert": 13455.0,
+    "Seaquest": 42054.7,
+    "SpaceInvaders": 1668.7,
+}
 METRICS = ("Median", "IQM", "Mean", "Optimality Gap")
 
 
@@ -56,8 +65,11 @@ def load_suite(groups: list[list[str]], random_files: list[str], human_pairs: li
     human = parse_human(list(human_pairs))
     names = [g[0] for g in groups]
     if len(set(names)) != len(names) or len(groups) < 2:
-        raise ConfigError("--algorithm", f"{len(groups)} algorithm(s), names {names}",
-                          "two or more --algorithm NAME FILE... with different names")
+        raise ConfigError(
+            "--algorithm",
+            f"{len(groups)} algorithm(s), names {names}",
+            "two or more --algorithm NAME FILE... with different names",
+        )
     random: dict[str, list[float]] = {}
     for path in random_files:
         e = load_eval(path)
@@ -73,40 +85,70 @@ def load_suite(groups: list[list[str]], random_files: list[str], human_pairs: li
     for name, by_game in runs.items():
         counts = {g: len(by_game.get(g, [])) for g in games}
         if len(set(counts.values())) != 1 or 0 in counts.values():
-            raise ConfigError("--algorithm", f"{name!r} has runs per game {counts}",
-                              "the same number of runs (evaluation files) for every game")
+            raise ConfigError(
+                "--algorithm",
+                f"{name!r} has runs per game {counts}",
+                "the same number of runs (evaluation files) for every game",
+            )
     for g in games:
         if g not in random:
-            raise ConfigError("--random", f"no random-play evaluation of {g}",
-                              "files of python -m es_ray.evaluate RUN --random for every game")
+            raise ConfigError(
+                "--random",
+                f"no random-play evaluation of {g}",
+                "files of python -m es_ray.evaluate RUN --random for every game",
+            )
         if g not in human:
             raise ConfigError("--human", f"no human reference score for {g}", f"--human {g}=SCORE")
     raw, normalised = {}, {}
     for name, by_game in runs.items():
-        raw[name] = np.array([[by_game[g][k]["returns"].mean() for g in games]
-                              for k in range(len(by_game[games[0]]))])
+        raw[name] = np.array([[by_game[g][k]["returns"].mean() for g in games] for k in range(len(by_game[games[0]]))])
         low = np.array([np.mean(random[g]) for g in games])
         high = np.array([human[g] for g in games])
         if np.any(high <= low):
-            bad = [g for g, lo, hi in zip(games, low, high) if hi <= lo]
-            raise ConfigError("--random", f"random play scores at or above the human reference on {bad}",
-                              "a human score above random play (--human GAME=SCORE)")
+            bad = [g for g, lo, hi in zip(games, low, high, strict=True) if hi <= lo]
+            raise ConfigError(
+                "--random",
+                f"random play scores at or above the human reference on {bad}",
+                "a human score above random play (--human GAME=SCORE)",
+            )
         normalised[name] = (raw[name] - low) / (high - low)
     return Suite(tuple(games), raw, normalised, runs)
 
 
 def add_arguments(parser) -> None:
     """The options that name a suite, shared by es_ray.compare and es_ray.plot."""
-    parser.add_argument("--algorithm", nargs="+", action="append", default=[], metavar=("NAME", "FILE"),
-                        help="an algorithm's evaluation files: one per run and game (repeat per algorithm)")
-    parser.add_argument("--random", nargs="+", action="extend", default=[], metavar="FILE",
-                        help="es_ray.evaluate --random files: random play, per game (the 0 of the normalisation)")
-    parser.add_argument("--human", action="append", default=[], metavar="GAME=SCORE",
-                        help="a human reference score (the 1 of the normalisation) for a game not in the table")
-    parser.add_argument("--reps", type=int, default=50_000,
-                        help="bootstrap replications of the aggregates (default 50000, rliable's)")
-    parser.add_argument("--reps-improvement", type=int, default=2_000,
-                        help="bootstrap replications of the probability of improvement (default 2000: it is slow)")
+    parser.add_argument(
+        "--algorithm",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar=("NAME", "FILE"),
+        help="an algorithm's evaluation files: one per run and game (repeat per algorithm)",
+    )
+    parser.add_argument(
+        "--random",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="FILE",
+        help="es_ray.evaluate --random files: random play, per game (the 0 of the normalisation)",
+    )
+    parser.add_argument(
+        "--human",
+        action="append",
+        default=[],
+        metavar="GAME=SCORE",
+        help="a human reference score (the 1 of the normalisation) for a game not in the table",
+    )
+    parser.add_argument(
+        "--reps", type=int, default=50_000, help="bootstrap replications of the aggregates (default 50000, rliable's)"
+    )
+    parser.add_argument(
+        "--reps-improvement",
+        type=int,
+        default=2_000,
+        help="bootstrap replications of the probability of improvement (default 2000: it is slow)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
 
 
@@ -123,8 +165,14 @@ def suite_from_args(args) -> Suite:
 def _aggregates(scores: np.ndarray) -> np.ndarray:
     from rliable import metrics
 
-    return np.array([metrics.aggregate_median(scores), metrics.aggregate_iqm(scores),
-                     metrics.aggregate_mean(scores), metrics.aggregate_optimality_gap(scores)])
+    return np.array(
+        [
+            metrics.aggregate_median(scores),
+            metrics.aggregate_iqm(scores),
+            metrics.aggregate_mean(scores),
+            metrics.aggregate_optimality_gap(scores),
+        ]
+    )
 
 
 def interval_estimates(suite: Suite, reps: int, seed: int) -> tuple[dict, dict]:
@@ -133,8 +181,9 @@ def interval_estimates(suite: Suite, reps: int, seed: int) -> tuple[dict, dict]:
 
     with warnings.catch_warnings():  # arch deprecates the RandomState that rliable hands it
         warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
-        return rly.get_interval_estimates(suite.normalised, _aggregates, reps=reps,
-                                          random_state=np.random.RandomState(seed))
+        return rly.get_interval_estimates(
+            suite.normalised, _aggregates, reps=reps, random_state=np.random.RandomState(seed)
+        )
 
 
 def probability_of_improvement(suite: Suite, reps: int, seed: int) -> tuple[dict, dict]:
@@ -146,19 +195,24 @@ def probability_of_improvement(suite: Suite, reps: int, seed: int) -> tuple[dict
     pairs = {f"{x},{y}": (suite.normalised[x], suite.normalised[y]) for x in names for y in names if x != y}
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
-        return rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
-                                          random_state=np.random.RandomState(seed))
+        return rly.get_interval_estimates(
+            pairs, metrics.probability_of_improvement, reps=reps, random_state=np.random.RandomState(seed)
+        )
 
 
 def report(suite: Suite, reps: int, reps_improvement: int, seed: int) -> str:
     points, intervals = interval_estimates(suite, reps, seed)
     n_runs = {name: m.shape[0] for name, m in suite.normalised.items()}
-    lines = [f"Human-normalised scores ((score − random) / (human − random)) over {len(suite.games)} game(s): "
-             f"{', '.join(suite.games)}; runs per algorithm: {n_runs}. 95% stratified-bootstrap CIs "
-             f"({reps} reps; {reps_improvement} for the probability of improvement).",
-             "", "| algorithm | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    lines = [
+        f"Human-normalised scores ((score − random) / (human − random)) over {len(suite.games)} game(s): "
+        f"{', '.join(suite.games)}; runs per algorithm: {n_runs}. 95% stratified-bootstrap CIs "
+        f"({reps} reps; {reps_improvement} for the probability of improvement).",
+        "",
+        "| algorithm | " + " | ".join(METRICS) + " |",
+        "|---|" + "---|" * len(METRICS),
+    ]
     for name in suite.normalised:
-        cells = [f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in zip(points[name], *intervals[name])]
+        cells = [f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in zip(points[name], *intervals[name], strict=True)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     points, intervals = probability_of_improvement(suite, reps_improvement, seed)
     lines += ["", "| probability of improvement | P(X > Y) | 95% CI |", "|---|---|---|"]
@@ -196,10 +250,15 @@ def plot_intervals(suite: Suite, out, reps: int, seed: int):
     from rliable import plot_utils
 
     points, intervals = interval_estimates(suite, reps, seed)
-    fig, _ = plot_utils.plot_interval_estimates(points, intervals, metric_names=list(METRICS),
-                                                algorithms=list(suite.normalised), row_height=0.6,
-                                                xlabel_y_coordinate=-0.35 - 0.05 * (4 - min(len(suite.normalised), 4)),
-                                                xlabel="Human-normalised score (random play = 0)")
+    fig, _ = plot_utils.plot_interval_estimates(
+        points,
+        intervals,
+        metric_names=list(METRICS),
+        algorithms=list(suite.normalised),
+        row_height=0.6,
+        xlabel_y_coordinate=-0.35 - 0.05 * (4 - min(len(suite.normalised), 4)),
+        xlabel="Human-normalised score (random play = 0)",
+    )
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out

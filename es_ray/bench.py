@@ -15,6 +15,7 @@
 
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,8 +38,14 @@ PHASES = ("play", "reset", "refresh", "perturb")  # fields of rollout.Timings
 def _pong_config(sets: list[str]):
     from .config import load_config
 
-    base = ["env.id=ALE/Pong-v5", "policy.name=nature", "optimizer.sigma=0.01", "stop.eval_return=null",
-            "policy.reference_prob=0.2", "checkpoint.every=null"]
+    base = [
+        "env.id=ALE/Pong-v5",
+        "policy.name=nature",
+        "optimizer.sigma=0.01",
+        "stop.eval_return=null",
+        "policy.reference_prob=0.2",
+        "checkpoint.every=null",
+    ]
     return load_config(None, base + sets)
 
 
@@ -105,19 +112,33 @@ def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size:
 
     from .driver import Driver
 
-    config = _pong_config([f"optimizer.lam={lam}", f"optimizer.mu={max(1, lam // 16)}", f"workers.num={cores}",
-                           f"env.max_episode_steps={cap}", f"noise.size={noise_size}", "eval.episodes=0",
-                           f"stop.generations={generations + 10}"])
+    config = _pong_config(
+        [
+            f"optimizer.lam={lam}",
+            f"optimizer.mu={max(1, lam // 16)}",
+            f"workers.num={cores}",
+            f"env.max_episode_steps={cap}",
+            f"noise.size={noise_size}",
+            "eval.episodes=0",
+            f"stop.generations={generations + 10}",
+        ]
+    )
     driver = Driver.remote(config, run_dir)
     first = ray.get(driver.step.remote())  # warms up: imports, first ROM loads, page faults
     ray.get(driver.worker_timings.remote())
     rows = [ray.get(driver.step.remote()) for _ in range(generations - 1)] or [first]
     fps = [r["gen_fps"] for r in rows]
     median = statistics.median(fps)
-    return {"workers": cores, "lambda": lam, "episode_cap": cap, "generations": generations,
-            "frames_per_s": median, "frames_per_s_per_core": median / cores,
-            "per_generation_fps": [round(f) for f in fps],
-            "worker_time": _time_split(ray.get(driver.worker_timings.remote()))}, driver
+    return {
+        "workers": cores,
+        "lambda": lam,
+        "episode_cap": cap,
+        "generations": generations,
+        "frames_per_s": median,
+        "frames_per_s_per_core": median / cores,
+        "per_generation_fps": [round(f) for f in fps],
+        "worker_time": _time_split(ray.get(driver.worker_timings.remote())),
+    }, driver
 
 
 def _time_split(timings: list[dict]) -> dict:
@@ -126,9 +147,12 @@ def _time_split(timings: list[dict]) -> dict:
     episodes = max(total["episodes"], 1)
     share = {k: round(total[k] / total["wall"], 4) for k in PHASES}
     share["waiting_or_ray"] = round(1.0 - total["busy"] / total["wall"], 4)
-    return {"share": share, "episodes": total["episodes"],
-            "ms_per_step_playing": 1e3 * total["play"] / max(total["steps"], 1),
-            "ms_per_episode": {k: round(1e3 * total[k] / episodes, 1) for k in PHASES if k != "play"}}
+    return {
+        "share": share,
+        "episodes": total["episodes"],
+        "ms_per_step_playing": 1e3 * total["play"] / max(total["steps"], 1),
+        "ms_per_episode": {k: round(1e3 * total[k] / episodes, 1) for k in PHASES if k != "play"},
+    }
 
 
 def optimizer_updates(noise_size: int, repeats: int) -> dict:
@@ -140,8 +164,10 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
     rng = np.random.default_rng(0)
     theta0 = np.zeros(dim, np.float32)
     out = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size}
-    for name, opt in (("canonical", CanonicalES(theta0, noise, PAPER_LAMBDA, PAPER_MU, 0.01)),
-                      ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01))):
+    for name, opt in (
+        ("canonical", CanonicalES(theta0, noise, PAPER_LAMBDA, PAPER_MU, 0.01)),
+        ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01)),
+    ):
         times = []
         for _ in range(repeats):
             offspring = opt.ask(rng)
@@ -159,9 +185,20 @@ def dispatch_cost(cores: int, lam: int, run_dir: str) -> dict:
     from .config import load_config
     from .driver import Driver
 
-    config = load_config(None, ["env.id=es_ray/Null-v0", f"optimizer.lam={lam}", "optimizer.mu=10",
-                                f"workers.num={cores}", "noise.size=100000", "eval.episodes=0",
-                                "stop.eval_return=null", "policy.hidden=[4]", "checkpoint.every=null"])
+    config = load_config(
+        None,
+        [
+            "env.id=es_ray/Null-v0",
+            f"optimizer.lam={lam}",
+            "optimizer.mu=10",
+            f"workers.num={cores}",
+            "noise.size=100000",
+            "eval.episodes=0",
+            "stop.eval_return=null",
+            "policy.hidden=[4]",
+            "checkpoint.every=null",
+        ],
+    )
     driver = Driver.remote(config, run_dir)
     ray.get(driver.step.remote())  # warm-up
     times = []
@@ -198,14 +235,18 @@ def memory(driver, noise_bytes: int) -> dict:
             except (psutil.Error, OSError):
                 pass
     summary = memory_summary(address=ray.get_runtime_context().gcs_address, stats_only=True)
-    line = next((l for l in summary.splitlines() if "Plasma memory usage" in l), "")
+    line = next((line for line in summary.splitlines() if "Plasma memory usage" in line), "")
     mib = 2**20
     return {
-        "noise_table_mib": noise_bytes / mib, "workers": len(workers), "object_store": line.strip(),
+        "noise_table_mib": noise_bytes / mib,
+        "workers": len(workers),
+        "object_store": line.strip(),
         "worker_rss_mib": [round(w["rss"] / mib) for w in workers],
         "worker_uss_mib": [round(w["uss"] / mib) for w in workers],
         "node_pss_mib": round(sum(p["pss"] for p in session) / mib),
-        "node_pss_if_each_worker_copied_the_table_mib": round((sum(p["pss"] for p in session) + (len(workers) - 1) * noise_bytes) / mib),
+        "node_pss_if_each_worker_copied_the_table_mib": round(
+            (sum(p["pss"] for p in session) + (len(workers) - 1) * noise_bytes) / mib
+        ),
     }
 
 
@@ -223,15 +264,19 @@ def main(argv=None) -> int:
 
     e = atari_steps(300 if quick else 3000, rounds=1 if quick else 5)
     results["e_atari_step"] = e
-    show("e. Atari step alone (Pong, ms per agent step, median of rounds)",
-         ", ".join(f"{k.replace('_', ' ')} {v['ms_per_step']:.3f}" for k, v in e.items()))
+    show(
+        "e. Atari step alone (Pong, ms per agent step, median of rounds)",
+        ", ".join(f"{k.replace('_', ' ')} {v['ms_per_step']:.3f}" for k, v in e.items()),
+    )
 
     a_plain = plain_limit(300 if quick else 3000, fast=False)
     a_fast = plain_limit(300 if quick else 3000, fast=True)
     results["a_plain_limit"] = {"library_path": a_plain, "fast_path": a_fast}
-    show("a. plain limit (1 process, 1 thread, Pong, Nature+VBN)",
-         f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
-         f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths")
+    show(
+        "a. plain limit (1 process, 1 thread, Pong, Nature+VBN)",
+        f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
+        f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths",
+    )
 
     import ray
 
@@ -239,8 +284,14 @@ def main(argv=None) -> int:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             noise_size = 25_000_000 if quick else 250_000_000
-            b, driver = es_generations(cores, lam=2 * cores if quick else 8 * cores, cap=200 if quick else 1000,
-                                       generations=2 if quick else 4, noise_size=noise_size, run_dir=f"{tmp}/b")
+            b, driver = es_generations(
+                cores,
+                lam=2 * cores if quick else 8 * cores,
+                cap=200 if quick else 1000,
+                generations=2 if quick else 4,
+                noise_size=noise_size,
+                run_dir=f"{tmp}/b",
+            )
             # a again right after b: this machine's speed drifts by tens of per cent over
             # minutes, so b is compared with the mean of the a measured on either side of it.
             a_after = plain_limit(300 if quick else 3000, fast=True)
@@ -250,26 +301,35 @@ def main(argv=None) -> int:
             b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast_mean
             results["b_es_ray"] = b
             share = b["worker_time"]["share"]
-            show("b. es_ray ES generations on Pong", f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
-                 f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
-                 f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
-                 f"{a_after['frames_per_s']:,.0f} after b); worker time: "
-                 + ", ".join(f"{k} {v:.1%}" for k, v in share.items()))
+            show(
+                "b. es_ray ES generations on Pong",
+                f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
+                f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
+                f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
+                f"{a_after['frames_per_s']:,.0f} after b); worker time: "
+                + ", ".join(f"{k} {v:.1%}" for k, v in share.items()),
+            )
             d = memory(driver, noise_size * 4)
             results["d_memory"] = d
-            show("d. memory", f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
-                 f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
-                 f"{d['node_pss_mib']} MiB vs {d['node_pss_if_each_worker_copied_the_table_mib']} MiB if each worker "
-                 f"copied the table; {d['object_store']}")
+            show(
+                "d. memory",
+                f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
+                f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
+                f"{d['node_pss_mib']} MiB vs {d['node_pss_if_each_worker_copied_the_table_mib']} MiB if each worker "
+                f"copied the table; {d['object_store']}",
+            )
             ray.get(driver.shutdown.remote())
             ray.kill(driver)
             del driver
             u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
             c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
             results["c_driver"] = {"update": u, "dispatch": c}
-            show("c. driver", f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: canonical {u['canonical_update_s']:.3f} s, "
-                 f"openai {u['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
-                 f"(null env, λ={c['lambda']:,})")
+            show(
+                "c. driver",
+                f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: canonical {u['canonical_update_s']:.3f} s, "
+                f"openai {u['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
+                f"(null env, λ={c['lambda']:,})",
+            )
     finally:
         ray.shutdown()
     if args.json:

@@ -5,6 +5,7 @@ the state of the run's noise-index RNG, the counters, the VBN reference batch an
 resolved config. Only .npy/.npz/.json/.yaml are written; loading uses allow_pickle=False
 and checks every file against the SHA-256 and shape recorded in `manifest.json`.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -63,13 +64,25 @@ def save(run_dir: str | Path, ckpt: Checkpoint) -> Path:
     if ckpt.reference is not None:
         np.save(tmp / "reference_batch.npy", ckpt.reference)
     (tmp / "config.yaml").write_text(dump_yaml(ckpt.config))
-    (tmp / "state.json").write_text(json.dumps({
-        "generation": ckpt.generation, "frames": ckpt.frames, "episodes": ckpt.episodes,
-        "time_s": ckpt.time_s, "rng_state": ckpt.rng_state, "mark": ckpt.mark,
-    }, indent=2))
+    (tmp / "state.json").write_text(
+        json.dumps(
+            {
+                "generation": ckpt.generation,
+                "frames": ckpt.frames,
+                "episodes": ckpt.episodes,
+                "time_s": ckpt.time_s,
+                "rng_state": ckpt.rng_state,
+                "mark": ckpt.mark,
+            },
+            indent=2,
+        )
+    )
     files = {p.name: {"sha256": _sha256(p), "bytes": p.stat().st_size} for p in sorted(tmp.iterdir())}
-    manifest = {"files": files, "theta_shape": list(ckpt.theta.shape),
-                "reference_shape": list(ckpt.reference.shape) if ckpt.reference is not None else None}
+    manifest = {
+        "files": files,
+        "theta_shape": list(ckpt.theta.shape),
+        "reference_shape": list(ckpt.reference.shape) if ckpt.reference is not None else None,
+    }
     (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     for p in tmp.iterdir():
         with open(p, "rb") as f:
@@ -103,8 +116,18 @@ def load(path: str | Path) -> Checkpoint:
         raise
     except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as exc:
         raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from None
-    return Checkpoint(state["generation"], state["frames"], state["episodes"], state["time_s"], theta,
-                      optimizer, state["rng_state"], config, reference, state.get("mark"))
+    return Checkpoint(
+        state["generation"],
+        state["frames"],
+        state["episodes"],
+        state["time_s"],
+        theta,
+        optimizer,
+        state["rng_state"],
+        config,
+        reference,
+        state.get("mark"),
+    )
 
 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:

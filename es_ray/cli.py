@@ -1,4 +1,5 @@
 """What every command shares: one-line errors and exit status 2 for bad input."""
+
 from __future__ import annotations
 
 import argparse

@@ -10,6 +10,7 @@ and for every evaluation after the first the two-sided Mann–Whitney U test aga
 runs and games as Agarwal et al. (2021) recommend (`es_ray.aggregate`, with rliable), and adds
 the paper's row-wise per-game table.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,13 +32,13 @@ def load_eval(path: str) -> dict:
         data = json.loads(p.read_text())
         returns = [float(x) for x in data["returns"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ConfigError(path, f"not an evaluation file ({type(exc).__name__})",
-                          "JSON written by python -m es_ray.evaluate") from None
+        raise ConfigError(
+            path, f"not an evaluation file ({type(exc).__name__})", "JSON written by python -m es_ray.evaluate"
+        ) from None
     if not returns:
         raise ConfigError(path, "holds no returns", "an evaluation with at least one episode")
     name = f"{p.parent.name}/{p.stem}" if p.stem.startswith("evaluation") else p.stem  # the default names
-    return {"name": name, "env": data.get("env", "?"),
-            "returns": np.array(returns)}
+    return {"name": name, "env": data.get("env", "?"), "returns": np.array(returns)}
 
 
 def u_test(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
@@ -62,23 +63,33 @@ def table(evals: list[dict]) -> str:
             text = f"**{text}**" + (" †" if significant else "")
         cells.append(text)
     cells += [f"{p:.3g}" + (" †" if p < SIGNIFICANT else "") + f" (U={u:g})" for u, p in tests]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), "| " + " | ".join(cells) + " |", "",
-             f"Bold: best mean. †: the distributions differ (two-sided Mann–Whitney U, p < {SIGNIFICANT})."]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+        "| " + " | ".join(cells) + " |",
+        "",
+        f"Bold: best mean. †: the distributions differ (two-sided Mann–Whitney U, p < {SIGNIFICANT}).",
+    ]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     from . import aggregate
 
-    p = ArgParser(prog="python -m es_ray.compare", description="Compare evaluations (paper Table 1 form), or "
-                  "algorithms over runs and games (IQM, probability of improvement).")
+    p = ArgParser(
+        prog="python -m es_ray.compare",
+        description="Compare evaluations (paper Table 1 form), or "
+        "algorithms over runs and games (IQM, probability of improvement).",
+    )
     p.add_argument("files", nargs="*", help="evaluation JSON files from es_ray.evaluate")
     aggregate.add_arguments(p)
     args = p.parse_args(argv)
     try:
         if args.algorithm:
             if args.files:
-                raise ConfigError("files", "given together with --algorithm", "either FILE... or --algorithm NAME FILE...")
+                raise ConfigError(
+                    "files", "given together with --algorithm", "either FILE... or --algorithm NAME FILE..."
+                )
             suite = aggregate.suite_from_args(args)
             print(aggregate.report(suite, args.reps, args.reps_improvement, args.seed))
             return 0

@@ -5,6 +5,7 @@ types and ranges and raises `ConfigError(key, problem, allowed)` so that the CLI
 print one line, `error: <key>: <problem> (allowed: <allowed>)`, and exit with status 2
 before any Ray work starts.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -186,7 +187,11 @@ def _set_dotted(data: dict, key: str, value: Any) -> None:
         tp = typing.get_type_hints(cls)[part]
         if i == len(parts) - 1:
             if dataclasses.is_dataclass(tp):
-                raise ConfigError(key, "is a section, not a value", "one of its keys, e.g. " + f"{key}.{dataclasses.fields(tp)[0].name}")
+                raise ConfigError(
+                    key,
+                    "is a section, not a value",
+                    "one of its keys, e.g. " + f"{key}.{dataclasses.fields(tp)[0].name}",
+                )
             node[part] = value
         else:
             if not dataclasses.is_dataclass(tp):
@@ -255,29 +260,52 @@ def validate(c: Config) -> None:
     _check(o.weight_decay >= 0, "optimizer.weight_decay", f"{o.weight_decay} is negative", "a number >= 0")
     _check(o.batch_size >= 1, "optimizer.batch_size", f"{o.batch_size} is below 1", "an integer >= 1")
     if o.name == "openai":
-        _check(o.lam % 2 == 0, "optimizer.lam", f"λ = {o.lam} is odd but openai samples mirrored pairs", "an even integer >= 2")
+        _check(
+            o.lam % 2 == 0,
+            "optimizer.lam",
+            f"λ = {o.lam} is odd but openai samples mirrored pairs",
+            "an even integer >= 2",
+        )
     w = c.workers
     _check(w.num is None or w.num >= 1, "workers.num", f"{w.num} workers", "an integer >= 1, or null for one per CPU")
-    _check(w.chunk_size is None or w.chunk_size >= 1, "workers.chunk_size", f"{w.chunk_size}", "an integer >= 1, or null")
+    _check(
+        w.chunk_size is None or w.chunk_size >= 1, "workers.chunk_size", f"{w.chunk_size}", "an integer >= 1, or null"
+    )
     _check(w.timeout_s is None or w.timeout_s > 0, "workers.timeout_s", f"{w.timeout_s}", "a number > 0, or null")
     _check(w.episode_retries >= 0, "workers.episode_retries", f"{w.episode_retries}", "an integer >= 0")
     k = c.checkpoint
     _check(k.every is None or k.every >= 1, "checkpoint.every", f"{k.every}", "an integer >= 1, or null")
     _check(k.keep is None or k.keep >= 1, "checkpoint.keep", f"{k.keep}", "an integer >= 1, or null for all")
-    _check(k.mark_frames is None or k.mark_frames > 0, "checkpoint.mark_frames", f"{k.mark_frames}", "an integer > 0, or null")
-    _check(k.mark_time_s is None or k.mark_time_s > 0, "checkpoint.mark_time_s", f"{k.mark_time_s}", "a number > 0, or null")
+    _check(
+        k.mark_frames is None or k.mark_frames > 0,
+        "checkpoint.mark_frames",
+        f"{k.mark_frames}",
+        "an integer > 0, or null",
+    )
+    _check(
+        k.mark_time_s is None or k.mark_time_s > 0,
+        "checkpoint.mark_time_s",
+        f"{k.mark_time_s}",
+        "a number > 0, or null",
+    )
     _check(c.noise.size >= 1000, "noise.size", f"{c.noise.size} entries is too small", "an integer >= 1000")
     _check(c.eval.episodes >= 0, "eval.episodes", f"{c.eval.episodes} is negative", "an integer >= 0")
     e = c.env
     _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
     _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")
-    _check(e.preprocessing in PREPROCESSING, "env.preprocessing", f"unknown preprocessing {e.preprocessing!r}",
-           ", ".join(PREPROCESSING))
+    _check(
+        e.preprocessing in PREPROCESSING,
+        "env.preprocessing",
+        f"unknown preprocessing {e.preprocessing!r}",
+        ", ".join(PREPROCESSING),
+    )
     _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
     _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
     p = c.policy
     _check(p.name in POLICIES, "policy.name", f"unknown policy {p.name!r}", ", ".join(POLICIES))
-    _check(p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS))
+    _check(
+        p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS)
+    )
     _check(all(h >= 1 for h in p.hidden), "policy.hidden", f"{p.hidden}", "a list of positive integers")
     _check(p.init_std > 0, "policy.init_std", f"{p.init_std} is not positive", "a number > 0")
     _check(p.reference_size >= 2, "policy.reference_size", f"{p.reference_size}", "an integer >= 2")
@@ -287,8 +315,12 @@ def validate(c: Config) -> None:
     for key in ("generations", "frames", "time_s"):
         v = getattr(s, key)
         _check(v is None or v > 0, f"stop.{key}", f"{v} is not positive", "a positive number, or null for no limit")
-    _check(any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),
-           "stop", "no stop condition is set", "at least one of generations, frames, time_s, eval_return")
+    _check(
+        any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),
+        "stop",
+        "no stop condition is set",
+        "at least one of generations, frames, time_s, eval_return",
+    )
     from .envs import check_env_id  # late import: gymnasium's registry is only needed here
 
     check_env_id(e.id)

@@ -7,6 +7,7 @@ collect the scores in offspring order, tell the optimizer, log, checkpoint, chec
 stop conditions. A worker that dies or hangs has its chunk handed out again, so every
 generation is scored in full.
 """
+
 from __future__ import annotations
 
 import math
@@ -63,8 +64,9 @@ class Driver:
         if resumed is not None:
             self.reference = resumed.reference
         elif policy.needs_reference:  # fixed for the whole run, saved beside its metrics
-            self.reference = collect_reference_batch(probe, config.policy.reference_size,
-                                                     config.policy.reference_prob, stream(config.seed, REFERENCE))
+            self.reference = collect_reference_batch(
+                probe, config.policy.reference_size, config.policy.reference_prob, stream(config.seed, REFERENCE)
+            )
             self.run.save_array("reference_batch.npy", self.reference)
         probe.close()
         reference_ref = ray.put(self.reference) if self.reference is not None else None
@@ -85,8 +87,10 @@ class Driver:
             elapsed = resumed.time_s
             self.mark_done = any(ckpt.is_marked(p) for p in ckpt.list_checkpoints(run_dir))
             self.run.truncate_metrics(resumed.generation)  # later rows are replayed identically
-            self.events.append(f"resumed from checkpoint gen_{resumed.generation:06d} "
-                               f"({resumed.frames:,} frames, {resumed.time_s:.0f} s)")
+            self.events.append(
+                f"resumed from checkpoint gen_{resumed.generation:06d} "
+                f"({resumed.frames:,} frames, {resumed.time_s:.0f} s)"
+            )
         self.t_start = time.time() - elapsed
         # What a checkpoint of the last finished generation holds, kept apart from the state that
         # step() moves while a generation is in flight (the noise-index RNG, the elapsed time);
@@ -148,16 +152,19 @@ class Driver:
         gen, cfg = self.generation, self.cfg
         t_gen = time.time()
         perturbations = self.opt.ask(self.rng)
-        offspring = [Offspring(k, p, episode_seed(cfg.seed, TRAIN_EPISODE, gen, k))
-                     for k, p in enumerate(perturbations)]
+        offspring = [
+            Offspring(k, p, episode_seed(cfg.seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)
+        ]
         theta_ref = ray.put(self.opt.theta)  # once per generation, shared by every worker
         eval_ref = None
         self._collect_pings(timeout=0)
         if self.eval_worker is not None and not self.available[-1]:
             self.events.append(f"evaluation worker not back yet; generation {gen} has no eval_return")
         elif self.eval_worker is not None:
-            eval_offspring = tuple(Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
-                                   for k in range(cfg.eval.episodes))
+            eval_offspring = tuple(
+                Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
+                for k in range(cfg.eval.episodes)
+            )
             eval_ref = self.eval_worker.evaluate.remote(Task(gen, theta_ref, 0.0, eval_offspring))
 
         scores = self._dispatch(gen, theta_ref, offspring)
@@ -182,12 +189,17 @@ class Driver:
         self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
         finite = returns[np.isfinite(returns)]
         row = {
-            "generation": gen, "frames": self.frames, "episodes": len(scores), "time_s": round(elapsed, 3),
+            "generation": gen,
+            "frames": self.frames,
+            "episodes": len(scores),
+            "time_s": round(elapsed, 3),
             "train_mean": float(finite.mean()) if finite.size else float("nan"),
             "train_max": float(finite.max()) if finite.size else float("nan"),
             "train_min": float(finite.min()) if finite.size else float("nan"),
-            "eval_return": eval_return, "sigma": sigma,
-            "theta_norm": float(np.linalg.norm(self.opt.theta)), "step_norm": step_norm,
+            "eval_return": eval_return,
+            "sigma": sigma,
+            "theta_norm": float(np.linalg.norm(self.opt.theta)),
+            "step_norm": step_norm,
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
         }
         self.run.append_metrics(row)
@@ -207,7 +219,9 @@ class Driver:
         except GetTimeoutError:
             ray.kill(self.eval_worker, no_restart=False)
             self._lost(len(self.workers))
-            self.events.append("evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation")
+            self.events.append(
+                "evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation"
+            )
             return float("nan")
         except RayActorError:
             self._lost(len(self.workers))
@@ -257,8 +271,10 @@ class Driver:
                     requeue(ref)
                     if self.available[w]:
                         self._lost(w)
-                        self.events.append(f"worker {w} died in generation {gen} ({type(exc).__name__}); "
-                                           f"its offspring are handed out again, the worker restarts")
+                        self.events.append(
+                            f"worker {w} died in generation {gen} ({type(exc).__name__}); "
+                            f"its offspring are handed out again, the worker restarts"
+                        )
                     continue
                 except RayTaskError as exc:
                     if not isinstance(exc.as_instanceof_cause(), NotAttached):
@@ -279,8 +295,10 @@ class Driver:
                         requeue(ref)
                     ray.kill(self.workers[w], no_restart=False)
                     self._lost(w)
-                    self.events.append(f"worker {w} exceeded workers.timeout_s = {timeout:g} s in generation "
-                                       f"{gen}; restarted, its offspring handed out again")
+                    self.events.append(
+                        f"worker {w} exceeded workers.timeout_s = {timeout:g} s in generation "
+                        f"{gen}; restarted, its offspring handed out again"
+                    )
             fill()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
@@ -299,8 +317,10 @@ class Driver:
             self.pings[self._handle(w).attach.remote(self.refs)] = w  # died again while restarting: ask again
             return
         self.available[w] = True
-        self.events.append(f"{'worker ' + str(w) if w < len(self.workers) else 'evaluation worker'} "
-                           f"rejoined (pid {info.pid}, node {info.node_id[:12]})")
+        self.events.append(
+            f"{'worker ' + str(w) if w < len(self.workers) else 'evaluation worker'} "
+            f"rejoined (pid {info.pid}, node {info.node_id[:12]})"
+        )
 
     def _collect_pings(self, timeout: float) -> None:
         if self.pings:
@@ -339,8 +359,10 @@ class Driver:
 
     def _maybe_checkpoint(self, stop: str | None, elapsed: float) -> None:
         k, mark = self.cfg.checkpoint, None
-        if not self.mark_done and ((k.mark_frames is not None and self.frames >= k.mark_frames)
-                                   or (k.mark_time_s is not None and elapsed >= k.mark_time_s)):
+        if not self.mark_done and (
+            (k.mark_frames is not None and self.frames >= k.mark_frames)
+            or (k.mark_time_s is not None and elapsed >= k.mark_time_s)
+        ):
             mark, self.mark_done = "paper 1-hour mark (2 h / 1B frames)", True
         periodic = k.every is not None and self.generation % k.every == 0
         if not (stop or mark or periodic):
@@ -348,14 +370,28 @@ class Driver:
         path = self._save_checkpoint(mark)
         ckpt.prune(self.run.path, k.keep)
         if mark:
-            self.events.append(f"checkpoint {path.name} marks the paper's '1 hour' solution "
-                               f"(2 h or 1 billion frames, whichever came first)")
+            self.events.append(
+                f"checkpoint {path.name} marks the paper's '1 hour' solution "
+                f"(2 h or 1 billion frames, whichever came first)"
+            )
 
     def _save_checkpoint(self, mark: str | None = None):
         """A checkpoint of the last finished generation (call with the commit lock held)."""
-        return ckpt.save(self.run.path, ckpt.Checkpoint(
-            self.generation, self.frames, self.episodes, round(self.committed_elapsed, 3), self.opt.theta.copy(),
-            self.opt.state_dict(), self.committed_rng_state, self.cfg, self.reference, mark))
+        return ckpt.save(
+            self.run.path,
+            ckpt.Checkpoint(
+                self.generation,
+                self.frames,
+                self.episodes,
+                round(self.committed_elapsed, 3),
+                self.opt.theta.copy(),
+                self.opt.state_dict(),
+                self.committed_rng_state,
+                self.cfg,
+                self.reference,
+                mark,
+            ),
+        )
 
     def save_interrupted(self) -> tuple[int, str]:
         """Runs beside a step in flight (the run was interrupted): checkpoint the last finished
@@ -390,4 +426,3 @@ class Driver:
         self.scalars.close()
         for w in self.workers + ([self.eval_worker] if self.eval_worker else []):
             ray.kill(w)
-

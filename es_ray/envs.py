@@ -1,6 +1,7 @@
 """Environments: gymnasium ids pass through; ALE ids get an Atari pipeline, chosen by
 `env.preprocessing`: `paper` (the published code's wrappers, `paper_atari`) or `gymnasium`
 (gymnasium's AtariPreprocessing, below)."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -33,8 +34,11 @@ def _register(env_id: str) -> None:
 def check_env_id(env_id: str) -> None:
     _register(env_id)
     if env_id not in gym.envs.registry:
-        raise ConfigError("env.id", f"unknown environment {env_id!r}",
-                          "a registered gymnasium id, e.g. CartPole-v1, Acrobot-v1, ALE/Pong-v5")
+        raise ConfigError(
+            "env.id",
+            f"unknown environment {env_id!r}",
+            "a registered gymnasium id, e.g. CartPole-v1, Acrobot-v1, ALE/Pong-v5",
+        )
 
 
 def paper_frame_skip(env_id: str) -> int:
@@ -63,27 +67,40 @@ def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     if not is_atari(cfg.id):
         return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
     if cfg.preprocessing == "paper":
-        return make_paper_env(cfg.id, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps,
-                              cfg.sticky_actions, render_mode)
+        return make_paper_env(
+            cfg.id, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps, cfg.sticky_actions, render_mode
+        )
     # Emulator frames one at a time: AtariPreprocessing does the skipping, the max over the
     # last two frames, grayscale and resize; an episode spans all lives (no life-loss terminal).
-    env = gym.make(cfg.id, frameskip=1, repeat_action_probability=cfg.sticky_actions,
-                   max_episode_steps=None, render_mode=render_mode)
-    env = gym.wrappers.AtariPreprocessing(env, noop_max=cfg.noop_max, frame_skip=frames_per_step(cfg),
-                                          screen_size=84, terminal_on_life_loss=False,
-                                          grayscale_obs=True, scale_obs=False)
+    env = gym.make(
+        cfg.id,
+        frameskip=1,
+        repeat_action_probability=cfg.sticky_actions,
+        max_episode_steps=None,
+        render_mode=render_mode,
+    )
+    env = gym.wrappers.AtariPreprocessing(
+        env,
+        noop_max=cfg.noop_max,
+        frame_skip=frames_per_step(cfg),
+        screen_size=84,
+        terminal_on_life_loss=False,
+        grayscale_obs=True,
+        scale_obs=False,
+    )
     env = gym.wrappers.FrameStackObservation(env, 4)
     return gym.wrappers.TimeLimit(env, max_episode_steps=cfg.max_episode_steps)
 
 
 class FastAtariStep(gym.Wrapper):
-    """For `preprocessing: gymnasium`: the same observations, rewards and flags as `make_env`'s Atari stack, with less work per
-    step: `reset` (seeding, random no-ops) goes through the gymnasium wrappers unchanged, while
-    `step` drives the emulator directly — gymnasium's AtariEnv copies a full RGB screen on
-    every emulator frame, of which AtariPreprocessing keeps two grayscale ones. The frame
-    skip, the two-frame max and the resize reuse AtariPreprocessing's own buffers and
-    `_get_obs`, so the output is the library's. The observation returned is an internal
-    buffer, valid until the next call (copy it to keep it). Tests keep it equal to the stack.
+    """For `preprocessing: gymnasium`: the same observations, rewards and flags as `make_env`'s
+    Atari stack, with less work per step. `reset` (seeding, random no-ops) goes through the
+    gymnasium wrappers unchanged, while `step` drives the emulator directly: gymnasium's
+    AtariEnv copies a full RGB screen on every emulator frame, of which AtariPreprocessing
+    keeps two grayscale ones. The frame skip, the two-frame max and the resize reuse
+    AtariPreprocessing's own buffers and `_get_obs`, so the output is the library's. The
+    observation returned is an internal buffer, valid until the next call (copy it to keep
+    it). Tests keep it equal to the stack.
     """
 
     def __init__(self, env: gym.Env):

@@ -7,6 +7,7 @@
 parallel by Ray workers. Writes a JSON with one return and one length per episode, their
 mean and std, and the checkpoint used. `--video` also records episodes in colour as MP4.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -31,13 +32,20 @@ def parse_args(argv):
     p.add_argument("source", help="run directory or checkpoints/gen_<N> directory")
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (no-op starts)")
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="episode cap in agent steps (default: 25,000 on Atari as in the paper, else the run's cap)")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="episode cap in agent steps (default: 25,000 on Atari as in the paper, else the run's cap)",
+    )
     p.add_argument("--out", help="JSON file (default: <run dir>/evaluation[_gen_<N>][_random]_seed<S>.json)")
     p.add_argument("--video", metavar="DIR", help="record episodes as colour MP4 files in DIR")
     p.add_argument("--video-episodes", type=int, default=1, help="how many of the episodes to record")
-    p.add_argument("--random", action="store_true",
-                   help="play uniformly random actions instead of θ (the baseline of the paper's tables)")
+    p.add_argument(
+        "--random",
+        action="store_true",
+        help="play uniformly random actions instead of θ (the baseline of the paper's tables)",
+    )
     p.add_argument("--workers", type=int, default=None, help="Ray workers (default: one per CPU)")
     p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
     args = p.parse_args(argv)
@@ -55,8 +63,15 @@ def eval_config(config: Config, max_steps: int | None) -> Config:
     return dataclasses.replace(config, env=dataclasses.replace(config.env, max_episode_steps=max_steps))
 
 
-def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: int, seed: int,
-                      num_workers: int | None = None, joined: bool = True) -> list:
+def evaluate_parallel(
+    config: Config,
+    theta: np.ndarray,
+    reference,
+    episodes: int,
+    seed: int,
+    num_workers: int | None = None,
+    joined: bool = True,
+) -> list:
     """Scores of `episodes` episodes of θ, spread over Ray workers (Ray must be initialised).
     More workers than a Ray started here (`joined` False) has CPUs is a ConfigError."""
     import ray
@@ -67,8 +82,13 @@ def evaluate_parallel(config: Config, theta: np.ndarray, reference, episodes: in
 
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     n = min(n, episodes)
-    resources.check_cpus(n, f"{n} evaluation workers", joined,
-                         f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)")
+    resources.check_cpus(
+        n,
+        f"{n} evaluation workers",
+        joined,
+        f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)",
+        key="--workers",
+    )
     refs = [None, ray.put(reference) if reference is not None else None]
     workers = [Worker.remote(config, i) for i in range(n)]
     resources.wait_for_actors([w.attach.remote(refs) for w in workers], n)
@@ -141,9 +161,11 @@ def record_video(config: Config, theta: np.ndarray, reference, seed: int, index:
 
 def summarise(result: dict) -> str:
     r = result["returns"]
-    return (f"{result['env']}: {len(r)} episodes of {result['source']}\n"
-            f"return {result['mean']:.2f} ± {result['std']:.2f} (min {min(r):g}, max {max(r):g}), "
-            f"mean length {np.mean(result['lengths']):.0f} steps")
+    return (
+        f"{result['env']}: {len(r)} episodes of {result['source']}\n"
+        f"return {result['mean']:.2f} ± {result['std']:.2f} (min {min(r):g}, max {max(r):g}), "
+        f"mean length {np.mean(result['lengths']):.0f} steps"
+    )
 
 
 def main(argv=None) -> int:
@@ -162,8 +184,15 @@ def main(argv=None) -> int:
         return finish(args, config, "random actions", scores)
     started = connect_ray(args.address)
     try:
-        scores = evaluate_parallel(config, source.theta, source.reference, args.episodes, args.seed, args.workers,
-                                   joined=args.address is not None or not started)
+        scores = evaluate_parallel(
+            config,
+            source.theta,
+            source.reference,
+            args.episodes,
+            args.seed,
+            args.workers,
+            joined=args.address is not None or not started,
+        )
     except ConfigError as exc:  # more --workers than this Ray has CPUs
         return fail(exc)
     finally:
@@ -175,10 +204,17 @@ def main(argv=None) -> int:
 def finish(args, config: Config, label: str, scores: list, source=None) -> int:
     returns = [s.ret for s in scores]
     result = {
-        "source": label, "env": config.env.id, "episodes": args.episodes, "seed": args.seed,
-        "max_episode_steps": config.env.max_episode_steps, "noop_max": config.env.noop_max,
-        "returns": returns, "lengths": [s.steps for s in scores],
-        "mean": float(np.mean(returns)), "std": float(np.std(returns)), "videos": [],
+        "source": label,
+        "env": config.env.id,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "max_episode_steps": config.env.max_episode_steps,
+        "noop_max": config.env.noop_max,
+        "returns": returns,
+        "lengths": [s.steps for s in scores],
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "videos": [],
     }
     if args.video:
         Path(args.video).mkdir(parents=True, exist_ok=True)

@@ -4,6 +4,7 @@ One float32 array of N(0, 1) samples made from a seed. An offspring's noise vect
 the slice `table[index : index + dim]`, so an offspring is named by (index, sign) and
 workers and driver exchange those two numbers instead of parameter vectors.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -25,6 +25,7 @@ worker played what before it, which es_ray's determinism rules out.
 `FastPaperStep` plays the same pipeline on the emulator directly; tests keep its
 observations, rewards, flags and frame counts equal to the wrapper stack on all 8 games.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -122,11 +123,23 @@ class FireOnLifeChange(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_paper_env(env_id: str, skip: int, noop_max: int, max_episode_steps: int, sticky_actions: float = 0.0,
-                   render_mode: str | None = None) -> gym.Env:
+def make_paper_env(
+    env_id: str,
+    skip: int,
+    noop_max: int,
+    max_episode_steps: int,
+    sticky_actions: float = 0.0,
+    render_mode: str | None = None,
+) -> gym.Env:
     """The paper's pipeline on gymnasium's AtariEnv (one emulator frame per call, RGB)."""
-    env = gym.make(env_id, frameskip=1, repeat_action_probability=sticky_actions, obs_type="rgb",
-                   max_episode_steps=None, render_mode=render_mode)
+    env = gym.make(
+        env_id,
+        frameskip=1,
+        repeat_action_probability=sticky_actions,
+        obs_type="rgb",
+        max_episode_steps=None,
+        render_mode=render_mode,
+    )
     env = NoopReset(env, noop_max)
     env = MaxOfLastTwo(env, skip)
     if has_fire(env):

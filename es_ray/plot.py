@@ -9,6 +9,7 @@ metrics.jsonl. The second draws rliable's interval estimates (median, IQM, mean,
 of human-normalised scores, 95 % stratified-bootstrap CIs), the figure of `es_ray.compare
 --algorithm` (see es_ray.aggregate).
 """
+
 from __future__ import annotations
 
 import sys
@@ -62,8 +63,10 @@ def plot(runs: list[Path], out: Path, window: int = 1) -> Path:
 def main(argv=None) -> int:
     from . import aggregate
 
-    p = ArgParser(prog="python -m es_ray.plot", description="Plot training curves of runs, or interval "
-                  "estimates of algorithms over runs and games.")
+    p = ArgParser(
+        prog="python -m es_ray.plot",
+        description="Plot training curves of runs, or interval estimates of algorithms over runs and games.",
+    )
     p.add_argument("runs", nargs="*", help="run directories")
     p.add_argument("--out", help="PNG file (default: <first run>/curves.png; with --algorithm, intervals.png)")
     p.add_argument("--smooth", type=int, default=1, help="moving-average window in generations")
@@ -73,8 +76,9 @@ def main(argv=None) -> int:
         if args.algorithm:
             if args.runs:
                 raise ConfigError("runs", "given together with --algorithm", "either RUN_DIR... or --algorithm ...")
-            out = aggregate.plot_intervals(aggregate.suite_from_args(args), Path(args.out or "intervals.png"),
-                                           args.reps, args.seed)
+            out = aggregate.plot_intervals(
+                aggregate.suite_from_args(args), Path(args.out or "intervals.png"), args.reps, args.seed
+            )
             print(f"wrote {out}")
             return 0
         if not args.runs:

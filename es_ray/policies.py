@@ -4,6 +4,7 @@ ES moves a flat vector θ; `FlatPolicy` makes every torch parameter a view into 
 buffer, so loading θ + σε into the network is a single in-place write (`flat_numpy`)
 with no per-offspring rebuild or copy.
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -137,12 +138,21 @@ class NaturePolicy(FlatPolicy):
         self.init_std, self.fast = init_std, fast
         self.fused: list[tuple] = []  # per layer: weight and F.batch_norm arguments
         self.features = nn.Sequential(
-            nn.Conv2d(in_channels, 32, 8, stride=4, bias=False), VirtualBatchNorm(32), nn.ELU(),
-            nn.Conv2d(32, 64, 4, stride=2, bias=False), VirtualBatchNorm(64), nn.ELU(),
-            nn.Conv2d(64, 64, 3, stride=1, bias=False), VirtualBatchNorm(64), nn.ELU(),
+            nn.Conv2d(in_channels, 32, 8, stride=4, bias=False),
+            VirtualBatchNorm(32),
+            nn.ELU(),
+            nn.Conv2d(32, 64, 4, stride=2, bias=False),
+            VirtualBatchNorm(64),
+            nn.ELU(),
+            nn.Conv2d(64, 64, 3, stride=1, bias=False),
+            VirtualBatchNorm(64),
+            nn.ELU(),
             nn.Flatten(),
-            nn.Linear(64 * 7 * 7, 512, bias=False), VirtualBatchNorm(512), nn.ELU(),
-            nn.Linear(512, num_actions, bias=False), VirtualBatchNorm(num_actions, scale=True),
+            nn.Linear(64 * 7 * 7, 512, bias=False),
+            VirtualBatchNorm(512),
+            nn.ELU(),
+            nn.Linear(512, num_actions, bias=False),
+            VirtualBatchNorm(num_actions, scale=True),
         )
         self.vbn = [m for m in self.features if isinstance(m, VirtualBatchNorm)]
         self.layers = [m for m in self.features if isinstance(m, (nn.Conv2d, nn.Linear))]
@@ -188,7 +198,7 @@ class NaturePolicy(FlatPolicy):
         runs the first two 30–40 % faster in channels-last, while the 9×9 third one goes to
         torch's own kernel, which is fastest on plain NCHW."""
         self.fused = []
-        for i, (layer, bn) in enumerate(zip(self.layers, self.vbn)):
+        for i, (layer, bn) in enumerate(zip(self.layers, self.vbn, strict=True)):
             w = layer.weight
             if i == 0:  # takes raw pixel values: the /255 of the input moves into the weight
                 w = w * (1.0 / 255.0)
@@ -212,7 +222,7 @@ class NaturePolicy(FlatPolicy):
         if self._reference_nhwc is None:
             self._reference_nhwc = self.reference.float().contiguous(memory_format=torch.channels_last)
         x = self._reference_nhwc
-        for i, ((w, mean, var, *rest), bn) in enumerate(zip(self.fused, self.vbn)):
+        for i, ((w, mean, var, *rest), bn) in enumerate(zip(self.fused, self.vbn, strict=True)):
             y = self._linear_map(i, w, x)
             dims = [0] + list(range(2, y.dim()))
             shape = (1, -1) + (1,) * (y.dim() - 2)

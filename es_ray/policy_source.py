@@ -1,5 +1,6 @@
 """Finding the θ to evaluate: a run directory (its final θ, else its newest valid
 checkpoint) or one checkpoint directory; with the config and VBN reference batch it needs."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

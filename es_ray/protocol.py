@@ -3,6 +3,7 @@
 Only noise indices, signs, seeds and scores travel; θ goes once per generation as an
 ObjectRef held in `Task.theta` (never a parameter vector per offspring, never one back).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

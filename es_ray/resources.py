@@ -5,6 +5,7 @@ On a Ray that es_ray started itself nothing will ever add CPUs, so asking for mo
 input error (exit status 2). On a cluster joined with --address an autoscaler may add nodes,
 so the job goes on and says every `REPORT_S` seconds what it is still waiting for.
 """
+
 from __future__ import annotations
 
 import threading
@@ -31,17 +32,18 @@ def training_cpus(config: Config, num_workers: int) -> tuple[float, str]:
     return num_workers + ev, what
 
 
-def check_cpus(needed: float, what: str, joined: bool, fixes: str, echo=print) -> None:
-    """Raise a ConfigError naming both numbers and `fixes` when `needed` exceeds what a Ray that
-    es_ray started has; on a joined cluster only say that the job will wait."""
+def check_cpus(needed: float, what: str, joined: bool, fixes: str, echo=print, key: str = "workers.num") -> None:
+    """Raise a ConfigError (on `key`) naming both numbers and `fixes` when `needed` exceeds what a
+    Ray that es_ray started has; on a joined cluster only say that the job will wait."""
     have = available_cpus()
     if needed <= have:
         return
     if not joined:
-        raise ConfigError("workers.num", f"the job needs {needed:g} CPUs ({what}) but Ray has {have:g} on this machine",
-                          fixes)
-    echo(f"note: the job needs {needed:g} CPUs ({what}); the cluster has {have:g} now, so it waits for "
-         f"more (an autoscaler may add nodes; a line every {REPORT_S:g} s says what is pending)")
+        raise ConfigError(key, f"the job needs {needed:g} CPUs ({what}) but Ray has {have:g} on this machine", fixes)
+    echo(
+        f"note: the job needs {needed:g} CPUs ({what}); the cluster has {have:g} now, so it waits for "
+        f"more (an autoscaler may add nodes; a line every {REPORT_S:g} s says what is pending)"
+    )
 
 
 def run_fixes(config: Config, have: float | None = None) -> str:
@@ -54,8 +56,10 @@ def run_fixes(config: Config, have: float | None = None) -> str:
 
 
 def pending_line(pending: int, total: int, needed: float) -> str:
-    return (f"waiting for {pending} of {total} workers to start: the job asks for {needed:g} CPUs, "
-            f"the cluster has {available_cpus():g}")
+    return (
+        f"waiting for {pending} of {total} workers to start: the job asks for {needed:g} CPUs, "
+        f"the cluster has {available_cpus():g}"
+    )
 
 
 def wait_for_actors(refs: list, needed: float, echo=print) -> list:

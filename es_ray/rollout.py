@@ -1,4 +1,5 @@
 """Playing episodes: one environment, one policy network, the noise table. No Ray here."""
+
 from __future__ import annotations
 
 import time
@@ -19,6 +20,7 @@ from .protocol import Offspring, Score
 class Timings:
     """Where an evaluator's time went, in seconds: what `python -m es_ray.bench` reports per
     worker (a perf_counter pair per phase of an episode; nothing per step)."""
+
     perturb: float = 0.0  # θ + σε into the network
     refresh: float = 0.0  # VBN statistics of the reference batch
     reset: float = 0.0  # env.reset(seed): ALE reloads the ROM to seed the emulator
@@ -79,8 +81,13 @@ class Evaluator:
     """What a worker holds for its whole life: env, policy, noise table (and the VBN
     reference batch for networks that need one)."""
 
-    def __init__(self, config: Config, table: np.ndarray | None, reference: np.ndarray | None = None,
-                 render_mode: str | None = None):
+    def __init__(
+        self,
+        config: Config,
+        table: np.ndarray | None,
+        reference: np.ndarray | None = None,
+        render_mode: str | None = None,
+    ):
         """`table` may be None for an evaluator that only plays θ itself (sign 0)."""
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
         cv2.setNumThreads(1)  # opencv's resize pool would oversubscribe the cores too
@@ -112,7 +119,7 @@ class Evaluator:
         self.timings.perturb += t1 - t0
         self.timings.refresh += time.perf_counter() - t1
         retries = self.config.workers.episode_retries
-        for attempt in range(retries + 1):
+        for _attempt in range(retries + 1):
             try:
                 ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings)
                 return Score(offspring.id, ret, steps, episode_frames(self.config.env, self.env, steps))
@@ -123,8 +130,10 @@ class Evaluator:
                 except Exception:
                     pass
                 self.env = self._make_env()
-        raise EpisodeError(f"env {self.config.env.id}: episode (seed {offspring.env_seed}) raised "
-                           f"{type(error).__name__}: {error} on {retries + 1} attempts")
+        raise EpisodeError(
+            f"env {self.config.env.id}: episode (seed {offspring.env_seed}) raised "
+            f"{type(error).__name__}: {error} on {retries + 1} attempts"
+        )
 
     def score_theta(self, theta: np.ndarray, seed: int) -> Score:
         return self.score(theta, 0.0, Offspring(0, Perturbation(0, 0), seed))

@@ -5,6 +5,7 @@
 
 Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,11 @@ def resume_config(args: argparse.Namespace) -> Config:
     for text in args.set:
         key = text.split("=", 1)[0].strip()
         if not key.startswith(RESUME_KEYS):
-            raise ConfigError(key, "cannot change when resuming (θ would no longer match an uninterrupted run)",
-                              "stop.*, workers.*, checkpoint.*, eval.num_cpus")
+            raise ConfigError(
+                key,
+                "cannot change when resuming (θ would no longer match an uninterrupted run)",
+                "stop.*, workers.*, checkpoint.*, eval.num_cpus",
+            )
     return load_config(run / "config.yaml", args.set)
 
 
@@ -59,14 +63,19 @@ def check_out_dir(out: str | None) -> None:
         return
     p = Path(out)
     if p.exists() and (not p.is_dir() or any(p.iterdir())):
-        raise ConfigError("--out", f"{out!r} exists and is not an empty directory",
-                          "a new or empty directory (nothing there is overwritten)")
+        raise ConfigError(
+            "--out",
+            f"{out!r} exists and is not an empty directory",
+            "a new or empty directory (nothing there is overwritten)",
+        )
 
 
 def format_line(m: dict) -> str:
-    line = (f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {m['gen_fps']:8,.0f} f/s | "
-            f"train mean {m['train_mean']:9.2f} max {m['train_max']:9.2f} | eval {m['eval_return']:9.2f} | "
-            f"σ {m['sigma']:.4g} | {m['time_s']:7.1f} s")
+    line = (
+        f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {m['gen_fps']:8,.0f} f/s | "
+        f"train mean {m['train_mean']:9.2f} max {m['train_max']:9.2f} | eval {m['eval_return']:9.2f} | "
+        f"σ {m['sigma']:.4g} | {m['time_s']:7.1f} s"
+    )
     budget = m.get("budget")
     if budget and 0 < budget < 1 and not m["stop"]:
         line += f" | ETA {m['time_s'] * (1 - budget) / budget:6.0f} s"
@@ -95,8 +104,14 @@ def catch_signals() -> None:
     signal.signal(signal.SIGTERM, raise_interrupted)
 
 
-def train(config: Config, out: Path, address: str | None = None, echo=print, resume: bool = False,
-          handle_signals: bool = False) -> dict:
+def train(
+    config: Config,
+    out: Path,
+    address: str | None = None,
+    echo=print,
+    resume: bool = False,
+    handle_signals: bool = False,
+) -> dict:
     """Start or join Ray, run the driver until a stop condition, return the last metrics row.
     With `handle_signals`, SIGINT or SIGTERM checkpoints the last finished generation and
     raises `Interrupted` carrying the line that says how to resume."""
@@ -138,8 +153,10 @@ def train(config: Config, out: Path, address: str | None = None, echo=print, res
     except Interrupted as stop:
         if started:
             generation, path = ray.get(driver.save_interrupted.remote())
-            stop.resume_line = (f"interrupted ({stop}) in generation {generation}: checkpoint {Path(path).name} holds "
-                                f"the {generation} finished ones; continue with: python -m es_ray.run --resume {out}")
+            stop.resume_line = (
+                f"interrupted ({stop}) in generation {generation}: checkpoint {Path(path).name} holds "
+                f"the {generation} finished ones; continue with: python -m es_ray.run --resume {out}"
+            )
         else:
             stop.resume_line = f"interrupted ({stop}) before the first generation: nothing to resume"
         raise

@@ -1,4 +1,5 @@
 """The files of a run directory: config.yaml, run.json, metrics.jsonl, theta.npy."""
+
 from __future__ import annotations
 
 import json
@@ -81,9 +82,14 @@ class RunDir:
     def record_resume(self, config: Config, run_info: dict, generation: int) -> None:
         """run.json keeps the first start's record and lists each resume with its workers."""
         info = json.loads((self.path / "run.json").read_text())
-        info.setdefault("resumes", []).append({"from_generation": generation, "time": time.time(),
-                                               "workers": run_info["workers"],
-                                               "eval_worker": run_info["eval_worker"]})
+        info.setdefault("resumes", []).append(
+            {
+                "from_generation": generation,
+                "time": time.time(),
+                "workers": run_info["workers"],
+                "eval_worker": run_info["eval_worker"],
+            }
+        )
         info["workers"], info["eval_worker"] = run_info["workers"], run_info["eval_worker"]
         (self.path / "config.yaml").write_text(dump_yaml(config))
         self.write_json("run.json", info)

@@ -1,5 +1,6 @@
 """Every random stream of a run derives from the run seed, so results never depend on
 which worker played which episode or in what order replies arrived."""
+
 from __future__ import annotations
 
 import numpy as np

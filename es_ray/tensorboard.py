@@ -1,4 +1,5 @@
 """TensorBoard scalars next to metrics.jsonl (tensorboardX: no TensorFlow needed)."""
+
 from __future__ import annotations
 
 import math

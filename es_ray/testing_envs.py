@@ -3,6 +3,7 @@
 They let tests and benchmarks exercise the runtime without an emulator: a null
 environment (dispatch cost), NaN rewards, environments that raise or hang.
 """
+
 from __future__ import annotations
 
 import os
@@ -98,8 +99,13 @@ class HangOnceEnv(NullEnv):
 
 
 def register() -> None:
-    for name, cls in (("Null", NullEnv), ("NanReward", NanRewardEnv), ("Crashing", CrashingEnv), ("Slow", SlowEnv),
-                      ("HangOnce", HangOnceEnv)):
+    for name, cls in (
+        ("Null", NullEnv),
+        ("NanReward", NanRewardEnv),
+        ("Crashing", CrashingEnv),
+        ("Slow", SlowEnv),
+        ("HangOnce", HangOnceEnv),
+    ):
         env_id = f"es_ray/{name}-v0"
         if env_id not in gym.envs.registry:
             gym.register(env_id, entry_point=f"es_ray.testing_envs:{cls.__name__}")

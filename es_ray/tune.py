@@ -14,6 +14,7 @@ A sweep can also live in a file with a top-level `sweep:` section (see
 configs/tune/paper_mu.yaml): `sweep.base` names the run config, `sweep.grid` maps keys to
 lists, `sweep.samples` repeats the grid over seeds; other top-level keys override the base.
 """
+
 from __future__ import annotations
 
 import json
@@ -116,7 +117,9 @@ def run_trial(params: dict) -> None:
     reported = None
     while True:
         m = ray.get(driver.step.remote())
-        metrics = {k: m[k] for k in ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")}
+        metrics = {
+            k: m[k] for k in ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
+        }
         newest = ckpt.list_checkpoints(run_dir)
         if newest and newest[-1] != reported:
             reported = newest[-1]
@@ -139,8 +142,13 @@ def results_table(grid_keys: list[str], results) -> str:
         m = r.metrics or {}
         status = "error" if r.error else "done"
         cells = [str(m.get("trial_id", Path(r.path).name))] + [str(over.get(k)) for k in grid_keys]
-        cells += [str(int(m.get("generation", -1)) + 1), f"{int(m.get('frames', 0)):,}",
-                  f"{m.get('eval_return', math.nan):.2f}", f"{best:.2f}", status]
+        cells += [
+            str(int(m.get("generation", -1)) + 1),
+            f"{int(m.get('frames', 0)):,}",
+            f"{m.get('eval_return', math.nan):.2f}",
+            f"{best:.2f}",
+            status,
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -166,8 +174,11 @@ def main(argv=None) -> int:
                 raise ConfigError("--samples", "given together with a seed grid", "one of --samples or --grid seed=…")
             seed0 = trial_config(base, sets, {}).seed
             grid["seed"] = list(range(seed0, seed0 + samples))
-        configs = [trial_config(base, sets, {k: v[0] if k != key else value for k, v in grid.items()})
-                   for key, values in grid.items() for value in values]  # every grid value must be valid
+        configs = [
+            trial_config(base, sets, {k: v[0] if k != key else value for k, v in grid.items()})
+            for key, values in grid.items()
+            for value in values
+        ]  # every grid value must be valid
         first = configs[0]
         if first.eval.episodes < 1:
             raise ConfigError("eval.episodes", "is 0 but Tune ranks trials by eval_return", "an integer >= 1")
@@ -187,8 +198,9 @@ def main(argv=None) -> int:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)
         what = f"{first.workers.num or 1} training workers + {resources.eval_cpus(first):g} for evaluation, per trial"
         try:
-            resources.check_cpus(needed, what, joined=args.address is not None or not started,
-                                 fixes=resources.run_fixes(first))
+            resources.check_cpus(
+                needed, what, joined=args.address is not None or not started, fixes=resources.run_fixes(first)
+            )
         except ConfigError as exc:
             return fail(exc)
         watcher = resources.PendingWatch(needed, "each trial")
@@ -196,20 +208,33 @@ def main(argv=None) -> int:
         experiment = out / "tune" / EXPERIMENT
         if tune.Tuner.can_restore(str(experiment)):
             print(f"resuming the sweep in {experiment}")
-            tuner = tune.Tuner.restore(str(experiment), trainable=trainable, resume_unfinished=True,
-                                       resume_errored=True)
+            tuner = tune.Tuner.restore(
+                str(experiment), trainable=trainable, resume_unfinished=True, resume_errored=True
+            )
         else:
             scheduler = None
             if args.scheduler == "asha":
-                scheduler = ASHAScheduler(time_attr="training_iteration", max_t=first.stop.generations or 10**6,
-                                          grace_period=max(1, (first.stop.generations or 20) // 10))
-            param_space = {"sets": resolved_sets(base, sets), "runs_root": str(out / "runs"),
-                           "overrides": {k: tune.grid_search(v) for k, v in grid.items()}}
+                scheduler = ASHAScheduler(
+                    time_attr="training_iteration",
+                    max_t=first.stop.generations or 10**6,
+                    grace_period=max(1, (first.stop.generations or 20) // 10),
+                )
+            param_space = {
+                "sets": resolved_sets(base, sets),
+                "runs_root": str(out / "runs"),
+                "overrides": {k: tune.grid_search(v) for k, v in grid.items()},
+            }
             tuner = tune.Tuner(
-                trainable, param_space=param_space,
+                trainable,
+                param_space=param_space,
                 tune_config=tune.TuneConfig(metric="eval_return", mode="max", scheduler=scheduler),
-                run_config=tune.RunConfig(name=EXPERIMENT, storage_path=str(out / "tune"), verbose=0,
-                                          checkpoint_config=tune.CheckpointConfig(num_to_keep=2)))
+                run_config=tune.RunConfig(
+                    name=EXPERIMENT,
+                    storage_path=str(out / "tune"),
+                    verbose=0,
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                ),
+            )
         results = tuner.fit()
     finally:
         if watcher is not None:
@@ -223,9 +248,11 @@ def main(argv=None) -> int:
     except RuntimeError:
         print("error: no trial reported eval_return", file=sys.stderr)
         return 1
-    print(f"best trial: {Path(best.path).name} with {best.config['overrides']} "
-          f"(eval_return {best.metrics_dataframe['eval_return'].max():.2f}); "
-          f"run directories under {out / 'runs'}")
+    print(
+        f"best trial: {Path(best.path).name} with {best.config['overrides']} "
+        f"(eval_return {best.metrics_dataframe['eval_return'].max():.2f}); "
+        f"run directories under {out / 'runs'}"
+    )
     return 0 if not results.errors else 1
 
 

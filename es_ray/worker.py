@@ -1,4 +1,5 @@
 """The Ray worker actor: a persistent `Evaluator` serving chunks of offspring."""
+
 from __future__ import annotations
 
 import dataclasses

@@ -1,4 +1,5 @@
 """The paper's Atari pipeline and the Nature network with virtual batch norm."""
+
 import json
 from collections import deque
 from pathlib import Path
@@ -139,7 +140,7 @@ def test_gymnasium_pipeline_equals_a_step_by_step_computation(game, skip, seed):
     ours = list(play(env, seed, actions))
     theirs = list(atari_preprocessing_by_hand(f"ALE/{game}-v5", seed, actions, skip))
     assert len(ours) == len(theirs) and ours[0][0].shape == (4, 84, 84) and ours[0][0].dtype == np.uint8
-    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs)):
+    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs, strict=True)):
         np.testing.assert_array_equal(o1, o2, err_msg=f"step {k}")
         assert rest1 == rest2, k
     assert np.any(ours[-1][0] != ours[-1][0][0])  # the frames of the stack differ: the screen moved
@@ -158,7 +159,7 @@ def test_paper_pipeline_equals_the_published_code_step_by_step(game, skip, seed)
     ours = [(o, r, t, u, env.unwrapped.ale.getEpisodeFrameNumber()) for o, r, t, u in play(env, seed, actions)]
     theirs = list(published_code_by_hand(f"ALE/{game}-v5", seed, actions, skip))
     assert len(ours) == len(theirs) and ours[0][0].shape == (4, 84, 84) and ours[0][0].dtype == np.uint8
-    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs)):
+    for k, ((o1, *rest1), (o2, *rest2)) in enumerate(zip(ours, theirs, strict=True)):
         np.testing.assert_array_equal(o1, o2, err_msg=f"step {k}")
         assert rest1 == rest2, k
     assert np.any(ours[-1][0] != ours[-1][0][0])
@@ -183,7 +184,7 @@ def test_paper_frames_count_the_fire_steps_and_no_life_history():
     assert episode_frames(config, env, 3) == after_reset + 3 * 4 + 8
     again = list(play(env, 1, [0, 3, 2]))
     fresh = list(play(make_env(config), 1, [0, 3, 2]))
-    for (o1, *r1), (o2, *r2) in zip(again, fresh):
+    for (o1, *r1), (o2, *r2) in zip(again, fresh, strict=True):
         np.testing.assert_array_equal(o1, o2)
         assert r1 == r2
 
@@ -262,9 +263,20 @@ def test_vbn_normalises_the_reference_batch():
 def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path):
     from es_ray.run import train
 
-    sets = ["env.id=ALE/Pong-v5", "env.max_episode_steps=100", "optimizer.lam=4", "optimizer.mu=2",
-            "optimizer.sigma=0.01", "noise.size=3000000", "eval.episodes=1", "stop.generations=1",
-            "stop.eval_return=null", "workers.num=1", "policy.reference_prob=0.2", "policy.reference_size=32"]
+    sets = [
+        "env.id=ALE/Pong-v5",
+        "env.max_episode_steps=100",
+        "optimizer.lam=4",
+        "optimizer.mu=2",
+        "optimizer.sigma=0.01",
+        "noise.size=3000000",
+        "eval.episodes=1",
+        "stop.generations=1",
+        "stop.eval_return=null",
+        "workers.num=1",
+        "policy.reference_prob=0.2",
+        "policy.reference_size=32",
+    ]
     config = load_config(None, sets)
     train(config, tmp_path / "run", echo=lambda _: None)
     saved = np.load(tmp_path / "run" / "reference_batch.npy", allow_pickle=False)
@@ -288,12 +300,22 @@ def test_pong_smoke_run(ray_local, tmp_path):
     """The CI smoke run: 2 generations of λ = 4 on Pong with a 200-step cap."""
     from es_ray.run import train
 
-    config = load_config(ROOT / "configs/atari/pong.yaml", [
-        "env.max_episode_steps=200", "optimizer.lam=4", "optimizer.mu=2", "stop.generations=2",
-        "stop.time_s=null", "noise.size=5000000", "eval.episodes=1", "policy.reference_prob=0.2"])
+    config = load_config(
+        ROOT / "configs/atari/pong.yaml",
+        [
+            "env.max_episode_steps=200",
+            "optimizer.lam=4",
+            "optimizer.mu=2",
+            "stop.generations=2",
+            "stop.time_s=null",
+            "noise.size=5000000",
+            "eval.episodes=1",
+            "policy.reference_prob=0.2",
+        ],
+    )
     last = train(config, tmp_path / "run", echo=lambda _: None)
     assert last["stop"] == "generations" and last["generation"] == 1
-    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     # Every Pong episode hits the cap (200 agent steps of 4 frames); the paper pipeline also counts
     # its 1-30 no-op frames and the 2 FIRE steps at reset (Pong has no lives to lose).
     episodes = 2 * 4
@@ -349,7 +371,7 @@ def test_fused_forward_matches_the_module_path():
         actions = [policy.act(s) for s in states[:8]]
         policy.fast = True
         policy.refresh()
-        for (mean, var, inv_std), m in zip(stats, policy.vbn):
+        for (mean, var, inv_std), m in zip(stats, policy.vbn, strict=True):
             # The mean matters relative to the spread it is normalised by. On the paper's bright
             # frames conv1's |mean| is 30–40 std: both paths round it in float32 (a few ulps of
             # |mean|), and conv2 inherits up to ~1.5e-5 std of that rounding.
@@ -366,9 +388,17 @@ def test_fused_forward_matches_the_module_path():
 def test_fast_paths_give_the_same_run(ray_local, tmp_path):
     from es_ray.run import train
 
-    sets = ["env.max_episode_steps=150", "optimizer.lam=4", "optimizer.mu=2", "stop.generations=2",
-            "stop.time_s=null", "noise.size=3000000", "eval.episodes=1", "policy.reference_prob=0.2",
-            "policy.reference_size=32"]
+    sets = [
+        "env.max_episode_steps=150",
+        "optimizer.lam=4",
+        "optimizer.mu=2",
+        "stop.generations=2",
+        "stop.time_s=null",
+        "noise.size=3000000",
+        "eval.episodes=1",
+        "policy.reference_prob=0.2",
+        "policy.reference_size=32",
+    ]
     thetas = []
     for fast in ("true", "false"):
         out = tmp_path / fast
@@ -390,5 +420,6 @@ def test_fused_pack_never_outlives_its_weights():
     policy.fast = False
     policy.set_flat(policy.init_theta(rng))
     policy.refresh()  # module path: θ_2
-    np.testing.assert_allclose(policy.forward_batch(states, fused=True), policy.forward_batch(states),
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        policy.forward_batch(states, fused=True), policy.forward_batch(states), rtol=1e-5, atol=1e-5
+    )

@@ -1,4 +1,5 @@
 """Scaling out: cluster files, a multi-node run that loses a node, and a Ray Tune grid."""
+
 import json
 import os
 import subprocess
@@ -63,13 +64,27 @@ def test_multi_node_run_survives_a_lost_node(tmp_path):
     try:
         cluster.wait_for_nodes()
         lam, generations = 16, 12
-        sets = ["env.id=es_ray/Slow-v0", f"optimizer.lam={lam}", "optimizer.mu=4", "workers.num=4",
-                "workers.chunk_size=1", "noise.size=100000", "stop.eval_return=null",
-                f"stop.generations={generations}", "eval.episodes=1", "policy.hidden=[4]"]
+        sets = [
+            "env.id=es_ray/Slow-v0",
+            f"optimizer.lam={lam}",
+            "optimizer.mu=4",
+            "workers.num=4",
+            "workers.chunk_size=1",
+            "noise.size=100000",
+            "stop.eval_return=null",
+            f"stop.generations={generations}",
+            "eval.episodes=1",
+            "policy.hidden=[4]",
+        ]
         out = tmp_path / "run"
         cmd = [sys.executable, "-m", "es_ray.run", "--address", cluster.address, "--out", str(out)]
-        proc = subprocess.Popen(cmd + [a for s in sets for a in ("--set", s)], cwd=ROOT, text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            cmd + [a for s in sets for a in ("--set", s)],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         deadline = time.time() + 180
         while not (out / "metrics.jsonl").exists() or len((out / "metrics.jsonl").read_text().splitlines()) < 3:
             assert time.time() < deadline and proc.poll() is None, proc.stdout.read() if proc.poll() else ""
@@ -78,14 +93,14 @@ def test_multi_node_run_survives_a_lost_node(tmp_path):
         cluster.remove_node(doomed)
         stdout, _ = proc.communicate(timeout=300)
         lines = stdout.splitlines()
-        assert proc.returncode == 0 and any(l.startswith("stopped: generations") for l in lines), stdout[-3000:]
+        assert proc.returncode == 0 and any(line.startswith("stopped: generations") for line in lines), stdout[-3000:]
         nodes = {w["node_id"] for w in info["workers"]} | {info["eval_worker"]["node_id"]}
         assert len(nodes) == 3  # the five actors were spread over all three nodes
         assert doomed.node_id in nodes  # and the removed node did host some of them
-        rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+        rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
         assert [r["generation"] for r in rows] == list(range(generations))
         assert all(r["episodes"] == lam for r in rows)  # every generation fully scored
-        assert any("died" in l for l in lines), stdout[-3000:]
+        assert any("died" in line for line in lines), stdout[-3000:]
         assert info["ray_nodes"] == 3
     finally:
         cluster.shutdown()
@@ -109,26 +124,54 @@ def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(tmp_path, m
             if line.startswith("waiting for") and not added:  # the event: the run says what it waits for
                 added.append(cluster.add_node(num_cpus=1))
 
-        config = load_config(None, ["workers.num=1", "eval.num_cpus=1", "eval.episodes=1", "optimizer.lam=8",
-                                    "optimizer.mu=2", "noise.size=100000", "stop.generations=2",
-                                    "stop.eval_return=null", "policy.hidden=[4]"])
+        config = load_config(
+            None,
+            [
+                "workers.num=1",
+                "eval.num_cpus=1",
+                "eval.episodes=1",
+                "optimizer.lam=8",
+                "optimizer.mu=2",
+                "noise.size=100000",
+                "stop.generations=2",
+                "stop.eval_return=null",
+                "policy.hidden=[4]",
+            ],
+        )
         last = train(config, tmp_path / "run", address=cluster.address, echo=echo)
         assert last["stop"] == "generations" and added
-        assert any(l.startswith("note: the job needs 2 CPUs") and "the cluster has 1 now" in l for l in lines), lines
-        waiting = [l for l in lines if l.startswith("waiting for")]
-        assert waiting and all(l.endswith("of 2 workers to start: the job asks for 2 CPUs, the cluster has 1")
-                               for l in waiting[:1]), lines
+        assert any(
+            line.startswith("note: the job needs 2 CPUs") and "the cluster has 1 now" in line for line in lines
+        ), lines
+        waiting = [line for line in lines if line.startswith("waiting for")]
+        assert waiting and all(
+            line.endswith("of 2 workers to start: the job asks for 2 CPUs, the cluster has 1") for line in waiting[:1]
+        ), lines
     finally:
         cluster.shutdown()
 
 
 def test_tune_trial_larger_than_this_machine_is_an_error():
     cpus = len(os.sched_getaffinity(0))
-    proc = subprocess.run([sys.executable, "-m", "es_ray.tune", "--config", str(ROOT / "configs/cartpole.yaml"),
-                           "--grid", "optimizer.mu=5,10", "--set", f"workers.num={cpus}"],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "es_ray.tune",
+            "--config",
+            str(ROOT / "configs/cartpole.yaml"),
+            "--grid",
+            "optimizer.mu=5,10",
+            "--set",
+            f"workers.num={cpus}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
-    err = [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+    err = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(err) == 1 and f"needs {cpus + 1} CPUs" in err[0] and "per trial" in err[0], proc.stderr[-2000:]
 
 
@@ -142,17 +185,37 @@ def test_paper_mu_sweep_file():
 
 
 def test_tune_grid_names_the_best_trial_and_resumes(tmp_path):
-    cmd = [sys.executable, "-m", "es_ray.tune", "--config", str(ROOT / "configs/cartpole.yaml"),
-           "--grid", "optimizer.mu=5,10", "--grid", "optimizer.sigma=0.05,0.1",
-           "--set", "stop.generations=3", "--set", "stop.time_s=null", "--set", "noise.size=1000000",
-           "--set", "workers.num=1", "--set", "eval.num_cpus=0", "--set", "checkpoint.every=1",
-           "--out", str(tmp_path / "sweep")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "es_ray.tune",
+        "--config",
+        str(ROOT / "configs/cartpole.yaml"),
+        "--grid",
+        "optimizer.mu=5,10",
+        "--grid",
+        "optimizer.sigma=0.05,0.1",
+        "--set",
+        "stop.generations=3",
+        "--set",
+        "stop.time_s=null",
+        "--set",
+        "noise.size=1000000",
+        "--set",
+        "workers.num=1",
+        "--set",
+        "eval.num_cpus=0",
+        "--set",
+        "checkpoint.every=1",
+        "--out",
+        str(tmp_path / "sweep"),
+    ]
     env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    table = [l for l in proc.stdout.splitlines() if l.startswith("| ") and "optimizer.mu" not in l]
-    assert len(table) == 4 and all(l.rstrip().endswith("| done |") for l in table)
-    best = [l for l in proc.stdout.splitlines() if l.startswith("best trial: ")]
+    table = [line for line in proc.stdout.splitlines() if line.startswith("| ") and "optimizer.mu" not in line]
+    assert len(table) == 4 and all(line.rstrip().endswith("| done |") for line in table)
+    best = [line for line in proc.stdout.splitlines() if line.startswith("best trial: ")]
     assert len(best) == 1 and "optimizer.mu" in best[0] and "optimizer.sigma" in best[0]
     runs = sorted((tmp_path / "sweep" / "runs").iterdir())
     assert len(runs) == 4
@@ -163,4 +226,4 @@ def test_tune_grid_names_the_best_trial_and_resumes(tmp_path):
     assert mus == [5, 5, 10, 10]
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert again.returncode == 0 and "resuming the sweep" in again.stdout
-    assert [l for l in again.stdout.splitlines() if l.startswith("best trial: ")] == best
+    assert [line for line in again.stdout.splitlines() if line.startswith("best trial: ")] == best

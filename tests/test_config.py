@@ -1,4 +1,5 @@
 """Configuration loading, overrides, and the one-line errors of bad input."""
+
 import dataclasses
 import subprocess
 import sys
@@ -38,8 +39,17 @@ def test_shipped_configs_load(name):
 
 
 def test_overrides_are_typed_yaml():
-    c = load_config(None, ["optimizer.sigma=0.02", "policy.hidden=[8, 8]", "stop.eval_return=null",
-                           "optimizer.name=openai", "optimizer.lam=10", "optimizer.csa=true"])
+    c = load_config(
+        None,
+        [
+            "optimizer.sigma=0.02",
+            "policy.hidden=[8, 8]",
+            "stop.eval_return=null",
+            "optimizer.name=openai",
+            "optimizer.lam=10",
+            "optimizer.csa=true",
+        ],
+    )
     assert c.optimizer.sigma == 0.02 and isinstance(c.optimizer.sigma, float)
     assert c.policy.hidden == [8, 8] and c.stop.eval_return is None
     assert c.optimizer.name == "openai" and c.optimizer.csa is True
@@ -80,8 +90,9 @@ def test_bad_input_exits_2_with_one_error_line(case, tmp_path):
     args, needle = BAD_INPUTS[case]
     args = [str(tmp_path / "bad.yaml") if a == "{bad}" else a for a in args]
     (tmp_path / "bad.yaml").write_text("optimizer: [unclosed\n")
-    proc = subprocess.run([sys.executable, "-m", "es_ray.run", *args], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", *args], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
@@ -94,7 +105,11 @@ def test_out_dir_with_files_is_refused_and_kept(tmp_path):
     out = tmp_path / "old_run"
     out.mkdir()
     (out / "metrics.jsonl").write_text('{"generation": 0}\n')
-    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml"),
-                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and proc.stderr.startswith("error: --out:")
     assert (out / "metrics.jsonl").read_text() == '{"generation": 0}\n'

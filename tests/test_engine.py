@@ -1,4 +1,5 @@
 """The Ray runtime end to end: reproducibility, the shared noise table, run outputs, CartPole."""
+
 import json
 import re
 from pathlib import Path
@@ -13,9 +14,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def small(optimizer="canonical", workers=1, **extra):
-    sets = [f"optimizer.name={optimizer}", "optimizer.lam=12", "optimizer.mu=4", f"workers.num={workers}",
-            "workers.chunk_size=1", "noise.size=1000000", "stop.generations=3", "stop.eval_return=null",
-            "eval.episodes=1", "policy.hidden=[8]", "env.max_episode_steps=200"]
+    sets = [
+        f"optimizer.name={optimizer}",
+        "optimizer.lam=12",
+        "optimizer.mu=4",
+        f"workers.num={workers}",
+        "workers.chunk_size=1",
+        "noise.size=1000000",
+        "stop.generations=3",
+        "stop.eval_return=null",
+        "eval.episodes=1",
+        "policy.hidden=[8]",
+        "env.max_episode_steps=200",
+    ]
     return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
 
 
@@ -40,10 +51,21 @@ def test_run_directory_outputs(ray_local, tmp_path):
     assert info["num_params"] == 4 * 8 + 8 + 8 * 2 + 2
     assert info["versions"]["ray"] and info["versions"]["torch"]
     assert all(len(w["node_id"]) > 10 for w in info["workers"]) and info["eval_worker"]["node_id"]
-    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["generation"] for r in rows] == [0, 1, 2]
-    keys = {"generation", "frames", "episodes", "time_s", "train_mean", "train_max", "train_min",
-            "eval_return", "sigma", "theta_norm", "step_norm"}
+    keys = {
+        "generation",
+        "frames",
+        "episodes",
+        "time_s",
+        "train_mean",
+        "train_max",
+        "train_min",
+        "eval_return",
+        "sigma",
+        "theta_norm",
+        "step_norm",
+    }
     assert all(keys <= set(r) for r in rows)
     assert all(r["episodes"] == 12 for r in rows)
     assert rows[0]["frames"] < rows[1]["frames"] < rows[2]["frames"]
@@ -59,8 +81,18 @@ def test_run_directory_outputs(ray_local, tmp_path):
 def test_progress_line_shows_eta_while_a_budget_runs():
     from es_ray.run import format_line
 
-    row = {"generation": 3, "frames": 12_000, "gen_fps": 4000.0, "train_mean": 1.0, "train_max": 2.0,
-           "eval_return": 3.0, "sigma": 0.1, "time_s": 30.0, "stop": None, "budget": 0.25}
+    row = {
+        "generation": 3,
+        "frames": 12_000,
+        "gen_fps": 4000.0,
+        "train_mean": 1.0,
+        "train_max": 2.0,
+        "eval_return": 3.0,
+        "sigma": 0.1,
+        "time_s": 30.0,
+        "stop": None,
+        "budget": 0.25,
+    }
     line = format_line(row)
     assert "gen    3" in line and "4,000 f/s" in line and "eval      3.00" in line
     assert line.endswith("ETA     90 s")  # 30 s spent for a quarter of the budget

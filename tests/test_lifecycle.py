@@ -1,4 +1,5 @@
 """Checkpoints, exact resume, fault tolerance, evaluation, comparison, plots and video."""
+
 import json
 import os
 import signal
@@ -19,17 +20,36 @@ QUIET = dict(echo=lambda _: None)
 
 
 def cartpole(*sets):
-    base = ["optimizer.lam=12", "optimizer.mu=4", "workers.num=2", "workers.chunk_size=1", "noise.size=1000000",
-            "stop.eval_return=null", "eval.episodes=1", "policy.hidden=[8]", "checkpoint.every=1",
-            "checkpoint.keep=null"]
+    base = [
+        "optimizer.lam=12",
+        "optimizer.mu=4",
+        "workers.num=2",
+        "workers.chunk_size=1",
+        "noise.size=1000000",
+        "stop.eval_return=null",
+        "eval.episodes=1",
+        "policy.hidden=[8]",
+        "checkpoint.every=1",
+        "checkpoint.keep=null",
+    ]
     return load_config(None, base + list(sets))
 
 
 def make_checkpoint(run, generation, theta):
     config = cartpole()
-    return ckpt.save(run, ckpt.Checkpoint(generation, 10 * generation, 12 * generation, 1.5, theta,
-                                          {"theta": theta, "sigma": 0.1, "path": np.zeros_like(theta)},
-                                          {"state": {"state": 1, "inc": 3}}, config))
+    return ckpt.save(
+        run,
+        ckpt.Checkpoint(
+            generation,
+            10 * generation,
+            12 * generation,
+            1.5,
+            theta,
+            {"theta": theta, "sigma": 0.1, "path": np.zeros_like(theta)},
+            {"state": {"state": 1, "inc": 3}},
+            config,
+        ),
+    )
 
 
 def test_checkpoint_round_trip_and_no_pickle(tmp_path):
@@ -91,14 +111,14 @@ def test_stop_and_resume_is_bit_identical(ray_local, tmp_path):
     train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **QUIET)
     train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **QUIET)
     assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
-    rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["generation"] for r in rows] == list(range(6))
-    full_rows = [json.loads(l) for l in (full / "metrics.jsonl").read_text().splitlines()]
+    full_rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
     assert [r["train_mean"] for r in rows] == [r["train_mean"] for r in full_rows]
     assert len(json.loads((part / "run.json").read_text())["resumes"]) == 1
     lines = []  # resuming a finished run without a larger budget changes nothing
     train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, echo=lines.append)
-    assert any(l.startswith("nothing to do") for l in lines)
+    assert any(line.startswith("nothing to do") for line in lines)
     assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
     assert len((part / "metrics.jsonl").read_text().splitlines()) == 6
 
@@ -109,12 +129,34 @@ def session_pids(sid):
 
 
 def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
-    sets = ["--set", "stop.generations=30", "--set", "optimizer.lam=12", "--set", "workers.num=1",
-            "--set", "noise.size=1000000", "--set", "stop.eval_return=null", "--set", "checkpoint.every=1",
-            "--set", "eval.episodes=1", "--set", "policy.hidden=[8]", "--set", "eval.num_cpus=0"]
+    sets = [
+        "--set",
+        "stop.generations=30",
+        "--set",
+        "optimizer.lam=12",
+        "--set",
+        "workers.num=1",
+        "--set",
+        "noise.size=1000000",
+        "--set",
+        "stop.eval_return=null",
+        "--set",
+        "checkpoint.every=1",
+        "--set",
+        "eval.episodes=1",
+        "--set",
+        "policy.hidden=[8]",
+        "--set",
+        "eval.num_cpus=0",
+    ]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "es_ray.run", "--out", str(killed), *sets],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, cwd=ROOT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--out", str(killed), *sets],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        cwd=ROOT,
+    )
     try:
         deadline = time.time() + 120
         while not (killed / "checkpoints" / "gen_000002").exists():
@@ -128,8 +170,13 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
                 pass
         proc.wait()
     assert not (killed / "theta.npy").exists()  # it really died before the end
-    rc = subprocess.run([sys.executable, "-m", "es_ray.run", "--resume", str(killed)], cwd=ROOT,
-                        capture_output=True, text=True, timeout=300)
+    rc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--resume", str(killed)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert rc.returncode == 0, rc.stderr
     assert "resumed from checkpoint" in rc.stdout
     straight = tmp_path / "straight"
@@ -142,13 +189,26 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
     """SIGINT / SIGTERM to `python -m es_ray.run`: a checkpoint of the last finished generation
     (no periodic ones here), one line naming --resume, exit 128 + signal, no Ray process left;
     the resumed run ends on the θ of an uninterrupted one."""
-    sets = ["stop.generations=40", "optimizer.lam=12", "workers.num=1", "noise.size=1000000",
-            "stop.eval_return=null", "checkpoint.every=null", "eval.episodes=1", "policy.hidden=[8]",
-            "eval.num_cpus=0"]
+    sets = [
+        "stop.generations=40",
+        "optimizer.lam=12",
+        "workers.num=1",
+        "noise.size=1000000",
+        "stop.eval_return=null",
+        "checkpoint.every=null",
+        "eval.episodes=1",
+        "policy.hidden=[8]",
+        "eval.num_cpus=0",
+    ]
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "es_ray.run", "--out", str(run), *[a for s in sets for a in ("--set", s)]],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            cwd=ROOT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--out", str(run), *[a for s in sets for a in ("--set", s)]],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        cwd=ROOT,
+    )
     try:
         deadline = time.time() + 120
         metrics = run / "metrics.jsonl"
@@ -169,8 +229,13 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
     assert not (run / "theta.npy").exists()
     finished = len(metrics.read_text().splitlines())
     assert [p.name for p in ckpt.list_checkpoints(run)] == [f"gen_{finished:06d}"]
-    rc = subprocess.run([sys.executable, "-m", "es_ray.run", "--resume", str(run)], cwd=ROOT,
-                        capture_output=True, text=True, timeout=300)
+    rc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--resume", str(run)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
     straight = tmp_path / "straight"
     train(load_config(run / "config.yaml"), straight, **QUIET)
@@ -181,11 +246,25 @@ def test_more_workers_than_cpus_is_an_error_within_seconds(tmp_path):
     """On a Ray that es_ray starts, training workers + the evaluation worker's CPU beyond the
     machine's CPUs: exit 2 and one error line with both numbers and both fixes."""
     cpus = len(os.sched_getaffinity(0))  # Ray sees at most these; the run asks for one more
-    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml"),
-                           "--set", f"workers.num={cpus}", "--out", str(tmp_path / "run")],
-                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "es_ray.run",
+            "--config",
+            str(ROOT / "configs/cartpole.yaml"),
+            "--set",
+            f"workers.num={cpus}",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: workers.num: the job needs"), proc.stderr
     assert f"{cpus + 1} CPUs ({cpus} training workers + 1 for the evaluation worker)" in lines[0]
     assert "but Ray has" in lines[0] and "eval.num_cpus: 0" in lines[0] and "workers.num <=" in lines[0]
@@ -199,8 +278,8 @@ def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
     (newest / "optimizer.npz").write_bytes(b"garbage")
     lines = []
     train(cartpole("stop.generations=4"), run, resume=True, echo=lines.append)
-    assert any("skipping corrupt checkpoint" in l and newest.name in l for l in lines)
-    assert any("resumed from checkpoint gen_000003" in l for l in lines)
+    assert any("skipping corrupt checkpoint" in line and newest.name in line for line in lines)
+    assert any("resumed from checkpoint gen_000003" in line for line in lines)
     straight = tmp_path / "straight"
     train(cartpole("stop.generations=4"), straight, **QUIET)
     assert np.load(run / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
@@ -209,9 +288,21 @@ def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
 def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
     from es_ray.driver import Driver
 
-    config = load_config(None, ["env.id=es_ray/Slow-v0", "optimizer.lam=40", "optimizer.mu=10", "workers.num=2",
-                                "workers.chunk_size=1", "noise.size=1000000", "stop.eval_return=null",
-                                "stop.generations=5", "eval.episodes=1", "policy.hidden=[8]"])
+    config = load_config(
+        None,
+        [
+            "env.id=es_ray/Slow-v0",
+            "optimizer.lam=40",
+            "optimizer.mu=10",
+            "workers.num=2",
+            "workers.chunk_size=1",
+            "noise.size=1000000",
+            "stop.eval_return=null",
+            "stop.generations=5",
+            "eval.episodes=1",
+            "policy.hidden=[8]",
+        ],
+    )
     from es_ray.testing_envs import SlowEnv
 
     driver = Driver.remote(config, str(tmp_path / "run"))
@@ -234,7 +325,7 @@ def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
     assert any("worker 0 rejoined" in e for e in events + m["events"]), events + m["events"]
     new_pids = ray_local.get(driver.worker_pids.remote())
     assert new_pids[0] != pids[0] and new_pids[1] == pids[1]
-    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [r["episodes"] for r in rows] == [40, 40, 40]
     ray_local.get(driver.shutdown.remote())
 
@@ -247,15 +338,30 @@ def test_straggler_timeout_restarts_a_hung_worker(ray_local, tmp_path):
         m.unlink(missing_ok=True)
     try:
         lines = []
-        last = train(load_config(None, ["env.id=es_ray/HangOnce-v0", "optimizer.lam=8", "optimizer.mu=2",
-                                        "workers.num=2", "workers.chunk_size=1", "workers.timeout_s=2",
-                                        "noise.size=10000", "stop.eval_return=null", "stop.generations=2",
-                                        "eval.episodes=0", "policy.hidden=[4]"]),
-                     tmp_path / "run", echo=lines.append)
+        last = train(
+            load_config(
+                None,
+                [
+                    "env.id=es_ray/HangOnce-v0",
+                    "optimizer.lam=8",
+                    "optimizer.mu=2",
+                    "workers.num=2",
+                    "workers.chunk_size=1",
+                    "workers.timeout_s=2",
+                    "noise.size=10000",
+                    "stop.eval_return=null",
+                    "stop.generations=2",
+                    "eval.episodes=0",
+                    "policy.hidden=[4]",
+                ],
+            ),
+            tmp_path / "run",
+            echo=lines.append,
+        )
         # The hung episode is released only below, after the run: it ended without waiting for it.
         assert Path(HangOnceEnv.MARKER).exists() and not Path(HangOnceEnv.EXPIRED).exists()
         assert last["episodes"] == 8
-        assert any("exceeded workers.timeout_s" in l for l in lines)
+        assert any("exceeded workers.timeout_s" in line for line in lines)
     finally:
         Path(HangOnceEnv.RELEASE).touch()
         for m in markers:
@@ -268,13 +374,29 @@ def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path, optimizer):
     (at most 10). θ_0 opens with 1 (its evaluation is NaN); only if NaN ranks worst does ES
     move θ to the policy that plays 0 throughout (with NaN ranked best it stays NaN)."""
     lr = "optimizer.lr=0.1" if optimizer == "openai" else "optimizer.lr=1.0"
-    last = train(load_config(None, ["env.id=es_ray/NanReward-v0", f"optimizer.name={optimizer}", lr,
-                                    "optimizer.lam=20", "optimizer.mu=5", "optimizer.sigma=0.5", "workers.num=2",
-                                    "noise.size=10000", "stop.eval_return=null", "stop.generations=8",
-                                    "eval.episodes=4", "policy.hidden=[4]"]),
-                 tmp_path / "run", **QUIET)
+    last = train(
+        load_config(
+            None,
+            [
+                "env.id=es_ray/NanReward-v0",
+                f"optimizer.name={optimizer}",
+                lr,
+                "optimizer.lam=20",
+                "optimizer.mu=5",
+                "optimizer.sigma=0.5",
+                "workers.num=2",
+                "noise.size=10000",
+                "stop.eval_return=null",
+                "stop.generations=8",
+                "eval.episodes=4",
+                "policy.hidden=[4]",
+            ],
+        ),
+        tmp_path / "run",
+        **QUIET,
+    )
     assert last["episodes"] == 20
-    rows = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert rows[0]["eval_return"] is None  # θ_0 itself scores NaN: the test is not vacuous
     assert rows[-1]["eval_return"] == 10.0
     assert all(r["train_max"] is None or 0 <= r["train_max"] <= 10 for r in rows)
@@ -282,11 +404,29 @@ def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path, optimizer):
 
 
 def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "es_ray.run", "--set", "env.id=es_ray/Crashing-v0",
-                           "--set", "noise.size=10000", "--set", "workers.num=1", "--set", "eval.num_cpus=0",
-                           "--out", str(tmp_path / "run")], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "es_ray.run",
+            "--set",
+            "env.id=es_ray/Crashing-v0",
+            "--set",
+            "noise.size=10000",
+            "--set",
+            "workers.num=1",
+            "--set",
+            "eval.num_cpus=0",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert proc.returncode == 1
-    err = [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+    err = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(err) == 1
     assert "es_ray/Crashing-v0" in err[0] and "RuntimeError: emulator exploded" in err[0] and "4 attempts" in err[0]
     assert (tmp_path / "run" / "config.yaml").exists()
@@ -309,6 +449,30 @@ def test_evaluate_30_episodes(ray_local, tmp_path):
     # the default output goes beside the run's files; the checkpoint stays as written
     assert json.loads((b / "evaluation_gen_000002_seed0.json").read_text())["source"].endswith("gen_000002")
     assert not list(newest.glob("*evaluation*")) and ckpt.load(newest).generation == 2
+    # More --workers than the CPUs of the Ray it starts: one error line, exit 2, nothing written
+    cpus = len(os.sched_getaffinity(0))
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "es_ray.evaluate",
+            str(a),
+            "--workers",
+            str(cpus + 1),
+            "--episodes",
+            str(cpus + 1),
+            "--out",
+            str(tmp_path / "none.json"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    err = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr
+    assert err[0].startswith(f"error: --workers: the job needs {cpus + 1} CPUs") and "--workers <=" in err[0]
+    assert not (tmp_path / "none.json").exists()
 
 
 def write_eval(path, returns):
@@ -348,14 +512,22 @@ def write_suite(tmp_path):
     """3 runs of two algorithms on Pong and Qbert, and random play on each game."""
     rng = np.random.default_rng(1)
     files = {"a": [], "b": []}
-    randoms = [write_eval_env(tmp_path / "random_pong.json", "ALE/Pong-v5", rng.normal(-20.5, 0.6, 30)),
-               write_eval_env(tmp_path / "random_qbert.json", "ALE/Qbert-v5", rng.normal(160, 40, 30))]
+    randoms = [
+        write_eval_env(tmp_path / "random_pong.json", "ALE/Pong-v5", rng.normal(-20.5, 0.6, 30)),
+        write_eval_env(tmp_path / "random_qbert.json", "ALE/Qbert-v5", rng.normal(160, 40, 30)),
+    ]
     for k in range(3):
         for name, shift in (("a", 2.0), ("b", 0.0)):
-            files[name].append(write_eval_env(tmp_path / f"{name}_pong_{k}.json", "ALE/Pong-v5",
-                                              rng.normal(-12 + 3 * k + shift, 2, 30)))
-            files[name].append(write_eval_env(tmp_path / f"{name}_qbert_{k}.json", "ALE/Qbert-v5",
-                                              rng.normal(600 + 200 * k + 300 * shift, 50, 30)))
+            files[name].append(
+                write_eval_env(
+                    tmp_path / f"{name}_pong_{k}.json", "ALE/Pong-v5", rng.normal(-12 + 3 * k + shift, 2, 30)
+                )
+            )
+            files[name].append(
+                write_eval_env(
+                    tmp_path / f"{name}_qbert_{k}.json", "ALE/Qbert-v5", rng.normal(600 + 200 * k + 300 * shift, 50, 30)
+                )
+            )
     return files, randoms
 
 
@@ -374,15 +546,42 @@ def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
     from es_ray import compare
 
     files, randoms = write_suite(tmp_path)
-    assert compare.main(["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"], "--random", *randoms,
-                         "--reps", "2000", "--reps-improvement", "200"]) == 0
+    assert (
+        compare.main(
+            [
+                "--algorithm",
+                "a",
+                *files["a"],
+                "--algorithm",
+                "b",
+                *files["b"],
+                "--random",
+                *randoms,
+                "--reps",
+                "2000",
+                "--reps-improvement",
+                "200",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
 
     def scores(name):  # (runs, games), games in name order: Pong, Qbert
-        low = {g: np.mean(json.loads((tmp_path / f"random_{g}.json").read_text())["returns"]) for g in ("pong", "qbert")}
+        low = {
+            g: np.mean(json.loads((tmp_path / f"random_{g}.json").read_text())["returns"]) for g in ("pong", "qbert")
+        }
         human = {"pong": 14.6, "qbert": 13455.0}
-        return np.array([[(np.mean(json.loads((tmp_path / f"{name}_{g}_{k}.json").read_text())["returns"]) - low[g])
-                          / (human[g] - low[g]) for g in ("pong", "qbert")] for k in range(3)])
+        return np.array(
+            [
+                [
+                    (np.mean(json.loads((tmp_path / f"{name}_{g}_{k}.json").read_text())["returns"]) - low[g])
+                    / (human[g] - low[g])
+                    for g in ("pong", "qbert")
+                ]
+                for k in range(3)
+            ]
+        )
 
     a, b = scores("a"), scores("b")
     for name, m in (("a", a), ("b", b)):
@@ -404,8 +603,10 @@ def test_compare_aggregate_bad_input(tmp_path, capsys):
     files, randoms = write_suite(tmp_path)
     cases = [
         (["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"]], "--random: no random-play evaluation"),
-        (["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"][:-1], "--random", *randoms],
-         "the same number of runs"),
+        (
+            ["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"][:-1], "--random", *randoms],
+            "the same number of runs",
+        ),
         (["--algorithm", "a", *files["a"], "--random", *randoms], "two or more --algorithm"),
     ]
     for args, needle in cases:
@@ -419,8 +620,25 @@ def test_plot_interval_estimates_png(tmp_path):
 
     files, randoms = write_suite(tmp_path)
     out = tmp_path / "intervals.png"
-    assert plot.main(["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"], "--random", *randoms,
-                      "--reps", "500", "--out", str(out)]) == 0
+    assert (
+        plot.main(
+            [
+                "--algorithm",
+                "a",
+                *files["a"],
+                "--algorithm",
+                "b",
+                *files["b"],
+                "--random",
+                *randoms,
+                "--reps",
+                "500",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
@@ -441,11 +659,40 @@ def test_video_is_a_playable_colour_mp4(ray_local, tmp_path):
     from es_ray import evaluate
 
     run = tmp_path / "pong"
-    train(load_config(ROOT / "configs/atari/pong.yaml", [
-        "env.max_episode_steps=50", "optimizer.lam=2", "optimizer.mu=1", "stop.generations=1", "stop.time_s=null",
-        "noise.size=3000000", "eval.episodes=1", "policy.reference_prob=0.3", "policy.reference_size=16"]), run, **QUIET)
-    assert evaluate.main([str(run), "--episodes", "2", "--max-steps", "60", "--video", str(tmp_path / "video"),
-                          "--out", str(tmp_path / "e.json")]) == 0
+    train(
+        load_config(
+            ROOT / "configs/atari/pong.yaml",
+            [
+                "env.max_episode_steps=50",
+                "optimizer.lam=2",
+                "optimizer.mu=1",
+                "stop.generations=1",
+                "stop.time_s=null",
+                "noise.size=3000000",
+                "eval.episodes=1",
+                "policy.reference_prob=0.3",
+                "policy.reference_size=16",
+            ],
+        ),
+        run,
+        **QUIET,
+    )
+    assert (
+        evaluate.main(
+            [
+                str(run),
+                "--episodes",
+                "2",
+                "--max-steps",
+                "60",
+                "--video",
+                str(tmp_path / "video"),
+                "--out",
+                str(tmp_path / "e.json"),
+            ]
+        )
+        == 0
+    )
     result = json.loads((tmp_path / "e.json").read_text())
     video = result["videos"][0]
     assert video["return"] == result["returns"][0] and video["steps"] == result["lengths"][0] == 60

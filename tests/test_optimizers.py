@@ -1,4 +1,5 @@
 """The optimizers as plain numpy libraries: formulas, exact updates, and convergence."""
+
 import numpy as np
 import pytest
 
@@ -48,8 +49,7 @@ def test_openai_nan_and_inf_rank_worst():
     worst: ranks by hand, g by hand, one SGD step without momentum or decay."""
     t = np.array([1, 0, 0, 2, 0, 1], dtype=np.float32)  # ε(0) = [1, 0, 0], ε(3) = [2, 0, 1]
     noise = NoiseTable(t, 3)
-    opt = OpenAIES(np.zeros(3, np.float32), noise, lam=4, sigma=0.5, lr=1.0, step="sgd", momentum=0.0,
-                   weight_decay=0.0)
+    opt = OpenAIES(np.zeros(3, np.float32), noise, lam=4, sigma=0.5, lr=1.0, step="sgd", momentum=0.0, weight_decay=0.0)
     offspring = [Perturbation(0, +1), Perturbation(0, -1), Perturbation(3, +1), Perturbation(3, -1)]
     opt.tell(offspring, [1.0, np.nan, np.inf, -5.0])
     # worst first: NaN (position 1), inf (position 2, ties keep position order), -5, then 1.0
@@ -76,8 +76,9 @@ def test_openai_gradient_aligns_with_true_gradient():
     dim, lam = 20, 1000  # ranks lose some information: cosine ≈ 0.98 at d = 20, ≈ 0.91 at d = 100
     a = np.random.default_rng(1).standard_normal(dim)  # F(x) = a·x, ∇F = a
     noise = table(dim, size=5_000_000)
-    opt = OpenAIES(np.zeros(dim, np.float32), noise, lam=lam, sigma=0.1, lr=0.01, step="sgd",
-                   momentum=0.0, weight_decay=0.0)
+    opt = OpenAIES(
+        np.zeros(dim, np.float32), noise, lam=lam, sigma=0.1, lr=0.01, step="sgd", momentum=0.0, weight_decay=0.0
+    )
     offspring = opt.ask(np.random.default_rng(2))
     step = opt.tell(offspring, [float(a @ opt.candidate(p)) for p in offspring])
     # SGD without momentum: step = lr · (1 − 0) · g, so the step is the gradient estimate.
@@ -92,8 +93,17 @@ def test_openai_batched_sum_equals_plain_sum():
     scores = np.random.default_rng(4).standard_normal(50)
     results = []
     for batch in (1, 7, 1000):
-        opt = OpenAIES(np.zeros(dim, np.float32), noise, lam=50, sigma=0.1, step="sgd", momentum=0.0,
-                       weight_decay=0.0, lr=1.0, batch_size=batch)
+        opt = OpenAIES(
+            np.zeros(dim, np.float32),
+            noise,
+            lam=50,
+            sigma=0.1,
+            step="sgd",
+            momentum=0.0,
+            weight_decay=0.0,
+            lr=1.0,
+            batch_size=batch,
+        )
         results.append(opt.tell(offspring, scores))
     r = centered_ranks(scores)
     plain = sum(r[k] * p.sign * noise.get(p.index) for k, p in enumerate(offspring)) / (0.1 * 50)
@@ -219,11 +229,14 @@ def test_openai_minimises_rosenbrock_10d():
     assert minimise(opt, rosenbrock, 1500) < 3.0  # from f(0) = 9, along the curved valley
 
 
-@pytest.mark.parametrize("make", [
-    lambda x0, nt: CanonicalES(x0, nt, lam=10, mu=3, sigma=0.2, csa=True),
-    lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="adam"),
-    lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="sgd"),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda x0, nt: CanonicalES(x0, nt, lam=10, mu=3, sigma=0.2, csa=True),
+        lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="adam"),
+        lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="sgd"),
+    ],
+)
 def test_state_dict_round_trip_continues_identically(make):
     nt = table(8)
     a = make(np.ones(8, np.float32), nt)

@@ -10,9 +10,10 @@ An optimizer knows θ, σ and the noise table, and nothing of Ray or environment
 
 The runtime (`es_ray.driver`) does the same with the candidates evaluated on workers.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

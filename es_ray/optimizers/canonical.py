@@ -11,9 +11,10 @@ The ε_i are slices of the shared noise table. CSA is the cumulative step-size a
 of Hansen & Ostermeier (1996) for isotropic mutations; the paper found it changes σ
 negligibly at d = 1.7M, so it is off by default.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -27,8 +28,9 @@ def log_weights(mu: int) -> np.ndarray:
 
 
 class CanonicalES(ESOptimizer):
-    def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, mu: int, sigma: float,
-                 lr: float = 1.0, csa: bool = False):
+    def __init__(
+        self, theta0: np.ndarray, noise: NoiseTable, lam: int, mu: int, sigma: float, lr: float = 1.0, csa: bool = False
+    ):
         super().__init__(theta0, noise, lam, sigma)
         if not 1 <= mu <= lam:
             raise ValueError(f"μ = {mu} must be in [1, λ = {lam}]")
@@ -48,7 +50,7 @@ class CanonicalES(ESOptimizer):
         s = self._check_told(offspring, scores)
         best_first = np.argsort(-s, kind="stable")[: self.mu]
         z = np.zeros_like(self.theta)  # Σ_j w_j ε_j over the top μ only: μ slices read, never λ
-        for w, k in zip(self.weights, best_first):
+        for w, k in zip(self.weights, best_first, strict=True):
             z += np.float32(w * offspring[k].sign) * self.noise.get(offspring[k].index)
         step = np.float32(self.lr * self.sigma) * z
         self.theta += step

@@ -13,9 +13,10 @@ config.l2coeff * theta)`). The starter's g carries 1/λ, not the paper's 1/(σλ
 Adam is nearly blind to the scale of what it is given, so only the ratio of c to g counts:
 with the paper's 1/σ at σ = 0.02, c = 0.005 decays 50× less than in the starter.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -44,9 +45,19 @@ def weighted_noise_sum(noise: NoiseTable, indices: np.ndarray, coeffs: np.ndarra
 
 
 class OpenAIES(ESOptimizer):
-    def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float, lr: float = 0.01,
-                 step: str = "adam", momentum: float = 0.9, weight_decay: float = 0.005, batch_size: int = 32,
-                 divide_by_sigma: bool = True):
+    def __init__(
+        self,
+        theta0: np.ndarray,
+        noise: NoiseTable,
+        lam: int,
+        sigma: float,
+        lr: float = 0.01,
+        step: str = "adam",
+        momentum: float = 0.9,
+        weight_decay: float = 0.005,
+        batch_size: int = 32,
+        divide_by_sigma: bool = True,
+    ):
         super().__init__(theta0, noise, lam, sigma)
         self.divide_by_sigma = divide_by_sigma
         if lam % 2:

@@ -4,6 +4,7 @@ Each `step(grad)` takes the gradient of a loss to *minimise* and returns the cha
 to add to θ. All state is float32 numpy arrays plus a step count, so it fits in a
 checkpoint as `.npz`.
 """
+
 from __future__ import annotations
 
 import numpy as np
