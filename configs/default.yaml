@@ -18,21 +18,25 @@ policy:
   reference_size: 128    # nature: states in the virtual-batch-norm reference batch
   reference_prob: 0.01   # nature: chance to keep each state seen while playing randomly
   fast: true             # fast paths: fused VBN forward, a leaner Atari step (tested equal)
-optimizer:
+optimizer:               # name picks a strategy (es_ray/registry.py); the other keys are its own parameters
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
-  lam: 50                # λ, offspring per generation (openai: even, mirrored pairs)
-  mu: 10                 # μ, parents recombined by canonical (1 <= μ <= λ)
+  lam: 50                # λ, offspring per generation (>= 2)
+  mu: 10                 # μ, parents recombined with log weights (1 <= μ <= λ)
   sigma: 0.1             # σ, mutation step size (> 0)
-  lr: 1.0                # canonical: factor on σ·Σ w ε (paper: 1); openai: Adam/SGD step size
-  csa: false             # canonical: cumulative step-size adaptation of σ
-  step: adam             # openai: adam | sgd (with momentum)
-  momentum: 0.9          # openai: SGD momentum
-  weight_decay: 0.005    # openai: c in −g + c·θ, the quantity Adam/SGD minimise (the starter's l2coeff);
-                         #   it multiplies θ, and only its ratio to g counts (Adam ignores scale), so with
-                         #   divide_by_sigma: true the decay is σ times weaker than the starter's
-  divide_by_sigma: true  # openai: g = Σ r_i ε_i / (λσ) as in the paper's Algorithm 1; false: Σ r_i ε_i / λ
-                         #   as in the OpenAI starter code (es.py), which configs/paper/*_openai.yaml use
-  batch_size: 32         # openai: noise slices stacked per matrix product when summing g
+  lr: 1.0                # factor on σ·Σ w ε (the paper: 1)
+  csa: false             # cumulative step-size adaptation of σ (the paper: off)
+# name: openai takes these keys instead (a key a strategy does not take is an error):
+#   lam: 50              # λ, offspring per generation (even: λ/2 mirrored pairs)
+#   sigma: 0.1           # σ, mutation step size (> 0)
+#   lr: 0.01             # step size of the step rule (the starter: 0.01)
+#   step: adam           # step rule: adam | sgd (with momentum)
+#   momentum: 0.9        # sgd: momentum in [0, 1)
+#   weight_decay: 0.005  # c in −g + c·θ, the quantity the step rule minimises (the starter's l2coeff);
+#                        #   only its ratio to g counts (Adam ignores scale), so with
+#                        #   divide_by_sigma: true the decay is σ times weaker than the starter's
+#   divide_by_sigma: true  # g = Σ r_i ε_i / (λσ) as in the paper's Algorithm 1; false: Σ r_i ε_i / λ as
+#                        #   in the OpenAI starter code (es.py), which configs/paper/*_openai.yaml use
+#   batch_size: 32       # noise slices stacked per matrix product when summing g
 workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
   chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers))

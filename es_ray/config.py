@@ -17,16 +17,10 @@ from typing import Any
 
 import yaml
 
+from .errors import ConfigError
+from .registry import ATARI_PIPELINES, POLICIES, STRATEGIES
 
-class ConfigError(ValueError):
-    """A bad configuration value, named by its dotted key."""
-
-    def __init__(self, key: str, problem: str, allowed: str):
-        self.key, self.problem, self.allowed = key, problem, allowed
-        super().__init__(f"{key}: {problem} (allowed: {allowed})")
-
-    def __reduce__(self):  # picklable, so Ray can carry it back from a worker
-        return ConfigError, (self.key, self.problem, self.allowed)
+__all__ = ["Config", "ConfigError", "load_config", "config_from_dict", "to_dict", "dump_yaml"]
 
 
 @dataclass(frozen=True)
@@ -41,7 +35,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    name: str = "auto"  # auto | mlp | nature (auto: nature for pixel envs, mlp otherwise)
+    name: str = "auto"  # auto, or a name in es_ray.registry.POLICIES (auto: nature for pixel envs, mlp otherwise)
     hidden: list[int] = field(default_factory=lambda: [32, 32])  # mlp hidden layer sizes
     activation: str = "tanh"  # mlp activation: tanh | relu | elu
     init_std: float = 0.05  # nature: weights drawn from N(0, init_std), as in the paper
@@ -52,17 +46,20 @@ class PolicyConfig:
 
 @dataclass(frozen=True)
 class OptimizerConfig:
-    name: str = "canonical"  # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
-    lam: int = 50  # λ, offspring per generation (openai: even, mirrored pairs)
-    mu: int = 10  # μ, parents recombined by canonical
-    sigma: float = 0.1  # σ, mutation step size
-    lr: float = 1.0  # canonical: multiplier of σ·Σ w ε (paper: 1); openai: Adam/SGD step size
-    csa: bool = False  # canonical: cumulative step-size adaptation of σ
-    step: str = "adam"  # openai: adam | sgd (with momentum)
-    momentum: float = 0.9  # openai sgd momentum
-    weight_decay: float = 0.005  # openai: c in the minimised −g + c·θ handed to Adam/SGD (the starter's l2coeff)
-    divide_by_sigma: bool = True  # openai: g = Σ r ε / (λσ) (paper Alg. 1); false: / λ (the OpenAI starter)
-    batch_size: int = 32  # openai: noise slices stacked per matrix product when summing the gradient
+    """`name` picks a registered strategy (es_ray.registry.STRATEGIES); the other keys of the
+    `optimizer:` section are that strategy's own `Params`, read as `config.optimizer.<key>`."""
+
+    name: str = "canonical"
+    params: Any = None  # the strategy's Params; None: its defaults
+
+    def __post_init__(self):
+        if self.params is None:
+            object.__setattr__(self, "params", STRATEGIES.get(self.name).Params())
+
+    def __getattr__(self, key: str):  # only for what the dataclass itself lacks: the parameters
+        if key.startswith("__") or key == "params":
+            raise AttributeError(key)
+        return getattr(self.params, key)
 
 
 @dataclass(frozen=True)
@@ -115,11 +112,7 @@ class Config:
     stop: StopConfig = field(default_factory=StopConfig)
 
 
-OPTIMIZERS = ("canonical", "openai")
-POLICIES = ("auto", "mlp", "nature")
 ACTIVATIONS = ("tanh", "relu", "elu")
-STEPS = ("adam", "sgd")
-PREPROCESSING = ("paper", "gymnasium")
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -157,7 +150,25 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
     return float(value) if tp is float else value
 
 
+def _build_optimizer(data: Any, prefix: str) -> OptimizerConfig:
+    """The strategy named by `name`, then its Params from the other keys: a key it does not
+    take is an error that lists the keys it does take."""
+    if not isinstance(data, dict):
+        raise ConfigError(prefix.rstrip("."), "expected a mapping", "a YAML mapping of keys")
+    name = _coerce(f"{prefix}name", data.get("name", OptimizerConfig.name), str)
+    strategy = STRATEGIES.get(name)
+    keys = [f.name for f in dataclasses.fields(strategy.Params)]
+    for key in data:
+        if key != "name" and key not in keys:
+            raise ConfigError(f"{prefix}{key}", f"not a parameter of {name}", "name, " + ", ".join(keys))
+    params = _build(strategy.Params, {k: v for k, v in data.items() if k != "name"}, prefix)
+    params.check()
+    return OptimizerConfig(name, params)
+
+
 def _build(cls: type, data: Any, prefix: str) -> Any:
+    if cls is OptimizerConfig:
+        return _build_optimizer(data, prefix)
     if not isinstance(data, dict):
         raise ConfigError(prefix.rstrip(".") or "<file>", "expected a mapping", "a YAML mapping of keys")
     hints = typing.get_type_hints(cls)
@@ -181,6 +192,11 @@ def _set_dotted(data: dict, key: str, value: Any) -> None:
     parts = key.split(".")
     node, cls = data, Config
     for i, part in enumerate(parts):
+        if cls is OptimizerConfig:  # the strategy's keys: checked once the strategy is known
+            if i != len(parts) - 1:
+                raise ConfigError(".".join(parts[: i + 1]), "is a value, not a section", "a key without sub-keys")
+            node[part] = value
+            return
         names = {f.name: f for f in dataclasses.fields(cls)}
         if part not in names:
             raise ConfigError(".".join(parts[: i + 1]), "unknown key", ", ".join(names))
@@ -249,23 +265,7 @@ def _check(ok: bool, key: str, problem: str, allowed: str) -> None:
 
 
 def validate(c: Config) -> None:
-    o = c.optimizer
-    _check(o.name in OPTIMIZERS, "optimizer.name", f"unknown optimizer {o.name!r}", ", ".join(OPTIMIZERS))
-    _check(o.lam >= 2, "optimizer.lam", f"λ = {o.lam} is below 2", "an integer >= 2")
-    _check(1 <= o.mu <= o.lam, "optimizer.mu", f"μ = {o.mu} is not in [1, λ = {o.lam}]", f"an integer in [1, {o.lam}]")
-    _check(o.sigma > 0, "optimizer.sigma", f"σ = {o.sigma} is not positive", "a number > 0")
-    _check(o.lr > 0, "optimizer.lr", f"{o.lr} is not positive", "a number > 0")
-    _check(o.step in STEPS, "optimizer.step", f"unknown step {o.step!r}", ", ".join(STEPS))
-    _check(0 <= o.momentum < 1, "optimizer.momentum", f"{o.momentum} is not in [0, 1)", "a number in [0, 1)")
-    _check(o.weight_decay >= 0, "optimizer.weight_decay", f"{o.weight_decay} is negative", "a number >= 0")
-    _check(o.batch_size >= 1, "optimizer.batch_size", f"{o.batch_size} is below 1", "an integer >= 1")
-    if o.name == "openai":
-        _check(
-            o.lam % 2 == 0,
-            "optimizer.lam",
-            f"λ = {o.lam} is odd but openai samples mirrored pairs",
-            "an even integer >= 2",
-        )
+    c.optimizer.params.check()  # the strategy's own checks (also run when its section is read)
     w = c.workers
     _check(w.num is None or w.num >= 1, "workers.num", f"{w.num} workers", "an integer >= 1, or null for one per CPU")
     _check(
@@ -293,16 +293,16 @@ def validate(c: Config) -> None:
     e = c.env
     _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
     _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")
-    _check(
-        e.preprocessing in PREPROCESSING,
-        "env.preprocessing",
-        f"unknown preprocessing {e.preprocessing!r}",
-        ", ".join(PREPROCESSING),
-    )
+    ATARI_PIPELINES.check(e.preprocessing)
     _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
     _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
     p = c.policy
-    _check(p.name in POLICIES, "policy.name", f"unknown policy {p.name!r}", ", ".join(POLICIES))
+    _check(
+        p.name == "auto" or p.name in POLICIES,
+        "policy.name",
+        f"unknown name {p.name!r}",
+        ", ".join(("auto",) + POLICIES.names()),
+    )
     _check(
         p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS)
     )
@@ -327,7 +327,10 @@ def validate(c: Config) -> None:
 
 
 def to_dict(config: Config) -> dict:
-    return dataclasses.asdict(config)
+    """Plain dicts of plain values, the optimizer section flat: {name, <its parameters>}."""
+    data = dataclasses.asdict(config)
+    data["optimizer"] = {"name": config.optimizer.name, **dataclasses.asdict(config.optimizer.params)}
+    return data
 
 
 def dump_yaml(config: Config) -> str:

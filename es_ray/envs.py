@@ -4,11 +4,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
 
-from .config import ConfigError, EnvConfig
-from .paper_atari import FastPaperStep, make_paper_env
+from .errors import ConfigError
+from .registry import ATARI_PIPELINES
+
+if TYPE_CHECKING:  # the config schema is only a type here: config imports this module to check ids
+    from .config import EnvConfig
 
 
 def is_atari(env_id: str) -> bool:
@@ -53,43 +58,64 @@ def frames_per_step(cfg: EnvConfig) -> int:
 
 
 def episode_frames(cfg: EnvConfig, env: gym.Env, steps: int) -> int:
-    """Frames of the episode `env` just played in `steps` agent steps. The paper pipeline asks
-    the emulator (every frame since its reset: the no-ops and the FIRE steps count too);
-    the gymnasium pipeline counts agent steps × frame skip, as before; other envs, steps."""
-    if is_atari(cfg.id) and cfg.preprocessing == "paper":
-        return int(env.unwrapped.ale.getEpisodeFrameNumber())
-    return steps * frames_per_step(cfg)
+    """Frames of the episode `env` just played in `steps` agent steps, as its Atari pipeline
+    counts them (the paper pipeline asks the emulator, so its no-ops and FIRE steps count; the
+    gymnasium pipeline counts agent steps × frame skip); other envs, agent steps."""
+    if not is_atari(cfg.id):
+        return steps
+    return ATARI_PIPELINES.get(cfg.preprocessing).episode_frames(env, steps, frames_per_step(cfg))
 
 
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
-    """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps."""
+    """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps; for ALE ids
+    the pipeline that `cfg.preprocessing` names (es_ray.registry.ATARI_PIPELINES)."""
     _register(cfg.id)
     if not is_atari(cfg.id):
         return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
-    if cfg.preprocessing == "paper":
-        return make_paper_env(
-            cfg.id, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps, cfg.sticky_actions, render_mode
+    return ATARI_PIPELINES.get(cfg.preprocessing).make(cfg, frames_per_step(cfg), render_mode)
+
+
+def make_fast_env(cfg: EnvConfig, fast: bool = True) -> gym.Env:
+    """`make_env`, with its Atari pipeline's faster step when `fast` (what workers play with)."""
+    env = make_env(cfg)
+    if not (fast and is_atari(cfg.id)):
+        return env
+    return ATARI_PIPELINES.get(cfg.preprocessing).make_fast(env, cfg, frames_per_step(cfg))
+
+
+class GymnasiumPipeline:
+    """`env.preprocessing: gymnasium`: gymnasium's AtariPreprocessing and a 4-frame stack."""
+
+    @staticmethod
+    def make(cfg: EnvConfig, skip: int, render_mode: str | None) -> gym.Env:
+        # Emulator frames one at a time: AtariPreprocessing does the skipping, the max over the
+        # last two frames, grayscale and resize; an episode spans all lives (no life-loss terminal).
+        env = gym.make(
+            cfg.id,
+            frameskip=1,
+            repeat_action_probability=cfg.sticky_actions,
+            max_episode_steps=None,
+            render_mode=render_mode,
         )
-    # Emulator frames one at a time: AtariPreprocessing does the skipping, the max over the
-    # last two frames, grayscale and resize; an episode spans all lives (no life-loss terminal).
-    env = gym.make(
-        cfg.id,
-        frameskip=1,
-        repeat_action_probability=cfg.sticky_actions,
-        max_episode_steps=None,
-        render_mode=render_mode,
-    )
-    env = gym.wrappers.AtariPreprocessing(
-        env,
-        noop_max=cfg.noop_max,
-        frame_skip=frames_per_step(cfg),
-        screen_size=84,
-        terminal_on_life_loss=False,
-        grayscale_obs=True,
-        scale_obs=False,
-    )
-    env = gym.wrappers.FrameStackObservation(env, 4)
-    return gym.wrappers.TimeLimit(env, max_episode_steps=cfg.max_episode_steps)
+        env = gym.wrappers.AtariPreprocessing(
+            env,
+            noop_max=cfg.noop_max,
+            frame_skip=skip,
+            screen_size=84,
+            terminal_on_life_loss=False,
+            grayscale_obs=True,
+            scale_obs=False,
+        )
+        env = gym.wrappers.FrameStackObservation(env, 4)
+        return gym.wrappers.TimeLimit(env, max_episode_steps=cfg.max_episode_steps)
+
+    @staticmethod
+    def make_fast(env: gym.Env, cfg: EnvConfig, skip: int) -> gym.Env:
+        return FastAtariStep(env)
+
+    @staticmethod
+    def episode_frames(env: gym.Env, steps: int, skip: int) -> int:
+        return steps * skip
 
 
 class FastAtariStep(gym.Wrapper):
@@ -146,13 +172,3 @@ class FastAtariStep(gym.Wrapper):
         if self.max_steps is not None and self.t >= self.max_steps:
             truncated = True
         return self.stack, reward, terminated, truncated, {}
-
-
-def make_fast_env(cfg: EnvConfig, fast: bool = True) -> gym.Env:
-    """`make_env`, with the faster Atari step when `fast` (what workers play with)."""
-    env = make_env(cfg)
-    if not (fast and is_atari(cfg.id)):
-        return env
-    if cfg.preprocessing == "paper":
-        return FastPaperStep(env, frames_per_step(cfg), cfg.noop_max, cfg.max_episode_steps)
-    return FastAtariStep(env)

@@ -251,3 +251,19 @@ class FastPaperStep(gym.Wrapper):
         if self.max_steps is not None and self.t >= self.max_steps:
             truncated = True
         return self.stack, reward, terminated, truncated, {}
+
+
+class PaperPipeline:
+    """`env.preprocessing: paper`, as listed in es_ray.registry.ATARI_PIPELINES."""
+
+    @staticmethod
+    def make(cfg, skip: int, render_mode: str | None) -> gym.Env:
+        return make_paper_env(cfg.id, skip, cfg.noop_max, cfg.max_episode_steps, cfg.sticky_actions, render_mode)
+
+    @staticmethod
+    def make_fast(env: gym.Env, cfg, skip: int) -> gym.Env:
+        return FastPaperStep(env, skip, cfg.noop_max, cfg.max_episode_steps)
+
+    @staticmethod
+    def episode_frames(env: gym.Env, steps: int, skip: int) -> int:
+        return int(env.unwrapped.ale.getEpisodeFrameNumber())  # every frame since the reset

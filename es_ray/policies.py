@@ -7,13 +7,18 @@ with no per-offspring rebuild or copy.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .config import PolicyConfig
+from .registry import POLICIES
+
+if TYPE_CHECKING:
+    from .config import PolicyConfig
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 CONV_STRIDES = (4, 2, 1)  # the Nature network's three convolutions
@@ -67,6 +72,12 @@ class MLPPolicy(FlatPolicy):
             self.action_shape = action_space.shape
         self._obs = torch.zeros(1, obs_dim)
         self._flatten()
+
+    @classmethod
+    def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> MLPPolicy:
+        if len(observation_space.shape) != 1:
+            raise ValueError(f"mlp needs vector observations, got shape {observation_space.shape}")
+        return cls(observation_space.shape[0], action_space, cfg.hidden, cfg.activation)
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
         """Weights N(0, 1/fan_in) so every layer starts near unit gain; biases 0."""
@@ -160,6 +171,13 @@ class NaturePolicy(FlatPolicy):
         self._reference_nhwc: torch.Tensor | None = None
         self._obs = torch.zeros(1, in_channels, 84, 84)
         self._flatten()
+
+    @classmethod
+    def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> NaturePolicy:
+        shape = observation_space.shape
+        if len(shape) != 3 or tuple(shape[1:]) != (84, 84):
+            raise ValueError(f"nature needs stacked 84×84 frames, got shape {shape}")
+        return cls(shape[0], int(action_space.n), cfg.init_std, cfg.fast)
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
         """Weights from N(0, init_std) as in the paper; VBN shifts and scale offsets 0."""
@@ -260,16 +278,9 @@ class NaturePolicy(FlatPolicy):
 
 
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:
+    """The policy `cfg.name` names in es_ray.registry.POLICIES (auto: nature for stacked frames,
+    mlp otherwise), built by its `from_config`."""
     name = cfg.name
-    pixels = len(observation_space.shape) == 3
     if name == "auto":
-        name = "nature" if pixels else "mlp"
-    if name == "mlp":
-        if len(observation_space.shape) != 1:
-            raise ValueError(f"mlp needs vector observations, got shape {observation_space.shape}")
-        return MLPPolicy(observation_space.shape[0], action_space, cfg.hidden, cfg.activation)
-    if name == "nature":
-        if not pixels or tuple(observation_space.shape[1:]) != (84, 84):
-            raise ValueError(f"nature needs stacked 84×84 frames, got shape {observation_space.shape}")
-        return NaturePolicy(observation_space.shape[0], int(action_space.n), cfg.init_std, cfg.fast)
-    raise ValueError(f"policy {name!r} is not available")
+        name = "nature" if len(observation_space.shape) == 3 else "mlp"
+    return POLICIES.get(name).from_config(cfg, observation_space, action_space)

@@ -15,13 +15,18 @@ from pathlib import Path
 
 from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError, load_config
+from .registry import names_help
 from .rundir import new_run_dir
 
 DEFAULT_CONFIG = Path("configs/default.yaml")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = ArgParser(prog="python -m es_ray.run", description="Train a policy with Evolution Strategies on Ray.")
+    p = ArgParser(
+        prog="python -m es_ray.run",
+        description="Train a policy with Evolution Strategies on Ray.",
+        epilog=f"Registered names (es_ray/registry.py): {names_help()}.",
+    )
     p.add_argument("--config", help="YAML config (default: configs/default.yaml, or built-in defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.add_argument("--out", help="run directory (default: runs/<name>-<timestamp>)")

@@ -27,6 +27,7 @@ import yaml
 
 from .cli import ArgParser, connect_ray, fail
 from .config import Config, ConfigError, load_config, to_dict
+from .registry import names_help
 
 EXPERIMENT = "sweep"
 
@@ -154,7 +155,11 @@ def results_table(grid_keys: list[str], results) -> str:
 
 
 def parse_args(argv):
-    p = ArgParser(prog="python -m es_ray.tune", description="Ray Tune sweep of full ES runs.")
+    p = ArgParser(
+        prog="python -m es_ray.tune",
+        description="Ray Tune sweep of full ES runs.",
+        epilog=f"Registered names (es_ray/registry.py): {names_help()}.",
+    )
     p.add_argument("--config", help="run config, or a sweep file with a top-level 'sweep:' section")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2", help="grid-search a key")
     p.add_argument("--samples", type=int, default=1, help="repeat the grid over this many seeds")

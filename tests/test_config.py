@@ -1,13 +1,12 @@
 """Configuration loading, overrides, and the one-line errors of bad input."""
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from es_ray.config import Config, ConfigError, load_config
+from es_ray.config import Config, ConfigError, load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -18,11 +17,13 @@ def test_default_yaml_lists_every_key_with_its_default():
 
     text = (ROOT / "configs/default.yaml").read_text()
     data = yaml.safe_load(text)
-    defaults = dataclasses.asdict(Config())
+    defaults = to_dict(Config())  # the optimizer section flat: name and the default strategy's parameters
     assert list(data) == list(defaults), "top-level keys and sections differ from Config"
     for name, value in defaults.items():
         if isinstance(value, dict):
-            assert isinstance(data[name], dict) and list(data[name]) == list(value), f"section {name}"
+            assert isinstance(data[name], dict) and list(data[name]) == list(value), (
+                f"section {name}: {list(data[name])}"
+            )
             for key, default in value.items():
                 assert data[name][key] == default, f"{name}.{key}: {data[name][key]!r} is not the default {default!r}"
         else:
@@ -45,14 +46,41 @@ def test_overrides_are_typed_yaml():
             "optimizer.sigma=0.02",
             "policy.hidden=[8, 8]",
             "stop.eval_return=null",
-            "optimizer.name=openai",
             "optimizer.lam=10",
             "optimizer.csa=true",
         ],
     )
     assert c.optimizer.sigma == 0.02 and isinstance(c.optimizer.sigma, float)
     assert c.policy.hidden == [8, 8] and c.stop.eval_return is None
-    assert c.optimizer.name == "openai" and c.optimizer.csa is True
+    assert c.optimizer.name == "canonical" and c.optimizer.csa is True
+    c = load_config(None, ["optimizer.name=openai", "optimizer.lam=10", "optimizer.divide_by_sigma=false"])
+    assert c.optimizer.name == "openai" and c.optimizer.divide_by_sigma is False and c.optimizer.lam == 10
+
+
+def test_each_strategy_takes_its_own_keys():
+    """optimizer.name picks the strategy; a key it does not take is one error listing those it takes."""
+    import dataclasses as dc
+
+    from es_ray.registry import STRATEGIES
+
+    with pytest.raises(ConfigError) as e:
+        load_config(None, ["optimizer.name=openai", "optimizer.mu=4"])
+    assert str(e.value) == (
+        "optimizer.mu: not a parameter of openai (allowed: name, lam, sigma, lr, step, momentum, weight_decay, "
+        "divide_by_sigma, batch_size)"
+    )
+    with pytest.raises(ConfigError, match="optimizer.step: not a parameter of canonical"):
+        load_config(None, ["optimizer.step=sgd"])
+    with pytest.raises(ConfigError, match="optimizer.step: unknown name 'rmsprop' \\(allowed: adam, sgd\\)"):
+        load_config(None, ["optimizer.name=openai", "optimizer.step=rmsprop"])
+    for name in STRATEGIES.names():
+        params = STRATEGIES.get(name).Params
+        assert dc.is_dataclass(params) and params.__dataclass_params__.frozen
+        for f in dc.fields(params):
+            assert f.metadata.get("doc"), f"{name}.{f.name} has no one-line doc"
+        c = load_config(None, [f"optimizer.name={name}"])
+        assert c.optimizer.params == params() and load_config(None, [f"optimizer.name={name}"]) == c
+        assert to_dict(c)["optimizer"] == {"name": name, **dc.asdict(params())}
 
 
 def test_int_accepted_where_float_expected():
@@ -113,3 +141,13 @@ def test_out_dir_with_files_is_refused_and_kept(tmp_path):
     )
     assert proc.returncode == 2 and proc.stderr.startswith("error: --out:")
     assert (out / "metrics.jsonl").read_text() == '{"generation": 0}\n'
+
+
+def test_help_lists_the_registered_names():
+    from es_ray.registry import ATARI_PIPELINES, POLICIES, STEP_RULES, STRATEGIES
+
+    out = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--help"], capture_output=True, text=True, timeout=60, cwd=ROOT
+    ).stdout
+    for registry in (STRATEGIES, STEP_RULES, POLICIES, ATARI_PIPELINES):
+        assert f"{registry.key}" in " ".join(out.split()) and all(n in out for n in registry.names())

@@ -17,7 +17,7 @@ def small(optimizer="canonical", workers=1, **extra):
     sets = [
         f"optimizer.name={optimizer}",
         "optimizer.lam=12",
-        "optimizer.mu=4",
+        *(["optimizer.mu=4"] if optimizer == "canonical" else []),  # μ is canonical's parameter only
         f"workers.num={workers}",
         "workers.chunk_size=1",
         "noise.size=1000000",

@@ -20,9 +20,11 @@ QUIET = dict(echo=lambda _: None)
 
 
 def cartpole(*sets):
+    openai = "optimizer.name=openai" in sets
     base = [
+        *(["optimizer.name=openai"] if openai else []),  # first, so that the keys below are read as its own
         "optimizer.lam=12",
-        "optimizer.mu=4",
+        *([] if openai else ["optimizer.mu=4"]),  # μ is canonical's parameter only
         "workers.num=2",
         "workers.chunk_size=1",
         "noise.size=1000000",
@@ -382,7 +384,7 @@ def test_nan_returns_rank_worst_in_a_run(ray_local, tmp_path, optimizer):
                 f"optimizer.name={optimizer}",
                 lr,
                 "optimizer.lam=20",
-                "optimizer.mu=5",
+                *(["optimizer.mu=5"] if optimizer == "canonical" else []),
                 "optimizer.sigma=0.5",
                 "workers.num=2",
                 "noise.size=10000",

@@ -1,5 +1,7 @@
 """The optimizers as plain numpy libraries: formulas, exact updates, and convergence."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -138,7 +140,7 @@ def test_paper_openai_configs_make_the_starter_update():
     problem with θ of order 1 against the starter's formulas computed by hand."""
     from pathlib import Path
 
-    from es_ray.config import load_config
+    from es_ray.config import OptimizerConfig, load_config
     from es_ray.optimizers import make_optimizer
 
     dim, generations = 6, 20
@@ -169,18 +171,13 @@ def test_paper_openai_configs_make_the_starter_update():
         np.testing.assert_allclose(opt.theta, expected, rtol=1e-5, atol=1e-6)
         assert np.abs(opt.theta - theta0).max() > 0.1  # it moved: the comparison is not vacuous
     # The paper's 1/σ instead changes θ visibly: the decay is 50× weaker relative to g.
-    opt = make_optimizer(dataclasses_replace(cfg, divide_by_sigma=True), theta0, noise)
+    paper = OptimizerConfig("openai", dataclasses.replace(cfg.params, divide_by_sigma=True))
+    opt = make_optimizer(paper, theta0, noise)
     rng = np.random.default_rng(0)
     for _ in range(generations):
         offspring = opt.ask(rng)
         opt.tell(offspring, [f(opt.candidate(p)) for p in offspring])
     assert np.abs(opt.theta - expected).max() > 1e-3
-
-
-def dataclasses_replace(obj, **changes):
-    import dataclasses
-
-    return dataclasses.replace(obj, **changes)
 
 
 def sphere(x):

@@ -13,11 +13,25 @@ The runtime (`es_ray.driver`) does the same with the candidates evaluated on wor
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
+from dataclasses import field
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..noise import NoiseTable, Perturbation
+
+
+def param(default, doc: str):
+    """A strategy parameter: its default and the one line that documents it (config, --help)."""
+    return field(default=default, metadata={"doc": doc})
+
+
+def require(ok: bool, key: str, problem: str, allowed: str) -> None:
+    """A bad strategy parameter is a one-line config error on `optimizer.<key>`."""
+    if not ok:
+        raise ConfigError(f"optimizer.{key}", problem, allowed)
 
 
 def sanitize(scores: Sequence[float]) -> np.ndarray:
@@ -28,7 +42,14 @@ def sanitize(scores: Sequence[float]) -> np.ndarray:
 
 
 class ESOptimizer:
-    """θ, σ and the noise table; subclasses implement `ask` and `tell`."""
+    """θ, σ and the noise table; subclasses implement `ask` and `tell`, and declare their
+    parameters as a frozen `Params` dataclass whose fields are the constructor's keywords."""
+
+    Params: type
+
+    @classmethod
+    def from_params(cls, params, theta0: np.ndarray, noise: NoiseTable) -> ESOptimizer:
+        return cls(theta0, noise, **dataclasses.asdict(params))
 
     def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float):
         if theta0.ndim != 1 or theta0.size != noise.dim:

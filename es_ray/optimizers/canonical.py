@@ -15,11 +15,32 @@ negligibly at d = 1.7M, so it is off by default.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer
+from .base import ESOptimizer, param, require
+
+
+@dataclass(frozen=True)
+class CanonicalParams:
+    lam: int = param(50, "λ, offspring per generation (>= 2)")
+    mu: int = param(10, "μ, parents recombined with log weights (1 <= μ <= λ)")
+    sigma: float = param(0.1, "σ, mutation step size (> 0)")
+    lr: float = param(1.0, "factor on σ·Σ w ε (the paper: 1)")
+    csa: bool = param(False, "cumulative step-size adaptation of σ (the paper: off)")
+
+    def check(self) -> None:
+        require(self.lam >= 2, "lam", f"λ = {self.lam} is below 2", "an integer >= 2")
+        require(
+            1 <= self.mu <= self.lam,
+            "mu",
+            f"μ = {self.mu} is not in [1, λ = {self.lam}]",
+            f"an integer in [1, {self.lam}]",
+        )
+        require(self.sigma > 0, "sigma", f"σ = {self.sigma} is not positive", "a number > 0")
+        require(self.lr > 0, "lr", f"{self.lr} is not positive", "a number > 0")
 
 
 def log_weights(mu: int) -> np.ndarray:
@@ -28,6 +49,8 @@ def log_weights(mu: int) -> np.ndarray:
 
 
 class CanonicalES(ESOptimizer):
+    Params = CanonicalParams
+
     def __init__(
         self, theta0: np.ndarray, noise: NoiseTable, lam: int, mu: int, sigma: float, lr: float = 1.0, csa: bool = False
     ):

@@ -17,12 +17,40 @@ with the paper's 1/σ at σ = 0.02, c = 0.005 decays 50× less than in the start
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer
-from .steps import Adam, SGDMomentum
+from ..registry import STEP_RULES
+from .base import ESOptimizer, param, require
+
+
+@dataclass(frozen=True)
+class OpenAIParams:
+    lam: int = param(50, "λ, offspring per generation (even: λ/2 mirrored pairs)")
+    sigma: float = param(0.1, "σ, mutation step size (> 0)")
+    lr: float = param(0.01, "step size of the step rule (the starter: 0.01)")
+    step: str = param("adam", "step rule: " + " | ".join(STEP_RULES.names()))
+    momentum: float = param(0.9, "sgd: momentum in [0, 1)")
+    weight_decay: float = param(0.005, "c in the minimised −g + c·θ (the starter's l2coeff)")
+    divide_by_sigma: bool = param(True, "g = Σ r ε / (λσ) (the paper's Algorithm 1); false: / λ (the starter)")
+    batch_size: int = param(32, "noise slices stacked per matrix product when summing g")
+
+    def check(self) -> None:
+        odd = self.lam % 2 == 1
+        require(
+            self.lam >= 2 and not odd,
+            "lam",
+            f"λ = {self.lam} is odd but openai samples mirrored pairs" if odd else f"λ = {self.lam} is below 2",
+            "an even integer >= 2",
+        )
+        require(self.sigma > 0, "sigma", f"σ = {self.sigma} is not positive", "a number > 0")
+        require(self.lr > 0, "lr", f"{self.lr} is not positive", "a number > 0")
+        STEP_RULES.check(self.step)
+        require(0 <= self.momentum < 1, "momentum", f"{self.momentum} is not in [0, 1)", "a number in [0, 1)")
+        require(self.weight_decay >= 0, "weight_decay", f"{self.weight_decay} is negative", "a number >= 0")
+        require(self.batch_size >= 1, "batch_size", f"{self.batch_size} is below 1", "an integer >= 1")
 
 
 def centered_ranks(x: np.ndarray) -> np.ndarray:
@@ -45,6 +73,8 @@ def weighted_noise_sum(noise: NoiseTable, indices: np.ndarray, coeffs: np.ndarra
 
 
 class OpenAIES(ESOptimizer):
+    Params = OpenAIParams
+
     def __init__(
         self,
         theta0: np.ndarray,
@@ -63,12 +93,7 @@ class OpenAIES(ESOptimizer):
         if lam % 2:
             raise ValueError(f"λ = {lam} must be even for mirrored sampling")
         self.weight_decay, self.batch_size = weight_decay, batch_size
-        if step == "adam":
-            self.stepper = Adam(theta0.size, lr)
-        elif step == "sgd":
-            self.stepper = SGDMomentum(theta0.size, lr, momentum)
-        else:
-            raise ValueError(f"unknown step {step!r} (allowed: adam, sgd)")
+        self.stepper = STEP_RULES.get(step).build(theta0.size, lr, momentum=momentum)
 
     def ask(self, rng: np.random.Generator) -> list[Perturbation]:
         indices = self.noise.sample_indices(rng, self.lam // 2)

@@ -11,6 +11,10 @@ import numpy as np
 
 
 class Adam:
+    @classmethod
+    def build(cls, dim: int, lr: float, momentum: float) -> Adam:  # momentum is SGD's; Adam has β1
+        return cls(dim, lr)
+
     def __init__(self, dim: int, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8):
         self.lr, self.beta1, self.beta2, self.eps = lr, beta1, beta2, eps
         self.m = np.zeros(dim, dtype=np.float32)
@@ -37,6 +41,10 @@ class Adam:
 
 
 class SGDMomentum:
+    @classmethod
+    def build(cls, dim: int, lr: float, momentum: float) -> SGDMomentum:
+        return cls(dim, lr, momentum)
+
     def __init__(self, dim: int, lr: float, momentum: float = 0.9):
         self.lr, self.momentum = lr, momentum
         self.v = np.zeros(dim, dtype=np.float32)

@@ -1,0 +1,72 @@
+"""Every kind of plug-in, found by name: the one place where a strategy, a step rule, a policy
+or an Atari pipeline is listed (as evosax's `algorithms/__init__.py` or the paper code's
+`optimizer_dict` / `network_dict`). Adding one is its module plus one line here.
+
+An entry is a "module:attribute" string, imported on first use: validating a config lists
+the allowed names without importing torch or an emulator.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .errors import ConfigError
+
+
+class Registry:
+    def __init__(self, key: str, entries: dict[str, str]):
+        self.key, self.entries = key, dict(entries)
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.entries)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.entries
+
+    def check(self, name: str) -> None:
+        if name not in self.entries:
+            raise ConfigError(self.key, f"unknown name {name!r}", ", ".join(self.entries))
+
+    def get(self, name: str):
+        self.check(name)
+        module, attribute = self.entries[name].split(":")
+        return getattr(importlib.import_module(module), attribute)
+
+
+STRATEGIES = Registry(
+    "optimizer.name",
+    {
+        "canonical": "es_ray.optimizers.canonical:CanonicalES",  # Chrabaszcz et al. 2018, Algorithm 2
+        "openai": "es_ray.optimizers.openai:OpenAIES",  # Salimans et al. 2017 (the paper's Algorithm 1)
+    },
+)
+STEP_RULES = Registry(
+    "optimizer.step",
+    {
+        "adam": "es_ray.optimizers.steps:Adam",
+        "sgd": "es_ray.optimizers.steps:SGDMomentum",
+    },
+)
+POLICIES = Registry(
+    "policy.name",
+    {
+        "mlp": "es_ray.policies:MLPPolicy",
+        "nature": "es_ray.policies:NaturePolicy",
+    },
+)
+ATARI_PIPELINES = Registry(
+    "env.preprocessing",
+    {
+        "paper": "es_ray.paper_atari:PaperPipeline",  # the published code's wrappers
+        "gymnasium": "es_ray.envs:GymnasiumPipeline",  # gymnasium's AtariPreprocessing
+    },
+)
+
+
+def names_help() -> str:
+    """The registered names, for a command's --help."""
+    return (
+        f"optimizer.name: {', '.join(STRATEGIES.names())}; optimizer.step (openai): {', '.join(STEP_RULES.names())}; "
+        f"policy.name: auto, {', '.join(POLICIES.names())}; env.preprocessing (ALE ids): "
+        f"{', '.join(ATARI_PIPELINES.names())}"
+    )
