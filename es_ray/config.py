@@ -300,7 +300,7 @@ def validate(c: Config) -> None:
     _check(
         p.name == "auto" or p.name in POLICIES,
         "policy.name",
-        f"unknown name {p.name!r}",
+        f"unknown policy {p.name!r}",
         ", ".join(("auto",) + POLICIES.names()),
     )
     _check(

@@ -14,8 +14,8 @@ from .errors import ConfigError
 
 
 class Registry:
-    def __init__(self, key: str, entries: dict[str, str]):
-        self.key, self.entries = key, dict(entries)
+    def __init__(self, key: str, kind: str, entries: dict[str, str]):
+        self.key, self.kind, self.entries = key, kind, dict(entries)
 
     def names(self) -> tuple[str, ...]:
         return tuple(self.entries)
@@ -25,7 +25,7 @@ class Registry:
 
     def check(self, name: str) -> None:
         if name not in self.entries:
-            raise ConfigError(self.key, f"unknown name {name!r}", ", ".join(self.entries))
+            raise ConfigError(self.key, f"unknown {self.kind} {name!r}", ", ".join(self.entries))
 
     def get(self, name: str):
         self.check(name)
@@ -35,6 +35,7 @@ class Registry:
 
 STRATEGIES = Registry(
     "optimizer.name",
+    "strategy",
     {
         "canonical": "es_ray.optimizers.canonical:CanonicalES",  # Chrabaszcz et al. 2018, Algorithm 2
         "openai": "es_ray.optimizers.openai:OpenAIES",  # Salimans et al. 2017 (the paper's Algorithm 1)
@@ -42,6 +43,7 @@ STRATEGIES = Registry(
 )
 STEP_RULES = Registry(
     "optimizer.step",
+    "step rule",
     {
         "adam": "es_ray.optimizers.steps:Adam",
         "sgd": "es_ray.optimizers.steps:SGDMomentum",
@@ -49,6 +51,7 @@ STEP_RULES = Registry(
 )
 POLICIES = Registry(
     "policy.name",
+    "policy",
     {
         "mlp": "es_ray.policies:MLPPolicy",
         "nature": "es_ray.policies:NaturePolicy",
@@ -56,6 +59,7 @@ POLICIES = Registry(
 )
 ATARI_PIPELINES = Registry(
     "env.preprocessing",
+    "Atari pipeline",
     {
         "paper": "es_ray.paper_atari:PaperPipeline",  # the published code's wrappers
         "gymnasium": "es_ray.envs:GymnasiumPipeline",  # gymnasium's AtariPreprocessing

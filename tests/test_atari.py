@@ -192,7 +192,7 @@ def test_paper_frames_count_the_fire_steps_and_no_life_history():
 def test_unknown_preprocessing_is_a_config_error():
     from es_ray.config import ConfigError
 
-    with pytest.raises(ConfigError, match="env.preprocessing: unknown preprocessing 'dqn'"):
+    with pytest.raises(ConfigError, match="env.preprocessing: unknown Atari pipeline 'dqn'"):
         load_config(None, ["env.id=ALE/Pong-v5", "env.preprocessing=dqn"])
 
 
