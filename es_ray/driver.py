@@ -155,7 +155,8 @@ class Driver:
         offspring = [
             Offspring(k, p, episode_seed(cfg.seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)
         ]
-        theta_ref = ray.put(self.opt.theta)  # once per generation, shared by every worker
+        search = self.opt.search_state()
+        search_ref = ray.put(search)  # θ_t and its scale, once per generation, shared by every worker
         eval_ref = None
         self._collect_pings(timeout=0)
         if self.eval_worker is not None and not self.available[-1]:
@@ -165,22 +166,22 @@ class Driver:
                 Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
                 for k in range(cfg.eval.episodes)
             )
-            eval_ref = self.eval_worker.evaluate.remote(Task(gen, theta_ref, 0.0, eval_offspring))
+            eval_ref = self.eval_worker.evaluate.remote(Task(gen, search_ref, eval_offspring))
 
-        scores = self._dispatch(gen, theta_ref, offspring)
+        scores = self._dispatch(gen, search_ref, offspring)
         returns = np.array([s.ret for s in scores])
         eval_return = self._eval_result(eval_ref)
         with self.commit_lock:
-            return self._commit(gen, t_gen, perturbations, scores, returns, eval_return)
+            return self._commit(gen, t_gen, perturbations, scores, returns, eval_return, search)
 
-    def _commit(self, gen: int, t_gen: float, perturbations, scores, returns, eval_return) -> dict:
+    def _commit(self, gen: int, t_gen: float, perturbations, scores, returns, eval_return, search) -> dict:
         """The end of a generation: counters, the update, metrics, checkpoints."""
         gen_frames = sum(s.frames for s in scores)
         self.frames += gen_frames
         self.episodes += len(scores)
         elapsed = time.time() - self.t_start
         stop = self._stop_reason(gen + 1, elapsed, eval_return)
-        sigma = self.opt.sigma
+        sigma = search.mean_scale()  # σ of this generation (the mean scale for per-coordinate strategies)
         if stop == "eval_return":
             step_norm = 0.0  # θ_t reached the target: keep it rather than step away from it
         else:
@@ -234,10 +235,10 @@ class Driver:
             self.events.append("evaluation worker was restarted by Ray; this generation has no eval_return")
             return float("nan")
 
-    def _dispatch(self, gen: int, theta_ref, offspring: list[Offspring]) -> list[Score]:
+    def _dispatch(self, gen: int, search_ref, offspring: list[Offspring]) -> list[Score]:
         """Chunks go to whichever worker is free. A chunk whose worker died, or that ran past
         `workers.timeout_s`, is handed out again; Ray restarts the worker, which rejoins."""
-        sigma, c, timeout = self.opt.sigma, self.chunk_size, self.cfg.workers.timeout_s
+        c, timeout = self.chunk_size, self.cfg.workers.timeout_s
         chunks = deque(tuple(offspring[i : i + c]) for i in range(0, len(offspring), c))
         inflight: dict = {}  # ref -> (worker, chunk, submit time)
         load = [0] * len(self.workers)
@@ -247,7 +248,7 @@ class Driver:
             for w in range(len(self.workers)):
                 while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
                     chunk = chunks.popleft()
-                    ref = self.workers[w].evaluate.remote(Task(gen, theta_ref, sigma, chunk))
+                    ref = self.workers[w].evaluate.remote(Task(gen, search_ref, chunk))
                     inflight[ref] = (w, chunk, time.time())
                     load[w] += 1
 

@@ -77,6 +77,7 @@ def evaluate_parallel(
     import ray
 
     from . import resources
+    from .optimizers.search import IsotropicSearch
     from .protocol import Task
     from .worker import Worker
 
@@ -92,20 +93,20 @@ def evaluate_parallel(
     refs = [None, ray.put(reference) if reference is not None else None]
     workers = [Worker.remote(config, i) for i in range(n)]
     resources.wait_for_actors([w.attach.remote(refs) for w in workers], n)
-    theta_ref = ray.put(theta)
+    theta_ref = ray.put(IsotropicSearch(theta, 0.0))  # θ itself: every offspring here has sign 0
     offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
     # One episode per request, each to the next free worker: episode lengths differ a lot.
     pending, inflight, scores = list(reversed(offspring)), {}, {}
     for w in range(n):
         if pending:
-            inflight[workers[w].evaluate.remote(Task(0, theta_ref, 0.0, (pending.pop(),)))] = w
+            inflight[workers[w].evaluate.remote(Task(0, theta_ref, (pending.pop(),)))] = w
     while inflight:
         (ref,), _ = ray.wait(list(inflight), num_returns=1)
         w = inflight.pop(ref)
         for s in ray.get(ref).scores:
             scores[s.id] = s
         if pending:
-            inflight[workers[w].evaluate.remote(Task(0, theta_ref, 0.0, (pending.pop(),)))] = w
+            inflight[workers[w].evaluate.remote(Task(0, theta_ref, (pending.pop(),)))] = w
     for w in workers:
         ray.kill(w)
     return [scores[k] for k in range(episodes)]

@@ -22,8 +22,7 @@ class Offspring:
 @dataclass(frozen=True)
 class Task:
     generation: int
-    theta: Any  # ray.ObjectRef to θ_t, put once per generation
-    sigma: float
+    search: Any  # ray.ObjectRef to the generation's search state (θ_t and its scale), put once
     offspring: tuple[Offspring, ...]
 
 

@@ -12,6 +12,7 @@ import torch
 from .config import Config
 from .envs import episode_frames, make_env, make_fast_env
 from .noise import NoiseTable, Perturbation
+from .optimizers.search import IsotropicSearch
 from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
 
@@ -107,13 +108,15 @@ class Evaluator:
         return make_fast_env(self.config.env, self.config.policy.fast)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
+        """`play` with the isotropic search of Canonical and OpenAI ES: θ + sign·σ·ε."""
+        return self.play(IsotropicSearch(theta, sigma), offspring)
+
+    def play(self, search, offspring: Offspring) -> Score:
+        """One episode of the offspring's candidate, made by the generation's search state."""
         t0 = time.perf_counter()
-        if self.noise is None:
-            if offspring.perturbation.sign != 0:
-                raise ValueError("this evaluator has no noise table: it plays θ itself only")
-            self.policy.set_flat(theta)
-        else:
-            self.noise.perturb(theta, offspring.perturbation, sigma, out=self.policy.flat_numpy)
+        if self.noise is None and offspring.perturbation.sign != 0:
+            raise ValueError("this evaluator has no noise table: it plays θ itself only")
+        search.write(self.noise, offspring.perturbation, out=self.policy.flat_numpy)
         t1 = time.perf_counter()
         self.policy.refresh()
         self.timings.perturb += t1 - t0

@@ -6,7 +6,6 @@ import dataclasses
 import os
 import time
 
-import numpy as np
 import ray
 
 from .config import Config
@@ -28,7 +27,7 @@ class Worker:
     def __init__(self, config: Config, index: int):
         self.config, self.index = config, index
         self.evaluator: Evaluator | None = None
-        self._theta_generation, self._theta = None, None
+        self._search_generation, self._search = None, None
         self._timings_since = time.perf_counter()
 
     def attach(self, refs: list) -> WorkerInfo:
@@ -45,16 +44,16 @@ class Worker:
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
 
-    def _theta_for(self, task: Task) -> np.ndarray:
-        if self._theta_generation != task.generation:  # fetch θ_t once per generation
-            self._theta, self._theta_generation = ray.get(task.theta), task.generation
-        return self._theta
+    def _search_for(self, task: Task):
+        if self._search_generation != task.generation:  # fetch the search state once per generation
+            self._search, self._search_generation = ray.get(task.search), task.generation
+        return self._search
 
     def evaluate(self, task: Task) -> TaskResult:
         if self.evaluator is None:
             raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
-        theta = self._theta_for(task)
-        scores = tuple(self.evaluator.score(theta, task.sigma, o) for o in task.offspring)
+        search = self._search_for(task)
+        scores = tuple(self.evaluator.play(search, o) for o in task.offspring)
         return TaskResult(task.generation, self.index, scores)
 
     def take_timings(self) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..noise import NoiseTable, Perturbation
+from .search import IsotropicSearch
 
 
 def param(default, doc: str):
@@ -64,8 +65,13 @@ class ESOptimizer:
         """Update θ from the scores of `offspring` (as returned by `ask`); return the step."""
         raise NotImplementedError
 
+    def search_state(self):
+        """What workers need to make this generation's candidates (see `search.py`); strategies
+        with a per-coordinate scale return a `DiagonalSearch`."""
+        return IsotropicSearch(self.theta, self.sigma)
+
     def candidate(self, p: Perturbation) -> np.ndarray:
-        return self.noise.perturb(self.theta, p, self.sigma, out=np.empty_like(self.theta))
+        return self.search_state().write(self.noise, p, out=np.empty_like(self.theta))
 
     def _check_told(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
         if len(offspring) != self.lam or len(scores) != self.lam:
