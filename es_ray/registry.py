@@ -39,6 +39,8 @@ STRATEGIES = Registry(
     {
         "canonical": "es_ray.optimizers.canonical:CanonicalES",  # Chrabaszcz et al. 2018, Algorithm 2
         "openai": "es_ray.optimizers.openai:OpenAIES",  # Salimans et al. 2017 (the paper's Algorithm 1)
+        "sep_cma_es": "es_ray.optimizers.sep_cma:SepCMAES",  # Ros & Hansen 2008, diagonal CMA-ES
+        "snes": "es_ray.optimizers.snes:SNES",  # Schaul, Glasmachers & Schmidhuber 2011
     },
 )
 STEP_RULES = Registry(

@@ -30,7 +30,9 @@ def small(optimizer="canonical", workers=1, **extra):
     return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
 
 
-@pytest.mark.parametrize("optimizer,workers", [("canonical", (1, 2, 3)), ("openai", (1, 2))])
+@pytest.mark.parametrize(
+    "optimizer,workers", [("canonical", (1, 2, 3)), ("openai", (1, 2)), ("sep_cma_es", (1, 2)), ("snes", (1, 2))]
+)
 def test_theta_identical_whatever_the_number_of_workers(ray_local, tmp_path, optimizer, workers):
     thetas = []
     for n in workers:

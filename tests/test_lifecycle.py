@@ -20,11 +20,12 @@ QUIET = dict(echo=lambda _: None)
 
 
 def cartpole(*sets):
-    openai = "optimizer.name=openai" in sets
+    names = [s.split("=", 1)[1] for s in sets if s.startswith("optimizer.name=")]
+    name = names[0] if names else "canonical"
     base = [
-        *(["optimizer.name=openai"] if openai else []),  # first, so that the keys below are read as its own
+        f"optimizer.name={name}",  # first, so that the keys below are read as its own
         "optimizer.lam=12",
-        *([] if openai else ["optimizer.mu=4"]),  # μ is canonical's parameter only
+        *(["optimizer.mu=4"] if name in ("canonical", "sep_cma_es") else []),  # strategies with a μ
         "workers.num=2",
         "workers.chunk_size=1",
         "noise.size=1000000",
@@ -123,6 +124,17 @@ def test_stop_and_resume_is_bit_identical(ray_local, tmp_path):
     assert any(line.startswith("nothing to do") for line in lines)
     assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
     assert len((part / "metrics.jsonl").read_text().splitlines()) == 6
+
+
+@pytest.mark.parametrize("strategy", ["sep_cma_es", "snes"])
+def test_per_coordinate_strategies_resume_bit_identically(ray_local, tmp_path, strategy):
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), full, **QUIET)
+    train(cartpole("stop.generations=2", f"optimizer.name={strategy}"), part, **QUIET)
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), part, resume=True, **QUIET)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
+    assert len({r["sigma"] for r in rows}) > 1  # the logged mean scale moves: the strategy adapts it
 
 
 def session_pids(sid):

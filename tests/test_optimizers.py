@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from es_ray.noise import NoiseTable, Perturbation, make_table
-from es_ray.optimizers import CanonicalES, OpenAIES, centered_ranks, log_weights
+from es_ray.optimizers import SNES, CanonicalES, OpenAIES, SepCMAES, centered_ranks, log_weights
 
 
 def table(dim, size=1_000_000, seed=0):
@@ -229,6 +229,8 @@ def test_openai_minimises_rosenbrock_10d():
 @pytest.mark.parametrize(
     "make",
     [
+        lambda x0, nt: SepCMAES(x0, nt, lam=10, sigma=0.2),
+        lambda x0, nt: SNES(x0, nt, lam=10, sigma=0.2),
         lambda x0, nt: CanonicalES(x0, nt, lam=10, mu=3, sigma=0.2, csa=True),
         lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="adam"),
         lambda x0, nt: OpenAIES(x0, nt, lam=10, sigma=0.2, step="sgd"),
@@ -249,3 +251,151 @@ def test_tell_checks_population_size():
     opt = CanonicalES(np.zeros(4, np.float32), table(4), lam=4, mu=2, sigma=0.1)
     with pytest.raises(ValueError, match="λ = 4"):
         opt.tell([Perturbation(0, 1)], [1.0])
+
+
+# ----------------------------------------------------------------------------- per-coordinate strategies
+def test_diagonal_search_writes_mean_plus_scaled_noise():
+    from es_ray.optimizers.search import DiagonalSearch
+
+    noise = NoiseTable(np.array([1, -2, 3, 0.5, 4], dtype=np.float32), 3)
+    search = DiagonalSearch(np.array([1, 1, 1], np.float32), np.array([0.1, 0.2, 0.3], np.float32))
+    out = np.empty(3, np.float32)
+    np.testing.assert_allclose(search.write(noise, Perturbation(1, +1), out), [1 - 0.2, 1 + 0.6, 1 + 0.15], rtol=1e-6)
+    np.testing.assert_allclose(search.write(noise, Perturbation(1, -1), out), [1 + 0.2, 1 - 0.6, 1 - 0.15], rtol=1e-6)
+    assert search.write(noise, Perturbation(0, 0), out).tolist() == [1, 1, 1]
+
+
+def test_snes_one_update_by_hand():
+    """Utilities, ∇μ, ∇σ and the two updates of Schaul et al. (2011) written out for λ = 4."""
+    t = np.array([1, 0, 0, 2, 0, 1, -1], dtype=np.float32)  # ε(i) = t[i : i + 2]
+    noise = NoiseTable(t, 2)
+    opt = SNES(np.array([0.5, -0.5], np.float32), noise, lam=4, sigma=0.3, lr_sigma=0.2)
+    offspring = [Perturbation(i, +1) for i in (0, 2, 3, 5)]
+    opt.tell(offspring, [1.0, 4.0, 2.0, 3.0])  # best first: 2, 5, 3, 0
+    raw = np.maximum(0, np.log(3) - np.log([1, 2, 3, 4]))
+    u = raw / raw.sum() - 0.25
+    eps = {i: t[i : i + 2].astype(np.float64) for i in (0, 2, 3, 5)}
+    order = [2, 5, 3, 0]
+    grad_mu = sum(u[k] * eps[i] for k, i in enumerate(order))
+    grad_sigma = sum(u[k] * (eps[i] ** 2 - 1) for k, i in enumerate(order))
+    np.testing.assert_allclose(opt.theta, np.array([0.5, -0.5]) + 0.3 * grad_mu, rtol=1e-6)
+    np.testing.assert_allclose(opt.scale, 0.3 * np.exp(0.2 / 2 * grad_sigma), rtol=1e-6)
+
+
+def test_sep_cma_one_update_by_hand():
+    """Mean, paths, diagonal covariance and σ of Ros & Hansen (2008) after one generation."""
+    d, lam, mu = 3, 6, 3
+    noise = table(d, size=1000)
+    opt = SepCMAES(np.zeros(d, np.float32), noise, lam=lam, sigma=0.5)
+    offspring = opt.ask(np.random.default_rng(0))
+    scores = [-float(np.sum((opt.candidate(p) - 1.0) ** 2)) for p in offspring]
+    opt.tell(offspring, scores)
+    w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+    w /= w.sum()
+    mu_eff = 1 / np.sum(w**2)
+    best = np.argsort(-np.array(scores), kind="stable")[:mu]
+    z = np.stack([noise.get(offspring[k].index).astype(np.float64) for k in best])
+    z_w, z2_w = w @ z, w @ z**2
+    cs = (mu_eff + 2) / (d + mu_eff + 5)
+    ds = 1 + 2 * max(0, np.sqrt((mu_eff - 1) / (d + 1)) - 1) + cs
+    cc = (4 + mu_eff / d) / (d + 4 + 2 * mu_eff / d)
+    c1 = 2 / ((d + 1.3) ** 2 + mu_eff) * (d + 2) / 3
+    cmu = min(1 - c1, 2 * (mu_eff - 2 + 1 / mu_eff) / ((d + 2) ** 2 + mu_eff) * (d + 2) / 3)
+    chi = np.sqrt(d) * (1 - 1 / (4 * d) + 1 / (21 * d * d))
+    p_sigma = np.sqrt(cs * (2 - cs) * mu_eff) * z_w
+    h = np.linalg.norm(p_sigma) / np.sqrt(1 - (1 - cs) ** 2) < (1.4 + 2 / (d + 1)) * chi
+    p_c = h * np.sqrt(cc * (2 - cc) * mu_eff) * z_w
+    cov = (1 - c1 - cmu + (1 - h) * c1 * cc * (2 - cc)) + c1 * p_c**2 + cmu * z2_w
+    np.testing.assert_allclose(opt.theta, 0.5 * z_w, rtol=1e-5)
+    np.testing.assert_allclose(opt.path_sigma, p_sigma, rtol=1e-5)
+    np.testing.assert_allclose(opt.cov, cov, rtol=1e-5)
+    assert opt.sigma == pytest.approx(0.5 * np.exp(cs / ds * (np.linalg.norm(p_sigma) / chi - 1)), rel=1e-6)
+
+
+D = 20
+ELLIPSOID_WEIGHTS = 10 ** (6 * np.arange(D) / (D - 1))
+
+
+def ellipsoid(x):
+    return float(np.sum(ELLIPSOID_WEIGHTS * np.asarray(x, np.float64) ** 2))
+
+
+def evaluations_to(opt, f, target=1e-8, seed=0, budget=30_000):
+    """Function evaluations until the best offspring of a generation is below `target`."""
+    rng, evals = np.random.default_rng(seed), 0
+    while evals < budget:
+        offspring = opt.ask(rng)
+        scores = [-f(opt.candidate(p)) for p in offspring]
+        evals += len(offspring)
+        opt.tell(offspring, scores)
+        if -max(scores) < target:
+            return evals
+    return budget
+
+
+POPSIZE = 4 + int(3 * np.log(D))  # the default of both references at d = 20: 12
+
+
+@pytest.mark.parametrize("f", [sphere, ellipsoid])
+def test_sep_cma_es_matches_pycma_diagonal(f):
+    """Evaluations to 1e-8 on 20-D sphere and ellipsoid: es_ray's sep-CMA-ES within 25 % of pycma
+    with CMA_diagonal=True, from the same start, σ_0 and λ (medians of 3 seeds)."""
+    import cma
+
+    noise = table(D, size=2_000_000)
+    ours = [evaluations_to(SepCMAES(np.ones(D, np.float32), noise, POPSIZE, 0.5), f, seed=s) for s in range(3)]
+    theirs = []
+    for s in range(3):
+        es = cma.CMAEvolutionStrategy(
+            np.ones(D),
+            0.5,
+            {
+                "CMA_diagonal": True,
+                "seed": s + 1,
+                "verbose": -9,
+                "popsize": POPSIZE,
+                "ftarget": 1e-8,
+                "maxfevals": 30_000,
+            },
+        )
+        while not es.stop():
+            x = es.ask()
+            es.tell(x, [f(v) for v in x])
+        assert es.result.fbest < 1e-8
+        theirs.append(es.result.evaluations)
+    assert np.median(ours) <= 1.25 * np.median(theirs), (ours, theirs)
+
+
+@pytest.mark.parametrize("f", [sphere, ellipsoid])
+def test_snes_matches_evotorch(f):
+    """Evaluations to 1e-8 on 20-D sphere and ellipsoid: es_ray's SNES within 25 % of EvoTorch's
+    SNES with the same start, σ_0 and λ and both libraries' default learning rates."""
+    import torch
+    from evotorch import Problem
+    from evotorch.algorithms import SNES as EvoTorchSNES
+
+    noise = table(D, size=2_000_000)
+    ours = [evaluations_to(SNES(np.ones(D, np.float32), noise, POPSIZE, 0.5), f, seed=s) for s in range(3)]
+    theirs = []
+    for s in range(3):
+        torch.manual_seed(s)
+        problem = Problem(
+            "min",
+            lambda x: torch.tensor(f(x.numpy())),
+            solution_length=D,
+            initial_bounds=(-1, 1),
+            dtype=torch.float64,
+            vectorized=False,
+        )
+        searcher = EvoTorchSNES(
+            problem, stdev_init=0.5, popsize=POPSIZE, center_init=torch.ones(D, dtype=torch.float64)
+        )
+        evals = 0
+        while evals < 30_000:
+            searcher.step()
+            evals += POPSIZE
+            if float(searcher.status["pop_best_eval"]) < 1e-8:
+                break
+        theirs.append(evals)
+    assert max(theirs) < 30_000
+    assert np.median(ours) <= 1.25 * np.median(theirs), (ours, theirs)

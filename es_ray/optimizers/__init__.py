@@ -10,8 +10,19 @@ from ..registry import STRATEGIES
 from .base import ESOptimizer
 from .canonical import CanonicalES, log_weights
 from .openai import OpenAIES, centered_ranks
+from .sep_cma import SepCMAES
+from .snes import SNES
 
-__all__ = ["ESOptimizer", "CanonicalES", "OpenAIES", "log_weights", "centered_ranks", "make_optimizer"]
+__all__ = [
+    "ESOptimizer",
+    "CanonicalES",
+    "OpenAIES",
+    "SepCMAES",
+    "SNES",
+    "log_weights",
+    "centered_ranks",
+    "make_optimizer",
+]
 
 
 def make_optimizer(cfg, theta0: np.ndarray, noise: NoiseTable) -> ESOptimizer:
