@@ -5,10 +5,13 @@
        wrappers, torch modules) and with es_ray's fast paths (the ones workers use);
     b. es_ray itself: full ES generations on Pong on all cores — training frames/s per core,
        and b / a;
-    c. the driver: one update (tell) at d ≈ 1.7M, λ = 798 for both optimizers, and the
+    c. the driver: one update (tell) at d ≈ 1.7M, λ = 798 for every strategy with the bytes of
+       the search state it puts per generation, and the
        dispatch-and-collect cost per offspring with a null environment at λ = 10,000;
     d. memory: the noise table (1 GB) and N workers — resident memory per worker process and
        for the node, with the table counted once (PSS / USS from /proc);
+    f. sep-CMA-ES and SNES against pycma (CMA_diagonal=True) and EvoTorch's SNES: function
+       evaluations to 1e-8 on 20-D sphere and ellipsoid (the README's reference table);
     e. the Atari step alone (no network), Pong, random actions, resets not counted: ms per
        agent step of both pipelines (env.preprocessing paper | gymnasium), library wrappers and
        fast step, measured in turns (each combination once per round, median of the rounds).
@@ -106,6 +109,90 @@ def atari_steps(steps: int, rounds: int) -> dict:
     return {k: {"ms_per_step": statistics.median(v), "rounds": [round(x, 4) for x in v]} for k, v in times.items()}
 
 
+def strategy_references(seeds: int, dim: int = 20, budget: int = 30_000) -> dict:
+    """Function evaluations until the best offspring is below 1e-8, on `dim`-D sphere and
+    ellipsoid (condition 1e6): es_ray's sep-CMA-ES against pycma (CMA_diagonal=True) and
+    es_ray's SNES against EvoTorch's, same start (1), σ_0 (0.5) and λ (4 + ⌊3 ln d⌋)."""
+    import cma
+    import torch
+    from evotorch import Problem
+    from evotorch.algorithms import SNES as EvoTorchSNES
+
+    from .noise import NoiseTable, make_table
+    from .optimizers import SNES, SepCMAES
+
+    lam, weights = 4 + int(3 * np.log(dim)), 10 ** (6 * np.arange(dim) / (dim - 1))
+    problems = {
+        "sphere": lambda x: float(np.sum(np.asarray(x, np.float64) ** 2)),
+        "ellipsoid": lambda x: float(np.sum(weights * np.asarray(x, np.float64) ** 2)),
+    }
+    noise = NoiseTable(make_table(2_000_000, 0), dim)
+
+    def ours(make, f, seed):
+        opt, rng, evals = make(), np.random.default_rng(seed), 0
+        while evals < budget:
+            offspring = opt.ask(rng)
+            scores = [-f(opt.candidate(p)) for p in offspring]
+            evals += lam
+            opt.tell(offspring, scores)
+            if -max(scores) < 1e-8:
+                break
+        return evals
+
+    def pycma(f, seed):
+        es = cma.CMAEvolutionStrategy(
+            np.ones(dim),
+            0.5,
+            {
+                "CMA_diagonal": True,
+                "seed": seed + 1,
+                "verbose": -9,
+                "popsize": lam,
+                "ftarget": 1e-8,
+                "maxfevals": budget,
+            },
+        )
+        while not es.stop():
+            x = es.ask()
+            es.tell(x, [f(v) for v in x])
+        return es.result.evaluations
+
+    def evotorch(f, seed):
+        torch.manual_seed(seed)
+        problem = Problem(
+            "min",
+            lambda x: torch.tensor(f(x.numpy())),
+            solution_length=dim,
+            initial_bounds=(-1, 1),
+            dtype=torch.float64,
+            vectorized=False,
+        )
+        searcher, evals = (
+            EvoTorchSNES(problem, stdev_init=0.5, popsize=lam, center_init=torch.ones(dim, dtype=torch.float64)),
+            0,
+        )
+        while evals < budget:
+            searcher.step()
+            evals += lam
+            if float(searcher.status["pop_best_eval"]) < 1e-8:
+                break
+        return evals
+
+    logging.getLogger("evotorch").setLevel(logging.WARNING)
+    out = {}
+    for name, f in problems.items():
+        runs = {
+            "sep_cma_es": [
+                ours(lambda: SepCMAES(np.ones(dim, np.float32), noise, lam, 0.5), f, s) for s in range(seeds)
+            ],
+            "pycma_diagonal": [pycma(f, s) for s in range(seeds)],
+            "snes": [ours(lambda: SNES(np.ones(dim, np.float32), noise, lam, 0.5), f, s) for s in range(seeds)],
+            "evotorch_snes": [evotorch(f, s) for s in range(seeds)],
+        }
+        out[name] = {k: {"median": statistics.median(v), "runs": v} for k, v in runs.items()}
+    return out
+
+
 def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size: int, run_dir: str) -> tuple:
     """Full ES generations on Pong with one worker per core; returns (result, driver handle)."""
     import ray
@@ -156,18 +243,25 @@ def _time_split(timings: list[dict]) -> dict:
 
 
 def optimizer_updates(noise_size: int, repeats: int) -> dict:
+    """One `tell` of every registered strategy at the paper's d and λ, and the bytes of the search
+    state the driver puts once per generation (pickled as Ray does, protocol 5)."""
+    import pickle
+
     from .noise import NoiseTable, make_table
-    from .optimizers import CanonicalES, OpenAIES
+    from .optimizers import SNES, CanonicalES, OpenAIES, SepCMAES
 
     dim = 1_687_212  # the Nature network with 6 actions
     noise = NoiseTable(make_table(noise_size, 0), dim)
     rng = np.random.default_rng(0)
     theta0 = np.zeros(dim, np.float32)
     out = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size}
-    for name, opt in (
+    strategies = (
         ("canonical", CanonicalES(theta0, noise, PAPER_LAMBDA, PAPER_MU, 0.01)),
         ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01)),
-    ):
+        ("sep_cma_es", SepCMAES(theta0, noise, PAPER_LAMBDA, 0.01)),
+        ("snes", SNES(theta0, noise, PAPER_LAMBDA, 0.01)),
+    )
+    for name, opt in strategies:
         times = []
         for _ in range(repeats):
             offspring = opt.ask(rng)
@@ -176,6 +270,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
             opt.tell(offspring, scores)
             times.append(time.perf_counter() - t0)
         out[f"{name}_update_s"] = statistics.median(times)
+        out[f"{name}_search_state_bytes"] = len(pickle.dumps(opt.search_state(), protocol=5))
     return out
 
 
@@ -262,6 +357,15 @@ def main(argv=None) -> int:
     def show(key, text):
         print(f"{key}: {text}", flush=True)
 
+    f = strategy_references(seeds=1 if quick else 5)
+    results["f_strategy_references"] = f
+    show(
+        "f. evaluations to 1e-8, 20-D (median)",
+        "; ".join(
+            f"{problem}: " + ", ".join(f"{k} {v['median']:,}" for k, v in runs.items()) for problem, runs in f.items()
+        ),
+    )
+
     e = atari_steps(300 if quick else 3000, rounds=1 if quick else 5)
     results["e_atari_step"] = e
     show(
@@ -324,11 +428,14 @@ def main(argv=None) -> int:
             u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
             c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
             results["c_driver"] = {"update": u, "dispatch": c}
+            updates = ", ".join(
+                f"{n} {u[n + '_update_s']:.3f} s ({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
+                for n in ("canonical", "openai", "sep_cma_es", "snes")
+            )
             show(
                 "c. driver",
-                f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: canonical {u['canonical_update_s']:.3f} s, "
-                f"openai {u['openai_update_s']:.3f} s; dispatch+collect {c['per_offspring_us']:.0f} µs per offspring "
-                f"(null env, λ={c['lambda']:,})",
+                f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: {updates}; dispatch+collect "
+                f"{c['per_offspring_us']:.0f} µs per offspring (null env, λ={c['lambda']:,})",
             )
     finally:
         ray.shutdown()

@@ -423,3 +423,24 @@ def test_fused_pack_never_outlives_its_weights():
     np.testing.assert_allclose(
         policy.forward_batch(states, fused=True), policy.forward_batch(states), rtol=1e-5, atol=1e-5
     )
+
+
+@pytest.mark.parametrize("strategy", ["sep_cma_es", "snes"])
+def test_per_coordinate_strategies_train_on_pong(ray_local, tmp_path, strategy):
+    """The laptop Pong config with its optimizer section swapped for another registered strategy."""
+    import yaml
+
+    from es_ray.config import config_from_dict
+    from es_ray.run import train
+
+    data = yaml.safe_load((ROOT / "configs/atari/pong.yaml").read_text())
+    data["optimizer"] = {"name": strategy, "lam": 4, "sigma": 0.01}
+    data["env"]["max_episode_steps"] = 100
+    data["stop"] = {"generations": 2, "time_s": None, "eval_return": None}
+    data["noise"] = {"size": 3_000_000}
+    data["eval"] = {"episodes": 1, "num_cpus": 0.0}
+    data["policy"].update({"reference_prob": 0.2, "reference_size": 16})
+    last = train(config_from_dict(data), tmp_path / "run", echo=lambda _: None)
+    assert last["stop"] == "generations" and last["episodes"] == 4
+    theta = np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)
+    assert np.isfinite(theta).all() and theta.size == 1_687_212
