@@ -14,7 +14,6 @@ import math
 import socket
 import threading
 import time
-from collections import deque
 
 import numpy as np
 import ray
@@ -26,24 +25,41 @@ from .config import Config, to_dict
 from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
-from .protocol import Offspring, Score, Task
-from .resources import eval_cpus
-from .rollout import EpisodeError, build_policy, collect_reference_batch
+from .pool import RunFailed, WorkerPool, run_failed
+from .protocol import Offspring, Task
+from .resources import REPORT_S, eval_cpus
+from .rollout import build_policy, collect_reference_batch
 from .rundir import RunDir, versions
 from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
 from .tensorboard import ScalarLog
-from .worker import NotAttached, Worker
+from .worker import NotAttached
 
-IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
+
+def generations(driver, on_pending=lambda pending: None):
+    """The one driver loop, for es_ray.run and each es_ray.tune trial: start the `Driver` actor
+    (`on_pending(n)` every REPORT_S seconds while n workers are still starting), then yield one
+    metrics row per generation until a stop condition, the driver's workers shut down before the
+    last one. On an exception the caller kills the driver (its workers go with it). A finished
+    run resumed without a larger budget yields {"stop": reason, "nothing_to_do": True}."""
+    while pending := ray.get(driver.start.remote(REPORT_S)):
+        on_pending(pending)
+    done = ray.get(driver.stop_reached.remote())
+    if done:
+        ray.get(driver.shutdown.remote())
+        yield {"stop": done, "nothing_to_do": True}
+        return
+    while True:
+        row = ray.get(driver.step.remote())
+        if row["stop"]:  # the workers go before the last row is handed over (the caller may kill the driver)
+            ray.get(driver.shutdown.remote())
+        yield row
+        if row["stop"]:
+            return
 
 
 def default_num_workers(eval_cpus: float) -> int:
     """One per CPU in the cluster, minus those reserved to evaluate θ_t (one, as in the paper)."""
     return max(1, int(ray.cluster_resources().get("CPU", 1) - eval_cpus))
-
-
-class RunFailed(RuntimeError):
-    """The run cannot go on (an environment kept raising); the message says why."""
 
 
 @ray.remote(num_cpus=0, max_concurrency=2)  # a second thread: save_interrupted runs beside step
@@ -98,35 +114,29 @@ class Driver:
         self.commit_lock = threading.Lock()
         self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
 
-        n = config.workers.num or default_num_workers(eval_cpus(config))
-        self.refs = [self.noise_ref, reference_ref]
-        self.workers = [Worker.remote(config, i) for i in range(n)]
-        self.eval_worker = None
-        if config.eval.episodes:
-            self.eval_worker = Worker.options(num_cpus=config.eval.num_cpus).remote(config, n)
-        # A worker whose process died is out until Ray has restarted it and it answers a ping:
-        # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
-        self.available = [True] * (n + 1)  # index n: the evaluation worker
-        self.pings: dict = {}  # ping ref -> worker index
+        n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
+        # One pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
+        self.eval_member = n if config.eval.episodes else None
+        cpus = [1.0] * n + ([config.eval.num_cpus] if config.eval.episodes else [])
+        names = [f"worker {i}" for i in range(n)] + (["evaluation worker"] if config.eval.episodes else [])
+        self.pool = WorkerPool(config, [self.noise_ref, reference_ref], cpus, names, self.events_append)
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.scalars = ScalarLog(run_dir)
 
-        # Workers start in the background: on a cluster they may wait for CPUs (see `start`).
-        handles = self.workers + ([self.eval_worker] if self.eval_worker else [])
-        self.starting = [h.attach.remote(self.refs) for h in handles]
+        self.started = False  # the workers start in the background: on a cluster they may wait for CPUs
         self.resumed_generation = resumed.generation if resumed is not None else None
 
     def start(self, timeout: float) -> int:
         """Wait up to `timeout` s for the workers to start; return how many are still pending.
         At 0 the run directory has been written and `step` may be called."""
-        if not self.starting:
+        if self.started:
             return 0
-        ready, pending = ray.wait(self.starting, num_returns=len(self.starting), timeout=timeout)
+        pending = self.pool.start(timeout)
         if pending:
-            return len(pending)
-        infos = ray.get(self.starting)
-        self.starting = []
-        eval_info = infos.pop() if self.eval_worker else None
+            return pending
+        self.started = True
+        infos = list(self.pool.infos)
+        eval_info = infos.pop() if self.eval_member is not None else None
         config, noise_seed = self.cfg, self.cfg.seed if self.cfg.noise.seed is None else self.cfg.noise.seed
         run_info = {
             "num_params": self.num_params,
@@ -147,7 +157,7 @@ class Driver:
 
     # ------------------------------------------------------------------ one generation
     def step(self) -> dict:
-        if self.starting:  # not started by the caller: wait for the workers however long it takes
+        if not self.started:  # not started by the caller: wait for the workers however long it takes
             self.start(None)
         gen, cfg = self.generation, self.cfg
         t_gen = time.time()
@@ -158,17 +168,18 @@ class Driver:
         search = self.opt.search_state()
         search_ref = ray.put(search)  # θ_t and its scale, once per generation, shared by every worker
         eval_ref = None
-        self._collect_pings(timeout=0)
-        if self.eval_worker is not None and not self.available[-1]:
+        self.pool.collect_pings(timeout=0)
+        ev = self.eval_member
+        if ev is not None and not self.pool.available[ev]:
             self.events.append(f"evaluation worker not back yet; generation {gen} has no eval_return")
-        elif self.eval_worker is not None:
+        elif ev is not None:
             eval_offspring = tuple(
                 Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
                 for k in range(cfg.eval.episodes)
             )
-            eval_ref = self.eval_worker.evaluate.remote(Task(gen, search_ref, eval_offspring))
+            eval_ref = self.pool.members[ev].evaluate.remote(Task(gen, search_ref, eval_offspring))
 
-        scores = self._dispatch(gen, search_ref, offspring)
+        scores = self.pool.dispatch(gen, search_ref, offspring, range(self.num_workers), self.chunk_size)
         returns = np.array([s.ret for s in scores])
         eval_return = self._eval_result(eval_ref)
         with self.commit_lock:
@@ -218,122 +229,21 @@ class Driver:
         try:
             return float(np.mean([s.ret for s in ray.get(eval_ref, timeout=self.cfg.workers.timeout_s).scores]))
         except GetTimeoutError:
-            ray.kill(self.eval_worker, no_restart=False)
-            self._lost(len(self.workers))
+            self.pool.restart(self.eval_member)
             self.events.append(
                 "evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation"
             )
             return float("nan")
         except RayActorError:
-            self._lost(len(self.workers))
+            self.pool.lost(self.eval_member)
             self.events.append("evaluation worker died; this generation has no eval_return")
             return float("nan")
         except RayTaskError as exc:
             if not isinstance(exc.as_instanceof_cause(), NotAttached):
-                raise self._run_failed(exc) from None
-            self._lost(len(self.workers))
+                raise run_failed(exc, self.cfg.env.id) from None
+            self.pool.lost(self.eval_member)
             self.events.append("evaluation worker was restarted by Ray; this generation has no eval_return")
             return float("nan")
-
-    def _dispatch(self, gen: int, search_ref, offspring: list[Offspring]) -> list[Score]:
-        """Chunks go to whichever worker is free. A chunk whose worker died, or that ran past
-        `workers.timeout_s`, is handed out again; Ray restarts the worker, which rejoins."""
-        c, timeout = self.chunk_size, self.cfg.workers.timeout_s
-        chunks = deque(tuple(offspring[i : i + c]) for i in range(0, len(offspring), c))
-        inflight: dict = {}  # ref -> (worker, chunk, submit time)
-        load = [0] * len(self.workers)
-        results: dict[int, Score] = {}
-
-        def fill() -> None:
-            for w in range(len(self.workers)):
-                while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
-                    chunk = chunks.popleft()
-                    ref = self.workers[w].evaluate.remote(Task(gen, search_ref, chunk))
-                    inflight[ref] = (w, chunk, time.time())
-                    load[w] += 1
-
-        def requeue(ref) -> None:
-            w, chunk, _ = inflight.pop(ref)
-            load[w] -= 1
-            chunks.appendleft(chunk)
-
-        fill()
-        while inflight or chunks:
-            waiting = list(inflight) + list(self.pings)
-            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings else None)
-            for ref in ready:
-                if ref in self.pings:
-                    self._answer_ping(ref)
-                    continue
-                w, chunk, _ = inflight[ref]
-                try:
-                    reply = ray.get(ref)
-                except RayActorError as exc:
-                    requeue(ref)
-                    if self.available[w]:
-                        self._lost(w)
-                        self.events.append(
-                            f"worker {w} died in generation {gen} ({type(exc).__name__}); "
-                            f"its offspring are handed out again, the worker restarts"
-                        )
-                    continue
-                except RayTaskError as exc:
-                    if not isinstance(exc.as_instanceof_cause(), NotAttached):
-                        raise self._run_failed(exc) from None
-                    requeue(ref)  # it was restarted while idle: attach it again first
-                    if self.available[w]:
-                        self._lost(w)
-                        self.events.append(f"worker {w} was restarted by Ray; attaching it again")
-                    continue
-                del inflight[ref]
-                load[w] -= 1
-                for s in reply.scores:
-                    results[s.id] = s
-            if timeout:
-                now = time.time()
-                for w in {w for w, _, t0 in inflight.values() if now - t0 > timeout}:
-                    for ref in [r for r, (x, _, _) in inflight.items() if x == w]:
-                        requeue(ref)
-                    ray.kill(self.workers[w], no_restart=False)
-                    self._lost(w)
-                    self.events.append(
-                        f"worker {w} exceeded workers.timeout_s = {timeout:g} s in generation "
-                        f"{gen}; restarted, its offspring handed out again"
-                    )
-            fill()
-        return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
-
-    def _handle(self, w: int):
-        return self.workers[w] if w < len(self.workers) else self.eval_worker
-
-    def _lost(self, w: int) -> None:
-        self.available[w] = False
-        self.pings[self._handle(w).attach.remote(self.refs)] = w  # answers once restarted and attached
-
-    def _answer_ping(self, ref) -> None:
-        w = self.pings.pop(ref)
-        try:
-            info = ray.get(ref)
-        except RayActorError:
-            self.pings[self._handle(w).attach.remote(self.refs)] = w  # died again while restarting: ask again
-            return
-        self.available[w] = True
-        self.events.append(
-            f"{'worker ' + str(w) if w < len(self.workers) else 'evaluation worker'} "
-            f"rejoined (pid {info.pid}, node {info.node_id[:12]})"
-        )
-
-    def _collect_pings(self, timeout: float) -> None:
-        if self.pings:
-            ready, _ = ray.wait(list(self.pings), num_returns=len(self.pings), timeout=timeout)
-            for ref in ready:
-                self._answer_ping(ref)
-
-    def _run_failed(self, exc: RayTaskError) -> RunFailed:
-        cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
-        if isinstance(cause, EpisodeError):
-            return RunFailed(str(cause.args[0]) if cause.args else str(cause))
-        return RunFailed(f"env {self.cfg.env.id}: worker raised {type(cause).__name__}: {cause}")
 
     def _stop_reason(self, generations: int, elapsed: float, eval_return: float) -> str | None:
         s = self.cfg.stop
@@ -394,9 +304,12 @@ class Driver:
             ),
         )
 
-    def save_interrupted(self) -> tuple[int, str]:
+    def save_interrupted(self) -> tuple[int, str] | None:
         """Runs beside a step in flight (the run was interrupted): checkpoint the last finished
-        generation unless its checkpoint exists already; return (generation, path)."""
+        generation unless its checkpoint exists already; return (generation, path), or None when
+        the workers had not started yet (no run directory, nothing to resume)."""
+        if not self.started:
+            return None
         with self.commit_lock:
             newest = ckpt.list_checkpoints(self.run.path)
             if newest and newest[-1].name == f"gen_{self.generation:06d}":
@@ -413,17 +326,22 @@ class Driver:
     def theta(self) -> np.ndarray:
         return self.opt.theta.copy()
 
+    def events_append(self, line: str) -> None:
+        self.events.append(line)  # the pool's lines: self.events is swapped for a new list every step
+
+    def training_workers(self) -> list:
+        return self.pool.members[: self.num_workers]
+
     def worker_pids(self) -> list[int]:
-        return [i.pid for i in ray.get([w.info.remote() for w in self.workers])]
+        return [i.pid for i in ray.get([w.info.remote() for w in self.training_workers()])]
 
     def worker_timings(self) -> list[dict]:
         """Each training worker's time split since the last call (see `Worker.take_timings`)."""
-        return ray.get([w.take_timings.remote() for w in self.workers])
+        return ray.get([w.take_timings.remote() for w in self.training_workers()])
 
     def worker_noise_flags(self) -> list[dict]:
-        return ray.get([w.noise_table_flags.remote() for w in self.workers])
+        return ray.get([w.noise_table_flags.remote() for w in self.training_workers()])
 
     def shutdown(self) -> None:
         self.scalars.close()
-        for w in self.workers + ([self.eval_worker] if self.eval_worker else []):
-            ray.kill(w)
+        self.pool.kill()

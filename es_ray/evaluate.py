@@ -78,8 +78,7 @@ def evaluate_parallel(
 
     from . import resources
     from .optimizers.search import IsotropicSearch
-    from .protocol import Task
-    from .worker import Worker
+    from .pool import WorkerPool
 
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     n = min(n, episodes)
@@ -91,25 +90,17 @@ def evaluate_parallel(
         key="--workers",
     )
     refs = [None, ray.put(reference) if reference is not None else None]
-    workers = [Worker.remote(config, i) for i in range(n)]
-    resources.wait_for_actors([w.attach.remote(refs) for w in workers], n)
-    theta_ref = ray.put(IsotropicSearch(theta, 0.0))  # θ itself: every offspring here has sign 0
-    offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
-    # One episode per request, each to the next free worker: episode lengths differ a lot.
-    pending, inflight, scores = list(reversed(offspring)), {}, {}
-    for w in range(n):
-        if pending:
-            inflight[workers[w].evaluate.remote(Task(0, theta_ref, (pending.pop(),)))] = w
-    while inflight:
-        (ref,), _ = ray.wait(list(inflight), num_returns=1)
-        w = inflight.pop(ref)
-        for s in ray.get(ref).scores:
-            scores[s.id] = s
-        if pending:
-            inflight[workers[w].evaluate.remote(Task(0, theta_ref, (pending.pop(),)))] = w
-    for w in workers:
-        ray.kill(w)
-    return [scores[k] for k in range(episodes)]
+    say = lambda line: print(f"note: {line}", file=sys.stderr)  # a worker lost and handed out again
+    pool = WorkerPool(config, refs, [1.0] * n, [f"evaluation worker {i}" for i in range(n)], say)
+    try:
+        while pending := pool.start(resources.REPORT_S):
+            print(resources.pending_line(pending, n, n), file=sys.stderr)
+        search_ref = ray.put(IsotropicSearch(theta, 0.0))  # θ itself: every offspring here has sign 0
+        offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
+        # One episode per request, to whichever worker is free: episode lengths differ a lot.
+        return pool.dispatch(0, search_ref, offspring, range(n), chunk_size=1)
+    finally:
+        pool.kill()
 
 
 def evaluate_random(config: Config, episodes: int, seed: int) -> list:

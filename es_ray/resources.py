@@ -62,16 +62,6 @@ def pending_line(pending: int, total: int, needed: float) -> str:
     )
 
 
-def wait_for_actors(refs: list, needed: float, echo=print) -> list:
-    """ray.get of actor start-up calls (one per worker), with a line every REPORT_S seconds
-    while some are still pending."""
-    ready, pending = ray.wait(refs, num_returns=len(refs), timeout=REPORT_S)
-    while pending:
-        echo(pending_line(len(pending), len(refs), needed))
-        ready, pending = ray.wait(refs, num_returns=len(refs), timeout=REPORT_S)
-    return ray.get(refs)
-
-
 class PendingWatch:
     """For Ray Tune, whose trials wait inside `Tuner.fit`: a daemon thread that says every
     REPORT_S seconds, while the cluster has fewer CPUs than `needed`, that `who` waits for them."""

@@ -124,12 +124,12 @@ def train(
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     from . import resources
-    from .driver import Driver, default_num_workers
+    from .driver import Driver, default_num_workers, generations
 
     started_here = connect_ray(address)
     if handle_signals:
         catch_signals()
-    driver, started = None, False
+    driver = None
     try:
         n = config.workers.num or default_num_workers(resources.eval_cpus(config))
         needed, what = resources.training_cpus(config, n)
@@ -138,26 +138,22 @@ def train(
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
-        while pending := ray.get(driver.start.remote(resources.REPORT_S)):
-            echo(resources.pending_line(pending, n + (1 if config.eval.episodes else 0), needed))
-        started = True
-        done = ray.get(driver.stop_reached.remote())
-        if done:  # a finished run resumed without a larger budget: another generation would change θ
-            echo(f"nothing to do: the checkpoint already meets stop.{done}; raise it with --set stop.{done}=…")
-            ray.get(driver.shutdown.remote())
-            return {"stop": done}
-        while True:
-            m = ray.get(driver.step.remote())
+        members = n + (1 if config.eval.episodes else 0)
+        for m in generations(driver, lambda pending: echo(resources.pending_line(pending, members, needed))):
+            if m.get("nothing_to_do"):  # a finished run resumed without a larger budget: one more would change θ
+                stop = m["stop"]
+                echo(f"nothing to do: the checkpoint already meets stop.{stop}; raise it with --set stop.{stop}=…")
+                return {"stop": m["stop"]}
             for event in m["events"]:
                 echo(f"note: {event}")
             echo(format_line(m))
             if m["stop"]:
                 echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
-                ray.get(driver.shutdown.remote())
                 return m
     except Interrupted as stop:
-        if started:
-            generation, path = ray.get(driver.save_interrupted.remote())
+        saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
+        if saved is not None:
+            generation, path = saved
             stop.resume_line = (
                 f"interrupted ({stop}) in generation {generation}: checkpoint {Path(path).name} holds "
                 f"the {generation} finished ones; continue with: python -m es_ray.run --resume {out}"

@@ -100,7 +100,7 @@ def run_trial(params: dict) -> None:
     from ray import tune
 
     from . import checkpoint as ckpt
-    from .driver import Driver
+    from .driver import Driver, generations
 
     config = trial_config(None, params["sets"], params["overrides"])
     run_dir = Path(params["runs_root"]) / tune.get_context().get_trial_name()
@@ -113,11 +113,10 @@ def run_trial(params: dict) -> None:
             shutil.copytree(d, target, dirs_exist_ok=True)
         resume = True
     driver = Driver.remote(config, str(run_dir), resume)
-    while ray.get(driver.start.remote(60.0)):  # inside the trial's placement group: its CPUs are reserved
-        pass
     reported = None
-    while True:
-        m = ray.get(driver.step.remote())
+    for m in generations(driver):  # inside the trial's placement group: its CPUs are reserved
+        if m.get("nothing_to_do"):
+            break
         metrics = {
             k: m[k] for k in ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
         }
@@ -127,9 +126,6 @@ def run_trial(params: dict) -> None:
             tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(reported)))
         else:
             tune.report(metrics)
-        if m["stop"]:
-            break
-    ray.get(driver.shutdown.remote())
     ray.kill(driver)  # before the trial ends, so its end does not look like a driver crash
 
 

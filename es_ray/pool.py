@@ -1,0 +1,161 @@
+"""A pool of Ray workers and what it takes to keep them busy, for training and evaluation alike.
+
+Each member is an `es_ray.worker.Worker` (one environment, one network, the noise table). The
+pool starts them in the background (`start`, which a caller can poll to say what it waits for),
+hands out chunks of offspring to whichever member is free (`dispatch`: episode lengths vary
+100×, so a static split would wait on the slowest), hands out again a chunk whose member died
+or ran past `workers.timeout_s`, and lets a member that Ray restarted rejoin once it answers a
+ping. Scores come back in offspring order, whatever the arrival order.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+
+import ray
+from ray.exceptions import RayActorError, RayTaskError
+
+from .config import Config
+from .protocol import Offspring, Score, Task
+from .rollout import EpisodeError
+from .worker import NotAttached, Worker
+
+IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
+
+
+class RunFailed(RuntimeError):
+    """The job cannot go on (an environment kept raising); the message says why."""
+
+
+def run_failed(exc: RayTaskError, env_id: str) -> RunFailed:
+    cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+    if isinstance(cause, EpisodeError):
+        return RunFailed(str(cause.args[0]) if cause.args else str(cause))
+    return RunFailed(f"env {env_id}: worker raised {type(cause).__name__}: {cause}")
+
+
+class WorkerPool:
+    def __init__(
+        self, config: Config, refs: list, cpus: Sequence[float], names: Sequence[str], say: Callable[[str], None]
+    ):
+        """One member per entry of `cpus` (the CPUs it reserves), called `names[i]` in the lines
+        it passes to `say`; `refs` = [noise table or None, VBN reference batch or None]."""
+        self.config, self.refs, self.names, self.say = config, refs, list(names), say
+        self.members = [Worker.options(num_cpus=c).remote(config, i) for i, c in enumerate(cpus)]
+        # A member whose process died is out until Ray has restarted it and it answers a ping:
+        # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
+        self.available = [True] * len(self.members)
+        self.pings: dict = {}  # ping ref -> member index
+        self.starting = [m.attach.remote(refs) for m in self.members]
+        self.infos: list = []
+
+    def start(self, timeout: float | None) -> int:
+        """Wait up to `timeout` s for the members to start; return how many are still pending
+        (at 0, `infos` holds each member's WorkerInfo)."""
+        if self.starting:
+            _, pending = ray.wait(self.starting, num_returns=len(self.starting), timeout=timeout)
+            if pending:
+                return len(pending)
+            self.infos, self.starting = ray.get(self.starting), []
+        return 0
+
+    def dispatch(
+        self, generation: int, search_ref, offspring: list[Offspring], members: Sequence[int], chunk_size: int
+    ) -> list[Score]:
+        """Score `offspring` on `members` in chunks; see the module docstring."""
+        timeout = self.config.workers.timeout_s
+        chunks = deque(tuple(offspring[i : i + chunk_size]) for i in range(0, len(offspring), chunk_size))
+        inflight: dict = {}  # ref -> (member, chunk, submit time)
+        load = dict.fromkeys(members, 0)
+        results: dict[int, Score] = {}
+
+        def fill() -> None:
+            for w in members:
+                while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
+                    chunk = chunks.popleft()
+                    inflight[self.members[w].evaluate.remote(Task(generation, search_ref, chunk))] = (
+                        w,
+                        chunk,
+                        time.time(),
+                    )
+                    load[w] += 1
+
+        def requeue(ref) -> None:
+            w, chunk, _ = inflight.pop(ref)
+            load[w] -= 1
+            chunks.appendleft(chunk)
+
+        fill()
+        while inflight or chunks:
+            waiting = list(inflight) + list(self.pings)
+            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings else None)
+            for ref in ready:
+                if ref in self.pings:
+                    self._answer_ping(ref)
+                    continue
+                w, chunk, _ = inflight[ref]
+                try:
+                    reply = ray.get(ref)
+                except RayActorError as exc:
+                    requeue(ref)
+                    if self.available[w]:
+                        self.lost(w)
+                        self.say(
+                            f"{self.names[w]} died in generation {generation} ({type(exc).__name__}); "
+                            f"its offspring are handed out again, the worker restarts"
+                        )
+                    continue
+                except RayTaskError as exc:
+                    if not isinstance(exc.as_instanceof_cause(), NotAttached):
+                        raise run_failed(exc, self.config.env.id) from None
+                    requeue(ref)  # it was restarted while idle: attach it again first
+                    if self.available[w]:
+                        self.lost(w)
+                        self.say(f"{self.names[w]} was restarted by Ray; attaching it again")
+                    continue
+                del inflight[ref]
+                load[w] -= 1
+                for s in reply.scores:
+                    results[s.id] = s
+            if timeout:
+                now = time.time()
+                for w in {w for w, _, t0 in inflight.values() if now - t0 > timeout}:
+                    for ref in [r for r, (x, _, _) in inflight.items() if x == w]:
+                        requeue(ref)
+                    self.restart(w)
+                    self.say(
+                        f"{self.names[w]} exceeded workers.timeout_s = {timeout:g} s in generation "
+                        f"{generation}; restarted, its offspring handed out again"
+                    )
+            fill()
+        return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def restart(self, w: int) -> None:
+        ray.kill(self.members[w], no_restart=False)
+        self.lost(w)
+
+    def lost(self, w: int) -> None:
+        self.available[w] = False
+        self.pings[self.members[w].attach.remote(self.refs)] = w  # answers once restarted and attached
+
+    def _answer_ping(self, ref) -> None:
+        w = self.pings.pop(ref)
+        try:
+            info = ray.get(ref)
+        except RayActorError:
+            self.pings[self.members[w].attach.remote(self.refs)] = w  # died again while restarting: ask again
+            return
+        self.available[w] = True
+        self.say(f"{self.names[w]} rejoined (pid {info.pid}, node {info.node_id[:12]})")
+
+    def collect_pings(self, timeout: float) -> None:
+        if self.pings:
+            ready, _ = ray.wait(list(self.pings), num_returns=len(self.pings), timeout=timeout)
+            for ref in ready:
+                self._answer_ping(ref)
+
+    def kill(self) -> None:
+        for m in self.members:
+            ray.kill(m)
