@@ -545,6 +545,10 @@ def write_suite(tmp_path):
     return files, randoms
 
 
+def suite_args(files, randoms):
+    return ["--algorithm", "a", *files["a"], "--algorithm", "b", *files["b"], "--random", *randoms]
+
+
 def write_eval_env(path, env, returns):
     path.write_text(json.dumps({"env": env, "returns": [float(x) for x in returns]}))
     return str(path)
@@ -560,25 +564,7 @@ def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
     from es_ray import compare
 
     files, randoms = write_suite(tmp_path)
-    assert (
-        compare.main(
-            [
-                "--algorithm",
-                "a",
-                *files["a"],
-                "--algorithm",
-                "b",
-                *files["b"],
-                "--random",
-                *randoms,
-                "--reps",
-                "2000",
-                "--reps-improvement",
-                "200",
-            ]
-        )
-        == 0
-    )
+    assert compare.main(suite_args(files, randoms) + ["--reps", "2000", "--reps-improvement", "200"]) == 0
     out = capsys.readouterr().out
 
     def scores(name):  # (runs, games), games in name order: Pong, Qbert
@@ -634,25 +620,7 @@ def test_plot_interval_estimates_png(tmp_path):
 
     files, randoms = write_suite(tmp_path)
     out = tmp_path / "intervals.png"
-    assert (
-        plot.main(
-            [
-                "--algorithm",
-                "a",
-                *files["a"],
-                "--algorithm",
-                "b",
-                *files["b"],
-                "--random",
-                *randoms,
-                "--reps",
-                "500",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert plot.main(suite_args(files, randoms) + ["--reps", "500", "--out", str(out)]) == 0
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
