@@ -111,7 +111,7 @@ def load(path: str | Path) -> Checkpoint:
             reference = np.load(path / "reference_batch.npy", allow_pickle=False)
             if list(reference.shape) != manifest["reference_shape"]:
                 raise CheckpointError(f"{path / 'reference_batch.npy'}: wrong shape {reference.shape}")
-        config = config_from_dict(yaml.safe_load((path / "config.yaml").read_text()))
+        config = config_from_dict(yaml.safe_load((path / "config.yaml").read_text()), saved=True)
     except CheckpointError:
         raise
     except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as exc:

@@ -230,8 +230,24 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
-def load_config(path: str | Path | None, overrides: list[str] = ()) -> Config:
-    """Read a YAML file (None: all defaults), apply `KEY=VALUE` overrides, validate."""
+def upgrade_saved(data: dict) -> dict:
+    """A run's saved config (config.yaml of a run or checkpoint) as today's schema reads it.
+    Written before `env.preprocessing` existed, an Atari run played what is now `gymnasium`; and
+    its optimizer section lists every key of the one flat schema of then, of which the strategy
+    used its own only, so the others are dropped."""
+    env, optimizer = data.get("env"), data.get("optimizer")
+    if isinstance(env, dict) and str(env.get("id", "")).startswith("ALE/") and "preprocessing" not in env:
+        env["preprocessing"] = "gymnasium"
+    if isinstance(optimizer, dict) and optimizer.get("name", OptimizerConfig.name) in STRATEGIES:
+        takes = {f.name for f in dataclasses.fields(STRATEGIES.get(optimizer.get("name", OptimizerConfig.name)).Params)}
+        for key in [k for k in optimizer if k != "name" and k not in takes]:
+            del optimizer[key]
+    return data
+
+
+def load_config(path: str | Path | None, overrides: list[str] = (), saved: bool = False) -> Config:
+    """Read a YAML file (None: all defaults), apply `KEY=VALUE` overrides, validate. `saved`: the
+    file is a run's own config.yaml, maybe written by an older es_ray (see `upgrade_saved`)."""
     data: Any = {}
     if path is not None:
         p = Path(path)
@@ -245,6 +261,8 @@ def load_config(path: str | Path | None, overrides: list[str] = ()) -> Config:
             raise ConfigError("--config", f"cannot parse {str(p)!r}{where}", "valid YAML") from None
     if not isinstance(data, dict):
         raise ConfigError("--config", f"{path} does not hold a mapping", "a YAML mapping of keys")
+    if saved:
+        upgrade_saved(data)
     for text in overrides:
         key, value = parse_override(text)
         _set_dotted(data, key, value)
@@ -253,8 +271,8 @@ def load_config(path: str | Path | None, overrides: list[str] = ()) -> Config:
     return config
 
 
-def config_from_dict(data: dict) -> Config:
-    config = _build(Config, data, "")
+def config_from_dict(data: dict, saved: bool = False) -> Config:
+    config = _build(Config, upgrade_saved(data) if saved else data, "")
     validate(config)
     return config
 

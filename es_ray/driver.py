@@ -112,6 +112,7 @@ class Driver:
         # step() moves while a generation is in flight (the noise-index RNG, the elapsed time);
         # the lock makes save_interrupted wait for a generation that is being committed.
         self.commit_lock = threading.Lock()
+        self.interrupted = False  # set by save_interrupted: no generation is committed after it
         self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
 
         n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
@@ -183,6 +184,8 @@ class Driver:
         returns = np.array([s.ret for s in scores])
         eval_return = self._eval_result(eval_ref)
         with self.commit_lock:
+            if self.interrupted:  # save_interrupted has run: this generation is dropped, as it said
+                return {"stop": "interrupted", "events": []}
             return self._commit(gen, t_gen, perturbations, scores, returns, eval_return, search)
 
     def _commit(self, gen: int, t_gen: float, perturbations, scores, returns, eval_return, search) -> dict:
@@ -311,6 +314,7 @@ class Driver:
         if not self.started:
             return None
         with self.commit_lock:
+            self.interrupted = True  # a generation finishing after this point is not written anywhere
             newest = ckpt.list_checkpoints(self.run.path)
             if newest and newest[-1].name == f"gen_{self.generation:06d}":
                 return self.generation, str(newest[-1])

@@ -35,7 +35,7 @@ def load_source(path: str | Path, warn=print) -> PolicySource:
         theta = np.load(p / "theta.npy", allow_pickle=False)
         ref_path = p / "reference_batch.npy"
         reference = np.load(ref_path, allow_pickle=False) if ref_path.is_file() else None
-        return PolicySource(str(p / "theta.npy"), load_config(p / "config.yaml"), theta, reference)
+        return PolicySource(str(p / "theta.npy"), load_config(p / "config.yaml", saved=True), theta, reference)
     c = ckpt.latest_valid(p, warn=warn)
     if c is None:
         raise ConfigError("path", f"{str(p)!r} has no theta.npy and no valid checkpoint", allowed)

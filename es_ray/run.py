@@ -53,7 +53,7 @@ def resume_config(args: argparse.Namespace) -> Config:
                 "cannot change when resuming (θ would no longer match an uninterrupted run)",
                 "stop.*, workers.*, checkpoint.*, eval.num_cpus",
             )
-    return load_config(run / "config.yaml", args.set)
+    return load_config(run / "config.yaml", args.set, saved=True)
 
 
 def resolve_config(args: argparse.Namespace) -> Config:

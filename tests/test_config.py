@@ -151,3 +151,42 @@ def test_help_lists_the_registered_names():
     ).stdout
     for registry in (STRATEGIES, STEP_RULES, POLICIES, ATARI_PIPELINES):
         assert f"{registry.key}" in " ".join(out.split()) and all(n in out for n in registry.names())
+
+
+def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
+    """Its config.yaml lists every key of the old flat optimizer schema and, on Atari, no
+    env.preprocessing (it played what is now `gymnasium`)."""
+    import yaml
+
+    old = {
+        "name": "pong",
+        "seed": 0,
+        "env": {
+            "id": "ALE/Pong-v5",
+            "max_episode_steps": 2000,
+            "frame_skip": None,
+            "noop_max": 30,
+            "sticky_actions": 0.0,
+        },
+        "optimizer": {
+            "name": "canonical",
+            "lam": 20,
+            "mu": 5,
+            "sigma": 0.01,
+            "lr": 1.0,
+            "csa": False,
+            "step": "adam",
+            "momentum": 0.9,
+            "weight_decay": 0.005,
+            "batch_size": 32,
+        },
+    }
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    c = load_config(tmp_path / "config.yaml", saved=True)
+    assert c.env.preprocessing == "gymnasium" and c.optimizer.name == "canonical" and c.optimizer.mu == 5
+    with pytest.raises(ConfigError, match="not a parameter of canonical"):
+        load_config(tmp_path / "config.yaml")  # as a user's config the same file is an error
+    old["optimizer"].update(name="openai", lr=0.05)
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    c = load_config(tmp_path / "config.yaml", saved=True)
+    assert c.optimizer.name == "openai" and c.optimizer.lr == 0.05 and c.optimizer.divide_by_sigma is True
