@@ -18,6 +18,8 @@ policy:
   reference_size: 128    # nature: states in the virtual-batch-norm reference batch
   reference_prob: 0.01   # nature: chance to keep each state seen while playing randomly
   fast: true             # fast paths: fused VBN forward, a leaner Atari step (tested equal)
+  obs_norm: null         # mlp: normalise observations by running moments (null: on for Box observations and actions)
+  obs_norm_prob: 0.01    # mlp: chance that a training step's observation enters the moments
 optimizer:               # name picks a strategy (es_ray/registry.py); the other keys are its own parameters
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
   lam: 50                # λ, offspring per generation (>= 2)

@@ -58,7 +58,8 @@ def plain_limit(steps: int, fast: bool) -> dict:
     import torch
 
     from .envs import make_env, make_fast_env
-    from .rollout import build_policy, collect_reference_batch
+    from .policies import collect_reference_batch
+    from .rollout import build_policy
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)

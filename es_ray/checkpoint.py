@@ -1,9 +1,10 @@
 """Checkpoints: `<run>/checkpoints/gen_<N>/`, written atomically, verified on load.
 
 A checkpoint holds everything needed to continue bit-identically: θ, the optimizer state,
-the state of the run's noise-index RNG, the counters, the VBN reference batch and the
-resolved config. Only .npy/.npz/.json/.yaml are written; loading uses allow_pickle=False
-and checks every file against the SHA-256 and shape recorded in `manifest.json`.
+the state of the run's noise-index RNG, the counters, the policy state (es_ray.policy_state:
+the VBN reference batch, running observation statistics) and the resolved config. Only
+.npy/.npz/.json/.yaml are written; loading uses allow_pickle=False and checks every file
+against the SHA-256 and shape recorded in `manifest.json`.
 """
 
 from __future__ import annotations
@@ -12,12 +13,13 @@ import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from . import policy_state
 from .config import Config, config_from_dict, dump_yaml
 
 MANIFEST = "manifest.json"
@@ -37,7 +39,7 @@ class Checkpoint:
     optimizer: dict
     rng_state: dict
     config: Config
-    reference: np.ndarray | None = None
+    policy_state: dict = field(default_factory=dict)  # name -> array
     mark: str | None = None  # e.g. "1h/1B frames", the paper's early-comparison point
 
 
@@ -61,8 +63,8 @@ def save(run_dir: str | Path, ckpt: Checkpoint) -> Path:
     np.save(tmp / "theta.npy", ckpt.theta)
     arrays = {k: np.asarray(v) for k, v in ckpt.optimizer.items()}
     np.savez(tmp / "optimizer.npz", **arrays)
-    if ckpt.reference is not None:
-        np.save(tmp / "reference_batch.npy", ckpt.reference)
+    if ckpt.policy_state:
+        policy_state.save(tmp / policy_state.STATE_FILE, ckpt.policy_state)
     (tmp / "config.yaml").write_text(dump_yaml(ckpt.config))
     (tmp / "state.json").write_text(
         json.dumps(
@@ -81,7 +83,7 @@ def save(run_dir: str | Path, ckpt: Checkpoint) -> Path:
     manifest = {
         "files": files,
         "theta_shape": list(ckpt.theta.shape),
-        "reference_shape": list(ckpt.reference.shape) if ckpt.reference is not None else None,
+        "policy_state": policy_state.describe(ckpt.policy_state),
     }
     (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     for p in tmp.iterdir():
@@ -97,36 +99,39 @@ def load(path: str | Path) -> Checkpoint:
     path = Path(path)
     try:
         manifest = json.loads((path / MANIFEST).read_text())
-        for name, meta in manifest["files"].items():
-            if _sha256(path / name) != meta["sha256"]:
+        for name, recorded in manifest["files"].items():
+            if _sha256(path / name) != recorded["sha256"]:
                 raise CheckpointError(f"{path / name}: checksum mismatch (file corrupt or changed)")
-        state = json.loads((path / "state.json").read_text())
+        meta = json.loads((path / "state.json").read_text())
         theta = np.load(path / "theta.npy", allow_pickle=False)
         if list(theta.shape) != manifest["theta_shape"] or theta.dtype != np.float32:
             raise CheckpointError(f"{path / 'theta.npy'}: shape {theta.shape}, expected {manifest['theta_shape']}")
         with np.load(path / "optimizer.npz", allow_pickle=False) as z:
             optimizer = {k: (z[k] if z[k].ndim else z[k].item()) for k in z.files}
-        reference = None
-        if manifest["reference_shape"] is not None:
-            reference = np.load(path / "reference_batch.npy", allow_pickle=False)
+        state: dict = {}
+        if manifest.get("policy_state"):
+            state = policy_state.load(path / policy_state.STATE_FILE, expected=manifest["policy_state"])
+        elif manifest.get("reference_shape") is not None:  # written before the policy-state channel
+            reference = np.load(path / policy_state.LEGACY_REFERENCE_FILE, allow_pickle=False)
             if list(reference.shape) != manifest["reference_shape"]:
                 raise CheckpointError(f"{path / 'reference_batch.npy'}: wrong shape {reference.shape}")
+            state = {"reference_batch": reference}
         config = config_from_dict(yaml.safe_load((path / "config.yaml").read_text()), saved=True)
     except CheckpointError:
         raise
     except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as exc:
         raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from None
     return Checkpoint(
-        state["generation"],
-        state["frames"],
-        state["episodes"],
-        state["time_s"],
+        meta["generation"],
+        meta["frames"],
+        meta["episodes"],
+        meta["time_s"],
         theta,
         optimizer,
-        state["rng_state"],
+        meta["rng_state"],
         config,
-        reference,
-        state.get("mark"),
+        state,
+        meta.get("mark"),
     )
 
 

@@ -42,6 +42,8 @@ class PolicyConfig:
     reference_size: int = 128  # nature: states in the virtual-batch-norm reference batch
     reference_prob: float = 0.01  # nature: chance to keep each state seen while playing randomly
     fast: bool = True  # fast paths: fused VBN forward, a leaner Atari step (tested equal)
+    obs_norm: bool | None = None  # mlp: normalise observations by running moments; null: on for Box obs and actions
+    obs_norm_prob: float = 0.01  # mlp: chance that a training step's observation enters the moments
 
 
 @dataclass(frozen=True)
@@ -328,6 +330,7 @@ def validate(c: Config) -> None:
     _check(p.init_std > 0, "policy.init_std", f"{p.init_std} is not positive", "a number > 0")
     _check(p.reference_size >= 2, "policy.reference_size", f"{p.reference_size}", "an integer >= 2")
     _check(0 < p.reference_prob <= 1, "policy.reference_prob", f"{p.reference_prob}", "a probability in (0, 1]")
+    _check(0 < p.obs_norm_prob <= 1, "policy.obs_norm_prob", f"{p.obs_norm_prob}", "a probability in (0, 1]")
     _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
     s = c.stop
     for key in ("generations", "frames", "time_s"):

@@ -1,11 +1,11 @@
 """The Ray driver actor: owns the optimizer, the workers and the run directory.
 
-Each generation: ask the optimizer for λ perturbations, put θ_t once, hand the offspring
-out in small chunks to whichever worker is free (episode lengths vary 100×, so a static
-split would wait on the slowest worker), let the evaluation worker play θ_t meanwhile,
-collect the scores in offspring order, tell the optimizer, log, checkpoint, check the
-stop conditions. A worker that dies or hangs has its chunk handed out again, so every
-generation is scored in full.
+Each generation: ask the strategy for λ perturbations, put its search state (θ_t) once, hand
+the offspring out through the worker pool (es_ray.pool: whichever worker is free, a dead or
+hung one's chunk handed out again, so every generation is scored in full), let the evaluation
+worker play θ_t meanwhile, tell the strategy the scores in offspring order, fold what the
+episodes recorded into the policy state (es_ray.policy_state), log, checkpoint, check the
+budgets (es_ray.budget).
 """
 
 from __future__ import annotations
@@ -18,21 +18,21 @@ import time
 import numpy as np
 import ray
 import torch
-from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
 from . import checkpoint as ckpt
+from . import policy_state
+from .budget import Budget, Progress
 from .config import Config, to_dict
 from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
-from .pool import RunFailed, WorkerPool, run_failed
+from .pool import RunFailed, WorkerPool
 from .protocol import Offspring, Task
 from .resources import REPORT_S, eval_cpus
-from .rollout import build_policy, collect_reference_batch
+from .rollout import build_policy
 from .rundir import RunDir, versions
 from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
 from .tensorboard import ScalarLog
-from .worker import NotAttached
 
 
 def generations(driver, on_pending=lambda pending: None):
@@ -66,26 +66,26 @@ def default_num_workers(eval_cpus: float) -> int:
 class Driver:
     def __init__(self, config: Config, run_dir: str, resume: bool = False):
         self.cfg, self.run = config, RunDir(run_dir)
+        self.budget = Budget(config.stop, config.checkpoint)
         self.events: list[str] = []
         torch.set_num_threads(1)
         resumed = ckpt.latest_valid(run_dir, warn=self.events.append) if resume else None
         if resume and resumed is None:
             raise RunFailed(f"{run_dir}: no valid checkpoint to resume from")
 
+        # The policy: θ_0, and the state it declares besides θ (es_ray.policy_state).
         probe = make_env(config.env)
-        policy = build_policy(config, probe)
-        theta0 = policy.init_theta(stream(config.seed, INIT))
-        self.num_params = policy.num_params
-        self.reference = None
+        self.policy = build_policy(config, probe)
+        theta0 = self.policy.init_theta(stream(config.seed, INIT))
+        self.num_params = self.policy.num_params
         if resumed is not None:
-            self.reference = resumed.reference
-        elif policy.needs_reference:  # fixed for the whole run, saved beside its metrics
-            self.reference = collect_reference_batch(
-                probe, config.policy.reference_size, config.policy.reference_prob, stream(config.seed, REFERENCE)
-            )
-            self.run.save_array("reference_batch.npy", self.reference)
+            self.policy_state = resumed.policy_state
+        else:  # fixed parts made once (the VBN reference batch), saved beside the run's metrics
+            self.policy_state = self.policy.initial_state(probe, stream(config.seed, REFERENCE))
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
         probe.close()
-        reference_ref = ray.put(self.reference) if self.reference is not None else None
+        self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
 
         noise_seed = config.seed if config.noise.seed is None else config.noise.seed
         table = make_table(config.noise.size, noise_seed)
@@ -120,7 +120,7 @@ class Driver:
         self.eval_member = n if config.eval.episodes else None
         cpus = [1.0] * n + ([config.eval.num_cpus] if config.eval.episodes else [])
         names = [f"worker {i}" for i in range(n)] + (["evaluation worker"] if config.eval.episodes else [])
-        self.pool = WorkerPool(config, [self.noise_ref, reference_ref], cpus, names, self.events_append)
+        self.pool = WorkerPool(config, [self.noise_ref], cpus, names, self.events_append)
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.scalars = ScalarLog(run_dir)
 
@@ -145,6 +145,7 @@ class Driver:
             "driver_host": socket.gethostname(),
             "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
             "noise_table": {"size": config.noise.size, "seed": noise_seed, "bytes": config.noise.size * 4},
+            "policy_state": policy_state.describe(self.policy_state),
             "chunk_size": self.chunk_size,
             "workers": [vars(i) for i in infos],
             "eval_worker": vars(eval_info) if eval_info else None,
@@ -158,48 +159,54 @@ class Driver:
 
     # ------------------------------------------------------------------ one generation
     def step(self) -> dict:
+        """One generation, as the paper's loop: λ offspring of θ_t, each scored by one episode on
+        whichever worker is free, then the strategy's update from the scores in offspring order."""
         if not self.started:  # not started by the caller: wait for the workers however long it takes
             self.start(None)
-        gen, cfg = self.generation, self.cfg
-        t_gen = time.time()
-        perturbations = self.opt.ask(self.rng)
-        offspring = [
-            Offspring(k, p, episode_seed(cfg.seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)
-        ]
+        gen, seed, t_gen = self.generation, self.cfg.seed, time.time()
+        perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign)
+        offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
         search = self.opt.search_state()
-        search_ref = ray.put(search)  # θ_t and its scale, once per generation, shared by every worker
-        eval_ref = None
-        self.pool.collect_pings(timeout=0)
-        ev = self.eval_member
-        if ev is not None and not self.pool.available[ev]:
-            self.events.append(f"evaluation worker not back yet; generation {gen} has no eval_return")
-        elif ev is not None:
-            eval_offspring = tuple(
-                Offspring(k, Perturbation(0, 0), episode_seed(cfg.seed, EVAL_EPISODE, gen, k))
-                for k in range(cfg.eval.episodes)
-            )
-            eval_ref = self.pool.members[ev].evaluate.remote(Task(gen, search_ref, eval_offspring))
+        search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
 
-        scores = self.pool.dispatch(gen, search_ref, offspring, range(self.num_workers), self.chunk_size)
-        returns = np.array([s.ret for s in scores])
-        eval_return = self._eval_result(eval_ref)
+        self.pool.collect_pings(timeout=0)  # workers back from a restart take work this generation
+        eval_ref = None  # meanwhile the evaluation worker plays θ_t itself
+        if self.eval_member is not None:
+            theta_t = tuple(
+                Offspring(k, Perturbation(0, 0), episode_seed(seed, EVAL_EPISODE, gen, k))
+                for k in range(self.cfg.eval.episodes)
+            )
+            task = Task(gen, search_ref, theta_t, self.policy_state_ref, training=False)
+            eval_ref = self.pool.submit(self.eval_member, task)
+
+        scores = self.pool.dispatch(
+            gen, search_ref, offspring, range(self.num_workers), self.chunk_size, self.policy_state_ref
+        )
+        evaluation = self.pool.result(eval_ref, self.eval_member)
+        if self.eval_member is not None and evaluation is None:
+            self.events.append(f"generation {gen} has no eval_return")
+        eval_return = float(np.mean([s.ret for s in evaluation.scores])) if evaluation else float("nan")
         with self.commit_lock:
             if self.interrupted:  # save_interrupted has run: this generation is dropped, as it said
                 return {"stop": "interrupted", "events": []}
-            return self._commit(gen, t_gen, perturbations, scores, returns, eval_return, search)
+            return self._commit(gen, t_gen, perturbations, scores, eval_return, search)
 
-    def _commit(self, gen: int, t_gen: float, perturbations, scores, returns, eval_return, search) -> dict:
-        """The end of a generation: counters, the update, metrics, checkpoints."""
+    def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search) -> dict:
+        """The end of a generation: counters, the update, the policy state, metrics, checkpoints."""
+        returns = np.array([s.ret for s in scores])
         gen_frames = sum(s.frames for s in scores)
         self.frames += gen_frames
         self.episodes += len(scores)
         elapsed = time.time() - self.t_start
-        stop = self._stop_reason(gen + 1, elapsed, eval_return)
-        sigma = search.mean_scale()  # σ of this generation (the mean scale for per-coordinate strategies)
+        progress = Progress(gen + 1, self.frames, elapsed)
+        stop = self.budget.stop_reason(progress, eval_return)
         if stop == "eval_return":
             step_norm = 0.0  # θ_t reached the target: keep it rather than step away from it
         else:
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns)))
+        state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
+        if state is not self.policy_state:  # what the episodes accumulated, for the next generation
+            self.policy_state, self.policy_state_ref = state, ray.put(state)
         self.generation = gen + 1
         self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
         finite = returns[np.isfinite(returns)]
@@ -212,77 +219,31 @@ class Driver:
             "train_max": float(finite.max()) if finite.size else float("nan"),
             "train_min": float(finite.min()) if finite.size else float("nan"),
             "eval_return": eval_return,
-            "sigma": sigma,
+            "sigma": search.mean_scale(),  # σ of this generation (the mean scale for per-coordinate strategies)
             "theta_norm": float(np.linalg.norm(self.opt.theta)),
             "step_norm": step_norm,
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
         }
         self.run.append_metrics(row)
         self.scalars.add(row)
-        self._maybe_checkpoint(stop, elapsed)
+        self._maybe_checkpoint(stop, progress)
         if stop:
             self.run.save_theta(self.opt.theta)
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
             self.scalars.close()
         events, self.events = self.events, []
-        return {**row, "stop": stop, "events": events, "budget": self._budget_fraction(elapsed)}
+        return {**row, "stop": stop, "events": events, "budget": self.budget.fraction(progress)}
 
-    def _eval_result(self, eval_ref) -> float:
-        if eval_ref is None:
-            return float("nan")
-        try:
-            return float(np.mean([s.ret for s in ray.get(eval_ref, timeout=self.cfg.workers.timeout_s).scores]))
-        except GetTimeoutError:
-            self.pool.restart(self.eval_member)
-            self.events.append(
-                "evaluation worker exceeded workers.timeout_s; restarted, no eval_return this generation"
-            )
-            return float("nan")
-        except RayActorError:
-            self.pool.lost(self.eval_member)
-            self.events.append("evaluation worker died; this generation has no eval_return")
-            return float("nan")
-        except RayTaskError as exc:
-            if not isinstance(exc.as_instanceof_cause(), NotAttached):
-                raise run_failed(exc, self.cfg.env.id) from None
-            self.pool.lost(self.eval_member)
-            self.events.append("evaluation worker was restarted by Ray; this generation has no eval_return")
-            return float("nan")
-
-    def _stop_reason(self, generations: int, elapsed: float, eval_return: float) -> str | None:
-        s = self.cfg.stop
-        if s.eval_return is not None and eval_return >= s.eval_return:
-            return "eval_return"
-        if s.generations is not None and generations >= s.generations:
-            return "generations"
-        if s.frames is not None and self.frames >= s.frames:
-            return "frames"
-        if s.time_s is not None and elapsed >= s.time_s:
-            return "time_s"
-        return None
-
-    def _budget_fraction(self, elapsed: float) -> float | None:
-        """Share of the nearest stop budget used so far, for the console's ETA."""
-        s, fractions = self.cfg.stop, []
-        if s.generations is not None:
-            fractions.append(self.generation / s.generations)
-        if s.frames is not None:
-            fractions.append(self.frames / s.frames)
-        if s.time_s is not None:
-            fractions.append(elapsed / s.time_s)
-        return max(fractions) if fractions else None
-
-    def _maybe_checkpoint(self, stop: str | None, elapsed: float) -> None:
-        k, mark = self.cfg.checkpoint, None
-        if not self.mark_done and (
-            (k.mark_frames is not None and self.frames >= k.mark_frames)
-            or (k.mark_time_s is not None and elapsed >= k.mark_time_s)
-        ):
+    def _maybe_checkpoint(self, stop: str | None, progress: Progress) -> None:
+        mark = None
+        if not self.mark_done and self.budget.at_mark(progress):
             mark, self.mark_done = "paper 1-hour mark (2 h / 1B frames)", True
-        periodic = k.every is not None and self.generation % k.every == 0
-        if not (stop or mark or periodic):
+        every = self.cfg.checkpoint.every
+        if not (stop or mark or (every is not None and self.generation % every == 0)):
             return
         path = self._save_checkpoint(mark)
-        ckpt.prune(self.run.path, k.keep)
+        ckpt.prune(self.run.path, self.cfg.checkpoint.keep)
         if mark:
             self.events.append(
                 f"checkpoint {path.name} marks the paper's '1 hour' solution "
@@ -302,7 +263,7 @@ class Driver:
                 self.opt.state_dict(),
                 self.committed_rng_state,
                 self.cfg,
-                self.reference,
+                self.policy_state,
                 mark,
             ),
         )
@@ -324,7 +285,7 @@ class Driver:
         """The stop condition already met before any step (a resumed, finished run), if any."""
         if self.generation == 0:
             return None
-        return self._stop_reason(self.generation, time.time() - self.t_start, float("nan"))
+        return self.budget.stop_reason(Progress(self.generation, self.frames, time.time() - self.t_start))
 
     # ------------------------------------------------------------------ queries for tests and tools
     def theta(self) -> np.ndarray:

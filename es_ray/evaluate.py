@@ -66,7 +66,7 @@ def eval_config(config: Config, max_steps: int | None) -> Config:
 def evaluate_parallel(
     config: Config,
     theta: np.ndarray,
-    reference,
+    policy_state: dict,
     episodes: int,
     seed: int,
     num_workers: int | None = None,
@@ -89,16 +89,16 @@ def evaluate_parallel(
         f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)",
         key="--workers",
     )
-    refs = [None, ray.put(reference) if reference is not None else None]
+    policy_state_ref = ray.put(policy_state) if policy_state else None
     say = lambda line: print(f"note: {line}", file=sys.stderr)  # a worker lost and handed out again
-    pool = WorkerPool(config, refs, [1.0] * n, [f"evaluation worker {i}" for i in range(n)], say)
+    pool = WorkerPool(config, [None], [1.0] * n, [f"evaluation worker {i}" for i in range(n)], say)
     try:
         while pending := pool.start(resources.REPORT_S):
             print(resources.pending_line(pending, n, n), file=sys.stderr)
         search_ref = ray.put(IsotropicSearch(theta, 0.0))  # θ itself: every offspring here has sign 0
         offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
         # One episode per request, to whichever worker is free: episode lengths differ a lot.
-        return pool.dispatch(0, search_ref, offspring, range(n), chunk_size=1)
+        return pool.dispatch(0, search_ref, offspring, range(n), 1, policy_state_ref, training=False)
     finally:
         pool.kill()
 
@@ -121,13 +121,15 @@ def evaluate_random(config: Config, episodes: int, seed: int) -> list:
     return scores
 
 
-def record_video(config: Config, theta: np.ndarray, reference, seed: int, index: int, path: Path) -> tuple[float, int]:
+def record_video(
+    config: Config, theta: np.ndarray, policy_state: dict, seed: int, index: int, path: Path
+) -> tuple[float, int]:
     """Play episode `index` of the evaluation again with colour frames and write an MP4."""
     import cv2
 
     from .rollout import Evaluator
 
-    ev = Evaluator(config, None, reference, render_mode="rgb_array")
+    ev = Evaluator(config, None, policy_state, render_mode="rgb_array")
     ev.policy.set_flat(theta)
     ev.policy.refresh()
     env = ev.env
@@ -179,7 +181,7 @@ def main(argv=None) -> int:
         scores = evaluate_parallel(
             config,
             source.theta,
-            source.reference,
+            source.policy_state,
             args.episodes,
             args.seed,
             args.workers,
@@ -212,7 +214,7 @@ def finish(args, config: Config, label: str, scores: list, source=None) -> int:
         Path(args.video).mkdir(parents=True, exist_ok=True)
         for k in range(min(args.video_episodes, args.episodes)):
             path = Path(args.video) / f"episode_{k:02d}.mp4"
-            ret, steps = record_video(config, source.theta, source.reference, args.seed, k, path)
+            ret, steps = record_video(config, source.theta, source.policy_state, args.seed, k, path)
             result["videos"].append({"episode": k, "path": str(path), "return": ret, "steps": steps})
     src = Path(args.source)
     if (src / MANIFEST).is_file():  # a checkpoint: write beside the run's files, not into the checkpoint

@@ -15,6 +15,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from . import obs_norm
+from .obs_norm import ObservationStatistic
 from .registry import POLICIES
 
 if TYPE_CHECKING:
@@ -47,18 +49,54 @@ class FlatPolicy(nn.Module):
     def act(self, obs: np.ndarray):
         raise NotImplementedError
 
-    needs_reference = False  # True for networks with virtual batch norm
-
     def refresh(self) -> None:
         """Called after new parameters were written into `flat_numpy`."""
+
+    # Policy state besides θ (see es_ray.policy_state): a subclass that needs some declares
+    # the entries it needs, how the fixed ones are made and what episodes accumulate.
+    state_names: tuple[str, ...] = ()  # the entries `set_state` needs
+    statistic = None  # an es_ray.policy_state.EpisodeStatistic accumulated from training episodes
+
+    def initial_state(self, env, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """The state a run starts from, made once by the driver (may play `env`, draw from `rng`)."""
+        return {}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Install a state (`initial_state`'s, or a later one folded from episodes)."""
+        missing = [k for k in self.state_names if k not in state]
+        if missing:
+            raise ValueError(f"{type(self).__name__} needs policy state {missing}; got {sorted(state)}")
+        self._install_state(state)
+
+    def _install_state(self, state: dict[str, np.ndarray]) -> None:
+        pass
+
+    def has_state(self) -> bool:
+        """Whether `set_state` has been given what the policy needs to act."""
+        return not self.state_names
 
 
 class MLPPolicy(FlatPolicy):
     """Vector observations → hidden layers → one output per action (greedy argmax), or
-    tanh outputs scaled to a Box action space."""
+    tanh outputs scaled to a Box action space. With `obs_norm` the observations are first
+    normalised by the running moments of the policy state (es_ray.obs_norm)."""
 
-    def __init__(self, obs_dim: int, action_space: gym.Space, hidden: list[int], activation: str = "tanh"):
+    def __init__(
+        self,
+        obs_dim: int,
+        action_space: gym.Space,
+        hidden: list[int],
+        activation: str = "tanh",
+        obs_norm: bool = False,
+        obs_norm_prob: float = 0.01,
+    ):
         super().__init__()
+        self.obs_norm = obs_norm
+        if obs_norm:  # declared: the running moments, accumulated from training episodes
+            self.state_names = ("obs_count", "obs_mean", "obs_m2")
+            self.statistic = ObservationStatistic(obs_norm_prob)
+            self._obs_mean: np.ndarray | None = None
+            self._obs_inv_std: np.ndarray | None = None
         self.discrete = isinstance(action_space, gym.spaces.Discrete)
         out = int(action_space.n) if self.discrete else int(np.prod(action_space.shape))
         layers, width = [], obs_dim
@@ -77,7 +115,10 @@ class MLPPolicy(FlatPolicy):
     def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> MLPPolicy:
         if len(observation_space.shape) != 1:
             raise ValueError(f"mlp needs vector observations, got shape {observation_space.shape}")
-        return cls(observation_space.shape[0], action_space, cfg.hidden, cfg.activation)
+        obs_norm = cfg.obs_norm
+        if obs_norm is None:  # on by default where observations and actions are continuous
+            obs_norm = isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box)
+        return cls(observation_space.shape[0], action_space, cfg.hidden, cfg.activation, obs_norm, cfg.obs_norm_prob)
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
         """Weights N(0, 1/fan_in) so every layer starts near unit gain; biases 0."""
@@ -89,14 +130,46 @@ class MLPPolicy(FlatPolicy):
                 parts.append(np.zeros(p.shape))
         return np.concatenate([x.ravel() for x in parts]).astype(np.float32)
 
+    def initial_state(self, env, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        return obs_norm.initial_state(self._obs.shape[1:]) if self.obs_norm else {}
+
+    def _install_state(self, state: dict[str, np.ndarray]) -> None:
+        if self.obs_norm:
+            self._obs_mean, self._obs_inv_std = obs_norm.Moments.from_state(state).mean_and_inv_std()
+
+    def has_state(self) -> bool:
+        return not self.obs_norm or self._obs_mean is not None
+
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        """What the network sees: the observation as float32, normalised and clipped with `obs_norm`."""
+        x = np.asarray(obs, dtype=np.float32).ravel()
+        if self.obs_norm:
+            x = np.clip((x - self._obs_mean) * self._obs_inv_std, -obs_norm.CLIP, obs_norm.CLIP)
+        return x
+
     @torch.inference_mode()
     def act(self, obs: np.ndarray):
-        self._obs[0].copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32).ravel()))
+        self._obs[0].copy_(torch.from_numpy(self.normalise(obs)))
         y = self.net(self._obs)[0]
         if self.discrete:
             return int(torch.argmax(y))
         a = torch.tanh(y).numpy().reshape(self.action_shape)
         return self.low + (a + 1) * 0.5 * (self.high - self.low)
+
+
+def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Generator) -> np.ndarray:
+    """States seen while playing uniformly random actions, each kept with probability
+    `keep_prob`, until `size` are kept (the paper: 128 states at 1%)."""
+    env.action_space.seed(int(rng.integers(2**31)))
+    kept = []
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    while len(kept) < size:
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if rng.random() < keep_prob:
+            kept.append(np.array(obs))
+        if terminated or truncated:
+            obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    return np.stack(kept)
 
 
 class VirtualBatchNorm(nn.Module):
@@ -142,11 +215,20 @@ class NaturePolicy(FlatPolicy):
     fc 512 → fc |A|. Layers have no bias (each VBN's β shifts); the last VBN also scales.
     Input: uint8 frames (4, 84, 84) scaled to [0, 1] by /255."""
 
-    needs_reference = True
+    state_names = ("reference_batch",)
 
-    def __init__(self, in_channels: int, num_actions: int, init_std: float = 0.05, fast: bool = True):
+    def __init__(
+        self,
+        in_channels: int,
+        num_actions: int,
+        init_std: float = 0.05,
+        fast: bool = True,
+        reference_size: int = 128,
+        reference_prob: float = 0.01,
+    ):
         super().__init__()
         self.init_std, self.fast = init_std, fast
+        self.reference_size, self.reference_prob = reference_size, reference_prob
         self.fused: list[tuple] = []  # per layer: weight and F.batch_norm arguments
         self.features = nn.Sequential(
             nn.Conv2d(in_channels, 32, 8, stride=4, bias=False),
@@ -177,7 +259,7 @@ class NaturePolicy(FlatPolicy):
         shape = observation_space.shape
         if len(shape) != 3 or tuple(shape[1:]) != (84, 84):
             raise ValueError(f"nature needs stacked 84×84 frames, got shape {shape}")
-        return cls(shape[0], int(action_space.n), cfg.init_std, cfg.fast)
+        return cls(shape[0], int(action_space.n), cfg.init_std, cfg.fast, cfg.reference_size, cfg.reference_prob)
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
         """Weights from N(0, init_std) as in the paper; VBN shifts and scale offsets 0."""
@@ -186,6 +268,16 @@ class NaturePolicy(FlatPolicy):
             is_weight = p.dim() > 1
             parts.append(rng.standard_normal(p.numel()) * self.init_std if is_weight else np.zeros(p.numel()))
         return np.concatenate(parts).astype(np.float32)
+
+    def initial_state(self, env, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """The VBN reference batch, fixed for the whole run."""
+        return {"reference_batch": collect_reference_batch(env, self.reference_size, self.reference_prob, rng)}
+
+    def _install_state(self, state: dict[str, np.ndarray]) -> None:
+        self.set_reference(state["reference_batch"])
+
+    def has_state(self) -> bool:
+        return self.reference is not None
 
     def set_reference(self, batch: np.ndarray) -> None:
         self.reference = torch.tensor(np.asarray(batch), dtype=torch.uint8)  # a private copy

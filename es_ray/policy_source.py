@@ -1,5 +1,5 @@
 """Finding the θ to evaluate: a run directory (its final θ, else its newest valid
-checkpoint) or one checkpoint directory; with the config and VBN reference batch it needs."""
+checkpoint) or one checkpoint directory; with the config and the policy state it needs."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 
 from . import checkpoint as ckpt
 from .config import Config, ConfigError, load_config
+from .policy_state import load_run_state
 
 
 @dataclass
@@ -17,7 +18,7 @@ class PolicySource:
     label: str  # the path that the θ came from
     config: Config
     theta: np.ndarray
-    reference: np.ndarray | None
+    policy_state: dict  # es_ray.policy_state: what the policy needs besides θ (may be empty)
 
 
 def load_source(path: str | Path, warn=print) -> PolicySource:
@@ -28,15 +29,14 @@ def load_source(path: str | Path, warn=print) -> PolicySource:
             c = ckpt.load(p)
         except ckpt.CheckpointError as exc:
             raise ConfigError("checkpoint", str(exc), allowed) from None
-        return PolicySource(str(p), c.config, c.theta, c.reference)
+        return PolicySource(str(p), c.config, c.theta, c.policy_state)
     if not (p / "config.yaml").is_file():
         raise ConfigError("path", f"{str(p)!r} is neither a run directory nor a checkpoint", allowed)
     if (p / "theta.npy").is_file():
         theta = np.load(p / "theta.npy", allow_pickle=False)
-        ref_path = p / "reference_batch.npy"
-        reference = np.load(ref_path, allow_pickle=False) if ref_path.is_file() else None
-        return PolicySource(str(p / "theta.npy"), load_config(p / "config.yaml", saved=True), theta, reference)
+        config = load_config(p / "config.yaml", saved=True)
+        return PolicySource(str(p / "theta.npy"), config, theta, load_run_state(p))
     c = ckpt.latest_valid(p, warn=warn)
     if c is None:
         raise ConfigError("path", f"{str(p)!r} has no theta.npy and no valid checkpoint", allowed)
-    return PolicySource(str(p / "checkpoints" / f"gen_{c.generation:06d}"), c.config, c.theta, c.reference)
+    return PolicySource(str(p / "checkpoints" / f"gen_{c.generation:06d}"), c.config, c.theta, c.policy_state)

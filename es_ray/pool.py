@@ -15,7 +15,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 
 import ray
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
 from .config import Config
 from .protocol import Offspring, Score, Task
@@ -41,7 +41,7 @@ class WorkerPool:
         self, config: Config, refs: list, cpus: Sequence[float], names: Sequence[str], say: Callable[[str], None]
     ):
         """One member per entry of `cpus` (the CPUs it reserves), called `names[i]` in the lines
-        it passes to `say`; `refs` = [noise table or None, VBN reference batch or None]."""
+        it passes to `say`; `refs` = [noise table or None]."""
         self.config, self.refs, self.names, self.say = config, refs, list(names), say
         self.members = [Worker.options(num_cpus=c).remote(config, i) for i, c in enumerate(cpus)]
         # A member whose process died is out until Ray has restarted it and it answers a ping:
@@ -62,9 +62,17 @@ class WorkerPool:
         return 0
 
     def dispatch(
-        self, generation: int, search_ref, offspring: list[Offspring], members: Sequence[int], chunk_size: int
+        self,
+        generation: int,
+        search_ref,
+        offspring: list[Offspring],
+        members: Sequence[int],
+        chunk_size: int,
+        policy_state_ref=None,
+        training: bool = True,
     ) -> list[Score]:
-        """Score `offspring` on `members` in chunks; see the module docstring."""
+        """Score `offspring` on `members` in chunks; see the module docstring. The tasks carry
+        `policy_state_ref` (the policy state of this generation) and `training`."""
         timeout = self.config.workers.timeout_s
         chunks = deque(tuple(offspring[i : i + chunk_size]) for i in range(0, len(offspring), chunk_size))
         inflight: dict = {}  # ref -> (member, chunk, submit time)
@@ -75,7 +83,8 @@ class WorkerPool:
             for w in members:
                 while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
                     chunk = chunks.popleft()
-                    inflight[self.members[w].evaluate.remote(Task(generation, search_ref, chunk))] = (
+                    task = Task(generation, search_ref, chunk, policy_state_ref, training)
+                    inflight[self.members[w].evaluate.remote(task)] = (
                         w,
                         chunk,
                         time.time(),
@@ -131,6 +140,34 @@ class WorkerPool:
                     )
             fill()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def submit(self, w: int, task: Task):
+        """One task for member `w` alone (the evaluation worker's θ_t); None when `w` is not
+        back yet from a restart. Collect it with `result`."""
+        if not self.available[w]:
+            self.say(f"{self.names[w]} not back yet; generation {task.generation} goes without it")
+            return None
+        return self.members[w].evaluate.remote(task)
+
+    def result(self, ref, w: int):
+        """The TaskResult of a `submit`, or None (said why) when member `w` died, was restarted
+        or ran past workers.timeout_s, which restarts it."""
+        if ref is None:
+            return None
+        try:
+            return ray.get(ref, timeout=self.config.workers.timeout_s)
+        except GetTimeoutError:
+            self.restart(w)
+            self.say(f"{self.names[w]} exceeded workers.timeout_s; restarted, its result is dropped")
+        except RayActorError:
+            self.lost(w)
+            self.say(f"{self.names[w]} died; its result is dropped")
+        except RayTaskError as exc:
+            if not isinstance(exc.as_instanceof_cause(), NotAttached):
+                raise run_failed(exc, self.config.env.id) from None
+            self.lost(w)
+            self.say(f"{self.names[w]} was restarted by Ray; its result is dropped")
+        return None
 
     def restart(self, w: int) -> None:
         ray.kill(self.members[w], no_restart=False)

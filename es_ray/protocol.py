@@ -1,7 +1,9 @@
 """Messages between the driver and its workers: small, frozen, typed.
 
 Only noise indices, signs, seeds and scores travel; θ goes once per generation as an
-ObjectRef held in `Task.theta` (never a parameter vector per offspring, never one back).
+ObjectRef held in `Task.search` (never a parameter vector per offspring, never one back), the
+policy state once per change as an ObjectRef held in `Task.policy_state`. A training episode
+returns its policy statistic (O(observation size), never O(d)) with its score.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ class Task:
     generation: int
     search: Any  # ray.ObjectRef to the generation's search state (θ_t and its scale), put once
     offspring: tuple[Offspring, ...]
+    policy_state: Any = None  # ray.ObjectRef to the policy state (es_ray.policy_state), or None: none
+    training: bool = True  # training episodes record the policy's statistic; evaluation ones never
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,7 @@ class Score:
     ret: float  # undiscounted episode return
     steps: int  # agent steps
     frames: int  # emulator frames on Atari (envs.episode_frames), else agent steps
+    statistic: dict | None = None  # what the episode recorded for the policy state (training only)
 
 
 @dataclass(frozen=True)

@@ -39,13 +39,16 @@ class Timings:
         self.steps += steps
 
 
-def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = None) -> tuple[float, int]:
-    """Greedy episode from `env.reset(seed=seed)` until termination or the env's step cap."""
+def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = None, recorder=None) -> tuple[float, int]:
+    """Greedy episode from `env.reset(seed=seed)` until termination or the env's step cap;
+    `recorder` (an es_ray.policy_state.Recorder) sees every observation the policy acts on."""
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=int(seed))
     t1 = time.perf_counter()
     total, steps = 0.0, 0
     while True:
+        if recorder is not None:
+            recorder.observe(obs)
         obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
         total += float(reward)
         steps += 1
@@ -59,46 +62,30 @@ def build_policy(config: Config, env) -> FlatPolicy:
     return make_policy(config.policy, env.observation_space, env.action_space)
 
 
-def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Generator) -> np.ndarray:
-    """States seen while playing uniformly random actions, each kept with probability
-    `keep_prob`, until `size` are kept (the paper: 128 states at 1%)."""
-    env.action_space.seed(int(rng.integers(2**31)))
-    kept = []
-    obs, _ = env.reset(seed=int(rng.integers(2**31)))
-    while len(kept) < size:
-        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        if rng.random() < keep_prob:
-            kept.append(np.array(obs))
-        if terminated or truncated:
-            obs, _ = env.reset(seed=int(rng.integers(2**31)))
-    return np.stack(kept)
-
-
 class EpisodeError(RuntimeError):
     """An environment kept raising after its retries; carries the env id and the cause."""
 
 
 class Evaluator:
-    """What a worker holds for its whole life: env, policy, noise table (and the VBN
-    reference batch for networks that need one)."""
+    """What a worker holds for its whole life: env, policy, noise table, and the policy state
+    (es_ray.policy_state) that the driver last handed it."""
 
     def __init__(
         self,
         config: Config,
         table: np.ndarray | None,
-        reference: np.ndarray | None = None,
+        policy_state: dict[str, np.ndarray] | None = None,
         render_mode: str | None = None,
     ):
-        """`table` may be None for an evaluator that only plays θ itself (sign 0)."""
+        """`table` may be None for an evaluator that only plays θ itself (sign 0); a policy that
+        declares state cannot play before it has some (here or from `set_state`)."""
         torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
         cv2.setNumThreads(1)  # opencv's resize pool would oversubscribe the cores too
         self.config, self.render_mode = config, render_mode
         self.env = self._make_env()
         self.policy = build_policy(config, self.env)
-        if self.policy.needs_reference:
-            if reference is None:
-                raise ValueError("this policy uses virtual batch norm and needs a reference batch")
-            self.policy.set_reference(reference)
+        if policy_state is not None:
+            self.set_state(policy_state)
         self.noise = NoiseTable(table, self.policy.num_params) if table is not None else None
         self.timings = Timings()
 
@@ -107,15 +94,21 @@ class Evaluator:
             return make_env(self.config.env, render_mode=self.render_mode)
         return make_fast_env(self.config.env, self.config.policy.fast)
 
+    def set_state(self, policy_state: dict[str, np.ndarray]) -> None:
+        self.policy.set_state(policy_state)
+
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
         """`play` with the isotropic search of Canonical and OpenAI ES: θ + sign·σ·ε."""
         return self.play(IsotropicSearch(theta, sigma), offspring)
 
-    def play(self, search, offspring: Offspring) -> Score:
-        """One episode of the offspring's candidate, made by the generation's search state."""
+    def play(self, search, offspring: Offspring, training: bool = True) -> Score:
+        """One episode of the offspring's candidate, made by the generation's search state; a
+        training episode also returns what the policy's statistic recorded."""
         t0 = time.perf_counter()
         if self.noise is None and offspring.perturbation.sign != 0:
             raise ValueError("this evaluator has no noise table: it plays θ itself only")
+        if not self.policy.has_state():
+            raise ValueError(f"this policy needs its policy state {list(self.policy.state_names)} before it plays")
         search.write(self.noise, offspring.perturbation, out=self.policy.flat_numpy)
         t1 = time.perf_counter()
         self.policy.refresh()
@@ -124,8 +117,11 @@ class Evaluator:
         retries = self.config.workers.episode_retries
         for _attempt in range(retries + 1):
             try:
-                ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings)
-                return Score(offspring.id, ret, steps, episode_frames(self.config.env, self.env, steps))
+                statistic = self.policy.statistic if training else None
+                recorder = statistic.recorder(offspring.env_seed) if statistic is not None else None
+                ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings, recorder)
+                frames = episode_frames(self.config.env, self.env, steps)
+                return Score(offspring.id, ret, steps, frames, recorder.result() if recorder else None)
             except Exception as exc:  # an emulator or user env may raise anything
                 error = exc
                 try:  # a fresh environment for the retry: the old one may be in a broken state
@@ -139,4 +135,5 @@ class Evaluator:
         )
 
     def score_theta(self, theta: np.ndarray, seed: int) -> Score:
-        return self.score(theta, 0.0, Offspring(0, Perturbation(0, 0), seed))
+        """An evaluation episode of θ itself (no statistic recorded)."""
+        return self.play(IsotropicSearch(theta, 0.0), Offspring(0, Perturbation(0, 0), seed), training=False)

@@ -1,4 +1,5 @@
-"""The files of a run directory: config.yaml, run.json, metrics.jsonl, theta.npy."""
+"""The files of a run directory: config.yaml, run.json, metrics.jsonl, theta.npy, and the
+policy state beside it (policy_state.npz) for policies that have one."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import policy_state
 from .config import Config, dump_yaml
 
 PACKAGES = ("es_ray", "ray", "torch", "gymnasium", "ale-py", "numpy", "opencv-python-headless")
@@ -68,6 +70,10 @@ class RunDir:
 
     def save_theta(self, theta: np.ndarray) -> None:
         self.save_array("theta.npy", theta)
+
+    def save_policy_state(self, state: dict) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        policy_state.save(self.path / policy_state.STATE_FILE, state)
 
     def load_array(self, name: str) -> np.ndarray:
         return np.load(self.path / name, allow_pickle=False)

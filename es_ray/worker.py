@@ -20,25 +20,25 @@ class NotAttached(RuntimeError):
 @ray.remote(num_cpus=1, max_restarts=-1)
 class Worker:
     """Holds one environment and one network for its whole life; `attach` hands it the noise
-    table and VBN reference batch. They come by a method call, not the constructor, so that
-    Ray can restart the actor without keeping constructor arguments in the object store; the
-    driver attaches a restarted worker again before it gets work."""
+    table. It comes by a method call, not the constructor, so that Ray can restart the actor
+    without keeping constructor arguments in the object store; the driver attaches a restarted
+    worker again before it gets work. The search state (each generation) and the policy state
+    (each time it changes) come as ObjectRefs inside the tasks, fetched once each."""
 
     def __init__(self, config: Config, index: int):
         self.config, self.index = config, index
         self.evaluator: Evaluator | None = None
         self._search_generation, self._search = None, None
+        self._policy_state_id = None  # the ObjectRef id of the policy state installed
         self._timings_since = time.perf_counter()
 
     def attach(self, refs: list) -> WorkerInfo:
-        # refs = [noise table or None, VBN reference batch or None], inside a list so Ray hands
-        # them over unresolved; ray.get maps them read-only from this node's object store
-        # (zero-copy, one copy per node).
-        noise_ref, reference_ref = refs
+        # refs = [noise table or None], inside a list so Ray hands it over unresolved; ray.get
+        # maps it read-only from this node's object store (zero-copy, one copy per node).
+        (noise_ref,) = refs
         table = ray.get(noise_ref) if noise_ref is not None else None
-        reference = ray.get(reference_ref) if reference_ref is not None else None
         if self.evaluator is None:
-            self.evaluator = Evaluator(self.config, table, reference)
+            self.evaluator = Evaluator(self.config, table)
         return self.info()
 
     def info(self) -> WorkerInfo:
@@ -49,11 +49,17 @@ class Worker:
             self._search, self._search_generation = ray.get(task.search), task.generation
         return self._search
 
+    def _install_policy_state(self, task: Task) -> None:
+        if task.policy_state is not None and task.policy_state.hex() != self._policy_state_id:
+            self.evaluator.set_state(ray.get(task.policy_state))
+            self._policy_state_id = task.policy_state.hex()
+
     def evaluate(self, task: Task) -> TaskResult:
         if self.evaluator is None:
             raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
         search = self._search_for(task)
-        scores = tuple(self.evaluator.play(search, o) for o in task.offspring)
+        self._install_policy_state(task)
+        scores = tuple(self.evaluator.play(search, o, task.training) for o in task.offspring)
         return TaskResult(task.generation, self.index, scores)
 
     def take_timings(self) -> dict:

@@ -11,8 +11,8 @@ import torch
 
 from es_ray.config import EnvConfig, PolicyConfig, load_config
 from es_ray.envs import make_env
-from es_ray.policies import NaturePolicy, make_policy
-from es_ray.rollout import Evaluator, collect_reference_batch
+from es_ray.policies import NaturePolicy, collect_reference_batch, make_policy
+from es_ray.rollout import Evaluator
 from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -279,7 +279,8 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path
     ]
     config = load_config(None, sets)
     train(config, tmp_path / "run", echo=lambda _: None)
-    saved = np.load(tmp_path / "run" / "reference_batch.npy", allow_pickle=False)
+    with np.load(tmp_path / "run" / "policy_state.npz", allow_pickle=False) as z:
+        saved = z["reference_batch"]
     assert saved.shape == (32, 4, 84, 84) and saved.dtype == np.uint8
     # The same run seed collects the same batch again.
     env = make_env(config.env)
@@ -288,7 +289,7 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path
     # Reloaded, it reproduces exactly the evaluation the workers made of θ_0 with it.
     from es_ray.noise import make_table
 
-    evaluator = Evaluator(config, make_table(config.noise.size, config.seed), saved)
+    evaluator = Evaluator(config, make_table(config.noise.size, config.seed), {"reference_batch": saved})
     theta0 = evaluator.policy.init_theta(stream(config.seed, INIT))
     score = evaluator.score_theta(theta0, episode_seed(config.seed, EVAL_EPISODE, 0, 0))
     row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[0])
