@@ -26,7 +26,7 @@ from .config import Config, to_dict
 from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
-from .pool import RunFailed, WorkerPool
+from .pool import Members, RunFailed, WorkerPool
 from .protocol import Offspring, Task
 from .resources import REPORT_S, eval_cpus
 from .rollout import build_policy
@@ -118,9 +118,7 @@ class Driver:
         n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
         # One pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.eval_member = n if config.eval.episodes else None
-        cpus = [1.0] * n + ([config.eval.num_cpus] if config.eval.episodes else [])
-        names = [f"worker {i}" for i in range(n)] + (["evaluation worker"] if config.eval.episodes else [])
-        self.pool = WorkerPool(config, [self.noise_ref], cpus, names, self.events_append)
+        self.pool = WorkerPool(config, [self.noise_ref], Members.training(config, n), self.events_append)
         self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
         self.scalars = ScalarLog(run_dir)
 

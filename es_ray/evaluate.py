@@ -78,27 +78,22 @@ def evaluate_parallel(
 
     from . import resources
     from .optimizers.search import IsotropicSearch
-    from .pool import WorkerPool
+    from .pool import Members, WorkerPool
 
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    n = min(n, episodes)
-    resources.check_cpus(
-        n,
-        f"{n} evaluation workers",
-        joined,
-        f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)",
-        key="--workers",
-    )
+    members = Members.evaluation(min(n, episodes))
+    fixes = f"--workers <= {max(int(resources.available_cpus()), 1)}, or no --workers (one per CPU)"
+    members.check(joined, fixes, key="--workers")
     policy_state_ref = ray.put(policy_state) if policy_state else None
     say = lambda line: print(f"note: {line}", file=sys.stderr)  # a worker lost and handed out again
-    pool = WorkerPool(config, [None], [1.0] * n, [f"evaluation worker {i}" for i in range(n)], say)
+    pool = WorkerPool(config, [None], members, say)
     try:
         while pending := pool.start(resources.REPORT_S):
-            print(resources.pending_line(pending, n, n), file=sys.stderr)
+            print(members.pending_line(pending), file=sys.stderr)
         search_ref = ray.put(IsotropicSearch(theta, 0.0))  # θ itself: every offspring here has sign 0
         offspring = [Offspring(k, Perturbation(0, 0), episode_seed(seed, EVALUATE, 0, k)) for k in range(episodes)]
         # One episode per request, to whichever worker is free: episode lengths differ a lot.
-        return pool.dispatch(0, search_ref, offspring, range(n), 1, policy_state_ref, training=False)
+        return pool.dispatch(0, search_ref, offspring, range(len(members.cpus)), 1, policy_state_ref, training=False)
     finally:
         pool.kill()
 

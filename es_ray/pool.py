@@ -13,10 +13,12 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
+from . import resources
 from .config import Config
 from .protocol import Offspring, Score, Task
 from .rollout import EpisodeError
@@ -36,14 +38,47 @@ def run_failed(exc: RayTaskError, env_id: str) -> RunFailed:
     return RunFailed(f"env {env_id}: worker raised {type(cause).__name__}: {cause}")
 
 
+@dataclass(frozen=True)
+class Members:
+    """Who a pool holds: the CPUs each member reserves and its name in the pool's lines. A job
+    checks them against the cluster (`check`) in the calling process before any actor starts,
+    so that asking a Ray started here for more CPUs than it has is an input error (exit 2)."""
+
+    cpus: tuple[float, ...]
+    names: tuple[str, ...]
+    what: str  # the members in words, for the CPU check's line
+
+    @staticmethod
+    def training(config: Config, num_workers: int) -> Members:
+        """`num_workers` training workers and, with eval.episodes, one evaluation worker last."""
+        ev = config.eval.episodes > 0
+        cpus = (1.0,) * num_workers + ((config.eval.num_cpus,) if ev else ())
+        names = tuple(f"worker {i}" for i in range(num_workers)) + (("evaluation worker",) if ev else ())
+        _, what = resources.training_cpus(config, num_workers)
+        return Members(cpus, names, what)
+
+    @staticmethod
+    def evaluation(num_workers: int) -> Members:
+        names = tuple(f"evaluation worker {i}" for i in range(num_workers))
+        return Members((1.0,) * num_workers, names, f"{num_workers} evaluation workers")
+
+    @property
+    def needed(self) -> float:
+        return float(sum(self.cpus))
+
+    def check(self, joined: bool, fixes: str, echo=print, key: str = "workers.num") -> None:
+        resources.check_cpus(self.needed, self.what, joined, fixes, echo=echo, key=key)
+
+    def pending_line(self, pending: int) -> str:
+        return resources.pending_line(pending, len(self.cpus), self.needed)
+
+
 class WorkerPool:
-    def __init__(
-        self, config: Config, refs: list, cpus: Sequence[float], names: Sequence[str], say: Callable[[str], None]
-    ):
-        """One member per entry of `cpus` (the CPUs it reserves), called `names[i]` in the lines
-        it passes to `say`; `refs` = [noise table or None]."""
-        self.config, self.refs, self.names, self.say = config, refs, list(names), say
-        self.members = [Worker.options(num_cpus=c).remote(config, i) for i, c in enumerate(cpus)]
+    def __init__(self, config: Config, refs: list, members: Members, say: Callable[[str], None]):
+        """One Worker actor per member, called by its name in the lines the pool passes to
+        `say`; `refs` = [noise table or None]."""
+        self.config, self.refs, self.names, self.say = config, refs, list(members.names), say
+        self.members = [Worker.options(num_cpus=c).remote(config, i) for i, c in enumerate(members.cpus)]
         # A member whose process died is out until Ray has restarted it and it answers a ping:
         # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
         self.available = [True] * len(self.members)

@@ -125,6 +125,7 @@ def train(
 
     from . import resources
     from .driver import Driver, default_num_workers, generations
+    from .pool import Members
 
     started_here = connect_ray(address)
     if handle_signals:
@@ -132,14 +133,13 @@ def train(
     driver = None
     try:
         n = config.workers.num or default_num_workers(resources.eval_cpus(config))
-        needed, what = resources.training_cpus(config, n)
+        members = Members.training(config, n)  # what the driver's pool will hold
         joined = address is not None or not started_here  # not a Ray that this call started on this machine
-        resources.check_cpus(needed, what, joined, fixes=resources.run_fixes(config), echo=echo)
+        members.check(joined, fixes=resources.run_fixes(config), echo=echo)
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
-        members = n + (1 if config.eval.episodes else 0)
-        for m in generations(driver, lambda pending: echo(resources.pending_line(pending, members, needed))):
+        for m in generations(driver, lambda pending: echo(members.pending_line(pending))):
             if m.get("nothing_to_do"):  # a finished run resumed without a larger budget: one more would change θ
                 stop = m["stop"]
                 echo(f"nothing to do: the checkpoint already meets stop.{stop}; raise it with --set stop.{stop}=…")
