@@ -11,7 +11,7 @@ env:
   noop_max: 30           # Atari only: up to this many random no-ops at reset
   sticky_actions: 0.0    # Atari only: repeat_action_probability (0 = deterministic emulator)
 policy:
-  name: auto             # auto | mlp | nature (auto: nature for pixel observations, mlp otherwise)
+  name: auto             # auto | mlp | linear | nature (auto: nature for pixel observations, mlp otherwise)
   hidden: [32, 32]       # mlp: hidden layer sizes
   activation: tanh       # mlp: tanh | relu | elu
   init_std: 0.05         # nature: weights drawn from N(0, init_std), as in the paper
@@ -20,6 +20,8 @@ policy:
   fast: true             # fast paths: fused VBN forward, a leaner Atari step (tested equal)
   obs_norm: null         # mlp: normalise observations by running moments (null: on for Box observations and actions)
   obs_norm_prob: 0.01    # mlp: chance that a training step's observation enters the moments
+  box_action: clip       # mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)
+  action_noise: 0.0      # mlp, linear on Box actions: std of Gaussian noise on training actions (never in evaluation)
 optimizer:               # name picks a strategy (es_ray/registry.py); the other keys are its own parameters
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
   lam: 50                # λ, offspring per generation (>= 2)

@@ -16,6 +16,10 @@
        agent step of both pipelines (env.preprocessing paper | gymnasium), library wrappers and
        fast step, measured in turns (each combination once per round, median of the rounds).
 
+    g. continuous control: HalfCheetah-v5, the linear policy on normalised observations — env
+       steps/s of a plain loop (one process, the same env and policy, no Ray) and steps/s per
+       core of PGPE generations on all cores, measured plain, es_ray, plain; g / plain.
+
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
 
@@ -243,13 +247,64 @@ def _time_split(timings: list[dict]) -> dict:
     }
 
 
+def _mujoco_config(sets: list[str]):
+    from .config import load_config
+
+    root = Path(__file__).resolve().parents[1]
+    return load_config(root / "configs" / "mujoco" / "halfcheetah.yaml", ["checkpoint.every=null", *sets])
+
+
+def mujoco_plain(steps: int) -> dict:
+    """Env steps/s of HalfCheetah with the linear policy (normalised observations, moments
+    installed) in this process: reset, then act and step until `steps` steps are done."""
+    from .envs import make_env
+    from .rollout import build_policy
+
+    config = _mujoco_config([])
+    env = make_env(config.env)
+    policy = build_policy(config, env)
+    policy.set_state(policy.initial_state(env, None))
+    rng = np.random.default_rng(0)
+    policy.set_flat((0.1 * rng.standard_normal(policy.num_params)).astype(np.float32))
+    done, t0, episode = 0, time.perf_counter(), 0
+    while done < steps:
+        obs, _ = env.reset(seed=episode)
+        episode += 1
+        while done < steps:
+            obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+            done += 1
+            if terminated or truncated:
+                break
+    return {"steps": steps, "steps_per_s": steps / (time.perf_counter() - t0)}
+
+
+def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> dict:
+    """PGPE generations on HalfCheetah with one worker per core: env steps/s per core."""
+    import ray
+
+    from .driver import Driver
+
+    config = _mujoco_config(
+        [f"optimizer.lam={lam}", f"workers.num={cores}", "eval.episodes=0", f"stop.generations={generations + 10}"]
+    )
+    driver = Driver.remote(config, run_dir)
+    ray.get(driver.step.remote())  # warm-up
+    ray.get(driver.worker_timings.remote())
+    rows = [ray.get(driver.step.remote()) for _ in range(generations)]
+    split = _time_split(ray.get(driver.worker_timings.remote()))
+    ray.get(driver.shutdown.remote())
+    ray.kill(driver)
+    fps = statistics.median(r["gen_fps"] for r in rows)
+    return {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split}
+
+
 def optimizer_updates(noise_size: int, repeats: int) -> dict:
     """One `tell` of every registered strategy at the paper's d and λ, and the bytes of the search
     state the driver puts once per generation (pickled as Ray does, protocol 5)."""
     import pickle
 
     from .noise import NoiseTable, make_table
-    from .optimizers import SNES, CanonicalES, OpenAIES, SepCMAES
+    from .optimizers import PGPE, SNES, CanonicalES, OpenAIES, SepCMAES
 
     dim = 1_687_212  # the Nature network with 6 actions
     noise = NoiseTable(make_table(noise_size, 0), dim)
@@ -261,6 +316,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
         ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01)),
         ("sep_cma_es", SepCMAES(theta0, noise, PAPER_LAMBDA, 0.01)),
         ("snes", SNES(theta0, noise, PAPER_LAMBDA, 0.01)),
+        ("pgpe", PGPE(theta0, noise, PAPER_LAMBDA, radius_init=0.01 * np.sqrt(dim))),
     )
     for name, opt in strategies:
         times = []
@@ -426,12 +482,27 @@ def main(argv=None) -> int:
             ray.get(driver.shutdown.remote())
             ray.kill(driver)
             del driver
+            plain_steps = 3_000 if quick else 30_000
+            g_before = mujoco_plain(plain_steps)
+            g = mujoco_generations(cores, 2 * cores if quick else 20 * cores, 1 if quick else 4, f"{tmp}/g")
+            g_after = mujoco_plain(plain_steps)
+            plain = (g_before["steps_per_s"] + g_after["steps_per_s"]) / 2
+            g["plain_steps_per_s"] = [g_before["steps_per_s"], g_after["steps_per_s"]]
+            g["ratio_to_plain"] = g["steps_per_s_per_core"] / plain
+            results["g_mujoco"] = g
+            show(
+                "g. HalfCheetah, linear policy + observation normalisation",
+                f"plain loop {g_before['steps_per_s']:,.0f} / {g_after['steps_per_s']:,.0f} steps/s (before / "
+                f"after); es_ray PGPE {g['steps_per_s_per_core']:,.0f} steps/s per core ({cores} workers, "
+                f"λ = {g['lambda']}); ratio {g['ratio_to_plain']:.2f}; worker time: "
+                + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
+            )
             u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
             c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
             results["c_driver"] = {"update": u, "dispatch": c}
             updates = ", ".join(
                 f"{n} {u[n + '_update_s']:.3f} s ({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
-                for n in ("canonical", "openai", "sep_cma_es", "snes")
+                for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe")
             )
             show(
                 "c. driver",

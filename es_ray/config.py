@@ -44,6 +44,8 @@ class PolicyConfig:
     fast: bool = True  # fast paths: fused VBN forward, a leaner Atari step (tested equal)
     obs_norm: bool | None = None  # mlp: normalise observations by running moments; null: on for Box obs and actions
     obs_norm_prob: float = 0.01  # mlp: chance that a training step's observation enters the moments
+    box_action: str = "clip"  # mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)
+    action_noise: float = 0.0  # mlp, linear on Box actions: std of Gaussian noise on training actions
 
 
 @dataclass(frozen=True)
@@ -331,6 +333,8 @@ def validate(c: Config) -> None:
     _check(p.reference_size >= 2, "policy.reference_size", f"{p.reference_size}", "an integer >= 2")
     _check(0 < p.reference_prob <= 1, "policy.reference_prob", f"{p.reference_prob}", "a probability in (0, 1]")
     _check(0 < p.obs_norm_prob <= 1, "policy.obs_norm_prob", f"{p.obs_norm_prob}", "a probability in (0, 1]")
+    _check(p.box_action in ("clip", "tanh"), "policy.box_action", f"{p.box_action!r}", "clip | tanh")
+    _check(p.action_noise >= 0, "policy.action_noise", f"{p.action_noise} is negative", "a number >= 0")
     _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
     s = c.stop
     for key in ("generations", "frames", "time_s"):

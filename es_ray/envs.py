@@ -1,9 +1,10 @@
-"""Environments: gymnasium ids pass through; ALE ids get an Atari pipeline, chosen by
-`env.preprocessing`: `paper` (the published code's wrappers, `paper_atari`) or `gymnasium`
-(gymnasium's AtariPreprocessing, below)."""
+"""Environments: gymnasium ids pass through (MuJoCo ones included, from the `mujoco` package);
+ALE ids get an Atari pipeline, chosen by `env.preprocessing`: `paper` (the published code's
+wrappers, `paper_atari`) or `gymnasium` (gymnasium's AtariPreprocessing, below)."""
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING
 
 import gymnasium as gym
@@ -27,9 +28,30 @@ def _register_ale() -> None:
     gym.register_envs(ale_py)
 
 
+# gymnasium's own MuJoCo model files use an attribute that MuJoCo 3.3+ deprecates; MuJoCo
+# prints that to stderr and appends it to MUJOCO_LOG.TXT in the working directory, from every
+# worker. Other MuJoCo warnings go on as Python warnings.
+_MUJOCO_MODEL_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
+
+
+def _mujoco_warning(message: str) -> None:
+    if _MUJOCO_MODEL_DEPRECATION not in message:
+        warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+def _quiet_mujoco(env_id: str) -> None:
+    entry = getattr(gym.envs.registry.get(env_id), "entry_point", "")
+    if isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco"):
+        import mujoco
+
+        mujoco.set_mju_user_warning(_mujoco_warning)
+
+
 def _register(env_id: str) -> None:
     if is_atari(env_id):
         _register_ale()
+    elif env_id in gym.envs.registry:
+        _quiet_mujoco(env_id)
     elif env_id.startswith("es_ray/"):
         from . import testing_envs
 

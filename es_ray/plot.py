@@ -23,10 +23,16 @@ from .rundir import RunDir
 
 
 def smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Moving average over the last `window` generations, of the finite values among them (a
+    generation without an eval_return is left out, not counted as 0); NaN where none is."""
     if window <= 1 or len(y) < window:
         return y
-    kernel = np.ones(window) / window
-    valid = np.convolve(np.nan_to_num(y), kernel, mode="valid")
+    finite = np.isfinite(y)
+    kernel = np.ones(window)
+    sums = np.convolve(np.where(finite, y, 0.0), kernel, mode="valid")
+    counts = np.convolve(finite.astype(float), kernel, mode="valid")
+    valid = np.full(sums.shape, np.nan)
+    np.divide(sums, counts, out=valid, where=counts > 0)
     return np.concatenate([y[: window - 1], valid])
 
 

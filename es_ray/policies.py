@@ -23,6 +23,8 @@ if TYPE_CHECKING:
     from .config import PolicyConfig
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+BOX_ACTIONS = ("clip", "tanh")  # how outputs become a Box action
+ACTION_NOISE_STREAM = 0xAC7  # mixed into an episode's seed for its action noise
 CONV_STRIDES = (4, 2, 1)  # the Nature network's three convolutions
 
 
@@ -52,6 +54,11 @@ class FlatPolicy(nn.Module):
     def refresh(self) -> None:
         """Called after new parameters were written into `flat_numpy`."""
 
+    def episode_act(self, seed: int, training: bool):
+        """What plays the episode from `seed`: `act`, or for a training episode of a policy with
+        exploration noise, `act` with the episode's own noise draws."""
+        return self.act
+
     # Policy state besides θ (see es_ray.policy_state): a subclass that needs some declares
     # the entries it needs, how the fixed ones are made and what episodes accumulate.
     state_names: tuple[str, ...] = ()  # the entries `set_state` needs
@@ -77,9 +84,12 @@ class FlatPolicy(nn.Module):
 
 
 class MLPPolicy(FlatPolicy):
-    """Vector observations → hidden layers → one output per action (greedy argmax), or
-    tanh outputs scaled to a Box action space. With `obs_norm` the observations are first
-    normalised by the running moments of the policy state (es_ray.obs_norm)."""
+    """Vector observations → hidden layers → one output per action: the greedy argmax for a
+    Discrete action space; for a Box one the outputs clipped to its bounds (`box_action: clip`,
+    the OpenAI starter's continuous actions) or squashed into them by tanh (`tanh`). With
+    `obs_norm` the observations are first normalised by the running moments of the policy state
+    (es_ray.obs_norm); with `action_noise` > 0, training episodes add N(0, action_noise²) to each
+    Box action before the clip (the starter's ac_noise_std), drawn from the episode's seed."""
 
     def __init__(
         self,
@@ -89,9 +99,11 @@ class MLPPolicy(FlatPolicy):
         activation: str = "tanh",
         obs_norm: bool = False,
         obs_norm_prob: float = 0.01,
+        box_action: str = "clip",
+        action_noise: float = 0.0,
     ):
         super().__init__()
-        self.obs_norm = obs_norm
+        self.obs_norm, self.box_action, self.action_noise = obs_norm, box_action, action_noise
         if obs_norm:  # declared: the running moments, accumulated from training episodes
             self.state_names = ("obs_count", "obs_mean", "obs_m2")
             self.statistic = ObservationStatistic(obs_norm_prob)
@@ -115,10 +127,25 @@ class MLPPolicy(FlatPolicy):
     def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> MLPPolicy:
         if len(observation_space.shape) != 1:
             raise ValueError(f"mlp needs vector observations, got shape {observation_space.shape}")
+        return cls(
+            observation_space.shape[0],
+            action_space,
+            cfg.hidden,
+            cfg.activation,
+            **cls._options(cfg, observation_space, action_space),
+        )
+
+    @staticmethod
+    def _options(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> dict:
         obs_norm = cfg.obs_norm
         if obs_norm is None:  # on by default where observations and actions are continuous
             obs_norm = isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box)
-        return cls(observation_space.shape[0], action_space, cfg.hidden, cfg.activation, obs_norm, cfg.obs_norm_prob)
+        return {
+            "obs_norm": obs_norm,
+            "obs_norm_prob": cfg.obs_norm_prob,
+            "box_action": cfg.box_action,
+            "action_noise": cfg.action_noise,
+        }
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
         """Weights N(0, 1/fan_in) so every layer starts near unit gain; biases 0."""
@@ -148,13 +175,51 @@ class MLPPolicy(FlatPolicy):
         return x
 
     @torch.inference_mode()
-    def act(self, obs: np.ndarray):
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        """The network's outputs for one observation (before argmax, clip or tanh)."""
         self._obs[0].copy_(torch.from_numpy(self.normalise(obs)))
-        y = self.net(self._obs)[0]
+        return self.net(self._obs)[0].numpy()
+
+    def act(self, obs: np.ndarray, noise_rng: np.random.Generator | None = None):
+        y = self.outputs(obs)
         if self.discrete:
-            return int(torch.argmax(y))
-        a = torch.tanh(y).numpy().reshape(self.action_shape)
-        return self.low + (a + 1) * 0.5 * (self.high - self.low)
+            return int(np.argmax(y))
+        y = y.reshape(self.action_shape)
+        a = self.low + (np.tanh(y) + 1) * 0.5 * (self.high - self.low) if self.box_action == "tanh" else y
+        if noise_rng is not None:
+            a = a + self.action_noise * noise_rng.standard_normal(self.action_shape)
+        return np.clip(a, self.low, self.high).astype(np.float32)
+
+    def episode_act(self, seed: int, training: bool):
+        if not (training and self.action_noise > 0 and not self.discrete):
+            return self.act
+        rng = np.random.default_rng([ACTION_NOISE_STREAM, seed])  # the episode's own draws, on any worker
+        return lambda obs: self.act(obs, rng)
+
+
+class LinearPolicy(MLPPolicy):
+    """A linear map from (normalised) observations to actions, starting from θ = 0 (as ARS,
+    Mania et al. 2018, and EvoTorch's GymNE start). It acts through numpy views of the flat
+    buffer, a few times faster than torch for so small a map (tested equal)."""
+
+    def __init__(self, obs_dim: int, action_space: gym.Space, **options):
+        super().__init__(obs_dim, action_space, [], **options)
+        layer = self.net[0]
+        out, width = layer.weight.shape
+        self._weight = self.flat_numpy[: out * width].reshape(out, width)  # nn.Linear: weight, then bias
+        self._bias = self.flat_numpy[out * width :]
+
+    @classmethod
+    def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> LinearPolicy:
+        if len(observation_space.shape) != 1:
+            raise ValueError(f"linear needs vector observations, got shape {observation_space.shape}")
+        return cls(observation_space.shape[0], action_space, **cls._options(cfg, observation_space, action_space))
+
+    def init_theta(self, rng: np.random.Generator) -> np.ndarray:
+        return np.zeros(self.num_params, dtype=np.float32)
+
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        return self._weight @ self.normalise(obs) + self._bias
 
 
 def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Generator) -> np.ndarray:

@@ -41,6 +41,7 @@ STRATEGIES = Registry(
         "openai": "es_ray.optimizers.openai:OpenAIES",  # Salimans et al. 2017 (the paper's Algorithm 1)
         "sep_cma_es": "es_ray.optimizers.sep_cma:SepCMAES",  # Ros & Hansen 2008, diagonal CMA-ES
         "snes": "es_ray.optimizers.snes:SNES",  # Schaul, Glasmachers & Schmidhuber 2011
+        "pgpe": "es_ray.optimizers.pgpe:PGPE",  # Sehnke et al. 2010, with ClipUp (Toklu et al. 2020)
     },
 )
 STEP_RULES = Registry(
@@ -49,6 +50,7 @@ STEP_RULES = Registry(
     {
         "adam": "es_ray.optimizers.steps:Adam",
         "sgd": "es_ray.optimizers.steps:SGDMomentum",
+        "clipup": "es_ray.optimizers.steps:ClipUp",
     },
 )
 POLICIES = Registry(
@@ -56,6 +58,7 @@ POLICIES = Registry(
     "policy",
     {
         "mlp": "es_ray.policies:MLPPolicy",
+        "linear": "es_ray.policies:LinearPolicy",
         "nature": "es_ray.policies:NaturePolicy",
     },
 )
@@ -72,7 +75,8 @@ ATARI_PIPELINES = Registry(
 def names_help() -> str:
     """The registered names, for a command's --help."""
     return (
-        f"optimizer.name: {', '.join(STRATEGIES.names())}; optimizer.step (openai): {', '.join(STEP_RULES.names())}; "
+        f"optimizer.name: {', '.join(STRATEGIES.names())}; "
+        f"optimizer.step (openai, pgpe): {', '.join(STEP_RULES.names())}; "
         f"policy.name: auto, {', '.join(POLICIES.names())}; env.preprocessing (ALE ids): "
         f"{', '.join(ATARI_PIPELINES.names())}"
     )

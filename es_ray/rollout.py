@@ -39,9 +39,13 @@ class Timings:
         self.steps += steps
 
 
-def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = None, recorder=None) -> tuple[float, int]:
-    """Greedy episode from `env.reset(seed=seed)` until termination or the env's step cap;
-    `recorder` (an es_ray.policy_state.Recorder) sees every observation the policy acts on."""
+def run_episode(
+    env, policy: FlatPolicy, seed: int, timings: Timings | None = None, recorder=None, training: bool = False
+) -> tuple[float, int]:
+    """Episode from `env.reset(seed=seed)` until termination or the env's step cap, greedy
+    unless a training episode of a policy with exploration noise; `recorder` (an
+    es_ray.policy_state.Recorder) sees every observation the policy acts on."""
+    act = policy.episode_act(seed, training)
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=int(seed))
     t1 = time.perf_counter()
@@ -49,7 +53,7 @@ def run_episode(env, policy: FlatPolicy, seed: int, timings: Timings | None = No
     while True:
         if recorder is not None:
             recorder.observe(obs)
-        obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
+        obs, reward, terminated, truncated, _ = env.step(act(obs))
         total += float(reward)
         steps += 1
         if terminated or truncated:
@@ -119,7 +123,7 @@ class Evaluator:
             try:
                 statistic = self.policy.statistic if training else None
                 recorder = statistic.recorder(offspring.env_seed) if statistic is not None else None
-                ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings, recorder)
+                ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings, recorder, training)
                 frames = episode_frames(self.config.env, self.env, steps)
                 return Score(offspring.id, ret, steps, frames, recorder.result() if recorder else None)
             except Exception as exc:  # an emulator or user env may raise anything

@@ -71,7 +71,9 @@ def test_each_strategy_takes_its_own_keys():
     )
     with pytest.raises(ConfigError, match="optimizer.step: not a parameter of canonical"):
         load_config(None, ["optimizer.step=sgd"])
-    with pytest.raises(ConfigError, match="optimizer.step: unknown step rule 'rmsprop' \\(allowed: adam, sgd\\)"):
+    with pytest.raises(
+        ConfigError, match="optimizer.step: unknown step rule 'rmsprop' \\(allowed: adam, sgd, clipup\\)"
+    ):
         load_config(None, ["optimizer.name=openai", "optimizer.step=rmsprop"])
     for name in STRATEGIES.names():
         params = STRATEGIES.get(name).Params

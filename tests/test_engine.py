@@ -153,3 +153,13 @@ def test_evaluator_timings_account_for_each_episode():
     assert t.play > 0 and t.reset > 0 and t.perturb > 0 and t.refresh >= 0
     assert t.busy() == pytest.approx(t.play + t.reset + t.perturb + t.refresh)
     assert Timings().busy() == 0.0
+
+
+def test_plot_smoothing_leaves_out_generations_without_a_value():
+    """A run with eval.episodes 0 (or a generation without eval_return) must not plot as 0."""
+    from es_ray.plot import smooth
+
+    y = np.array([1.0, 3.0, np.nan, 5.0, np.nan, np.nan, np.nan, 9.0])
+    np.testing.assert_array_equal(smooth(y, 2), [1.0, 2.0, 3.0, 5.0, 5.0, np.nan, np.nan, 9.0])
+    assert np.isnan(smooth(np.full(6, np.nan), 3)[2:]).all()
+    np.testing.assert_allclose(smooth(np.arange(6.0), 3)[2:], [1.0, 2.0, 3.0, 4.0])

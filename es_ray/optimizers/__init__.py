@@ -10,6 +10,7 @@ from ..registry import STRATEGIES
 from .base import ESOptimizer
 from .canonical import CanonicalES, log_weights
 from .openai import OpenAIES, centered_ranks
+from .pgpe import PGPE
 from .sep_cma import SepCMAES
 from .snes import SNES
 
@@ -19,6 +20,7 @@ __all__ = [
     "OpenAIES",
     "SepCMAES",
     "SNES",
+    "PGPE",
     "log_weights",
     "centered_ranks",
     "make_optimizer",

@@ -1,8 +1,10 @@
-"""First-order steps used by OpenAI ES, as in the OpenAI ES starter code.
+"""First-order step rules: Adam and SGD with momentum (the OpenAI ES starter's), and ClipUp
+(Toklu et al. 2020, PGPE's in EvoTorch).
 
 Each `step(grad)` takes the gradient of a loss to *minimise* and returns the change
 to add to θ. All state is float32 numpy arrays plus a step count, so it fits in a
-checkpoint as `.npz`.
+checkpoint as `.npz`. `build(dim, lr, momentum, max_speed)` makes one from a strategy's
+parameters; a rule ignores those it has no use for.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ import numpy as np
 
 class Adam:
     @classmethod
-    def build(cls, dim: int, lr: float, momentum: float) -> Adam:  # momentum is SGD's; Adam has β1
-        return cls(dim, lr)
+    def build(cls, dim: int, lr: float, momentum: float, max_speed: float | None = None) -> Adam:
+        return cls(dim, lr)  # momentum is SGD's and ClipUp's (Adam has β1), max_speed ClipUp's
 
     def __init__(self, dim: int, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8):
         self.lr, self.beta1, self.beta2, self.eps = lr, beta1, beta2, eps
@@ -42,7 +44,7 @@ class Adam:
 
 class SGDMomentum:
     @classmethod
-    def build(cls, dim: int, lr: float, momentum: float) -> SGDMomentum:
+    def build(cls, dim: int, lr: float, momentum: float, max_speed: float | None = None) -> SGDMomentum:
         return cls(dim, lr, momentum)
 
     def __init__(self, dim: int, lr: float, momentum: float = 0.9):
@@ -53,6 +55,42 @@ class SGDMomentum:
         self.v *= self.momentum
         self.v += (1 - self.momentum) * grad
         return (-self.lr * self.v).astype(np.float32)
+
+    def state_dict(self) -> dict:
+        return {"v": self.v.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.v[:] = state["v"]
+
+
+class ClipUp:
+    """Toklu, Liskowski & Srivastava 2020, "ClipUp: a simple and powerful optimizer for
+    distribution-based policy evolution", Algorithm 1:
+
+        v ← m·v + α · g/‖g‖;   if ‖v‖ > v_max: v ← v_max · v/‖v‖;   θ ← θ + v
+
+    (g is the ascent direction: the negated gradient `step` is given). The paper sets
+    α = v_max / 2; `build` does so when no max_speed is given."""
+
+    @classmethod
+    def build(cls, dim: int, lr: float, momentum: float, max_speed: float | None = None) -> ClipUp:
+        return cls(dim, lr, 2 * lr if max_speed is None else max_speed, momentum)
+
+    def __init__(self, dim: int, lr: float, max_speed: float, momentum: float = 0.9):
+        self.lr, self.max_speed, self.momentum = lr, max_speed, momentum
+        self.v = np.zeros(dim, dtype=np.float32)
+
+    def step(self, grad: np.ndarray) -> np.ndarray:
+        ascent = -np.asarray(grad, dtype=np.float64)
+        norm = np.linalg.norm(ascent)
+        v = self.momentum * self.v.astype(np.float64)
+        if norm > 0:
+            v += self.lr * ascent / norm
+        speed = np.linalg.norm(v)
+        if speed > self.max_speed:
+            v *= self.max_speed / speed
+        self.v[:] = v
+        return self.v.copy()
 
     def state_dict(self) -> dict:
         return {"v": self.v.copy()}
