@@ -3,8 +3,8 @@
 # 0.005 on the starter's g (Σ r ε / λ, divide_by_sigma: false), an MLP 256-256 tanh with
 # continuous outputs, action noise 0.01 in training, observation statistics from 1 % of steps.
 # The starter's batch is at least 10,000 episodes and 100,000 steps per generation; es_ray's
-# is a fixed λ = 10,000 episodes (5,000 mirrored pairs). Salimans et al. (2017) report
-# Humanoid walking (a return of 6,000) in 10 minutes on 1,440 CPUs (80 machines × 18 cores).
+# is a fixed λ = 10,000 episodes (5,000 mirrored pairs). Salimans et al. (2017) report 3D
+# humanoid walking in 10 minutes on 1,440 CPUs.
 name: humanoid_openai
 seed: 0
 env:
