@@ -181,13 +181,14 @@ def test_each_mujoco_env_trains_and_evaluates(ray_local, tmp_path, env_id):
 
 
 def test_hopper_theta_and_moments_identical_with_1_2_3_workers_and_after_resume(ray_local, tmp_path):
+    noisy = "policy.action_noise=0.05"  # the training episodes' action noise comes from their seeds
     runs = []
     for n in (1, 2, 3):
-        train(mujoco_run("Hopper-v5", f"workers.num={n}", "stop.generations=3"), tmp_path / f"w{n}", **QUIET)
+        train(mujoco_run("Hopper-v5", f"workers.num={n}", "stop.generations=3", noisy), tmp_path / f"w{n}", **QUIET)
         runs.append(tmp_path / f"w{n}")
     part = tmp_path / "part"
-    train(mujoco_run("Hopper-v5", "workers.num=2", "stop.generations=1"), part, **QUIET)
-    train(mujoco_run("Hopper-v5", "workers.num=3", "stop.generations=3"), part, resume=True, **QUIET)
+    train(mujoco_run("Hopper-v5", "workers.num=2", "stop.generations=1", noisy), part, **QUIET)
+    train(mujoco_run("Hopper-v5", "workers.num=3", "stop.generations=3", noisy), part, resume=True, **QUIET)
     runs.append(part)
     theta = np.load(runs[0] / "theta.npy")
     state = policy_state.load(runs[0] / policy_state.STATE_FILE)
