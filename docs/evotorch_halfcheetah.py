@@ -2,7 +2,10 @@
 policy and observation normalisation on HalfCheetah-v5 for a wall-clock budget, then its final
 center's return, mean of 5 episodes. EvoTorch comes with es_ray's test extra.
 
-    python docs/evotorch_halfcheetah.py 600 evotorch_halfcheetah.json
+    python docs/evotorch_halfcheetah.py 600 evotorch_halfcheetah.json [SEED]
+
+The seed goes to torch only: EvoTorch's Ray actors draw their own episodes' starts, so two runs
+with the same seed still differ.
 
 The hyperparameters are es_ray's configs/mujoco/halfcheetah.yaml (EvoTorch's rl_clipup.py
 values for linear policies, popsize 40).
@@ -20,7 +23,7 @@ from evotorch.neuroevolution import GymNE
 
 budget = float(sys.argv[1]) if len(sys.argv) > 1 else 600.0
 out = sys.argv[2] if len(sys.argv) > 2 else "evotorch_halfcheetah.json"
-torch.manual_seed(0)
+torch.manual_seed(int(sys.argv[3]) if len(sys.argv) > 3 else 0)
 problem = GymNE(
     env="HalfCheetah-v5", network="Linear(obs_length, act_length)", observation_normalization=True, num_actors=2
 )

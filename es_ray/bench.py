@@ -17,8 +17,9 @@
        fast step, measured in turns (each combination once per round, median of the rounds).
 
     g. continuous control: HalfCheetah-v5, the linear policy on normalised observations — env
-       steps/s of a plain loop (one process, the same env and policy, no Ray) and steps/s per
-       core of PGPE generations on all cores, measured plain, es_ray, plain; g / plain.
+       steps/s of a plain loop (one process, the same env and policy, no Ray), alone and one per
+       core side by side, against steps/s per core of PGPE generations on all cores and on one
+       worker, in turns; the ratios to the loop alone and to the loops side by side.
 
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
@@ -39,6 +40,7 @@ import numpy as np
 from .cli import ArgParser
 
 PAPER_LAMBDA, PAPER_MU = 798, 50
+PARTS = "feabdgc"  # in the order they run
 PHASES = ("play", "reset", "refresh", "perturb")  # fields of rollout.Timings
 
 
@@ -254,9 +256,10 @@ def _mujoco_config(sets: list[str]):
     return load_config(root / "configs" / "mujoco" / "halfcheetah.yaml", ["checkpoint.every=null", *sets])
 
 
-def mujoco_plain(steps: int) -> dict:
+def mujoco_plain(steps: int, start=None) -> dict:
     """Env steps/s of HalfCheetah with the linear policy (normalised observations, moments
-    installed) in this process: reset, then act and step until `steps` steps are done."""
+    installed) in this process: reset, then act and step until `steps` steps are done; the
+    clock starts after `start.wait()` when a barrier is given."""
     from .envs import make_env
     from .rollout import build_policy
 
@@ -266,6 +269,8 @@ def mujoco_plain(steps: int) -> dict:
     policy.set_state(policy.initial_state(env, None))
     rng = np.random.default_rng(0)
     policy.set_flat((0.1 * rng.standard_normal(policy.num_params)).astype(np.float32))
+    if start is not None:
+        start.wait()
     done, t0, episode = 0, time.perf_counter(), 0
     while done < steps:
         obs, _ = env.reset(seed=episode)
@@ -276,6 +281,26 @@ def mujoco_plain(steps: int) -> dict:
             if terminated or truncated:
                 break
     return {"steps": steps, "steps_per_s": steps / (time.perf_counter() - t0)}
+
+
+def _plain_in_process(steps: int, start, results) -> None:
+    results.put(mujoco_plain(steps, start)["steps_per_s"])
+
+
+def mujoco_plain_side_by_side(processes: int, steps: int) -> list[float]:
+    """`mujoco_plain` in `processes` processes at once, started together: the steps/s of a plain
+    loop when every core is busy, as every core is in a training run."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process that holds Ray's threads
+    start, results = ctx.Barrier(processes), ctx.Queue()
+    procs = [ctx.Process(target=_plain_in_process, args=(steps, start, results)) for _ in range(processes)]
+    for proc in procs:
+        proc.start()
+    rates = [results.get(timeout=600) for _ in procs]
+    for proc in procs:
+        proc.join()
+    return sorted(rates)
 
 
 def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> dict:
@@ -304,7 +329,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
     import pickle
 
     from .noise import NoiseTable, make_table
-    from .optimizers import PGPE, SNES, CanonicalES, OpenAIES, SepCMAES
+    from .optimizers import PGPE, SNES, CanonicalES, DeepGA, OpenAIES, SepCMAES
 
     dim = 1_687_212  # the Nature network with 6 actions
     noise = NoiseTable(make_table(noise_size, 0), dim)
@@ -317,15 +342,20 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
         ("sep_cma_es", SepCMAES(theta0, noise, PAPER_LAMBDA, 0.01)),
         ("snes", SNES(theta0, noise, PAPER_LAMBDA, 0.01)),
         ("pgpe", PGPE(theta0, noise, PAPER_LAMBDA, radius_init=0.01 * np.sqrt(dim))),
+        ("ga", DeepGA(theta0, noise, PAPER_LAMBDA, truncation=20, sigma=0.002)),  # the paper's T = 20
     )
     for name, opt in strategies:
         times = []
-        for _ in range(repeats):
+        for _ in range(repeats + (name == "ga")):  # the GA's first tell goes from 1 parent to T
             offspring = opt.ask(rng)
             scores = rng.standard_normal(PAPER_LAMBDA)
+            told = {}
+            if name == "ga":  # the validation returns of its elite candidates
+                told["validation"] = rng.standard_normal(len(opt.validation_candidates(offspring, scores)))
             t0 = time.perf_counter()
-            opt.tell(offspring, scores)
+            opt.tell(offspring, scores, **told)
             times.append(time.perf_counter() - t0)
+        times = times[1:] if name == "ga" else times
         out[f"{name}_update_s"] = statistics.median(times)
         out[f"{name}_search_state_bytes"] = len(pickle.dumps(opt.search_state(), protocol=5))
     return out
@@ -406,7 +436,18 @@ def main(argv=None) -> int:
     p = ArgParser(prog="python -m es_ray.bench", description="Benchmark es_ray on this machine.")
     p.add_argument("--quick", action="store_true", help="small sizes: a smoke test, not the targets")
     p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument(
+        "--parts",
+        default=PARTS,
+        help=f"which parts to run, as letters (default {PARTS}); b brings a and d with it, as it is compared with a",
+    )
     args = p.parse_args(argv)
+    unknown = sorted(set(args.parts) - set(PARTS))
+    if unknown or not args.parts:
+        p.error(
+            f"--parts {args.parts!r}: unknown part(s) {', '.join(unknown) or 'none given'}; allowed: letters of {PARTS}"
+        )
+    parts = set(args.parts) | ({"a", "b", "d"} if set(args.parts) & {"b", "d"} else set())
     quick = args.quick
     cores = os.cpu_count() or 1
     results: dict = {"quick": quick, "cpus": cores, "machine": os.uname().machine}
@@ -414,106 +455,131 @@ def main(argv=None) -> int:
     def show(key, text):
         print(f"{key}: {text}", flush=True)
 
-    f = strategy_references(seeds=1 if quick else 5)
-    results["f_strategy_references"] = f
-    show(
-        "f. evaluations to 1e-8, 20-D (median)",
-        "; ".join(
-            f"{problem}: " + ", ".join(f"{k} {v['median']:,}" for k, v in runs.items()) for problem, runs in f.items()
-        ),
-    )
+    if "f" in parts:
+        f = strategy_references(seeds=1 if quick else 5)
+        results["f_strategy_references"] = f
+        show(
+            "f. evaluations to 1e-8, 20-D (median)",
+            "; ".join(
+                f"{problem}: " + ", ".join(f"{k} {v['median']:,}" for k, v in runs.items())
+                for problem, runs in f.items()
+            ),
+        )
 
-    e = atari_steps(300 if quick else 3000, rounds=1 if quick else 5)
-    results["e_atari_step"] = e
-    show(
-        "e. Atari step alone (Pong, ms per agent step, median of rounds)",
-        ", ".join(f"{k.replace('_', ' ')} {v['ms_per_step']:.3f}" for k, v in e.items()),
-    )
+    if "e" in parts:
+        e = atari_steps(300 if quick else 3000, rounds=1 if quick else 5)
+        results["e_atari_step"] = e
+        show(
+            "e. Atari step alone (Pong, ms per agent step, median of rounds)",
+            ", ".join(f"{k.replace('_', ' ')} {v['ms_per_step']:.3f}" for k, v in e.items()),
+        )
 
-    a_plain = plain_limit(300 if quick else 3000, fast=False)
-    a_fast = plain_limit(300 if quick else 3000, fast=True)
-    results["a_plain_limit"] = {"library_path": a_plain, "fast_path": a_fast}
-    show(
-        "a. plain limit (1 process, 1 thread, Pong, Nature+VBN)",
-        f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
-        f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths",
-    )
+    if "a" in parts:
+        a_plain = plain_limit(300 if quick else 3000, fast=False)
+        a_fast = plain_limit(300 if quick else 3000, fast=True)
+        results["a_plain_limit"] = {"library_path": a_plain, "fast_path": a_fast}
+        show(
+            "a. plain limit (1 process, 1 thread, Pong, Nature+VBN)",
+            f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
+            f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths",
+        )
 
+    if not parts & {"b", "g", "c"}:
+        return _write(results, args.json)
     import ray
 
     ray.init(num_cpus=cores, include_dashboard=False, logging_level=logging.WARNING)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            noise_size = 25_000_000 if quick else 250_000_000
-            b, driver = es_generations(
-                cores,
-                lam=2 * cores if quick else 8 * cores,
-                cap=200 if quick else 1000,
-                generations=2 if quick else 4,
-                noise_size=noise_size,
-                run_dir=f"{tmp}/b",
-            )
-            # a again right after b: this machine's speed drifts by tens of per cent over
-            # minutes, so b is compared with the mean of the a measured on either side of it.
-            a_after = plain_limit(300 if quick else 3000, fast=True)
-            results["a_plain_limit"]["fast_path_after_b"] = a_after
-            a_fast_mean = (a_fast["frames_per_s"] + a_after["frames_per_s"]) / 2
-            b["ratio_to_plain_library_path"] = b["frames_per_s_per_core"] / a_plain["frames_per_s"]
-            b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast_mean
-            results["b_es_ray"] = b
-            share = b["worker_time"]["share"]
-            show(
-                "b. es_ray ES generations on Pong",
-                f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
-                f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
-                f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
-                f"{a_after['frames_per_s']:,.0f} after b); worker time: "
-                + ", ".join(f"{k} {v:.1%}" for k, v in share.items()),
-            )
-            d = memory(driver, noise_size * 4)
-            results["d_memory"] = d
-            show(
-                "d. memory",
-                f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
-                f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
-                f"{d['node_pss_mib']} MiB vs {d['node_pss_if_each_worker_copied_the_table_mib']} MiB if each worker "
-                f"copied the table; {d['object_store']}",
-            )
-            ray.get(driver.shutdown.remote())
-            ray.kill(driver)
-            del driver
-            plain_steps = 3_000 if quick else 30_000
-            g_before = mujoco_plain(plain_steps)
-            g = mujoco_generations(cores, 2 * cores if quick else 20 * cores, 1 if quick else 4, f"{tmp}/g")
-            g_after = mujoco_plain(plain_steps)
-            plain = (g_before["steps_per_s"] + g_after["steps_per_s"]) / 2
-            g["plain_steps_per_s"] = [g_before["steps_per_s"], g_after["steps_per_s"]]
-            g["ratio_to_plain"] = g["steps_per_s_per_core"] / plain
-            results["g_mujoco"] = g
-            show(
-                "g. HalfCheetah, linear policy + observation normalisation",
-                f"plain loop {g_before['steps_per_s']:,.0f} / {g_after['steps_per_s']:,.0f} steps/s (before / "
-                f"after); es_ray PGPE {g['steps_per_s_per_core']:,.0f} steps/s per core ({cores} workers, "
-                f"λ = {g['lambda']}); ratio {g['ratio_to_plain']:.2f}; worker time: "
-                + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
-            )
-            u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
-            c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
-            results["c_driver"] = {"update": u, "dispatch": c}
-            updates = ", ".join(
-                f"{n} {u[n + '_update_s']:.3f} s ({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
-                for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe")
-            )
-            show(
-                "c. driver",
-                f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: {updates}; dispatch+collect "
-                f"{c['per_offspring_us']:.0f} µs per offspring (null env, λ={c['lambda']:,})",
-            )
+            if "b" in parts:
+                noise_size = 25_000_000 if quick else 250_000_000
+                b, driver = es_generations(
+                    cores,
+                    lam=2 * cores if quick else 8 * cores,
+                    cap=200 if quick else 1000,
+                    generations=2 if quick else 4,
+                    noise_size=noise_size,
+                    run_dir=f"{tmp}/b",
+                )
+                # a again right after b: this machine's speed drifts by tens of per cent over
+                # minutes, so b is compared with the mean of the a measured on either side of it.
+                a_after = plain_limit(300 if quick else 3000, fast=True)
+                results["a_plain_limit"]["fast_path_after_b"] = a_after
+                a_fast_mean = (a_fast["frames_per_s"] + a_after["frames_per_s"]) / 2
+                b["ratio_to_plain_library_path"] = b["frames_per_s_per_core"] / a_plain["frames_per_s"]
+                b["ratio_to_plain_fast_path"] = b["frames_per_s_per_core"] / a_fast_mean
+                results["b_es_ray"] = b
+                share = b["worker_time"]["share"]
+                show(
+                    "b. es_ray ES generations on Pong",
+                    f"{b['frames_per_s_per_core']:,.0f} training frames/s per core "
+                    f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
+                    f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
+                    f"{a_after['frames_per_s']:,.0f} after b); worker time: "
+                    + ", ".join(f"{k} {v:.1%}" for k, v in share.items()),
+                )
+                d = memory(driver, noise_size * 4)
+                results["d_memory"] = d
+                show(
+                    "d. memory",
+                    f"noise table {d['noise_table_mib']:.0f} MiB, {d['workers']} workers: worker RSS "
+                    f"{d['worker_rss_mib']} MiB, private (USS) {d['worker_uss_mib']} MiB; node total (PSS) "
+                    f"{d['node_pss_mib']} MiB vs {d['node_pss_if_each_worker_copied_the_table_mib']} MiB if each "
+                    f"worker copied the table; {d['object_store']}",
+                )
+                ray.get(driver.shutdown.remote())
+                ray.kill(driver)
+                del driver
+            if "g" in parts:
+                # In turns, so drift hits all alike: a lone plain loop, plain loops on every core at
+                # once, the training run on every core, the run on one worker (the driver and Ray
+                # then have a core of their own), and the two plain baselines again.
+                plain_steps = 3_000 if quick else 30_000
+                lam, gens = (2 * cores, 1) if quick else (20 * cores, 4)
+                lone = [mujoco_plain(plain_steps)["steps_per_s"]]
+                side = [statistics.mean(mujoco_plain_side_by_side(cores, plain_steps))]
+                g = mujoco_generations(cores, lam, gens, f"{tmp}/g")
+                g1 = mujoco_generations(1, lam // cores, gens, f"{tmp}/g1")
+                lone.append(mujoco_plain(plain_steps)["steps_per_s"])
+                side.append(statistics.mean(mujoco_plain_side_by_side(cores, plain_steps)))
+                g["plain_steps_per_s"], g["plain_side_by_side_steps_per_s"] = lone, side
+                g["ratio_to_plain"] = g["steps_per_s_per_core"] / statistics.mean(lone)
+                g["ratio_to_plain_side_by_side"] = g["steps_per_s_per_core"] / statistics.mean(side)
+                g["one_worker"] = {**g1, "ratio_to_plain": g1["steps_per_s"] / statistics.mean(lone)}
+                results["g_mujoco"] = g
+                show(
+                    "g. HalfCheetah, linear policy + observation normalisation",
+                    f"plain loop alone {lone[0]:,.0f} / {lone[1]:,.0f} steps/s, {cores} side by side "
+                    f"{side[0]:,.0f} / {side[1]:,.0f} each (before / after); es_ray PGPE on {cores} workers "
+                    f"{g['steps_per_s_per_core']:,.0f} steps/s per core (λ = {g['lambda']}): ratio "
+                    f"{g['ratio_to_plain']:.2f} to the loop alone, {g['ratio_to_plain_side_by_side']:.2f} to the "
+                    f"loops side by side; on 1 worker {g1['steps_per_s']:,.0f} steps/s, ratio "
+                    f"{g['one_worker']['ratio_to_plain']:.2f} to the loop alone; worker time ({cores} workers): "
+                    + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
+                )
+            if "c" in parts:
+                u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)
+                c = dispatch_cost(cores, 2_000 if quick else 10_000, f"{tmp}/c")
+                results["c_driver"] = {"update": u, "dispatch": c}
+                updates = ", ".join(
+                    f"{n} {u[n + '_update_s']:.3f} s "
+                    f"({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
+                    for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe", "ga")
+                )
+                show(
+                    "c. driver",
+                    f"update at d={u['dim']:,}, λ={PAPER_LAMBDA}: {updates}; dispatch+collect "
+                    f"{c['per_offspring_us']:.0f} µs per offspring (null env, λ={c['lambda']:,})",
+                )
     finally:
         ray.shutdown()
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    return _write(results, args.json)
+
+
+def _write(results: dict, path: str | None) -> int:
+    if path:
+        Path(path).write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {path}")
     return 0
 
 

@@ -27,11 +27,20 @@ from .envs import make_env
 from .noise import NoiseTable, Perturbation, make_table
 from .optimizers import make_optimizer
 from .pool import Members, RunFailed, WorkerPool
-from .protocol import Offspring, Task
+from .protocol import Offspring, Score, Task
 from .resources import REPORT_S, eval_cpus
 from .rollout import build_policy
 from .rundir import RunDir, versions
-from .seeding import EVAL_EPISODE, INIT, NOISE_INDICES, REFERENCE, TRAIN_EPISODE, episode_seed, stream
+from .seeding import (
+    EVAL_EPISODE,
+    INIT,
+    NOISE_INDICES,
+    REFERENCE,
+    TRAIN_EPISODE,
+    VALIDATION_EPISODE,
+    episode_seed,
+    stream,
+)
 from .tensorboard import ScalarLog
 
 
@@ -180,6 +189,7 @@ class Driver:
         scores = self.pool.dispatch(
             gen, search_ref, offspring, range(self.num_workers), self.chunk_size, self.policy_state_ref
         )
+        validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
         if self.eval_member is not None and evaluation is None:
             self.events.append(f"generation {gen} has no eval_return")
@@ -187,21 +197,37 @@ class Driver:
         with self.commit_lock:
             if self.interrupted:  # save_interrupted has run: this generation is dropped, as it said
                 return {"stop": "interrupted", "events": []}
-            return self._commit(gen, t_gen, perturbations, scores, eval_return, search)
+            return self._commit(gen, t_gen, perturbations, scores, eval_return, search, validation)
 
-    def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search) -> dict:
+    def _validate(self, gen: int, search_ref, perturbations, scores) -> list[Score] | None:
+        """Strategies that pick among their best by extra episodes (the Deep GA's elite) name
+        the candidates; each plays `validation_episodes` more episodes, no statistic recorded."""
+        repeats = getattr(self.opt, "validation_episodes", 0)
+        if not repeats:
+            return None
+        candidates = self.opt.validation_candidates(perturbations, [s.ret for s in scores])
+        episodes = [p for p in candidates for _ in range(repeats)]
+        seed = self.cfg.seed
+        offspring = [Offspring(k, p, episode_seed(seed, VALIDATION_EPISODE, gen, k)) for k, p in enumerate(episodes)]
+        return self.pool.dispatch(
+            gen, search_ref, offspring, range(self.num_workers), self.chunk_size, self.policy_state_ref, training=False
+        )
+
+    def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search, validation=None) -> dict:
         """The end of a generation: counters, the update, the policy state, metrics, checkpoints."""
         returns = np.array([s.ret for s in scores])
-        gen_frames = sum(s.frames for s in scores)
+        played = scores + (validation or [])  # validation episodes count in the frame budget, as in the paper
+        gen_frames = sum(s.frames for s in played)
         self.frames += gen_frames
-        self.episodes += len(scores)
+        self.episodes += len(played)
         elapsed = time.time() - self.t_start
         progress = Progress(gen + 1, self.frames, elapsed)
         stop = self.budget.stop_reason(progress, eval_return)
         if stop == "eval_return":
             step_norm = 0.0  # θ_t reached the target: keep it rather than step away from it
         else:
-            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns)))
+            told = {} if validation is None else {"validation": self._validation_means(validation)}
+            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
         state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
@@ -211,7 +237,7 @@ class Driver:
         row = {
             "generation": gen,
             "frames": self.frames,
-            "episodes": len(scores),
+            "episodes": len(played),
             "time_s": round(elapsed, 3),
             "train_mean": float(finite.mean()) if finite.size else float("nan"),
             "train_max": float(finite.max()) if finite.size else float("nan"),
@@ -232,6 +258,12 @@ class Driver:
             self.scalars.close()
         events, self.events = self.events, []
         return {**row, "stop": stop, "events": events, "budget": self.budget.fraction(progress)}
+
+    def _validation_means(self, validation: list[Score]) -> list[float]:
+        """The mean return of each validation candidate (its episodes are consecutive)."""
+        repeats = self.opt.validation_episodes
+        returns = np.array([s.ret for s in validation], dtype=np.float64).reshape(-1, repeats)
+        return [float(r) for r in returns.mean(axis=1)]
 
     def _maybe_checkpoint(self, stop: str | None, progress: Progress) -> None:
         mark = None

@@ -26,10 +26,12 @@ def make_table(size: int, seed: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Perturbation:
-    """θ + sign·σ·ε with ε = table[index : index + dim]; sign 0 means θ itself."""
+    """θ + sign·σ·ε with ε = table[index : index + dim]; sign 0 means θ itself. `parent` names
+    which of the generation's parents θ is, for strategies with several (the Deep GA's)."""
 
     index: int
     sign: int
+    parent: int = 0
 
 
 class NoiseTable:

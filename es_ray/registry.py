@@ -42,6 +42,7 @@ STRATEGIES = Registry(
         "sep_cma_es": "es_ray.optimizers.sep_cma:SepCMAES",  # Ros & Hansen 2008, diagonal CMA-ES
         "snes": "es_ray.optimizers.snes:SNES",  # Schaul, Glasmachers & Schmidhuber 2011
         "pgpe": "es_ray.optimizers.pgpe:PGPE",  # Sehnke et al. 2010, with ClipUp (Toklu et al. 2020)
+        "ga": "es_ray.optimizers.ga:DeepGA",  # Such et al. 2017, Deep Neuroevolution
     },
 )
 STEP_RULES = Registry(

@@ -2,6 +2,7 @@
 
     python -m es_ray.run [--config FILE] [--set KEY=VALUE]... [--out DIR] [--address ADDR]
     python -m es_ray.run --resume RUN_DIR [--set stop.KEY=VALUE]... [--address ADDR]
+    python -m es_ray.run --fork RUN_OR_CHECKPOINT_DIR [--set optimizer.KEY=VALUE]... --out NEW
 
 Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job).
 """
@@ -32,9 +33,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--out", help="run directory (default: runs/<name>-<timestamp>)")
     p.add_argument("--address", help="Ray cluster to join: auto or HOST:PORT (default: start Ray locally)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its newest valid checkpoint")
+    p.add_argument(
+        "--fork",
+        metavar="RUN_OR_CHECKPOINT_DIR",
+        help="start a new run (--out) from a run's newest checkpoint, or from a checkpoint, with --set changes",
+    )
     args = p.parse_args(argv)
     if args.resume and (args.config or args.out):
         p.error("--resume takes the config and directory of the run; drop --config/--out")
+    if args.fork and (args.config or args.resume):
+        p.error("--fork takes the config of the checkpoint it starts from; drop --config/--resume")
+    if args.fork and not args.out:
+        p.error("--fork needs --out NEW, the new run's directory")
     return args
 
 
@@ -54,6 +64,15 @@ def resume_config(args: argparse.Namespace) -> Config:
                 "stop.*, workers.*, checkpoint.*, eval.num_cpus",
             )
     return load_config(run / "config.yaml", args.set, saved=True)
+
+
+def ckpt_config(path: Path) -> Config:
+    from . import checkpoint as ckpt
+
+    try:
+        return ckpt.load(path).config
+    except ckpt.CheckpointError as exc:
+        raise ConfigError("--fork", str(exc), "a valid es_ray checkpoint") from None
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
@@ -173,6 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.resume:
             config, out = resume_config(args), Path(args.resume)
+        elif args.fork:
+            from .fork import fork, forked_config, source_checkpoint
+
+            check_out_dir(args.out)
+            source = source_checkpoint(Path(args.fork))
+            forked_config(ckpt_config(source), args.set)  # refuse a bad --set before anything is written
+            config, out = fork(source, args.set, Path(args.out)), Path(args.out)
         else:
             config = resolve_config(args)
             check_out_dir(args.out)
@@ -183,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
 
     catch_signals()  # until Ray starts; train() sets them again after ray.init
     try:
-        train(config, out, args.address, resume=bool(args.resume), handle_signals=True)
+        train(config, out, args.address, resume=bool(args.resume or args.fork), handle_signals=True)
     except Interrupted as exc:
         print(exc.resume_line, file=sys.stderr)
         return exc.exit_code

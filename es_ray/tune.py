@@ -2,6 +2,8 @@
 
     python -m es_ray.tune --config FILE --grid optimizer.mu=10,20,50 --grid optimizer.sigma=0.005,0.01
                           [--samples K] [--set KEY=VALUE]... [--scheduler asha] [--out DIR] [--address ADDR]
+    python -m es_ray.tune --config FILE --samples 4 --scheduler pbt --perturb optimizer.sigma
+                          [--perturb optimizer.lr] [--interval 4] [--quantile 0.25] [--out DIR]
 
 Each trial reserves its driver and all its workers together (a PlacementGroupFactory:
 an empty head bundle for the trial function and the driver, one CPU bundle per worker),
@@ -9,6 +11,12 @@ so trials never starve each other. Each trial writes an ordinary run directory u
 `<out>/runs/<trial>`, reports eval_return and frames to Tune every generation, and hands
 every es_ray checkpoint to Tune. Rerunning the same command with the same --out resumes an
 interrupted sweep: unfinished trials continue from their newest checkpoint, exactly.
+
+With `--scheduler pbt` (Ray Tune's PopulationBasedTraining, Jaderberg et al. 2017) the trials are
+a population: every `--interval` generations the bottom `--quantile` copies a top trial's
+checkpoint and perturbs the `--perturb` keys; the copy is an es_ray fork (es_ray.fork), so the
+trial continues in a new run directory `<trial>-fork<k>` whose run.json names its donor, and
+`<out>/lineage.json` lists every run directory's chain of forks.
 
 A sweep can also live in a file with a top-level `sweep:` section (see
 configs/tune/paper_mu.yaml): `sweep.base` names the run config, `sweep.grid` maps keys to
@@ -101,16 +109,24 @@ def run_trial(params: dict) -> None:
 
     from . import checkpoint as ckpt
     from .driver import Driver, generations
+    from .fork import fork
 
     config = trial_config(None, params["sets"], params["overrides"])
-    run_dir = Path(params["runs_root"]) / tune.get_context().get_trial_name()
+    runs_root = Path(params["runs_root"])
+    run_dir = current_run_dir(runs_root, tune.get_context().get_trial_name())
     resume = ckpt.latest_valid(run_dir, warn=lambda _: None) is not None
     restored = tune.get_checkpoint()
-    if not resume and restored is not None:  # the local run dir is gone: start from Tune's copy
+    if restored is not None:
         with restored.as_directory() as d:
-            target = run_dir / "checkpoints" / Path(d).name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copytree(d, target, dirs_exist_ok=True)
+            if resume and not is_own_checkpoint(run_dir, Path(d)):
+                # PBT's exploit: another trial's checkpoint under this trial's (explored) config
+                run_dir = next_run_dir(run_dir)
+                source = donor_checkpoint(runs_root, Path(d))
+                config = fork(source, [f"{k}={json.dumps(v)}" for k, v in flatten_overrides(config)], run_dir)
+            elif not resume:  # the local run dir is gone: start from Tune's copy
+                target = run_dir / "checkpoints" / _checkpoint_name(Path(d))
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copytree(d, target, dirs_exist_ok=True)
         resume = True
     driver = Driver.remote(config, str(run_dir), resume)
     reported = None
@@ -127,6 +143,54 @@ def run_trial(params: dict) -> None:
         else:
             tune.report(metrics)
     ray.kill(driver)  # before the trial ends, so its end does not look like a driver crash
+
+
+def current_run_dir(runs_root: Path, trial: str) -> Path:
+    """A trial's run directory: `<trial>`, then `<trial>-fork<k>` after its k-th PBT exploit."""
+    forks = sorted(runs_root.glob(f"{trial}-fork*"), key=lambda p: int(p.name.rsplit("-fork", 1)[1]))
+    return forks[-1] if forks else runs_root / trial
+
+
+def next_run_dir(run_dir: Path) -> Path:
+    base, _, k = run_dir.name.partition("-fork")
+    return run_dir.parent / f"{base}-fork{int(k or 0) + 1}"
+
+
+def _theta_bytes(checkpoint: Path) -> bytes:
+    import numpy as np
+
+    return np.load(checkpoint / "theta.npy", allow_pickle=False).tobytes()
+
+
+def _checkpoint_name(restored: Path) -> str:
+    """The es_ray name (gen_<N>) of a checkpoint that Tune copied under a name of its own."""
+    return f"gen_{json.loads((restored / 'state.json').read_text())['generation']:06d}"
+
+
+def is_own_checkpoint(run_dir: Path, restored: Path) -> bool:
+    """Whether Tune's checkpoint is a copy of one of this run's (a restart, not an exploit)."""
+    mine = run_dir / "checkpoints" / _checkpoint_name(restored)
+    return mine.is_dir() and _theta_bytes(mine) == _theta_bytes(restored)
+
+
+def donor_checkpoint(runs_root: Path, restored: Path) -> Path:
+    """The run directory's checkpoint that Tune's copy came from, so that the fork's lineage and
+    metrics name the donor run; Tune's copy itself where no run here holds it (another node)."""
+    for candidate in sorted(runs_root.glob(f"*/checkpoints/{_checkpoint_name(restored)}")):
+        if _theta_bytes(candidate) == _theta_bytes(restored):
+            return candidate
+    return restored
+
+
+def flatten_overrides(config: Config) -> list[tuple[str, object]]:
+    """The keys a fork may set, with the trial's values (its explored hyperparameters among them)."""
+    from .fork import FORK_KEYS
+
+    return [
+        (k, json.loads(v))
+        for k, v in (line.split("=", 1) for line in flatten(to_dict(config)))
+        if k.startswith(FORK_KEYS) and k != "optimizer.name"
+    ]
 
 
 def results_table(grid_keys: list[str], results) -> str:
@@ -150,6 +214,54 @@ def results_table(grid_keys: list[str], results) -> str:
     return "\n".join(lines)
 
 
+def config_value(config: Config, key: str):
+    section, _, name = key.partition(".")
+    return to_dict(config)[section][name]
+
+
+def pbt_mutations(args, first: Config, grid: dict) -> dict:
+    """PBT's explore space, {key: a log-uniform range around its value}; {} without pbt."""
+    from ray import tune
+
+    if args.scheduler != "pbt":
+        if args.perturb:
+            raise ConfigError("--perturb", "given without --scheduler pbt", "--scheduler pbt --perturb KEY")
+        return {}
+    if not args.perturb:
+        raise ConfigError("--perturb", "pbt has nothing to explore", "--perturb optimizer.sigma (and more)")
+    if args.interval < 1 or not 0 < args.quantile <= 0.5:
+        raise ConfigError("--interval/--quantile", f"{args.interval}, {args.quantile}", "an integer >= 1, (0, 0.5]")
+    population = math.prod(len(v) for v in grid.values()) if grid else 1
+    if population < 2 or int(population * args.quantile) < 1:
+        raise ConfigError(
+            "--quantile",
+            f"{args.quantile} of {population} trials is no trial: nothing would be exploited",
+            "more trials (--samples, --grid) or a larger --quantile",
+        )
+    mutations = {}
+    params = to_dict(first)["optimizer"]
+    for key in args.perturb:
+        name = key.removeprefix("optimizer.")
+        value = params.get(name) if key.startswith("optimizer.") else None
+        if isinstance(value, bool) or not isinstance(value, int | float) or value <= 0:
+            raise ConfigError(
+                "--perturb", f"{key!r} is not a positive number of the strategy", "optimizer.sigma, optimizer.lr, …"
+            )
+        mutations[key] = tune.loguniform(value / 4, value * 4)
+    return mutations
+
+
+def write_lineage(out: Path) -> Path:
+    """`<out>/lineage.json`: every run directory of the sweep with the forks that led to it."""
+    runs = {}
+    for info in sorted((out / "runs").glob("*/run.json")):
+        data = json.loads(info.read_text())
+        runs[info.parent.name] = data.get("lineage", [])
+    path = out / "lineage.json"
+    path.write_text(json.dumps(runs, indent=2) + "\n")
+    return path
+
+
 def parse_args(argv):
     p = ArgParser(
         prog="python -m es_ray.tune",
@@ -160,7 +272,16 @@ def parse_args(argv):
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2", help="grid-search a key")
     p.add_argument("--samples", type=int, default=1, help="repeat the grid over this many seeds")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every trial")
-    p.add_argument("--scheduler", choices=["fifo", "asha"], default="fifo")
+    p.add_argument("--scheduler", choices=["fifo", "asha", "pbt"], default="fifo")
+    p.add_argument(
+        "--perturb",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="pbt: a numeric optimizer key that explore perturbs (×0.8 or ×1.2, or resampled)",
+    )
+    p.add_argument("--interval", type=int, default=4, help="pbt: generations between exploit/explore steps")
+    p.add_argument("--quantile", type=float, default=0.25, help="pbt: the bottom fraction that copies the top one")
     p.add_argument("--out", default="runs/tune", help="sweep directory (rerun with the same --out to resume)")
     p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
     return p.parse_args(argv)
@@ -183,12 +304,15 @@ def main(argv=None) -> int:
         first = configs[0]
         if first.eval.episodes < 1:
             raise ConfigError("eval.episodes", "is 0 but Tune ranks trials by eval_return", "an integer >= 1")
+        mutations = pbt_mutations(args, first, grid)
+        if mutations:  # PBT exploits through checkpoints: one at every exploit/explore step
+            sets = [*sets, f"checkpoint.every={args.interval}"]
     except ConfigError as exc:
         return fail(exc)
 
     import ray
     from ray import tune
-    from ray.tune.schedulers import ASHAScheduler
+    from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
 
     from . import resources
 
@@ -214,17 +338,24 @@ def main(argv=None) -> int:
             )
         else:
             scheduler = None
+            if args.scheduler == "pbt":
+                scheduler = PopulationBasedTraining(
+                    time_attr="training_iteration",
+                    perturbation_interval=args.interval,
+                    quantile_fraction=args.quantile,
+                    hyperparam_mutations={"overrides": mutations},
+                    synch=True,  # all trials reach each step together: a small population is compared whole
+                )
             if args.scheduler == "asha":
                 scheduler = ASHAScheduler(
                     time_attr="training_iteration",
                     max_t=first.stop.generations or 10**6,
                     grace_period=max(1, (first.stop.generations or 20) // 10),
                 )
-            param_space = {
-                "sets": resolved_sets(base, sets),
-                "runs_root": str(out / "runs"),
-                "overrides": {k: tune.grid_search(v) for k, v in grid.items()},
-            }
+            overrides = {k: tune.grid_search(v) for k, v in grid.items()}
+            for key in mutations:  # a perturbed key not in the grid starts at the base config's value
+                overrides.setdefault(key, config_value(first, key))
+            param_space = {"sets": resolved_sets(base, sets), "runs_root": str(out / "runs"), "overrides": overrides}
             tuner = tune.Tuner(
                 trainable,
                 param_space=param_space,
@@ -243,7 +374,11 @@ def main(argv=None) -> int:
         if started:
             ray.shutdown()
     keys = sorted({k for r in results for k in r.config["overrides"]})
-    print(results_table(keys, results))
+    table = results_table(keys, results)
+    print(table)
+    (out / "results.md").write_text(table + "\n")
+    lineage = write_lineage(out)
+    print(f"wrote {out / 'results.md'} and {lineage}")
     try:
         best = results.get_best_result(metric="eval_return", mode="max", scope="all")
     except RuntimeError:

@@ -44,10 +44,18 @@ def test_cluster_file_is_valid_and_fits_the_paper_layout(name):
 
 
 def test_paper_configs_fill_the_cluster():
-    for path in sorted((ROOT / "configs" / "paper").glob("*.yaml")):
+    paths = sorted((ROOT / "configs" / "paper").glob("*.yaml"))
+    assert len([p for p in paths if p.stem.endswith("_ga")]) == 8
+    for path in paths:
         c = load_config(path)
-        assert c.optimizer.lam == 798 and c.env.max_episode_steps == 25_000
+        assert c.env.max_episode_steps == 25_000 and c.env.noop_max == 30
         assert c.workers.num + c.eval.num_cpus == PAPER_CPUS
+        if c.optimizer.name == "ga":  # Such et al. 2017's Atari setting (uber-research's ga_atari_config.json)
+            o = c.optimizer
+            assert (o.lam, o.truncation, o.sigma, o.validate, o.validation_episodes) == (1000, 20, 0.002, 10, 30)
+            assert c.stop.frames == 10**9 and c.stop.time_s is None
+            continue
+        assert c.optimizer.lam == 798
         assert c.stop.time_s == 10 * 3600  # the paper's "5 hours": 10 h on 400 CPUs, 2 offspring each
         assert c.checkpoint.mark_time_s == 2 * 3600 and c.checkpoint.mark_frames == 10**9  # its "1 hour"
         if c.optimizer.name == "canonical":

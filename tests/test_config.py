@@ -131,6 +131,20 @@ def test_bad_input_exits_2_with_one_error_line(case, tmp_path):
     assert not (tmp_path / "runs").exists()  # nothing started, nothing written
 
 
+@pytest.mark.parametrize("parts", ["gx", ""])
+def test_bench_refuses_unknown_parts_before_measuring(parts, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.bench", "--parts", parts, "--json", str(tmp_path / "b.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --parts") and "feabdgc" in lines[0], proc.stderr
+    assert proc.stdout == "" and not (tmp_path / "b.json").exists()
+
+
 def test_out_dir_with_files_is_refused_and_kept(tmp_path):
     out = tmp_path / "old_run"
     out.mkdir()

@@ -9,6 +9,7 @@ from ..noise import NoiseTable
 from ..registry import STRATEGIES
 from .base import ESOptimizer
 from .canonical import CanonicalES, log_weights
+from .ga import DeepGA
 from .openai import OpenAIES, centered_ranks
 from .pgpe import PGPE
 from .sep_cma import SepCMAES
@@ -21,6 +22,7 @@ __all__ = [
     "SepCMAES",
     "SNES",
     "PGPE",
+    "DeepGA",
     "log_weights",
     "centered_ranks",
     "make_optimizer",

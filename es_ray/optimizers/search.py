@@ -50,3 +50,28 @@ class DiagonalSearch:
 
     def mean_scale(self) -> float:
         return float(np.mean(self.scale, dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class ParentSearch:
+    """x = P[parent] + sign · σ · ε with several parents (the Deep GA's truncated population),
+    put once per generation as one |P| × d array; an offspring names its parent by position."""
+
+    parents: np.ndarray  # float32, |P| × d; parents[0] is θ
+    sigma: float
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.parents[0]
+
+    def write(self, noise: NoiseTable | None, p: Perturbation, out: np.ndarray) -> np.ndarray:
+        parent = self.parents[p.parent]
+        if p.sign == 0:
+            np.copyto(out, parent)
+            return out
+        np.multiply(noise.get(p.index), np.float32(p.sign * self.sigma), out=out)
+        out += parent
+        return out
+
+    def mean_scale(self) -> float:
+        return self.sigma
