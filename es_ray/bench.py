@@ -330,6 +330,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
 
     from .noise import NoiseTable, make_table
     from .optimizers import PGPE, SNES, CanonicalES, DeepGA, OpenAIES, SepCMAES
+    from .optimizers.novelty import NSRES
 
     dim = 1_687_212  # the Nature network with 6 actions
     noise = NoiseTable(make_table(noise_size, 0), dim)
@@ -343,15 +344,24 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
         ("snes", SNES(theta0, noise, PAPER_LAMBDA, 0.01)),
         ("pgpe", PGPE(theta0, noise, PAPER_LAMBDA, radius_init=0.01 * np.sqrt(dim))),
         ("ga", DeepGA(theta0, noise, PAPER_LAMBDA, truncation=20, sigma=0.002)),  # the paper's T = 20
+        ("nsr_es", NSRES(theta0, noise, PAPER_LAMBDA, sigma=0.02)),  # M = 5, k = 10, 128-byte behaviours
     )
     for name, opt in strategies:
+        if name == "nsr_es":
+            opt.archive += list(rng.integers(0, 256, (1000 - opt.meta_population, 128)).astype(np.float32))
         times = []
         for _ in range(repeats + (name == "ga")):  # the GA's first tell goes from 1 parent to T
+            if name == "nsr_es":  # the parents' behaviour episodes, as the driver plays them first
+                pending = opt.behaviour_candidates()
+                behaviours = list(rng.integers(0, 256, (len(pending), 128)).astype(np.float32))
+                opt.tell_behaviours(pending, [0.0] * len(pending), behaviours)
             offspring = opt.ask(rng)
             scores = rng.standard_normal(PAPER_LAMBDA)
             told = {}
             if name == "ga":  # the validation returns of its elite candidates
                 told["validation"] = rng.standard_normal(len(opt.validation_candidates(offspring, scores)))
+            if name == "nsr_es":  # RAM-sized behaviours, against an archive of 1,000
+                told["behaviours"] = list(rng.integers(0, 256, (PAPER_LAMBDA, 128)).astype(np.float32))
             t0 = time.perf_counter()
             opt.tell(offspring, scores, **told)
             times.append(time.perf_counter() - t0)
@@ -564,7 +574,7 @@ def main(argv=None) -> int:
                 updates = ", ".join(
                     f"{n} {u[n + '_update_s']:.3f} s "
                     f"({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
-                    for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe", "ga")
+                    for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe", "ga", "nsr_es")
                 )
                 show(
                     "c. driver",

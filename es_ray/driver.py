@@ -21,6 +21,7 @@ import torch
 
 from . import checkpoint as ckpt
 from . import policy_state
+from .behaviour import resolve as behaviour_name
 from .budget import Budget, Progress
 from .config import Config, to_dict
 from .envs import make_env
@@ -32,6 +33,7 @@ from .resources import REPORT_S, eval_cpus
 from .rollout import build_policy
 from .rundir import RunDir, versions
 from .seeding import (
+    BEHAVIOUR_EPISODE,
     EVAL_EPISODE,
     INIT,
     NOISE_INDICES,
@@ -102,6 +104,10 @@ class Driver:
         del table
         self.noise = NoiseTable(ray.get(self.noise_ref), self.num_params)
         self.opt = make_optimizer(config.optimizer, theta0, self.noise)
+        # A strategy that reads behaviours (novelty search) names how they are characterised.
+        named = getattr(self.opt, "behaviour", None)
+        self.behaviour = behaviour_name(named, config.env.id) if named else None
+        self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
         self.rng = stream(config.seed, NOISE_INDICES)
         self.generation, self.frames, self.episodes, elapsed = 0, 0, 0, 0.0
         self.mark_done = False
@@ -171,24 +177,25 @@ class Driver:
         if not self.started:  # not started by the caller: wait for the workers however long it takes
             self.start(None)
         gen, seed, t_gen = self.generation, self.cfg.seed, time.time()
-        perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign)
-        offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
         search = self.opt.search_state()
         search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
+        if not self._play_behaviours(gen, search_ref):
+            return {"stop": "interrupted", "events": []}
+        perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign, parent)
+        offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
 
         self.pool.collect_pings(timeout=0)  # workers back from a restart take work this generation
         eval_ref = None  # meanwhile the evaluation worker plays θ_t itself
         if self.eval_member is not None:
+            theta_parent = getattr(self.opt, "theta_parent", 0)  # which parent θ is, for strategies with several
             theta_t = tuple(
-                Offspring(k, Perturbation(0, 0), episode_seed(seed, EVAL_EPISODE, gen, k))
+                Offspring(k, Perturbation(0, 0, theta_parent), episode_seed(seed, EVAL_EPISODE, gen, k))
                 for k in range(self.cfg.eval.episodes)
             )
             task = Task(gen, search_ref, theta_t, self.policy_state_ref, training=False)
             eval_ref = self.pool.submit(self.eval_member, task)
 
-        scores = self.pool.dispatch(
-            gen, search_ref, offspring, range(self.num_workers), self.chunk_size, self.policy_state_ref
-        )
+        scores = self._play(gen, search_ref, offspring, training=True)
         validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
         if self.eval_member is not None and evaluation is None:
@@ -198,6 +205,26 @@ class Driver:
             if self.interrupted:  # save_interrupted has run: this generation is dropped, as it said
                 return {"stop": "interrupted", "events": []}
             return self._commit(gen, t_gen, perturbations, scores, eval_return, search, validation)
+
+    def _play_behaviours(self, gen: int, search_ref) -> bool:
+        """Novelty search needs the behaviour of each parent it may pick (the ones not played
+        since they last changed): one episode each, committed at once with its frames, so that a
+        checkpoint taken while the rest of the generation is in flight stays consistent. False:
+        the run was interrupted meanwhile."""
+        pending = self.opt.behaviour_candidates() if self.behaviour else []
+        if not pending:
+            return True
+        seed = self.cfg.seed
+        offspring = [Offspring(k, p, episode_seed(seed, BEHAVIOUR_EPISODE, gen, k)) for k, p in enumerate(pending)]
+        scores = self._play(gen, search_ref, offspring, training=False)
+        with self.commit_lock:
+            if self.interrupted:
+                return False
+            self.opt.tell_behaviours(pending, [s.ret for s in scores], [s.behaviour for s in scores])
+            self.frames += sum(s.frames for s in scores)
+            self.episodes += len(scores)
+            self.behaviour_episodes = len(scores)
+        return True
 
     def _validate(self, gen: int, search_ref, perturbations, scores) -> list[Score] | None:
         """Strategies that pick among their best by extra episodes (the Deep GA's elite) name
@@ -209,8 +236,20 @@ class Driver:
         episodes = [p for p in candidates for _ in range(repeats)]
         seed = self.cfg.seed
         offspring = [Offspring(k, p, episode_seed(seed, VALIDATION_EPISODE, gen, k)) for k, p in enumerate(episodes)]
+        return self._play(gen, search_ref, offspring, training=False)
+
+    def _play(self, gen: int, search_ref, offspring: list[Offspring], training: bool) -> list[Score]:
+        """Score `offspring` on the training workers with this generation's search and policy
+        state; training episodes record the policy's statistic, every one its behaviour if asked."""
         return self.pool.dispatch(
-            gen, search_ref, offspring, range(self.num_workers), self.chunk_size, self.policy_state_ref, training=False
+            gen,
+            search_ref,
+            offspring,
+            range(self.num_workers),
+            self.chunk_size,
+            self.policy_state_ref,
+            training=training,
+            behaviour=self.behaviour,
         )
 
     def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search, validation=None) -> dict:
@@ -227,6 +266,8 @@ class Driver:
             step_norm = 0.0  # θ_t reached the target: keep it rather than step away from it
         else:
             told = {} if validation is None else {"validation": self._validation_means(validation)}
+            if self.behaviour:
+                told["behaviours"] = [s.behaviour for s in scores]
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
         state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
@@ -237,7 +278,7 @@ class Driver:
         row = {
             "generation": gen,
             "frames": self.frames,
-            "episodes": len(played),
+            "episodes": len(played) + self.behaviour_episodes,
             "time_s": round(elapsed, 3),
             "train_mean": float(finite.mean()) if finite.size else float("nan"),
             "train_max": float(finite.max()) if finite.size else float("nan"),
@@ -248,6 +289,7 @@ class Driver:
             "step_norm": step_norm,
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
         }
+        self.behaviour_episodes = 0
         self.run.append_metrics(row)
         self.scalars.add(row)
         self._maybe_checkpoint(stop, progress)

@@ -105,9 +105,10 @@ class WorkerPool:
         chunk_size: int,
         policy_state_ref=None,
         training: bool = True,
+        behaviour: str | None = None,
     ) -> list[Score]:
         """Score `offspring` on `members` in chunks; see the module docstring. The tasks carry
-        `policy_state_ref` (the policy state of this generation) and `training`."""
+        `policy_state_ref` (the policy state of this generation), `training` and `behaviour`."""
         timeout = self.config.workers.timeout_s
         chunks = deque(tuple(offspring[i : i + chunk_size]) for i in range(0, len(offspring), chunk_size))
         inflight: dict = {}  # ref -> (member, chunk, submit time)
@@ -118,7 +119,7 @@ class WorkerPool:
             for w in members:
                 while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
                     chunk = chunks.popleft()
-                    task = Task(generation, search_ref, chunk, policy_state_ref, training)
+                    task = Task(generation, search_ref, chunk, policy_state_ref, training, behaviour)
                     inflight[self.members[w].evaluate.remote(task)] = (
                         w,
                         chunk,

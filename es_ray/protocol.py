@@ -28,6 +28,7 @@ class Task:
     offspring: tuple[Offspring, ...]
     policy_state: Any = None  # ray.ObjectRef to the policy state (es_ray.policy_state), or None: none
     training: bool = True  # training episodes record the policy's statistic; evaluation ones never
+    behaviour: str | None = None  # es_ray.registry.BEHAVIOURS name: each episode returns its behaviour
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class Score:
     steps: int  # agent steps
     frames: int  # emulator frames on Atari (envs.episode_frames), else agent steps
     statistic: dict | None = None  # what the episode recorded for the policy state (training only)
+    behaviour: Any = None  # a short float32 vector, when the task names a behaviour (novelty search)
 
 
 @dataclass(frozen=True)

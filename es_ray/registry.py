@@ -43,6 +43,8 @@ STRATEGIES = Registry(
         "snes": "es_ray.optimizers.snes:SNES",  # Schaul, Glasmachers & Schmidhuber 2011
         "pgpe": "es_ray.optimizers.pgpe:PGPE",  # Sehnke et al. 2010, with ClipUp (Toklu et al. 2020)
         "ga": "es_ray.optimizers.ga:DeepGA",  # Such et al. 2017, Deep Neuroevolution
+        "ns_es": "es_ray.optimizers.novelty:NSES",  # Conti et al. 2018, novelty only
+        "nsr_es": "es_ray.optimizers.novelty:NSRES",  # Conti et al. 2018, reward and novelty ranks
     },
 )
 STEP_RULES = Registry(
@@ -52,6 +54,14 @@ STEP_RULES = Registry(
         "adam": "es_ray.optimizers.steps:Adam",
         "sgd": "es_ray.optimizers.steps:SGDMomentum",
         "clipup": "es_ray.optimizers.steps:ClipUp",
+    },
+)
+BEHAVIOURS = Registry(
+    "optimizer.behaviour",
+    "behaviour characterisation",
+    {
+        "ram": "es_ray.behaviour:final_ram",  # Conti et al. 2018 on Atari: the RAM at the episode's end
+        "final_obs": "es_ray.behaviour:final_observation",
     },
 )
 POLICIES = Registry(

@@ -15,6 +15,7 @@ from .noise import NoiseTable, Perturbation
 from .optimizers.search import IsotropicSearch
 from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
+from .registry import BEHAVIOURS
 
 
 @dataclass
@@ -44,7 +45,8 @@ def run_episode(
 ) -> tuple[float, int]:
     """Episode from `env.reset(seed=seed)` until termination or the env's step cap, greedy
     unless a training episode of a policy with exploration noise; `recorder` (an
-    es_ray.policy_state.Recorder) sees every observation the policy acts on."""
+    es_ray.policy_state.Recorder) sees every observation the policy acts on. The last
+    observation is kept in `policy.last_obs` (for a behaviour characterisation)."""
     act = policy.episode_act(seed, training)
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=int(seed))
@@ -59,6 +61,7 @@ def run_episode(
         if terminated or truncated:
             if timings is not None:
                 timings.add_episode(t1 - t0, time.perf_counter() - t1, steps)
+            policy.last_obs = obs
             return total, steps
 
 
@@ -105,9 +108,10 @@ class Evaluator:
         """`play` with the isotropic search of Canonical and OpenAI ES: θ + sign·σ·ε."""
         return self.play(IsotropicSearch(theta, sigma), offspring)
 
-    def play(self, search, offspring: Offspring, training: bool = True) -> Score:
+    def play(self, search, offspring: Offspring, training: bool = True, behaviour: str | None = None) -> Score:
         """One episode of the offspring's candidate, made by the generation's search state; a
-        training episode also returns what the policy's statistic recorded."""
+        training episode also returns what the policy's statistic recorded, and with `behaviour`
+        (an es_ray.registry.BEHAVIOURS name) the episode's behaviour characterisation."""
         t0 = time.perf_counter()
         if self.noise is None and offspring.perturbation.sign != 0:
             raise ValueError("this evaluator has no noise table: it plays θ itself only")
@@ -125,7 +129,8 @@ class Evaluator:
                 recorder = statistic.recorder(offspring.env_seed) if statistic is not None else None
                 ret, steps = run_episode(self.env, self.policy, offspring.env_seed, self.timings, recorder, training)
                 frames = episode_frames(self.config.env, self.env, steps)
-                return Score(offspring.id, ret, steps, frames, recorder.result() if recorder else None)
+                characterised = BEHAVIOURS.get(behaviour)(self.env, self.policy.last_obs) if behaviour else None
+                return Score(offspring.id, ret, steps, frames, recorder.result() if recorder else None, characterised)
             except Exception as exc:  # an emulator or user env may raise anything
                 error = exc
                 try:  # a fresh environment for the retry: the old one may be in a broken state

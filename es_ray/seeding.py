@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE, REFERENCE, EVALUATE, VALIDATION_EPISODE = 0, 1, 2, 3, 4, 5, 6
+NOISE_INDICES, INIT, TRAIN_EPISODE, EVAL_EPISODE, REFERENCE, EVALUATE = 0, 1, 2, 3, 4, 5
+VALIDATION_EPISODE, BEHAVIOUR_EPISODE = 6, 7
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:
@@ -15,6 +16,7 @@ def stream(seed: int, *key: int) -> np.random.Generator:
 def episode_seed(seed: int, kind: int, generation: int, index: int) -> int:
     """Environment seed of episode `index` of `generation`, for TRAIN_EPISODE, EVAL_EPISODE
     (θ_t during training), VALIDATION_EPISODE (a strategy's extra episodes of its best, the
-    Deep GA's elite candidates) or EVALUATE (`es_ray.evaluate`, generation = its --seed)."""
+    Deep GA's elite candidates), BEHAVIOUR_EPISODE (novelty search's parents) or EVALUATE
+    (`es_ray.evaluate`, generation = its --seed)."""
     ss = np.random.SeedSequence(seed, spawn_key=(kind, generation, index))
     return int(ss.generate_state(1, dtype=np.uint32)[0])

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import small_cartpole
 
 from es_ray import checkpoint as ckpt
-from es_ray.config import load_config
 from es_ray.fork import fork
 from es_ray.run import train
 
@@ -20,26 +20,8 @@ QUIET = dict(echo=lambda _: None)
 
 
 def cartpole(generations: int, *extra: str):
-    return load_config(
-        None,
-        [
-            "optimizer.name=openai",
-            "optimizer.lam=12",
-            "optimizer.sigma=0.02",
-            "optimizer.lr=0.01",
-            "workers.num=2",
-            "workers.chunk_size=1",
-            "noise.size=1000000",
-            f"stop.generations={generations}",
-            "stop.eval_return=null",
-            "eval.episodes=1",
-            "policy.hidden=[8]",
-            "env.max_episode_steps=200",
-            "checkpoint.every=1",
-            "checkpoint.keep=null",
-            *extra,
-        ],
-    )
+    strategy = ["optimizer.name=openai", "optimizer.lam=12", "optimizer.sigma=0.02", "optimizer.lr=0.01"]
+    return small_cartpole(strategy, 2, generations, *extra)
 
 
 def written_run(root):

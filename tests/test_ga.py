@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from helpers import small_cartpole
 
 from es_ray import checkpoint as ckpt
 from es_ray.config import load_config
@@ -156,28 +157,9 @@ def test_bad_ga_parameters_name_their_key(sets, key):
 
 
 def cartpole_ga(workers: int, generations: int, *extra: str):
-    return load_config(
-        None,
-        [
-            "optimizer.name=ga",
-            "optimizer.lam=12",
-            "optimizer.truncation=3",
-            "optimizer.sigma=0.05",
-            "optimizer.validate=3",
-            "optimizer.validation_episodes=2",
-            f"workers.num={workers}",
-            "workers.chunk_size=1",
-            "noise.size=1000000",
-            f"stop.generations={generations}",
-            "stop.eval_return=null",
-            "eval.episodes=1",
-            "policy.hidden=[8]",
-            "env.max_episode_steps=200",
-            "checkpoint.every=1",
-            "checkpoint.keep=null",
-            *extra,
-        ],
-    )
+    strategy = ["optimizer.name=ga", "optimizer.lam=12", "optimizer.truncation=3", "optimizer.sigma=0.05"]
+    strategy += ["optimizer.validate=3", "optimizer.validation_episodes=2"]
+    return small_cartpole(strategy, workers, generations, *extra)
 
 
 def test_ga_runtime_is_worker_count_independent_and_resumes(ray_local, tmp_path):
