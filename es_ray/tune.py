@@ -202,7 +202,8 @@ def results_table(grid_keys: list[str], results) -> str:
         best = df["eval_return"].max() if df is not None and "eval_return" in df else math.nan
         m = r.metrics or {}
         status = "error" if r.error else "done"
-        cells = [str(m.get("trial_id", Path(r.path).name))] + [str(over.get(k)) for k in grid_keys]
+        trial = "_".join(Path(r.path).name.split("_")[:4])  # run_trial_<id>_<n>: its run directory's name
+        cells = [trial] + [str(over.get(k)) for k in grid_keys]
         cells += [
             str(int(m.get("generation", -1)) + 1),
             f"{int(m.get('frames', 0)):,}",
@@ -364,7 +365,8 @@ def main(argv=None) -> int:
                     name=EXPERIMENT,
                     storage_path=str(out / "tune"),
                     verbose=0,
-                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                    # PBT's exploit may read a checkpoint a little older than the newest
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=4 if mutations else 2),
                 ),
             )
         results = tuner.fit()
