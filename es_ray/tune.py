@@ -110,6 +110,7 @@ def run_trial(params: dict) -> None:
     from . import checkpoint as ckpt
     from .driver import Driver, generations
     from .fork import fork
+    from .rundir import RunDir
 
     config = trial_config(None, params["sets"], params["overrides"])
     runs_root = Path(params["runs_root"])
@@ -130,12 +131,16 @@ def run_trial(params: dict) -> None:
         resume = True
     driver = Driver.remote(config, str(run_dir), resume)
     reported = None
+    keys = ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
     for m in generations(driver):  # inside the trial's placement group: its CPUs are reserved
         if m.get("nothing_to_do"):
+            # restored at its stop condition (PBT exploits at the last step too): report where it
+            # stands, so that the trial's result is not empty
+            rows = RunDir(run_dir).read_metrics()
+            if rows:
+                tune.report({k: rows[-1].get(k) for k in keys})
             break
-        metrics = {
-            k: m[k] for k in ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
-        }
+        metrics = {k: m[k] for k in keys}
         newest = ckpt.list_checkpoints(run_dir)
         if newest and newest[-1] != reported:
             reported = newest[-1]
@@ -386,10 +391,11 @@ def main(argv=None) -> int:
     except RuntimeError:
         print("error: no trial reported eval_return", file=sys.stderr)
         return 1
+    df = best.metrics_dataframe
+    best_return = df["eval_return"].max() if df is not None and "eval_return" in df else math.nan
     print(
         f"best trial: {Path(best.path).name} with {best.config['overrides']} "
-        f"(eval_return {best.metrics_dataframe['eval_return'].max():.2f}); "
-        f"run directories under {out / 'runs'}"
+        f"(eval_return {best_return:.2f}); run directories under {out / 'runs'}"
     )
     return 0 if not results.errors else 1
 
