@@ -267,12 +267,17 @@ def load_config(path: str | Path | None, overrides: list[str] = (), saved: bool 
         raise ConfigError("--config", f"{path} does not hold a mapping", "a YAML mapping of keys")
     if saved:
         upgrade_saved(data)
-    for text in overrides:
-        key, value = parse_override(text)
-        _set_dotted(data, key, value)
+    apply_overrides(data, overrides)
     config = _build(Config, data, "")
     validate(config)
     return config
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> None:
+    """`KEY=VALUE` overrides into a config's raw mapping, each key checked against the schema."""
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value)
 
 
 def config_from_dict(data: dict, saved: bool = False) -> Config:

@@ -21,7 +21,7 @@ import json
 from pathlib import Path
 
 from . import checkpoint as ckpt
-from .config import Config, ConfigError, config_from_dict, parse_override, to_dict
+from .config import Config, ConfigError, apply_overrides, config_from_dict, parse_override, to_dict
 from .rundir import RunDir
 
 FORK_KEYS = ("optimizer.", "stop.", "workers.", "checkpoint.", "eval.", "name")
@@ -56,16 +56,12 @@ def _flat(data: dict, prefix: str = "") -> dict:
 
 def forked_config(base: Config, sets: list[str]) -> tuple[Config, dict]:
     """`base` with the `--set` overrides; returns it with {key: [old, new]} of what changed."""
-    data = to_dict(base)
     for text in sets:
-        key, value = parse_override(text)
+        key, _ = parse_override(text)
         if not key.startswith(FORK_KEYS) or key == "optimizer.name":
             raise ConfigError(key, "cannot change in a fork (θ would mean something else)", f"anything but {FIXED}")
-        section, _, name = key.partition(".")
-        if name:
-            data.setdefault(section, {})[name] = value
-        else:
-            data[section] = value
+    data = to_dict(base)
+    apply_overrides(data, sets)
     config = config_from_dict(data)
     old, new = _flat(to_dict(base)), _flat(to_dict(config))
     return config, {k: [old.get(k), new[k]] for k in new if old.get(k) != new[k]}
