@@ -52,6 +52,7 @@ noise:
 eval:
   episodes: 2            # episodes of θ_t played by the evaluation worker each generation
   num_cpus: 1.0          # CPUs reserved for the evaluation worker (0: it shares the training CPUs)
+  every: 1               # evaluate θ_t every this many generations (the paper: 1); the others log eval_return NaN
 checkpoint:
   every: 10              # checkpoint every this many generations (and always at the end)
   keep: 3                # keep the newest this many (marked ones always stay); null = keep all

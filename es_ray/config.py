@@ -82,8 +82,9 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = 2  # episodes of θ_t played every generation by the evaluation worker
+    episodes: int = 2  # episodes of θ_t played by the evaluation worker
     num_cpus: float = 1.0  # CPUs reserved for the evaluation worker (0 shares the training CPUs)
+    every: int = 1  # evaluate θ_t in generations 0, every, 2·every, … (the paper: every generation)
 
 
 @dataclass(frozen=True)
@@ -317,6 +318,7 @@ def validate(c: Config) -> None:
     )
     _check(c.noise.size >= 1000, "noise.size", f"{c.noise.size} entries is too small", "an integer >= 1000")
     _check(c.eval.episodes >= 0, "eval.episodes", f"{c.eval.episodes} is negative", "an integer >= 0")
+    _check(c.eval.every >= 1, "eval.every", f"{c.eval.every} is below 1", "an integer >= 1")
     e = c.env
     _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
     _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")

@@ -185,8 +185,9 @@ class Driver:
         offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
 
         self.pool.collect_pings(timeout=0)  # workers back from a restart take work this generation
-        eval_ref = None  # meanwhile the evaluation worker plays θ_t itself
-        if self.eval_member is not None:
+        eval_ref = None  # meanwhile the evaluation worker plays θ_t itself (every eval.every generations)
+        evaluates = self.eval_member is not None and gen % self.cfg.eval.every == 0
+        if evaluates:
             theta_parent = getattr(self.opt, "theta_parent", 0)  # which parent θ is, for strategies with several
             theta_t = tuple(
                 Offspring(k, Perturbation(0, 0, theta_parent), episode_seed(seed, EVAL_EPISODE, gen, k))
@@ -198,7 +199,7 @@ class Driver:
         scores = self._play(gen, search_ref, offspring, training=True)
         validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
-        if self.eval_member is not None and evaluation is None:
+        if evaluates and evaluation is None:
             self.events.append(f"generation {gen} has no eval_return")
         eval_return = float(np.mean([s.ret for s in evaluation.scores])) if evaluation else float("nan")
         with self.commit_lock:

@@ -130,7 +130,7 @@ def run_trial(params: dict) -> None:
                 shutil.copytree(d, target, dirs_exist_ok=True)
         resume = True
     driver = Driver.remote(config, str(run_dir), resume)
-    reported = None
+    reported, last_eval = None, None
     keys = ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
     for m in generations(driver):  # inside the trial's placement group: its CPUs are reserved
         if m.get("nothing_to_do"):
@@ -141,6 +141,11 @@ def run_trial(params: dict) -> None:
                 tune.report({k: rows[-1].get(k) for k in keys})
             break
         metrics = {k: m[k] for k in keys}
+        # With eval.every > 1 the generations between evaluations carry the last measured return,
+        # so that Tune's schedulers never compare a trial by a NaN.
+        if math.isnan(metrics["eval_return"]) and last_eval is not None:
+            metrics["eval_return"] = last_eval
+        last_eval = metrics["eval_return"] if not math.isnan(metrics["eval_return"]) else last_eval
         newest = ckpt.list_checkpoints(run_dir)
         if newest and newest[-1] != reported:
             reported = newest[-1]

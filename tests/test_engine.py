@@ -80,6 +80,16 @@ def test_run_directory_outputs(ray_local, tmp_path):
     assert b"es/eval_return" in data and b"es/train_mean" in data and b"es/sigma" in data
 
 
+def test_eval_every_evaluates_only_those_generations_and_leaves_theta_alone(ray_local, tmp_path):
+    train(small(**{"stop.generations": 5}), tmp_path / "every1", echo=lambda _: None)
+    train(small(**{"stop.generations": 5, "eval.every": 2}), tmp_path / "every2", echo=lambda _: None)
+    rows = [json.loads(line) for line in (tmp_path / "every2" / "metrics.jsonl").read_text().splitlines()]
+    evaluated = [r["generation"] for r in rows if r["eval_return"] is not None]  # NaN is written as null
+    assert evaluated == [0, 2, 4]
+    thetas = [np.load(tmp_path / d / "theta.npy", allow_pickle=False) for d in ("every1", "every2")]
+    assert thetas[0].tobytes() == thetas[1].tobytes()  # evaluation never touches θ
+
+
 def test_progress_line_shows_eta_while_a_budget_runs():
     from es_ray.run import format_line
 
