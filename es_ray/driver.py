@@ -25,7 +25,8 @@ from .behaviour import resolve as behaviour_name
 from .budget import Budget, Progress
 from .config import Config, to_dict
 from .envs import make_env
-from .noise import NoiseTable, Perturbation, make_table
+from .lowrank import noise_of_run
+from .noise import Perturbation, make_table
 from .optimizers import make_optimizer
 from .pool import Members, RunFailed, WorkerPool
 from .protocol import Offspring, Score, Task
@@ -102,7 +103,7 @@ class Driver:
         table = make_table(config.noise.size, noise_seed)
         self.noise_ref = ray.put(table)  # the only copy made; workers and driver map it
         del table
-        self.noise = NoiseTable(ray.get(self.noise_ref), self.num_params)
+        self.noise = noise_of_run(ray.get(self.noise_ref), self.policy.param_shapes(), config.optimizer)
         self.opt = make_optimizer(config.optimizer, theta0, self.noise)
         # A strategy that reads behaviours (novelty search) names how they are characterised.
         named = getattr(self.opt, "behaviour", None)

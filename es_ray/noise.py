@@ -58,3 +58,20 @@ class NoiseTable:
             np.multiply(self.get(p.index), np.float32(p.sign * sigma), out=out)
             out += theta
         return out
+
+    def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
+        """Σ_k coeffs_k · ε(indices_k): one slice after the other (batch_size None: Canonical
+        ES's μ terms, in rank order), or at most `batch_size` slices stacked per matrix product
+        (OpenAI ES's λ/2); never λ × d."""
+        total = np.zeros(self.dim, dtype=np.float32)
+        if batch_size is None:
+            for i, c in zip(indices, coeffs, strict=True):
+                total += np.float32(c) * self.get(int(i))
+            return total
+        rows = np.empty((min(batch_size, len(indices)), self.dim), dtype=np.float32)
+        for start in range(0, len(indices), batch_size):
+            idx, c = indices[start : start + batch_size], np.asarray(coeffs[start : start + batch_size])
+            for row, i in enumerate(idx):
+                rows[row] = self.get(int(i))
+            total += c.astype(np.float32) @ rows[: len(idx)]
+        return total

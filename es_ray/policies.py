@@ -42,6 +42,10 @@ class FlatPolicy(nn.Module):
             offset += p.numel()
         self.flat_numpy = self.flat.numpy()  # shares memory with every parameter
 
+    def param_shapes(self) -> list[tuple[int, ...]]:
+        """The shape of each parameter tensor, in the order of the flat buffer."""
+        return [tuple(p.shape) for p in self.parameters()]
+
     def set_flat(self, theta: np.ndarray) -> None:
         np.copyto(self.flat_numpy, theta)
 

@@ -11,7 +11,8 @@ import torch
 
 from .config import Config
 from .envs import episode_frames, make_env, make_fast_env
-from .noise import NoiseTable, Perturbation
+from .lowrank import noise_of_run
+from .noise import Perturbation
 from .optimizers.search import IsotropicSearch
 from .policies import FlatPolicy, make_policy
 from .protocol import Offspring, Score
@@ -93,7 +94,8 @@ class Evaluator:
         self.policy = build_policy(config, self.env)
         if policy_state is not None:
             self.set_state(policy_state)
-        self.noise = NoiseTable(table, self.policy.num_params) if table is not None else None
+        shapes = self.policy.param_shapes()
+        self.noise = noise_of_run(table, shapes, config.optimizer) if table is not None else None
         self.timings = Timings()
 
     def _make_env(self):

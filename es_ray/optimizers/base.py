@@ -29,6 +29,26 @@ def param(default, doc: str):
     return field(default=default, metadata={"doc": doc})
 
 
+# Keys of a strategy's Params that say how the runtime reads the noise table (es_ray.lowrank):
+# the runtime builds the strategy's `noise` from them, so they are not constructor keywords.
+NOISE_KEYS = ("noise", "rank")
+
+
+def noise_param():
+    return param("full", "full: ε is d numbers of the table (the paper) | lowrank: A·Bᵀ/√r per weight matrix")
+
+
+def rank_param():
+    return param(1, "noise lowrank: r, the rank of every weight matrix's perturbation (>= 1)")
+
+
+def check_noise(params) -> None:
+    from ..lowrank import NOISE_KINDS
+
+    require(params.noise in NOISE_KINDS, "noise", f"unknown noise {params.noise!r}", " | ".join(NOISE_KINDS))
+    require(params.rank >= 1, "rank", f"r = {params.rank} is below 1", "an integer >= 1")
+
+
 def require(ok: bool, key: str, problem: str, allowed: str) -> None:
     """A bad strategy parameter is a one-line config error on `optimizer.<key>`."""
     if not ok:
@@ -50,7 +70,8 @@ class ESOptimizer:
 
     @classmethod
     def from_params(cls, params, theta0: np.ndarray, noise: NoiseTable) -> ESOptimizer:
-        return cls(theta0, noise, **dataclasses.asdict(params))
+        keywords = {k: v for k, v in dataclasses.asdict(params).items() if k not in NOISE_KEYS}
+        return cls(theta0, noise, **keywords)
 
     def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float):
         if theta0.ndim != 1 or theta0.size != noise.dim:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer, param, require
+from .base import ESOptimizer, check_noise, noise_param, param, rank_param, require
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,8 @@ class CanonicalParams:
     sigma: float = param(0.1, "σ, mutation step size (> 0)")
     lr: float = param(1.0, "factor on σ·Σ w ε (the paper: 1)")
     csa: bool = param(False, "cumulative step-size adaptation of σ (the paper: off)")
+    noise: str = noise_param()
+    rank: int = rank_param()
 
     def check(self) -> None:
         require(self.lam >= 2, "lam", f"λ = {self.lam} is below 2", "an integer >= 2")
@@ -41,6 +43,7 @@ class CanonicalParams:
         )
         require(self.sigma > 0, "sigma", f"σ = {self.sigma} is not positive", "a number > 0")
         require(self.lr > 0, "lr", f"{self.lr} is not positive", "a number > 0")
+        check_noise(self)
 
 
 def log_weights(mu: int) -> np.ndarray:
@@ -72,9 +75,10 @@ class CanonicalES(ESOptimizer):
     def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
         s = self._check_told(offspring, scores)
         best_first = np.argsort(-s, kind="stable")[: self.mu]
-        z = np.zeros_like(self.theta)  # Σ_j w_j ε_j over the top μ only: μ slices read, never λ
-        for w, k in zip(self.weights, best_first, strict=True):
-            z += np.float32(w * offspring[k].sign) * self.noise.get(offspring[k].index)
+        # Σ_j w_j ε_j over the top μ only: μ slices read, never λ (low-rank: from the factors)
+        indices = [offspring[k].index for k in best_first]
+        coeffs = [w * offspring[k].sign for w, k in zip(self.weights, best_first, strict=True)]
+        z = self.noise.weighted_sum(indices, coeffs)
         step = np.float32(self.lr * self.sigma) * z
         self.theta += step
         if self.csa:

@@ -30,7 +30,7 @@ import numpy as np
 from ..noise import NoiseTable, Perturbation
 from ..registry import BEHAVIOURS, STEP_RULES
 from .base import ESOptimizer, param, require, sanitize
-from .openai import centered_ranks, weighted_noise_sum
+from .openai import centered_ranks
 from .search import ParentSearch
 
 
@@ -145,7 +145,7 @@ class NoveltySearchES(ESOptimizer):
         unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
         signs = np.array([p.sign for p in offspring], dtype=np.float64)
         coeffs = np.bincount(inverse, weights=signs * w, minlength=unique.size)
-        g = weighted_noise_sum(self.noise, unique, coeffs, self.batch_size) / np.float32(self.sigma * self.lam)
+        g = self.noise.weighted_sum(unique, coeffs, self.batch_size) / np.float32(self.sigma * self.lam)
         m = self.selected
         step = self.steppers[m].step(-g)
         self.members[m] += step

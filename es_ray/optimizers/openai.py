@@ -4,7 +4,7 @@
         for i = 1 ... λ/2: ε_i ~ N(0, I)                                          ask (mirrored)
             s⁺_i ← F(θ_t + σ ε_i);  s⁻_i ← F(θ_t − σ ε_i)                          the runtime
         r ← centered ranks of s, r_i ∈ [−0.5, 0.5]                                centered_ranks
-        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            weighted_noise_sum
+        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            noise.weighted_sum
         θ_{t+1} ← θ_t + optimizer(−g + c·θ_t)   (Adam or SGD+momentum; c = weight_decay)    tell
 
 The step minimises −g + c·θ, as in the OpenAI ES starter code (es.py: `optimizer.update(-g +
@@ -23,7 +23,7 @@ import numpy as np
 
 from ..noise import NoiseTable, Perturbation
 from ..registry import STEP_RULES
-from .base import ESOptimizer, param, require
+from .base import ESOptimizer, check_noise, noise_param, param, rank_param, require
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,8 @@ class OpenAIParams:
     weight_decay: float = param(0.005, "c in the minimised −g + c·θ (the starter's l2coeff)")
     divide_by_sigma: bool = param(True, "g = Σ r ε / (λσ) (the paper's Algorithm 1); false: / λ (the starter)")
     batch_size: int = param(32, "noise slices stacked per matrix product when summing g")
+    noise: str = noise_param()
+    rank: int = rank_param()
 
     def check(self) -> None:
         odd = self.lam % 2 == 1
@@ -51,6 +53,7 @@ class OpenAIParams:
         require(0 <= self.momentum < 1, "momentum", f"{self.momentum} is not in [0, 1)", "a number in [0, 1)")
         require(self.weight_decay >= 0, "weight_decay", f"{self.weight_decay} is negative", "a number >= 0")
         require(self.batch_size >= 1, "batch_size", f"{self.batch_size} is below 1", "an integer >= 1")
+        check_noise(self)
 
 
 def centered_ranks(x: np.ndarray) -> np.ndarray:
@@ -58,18 +61,6 @@ def centered_ranks(x: np.ndarray) -> np.ndarray:
     ranks = np.empty(x.size, dtype=np.float64)
     ranks[np.argsort(x, kind="stable")] = np.arange(x.size)
     return ranks / (x.size - 1) - 0.5
-
-
-def weighted_noise_sum(noise: NoiseTable, indices: np.ndarray, coeffs: np.ndarray, batch_size: int) -> np.ndarray:
-    """Σ_k coeffs_k · ε(indices_k), stacking at most `batch_size` slices at a time (never λ × d)."""
-    total = np.zeros(noise.dim, dtype=np.float32)
-    rows = np.empty((min(batch_size, len(indices)), noise.dim), dtype=np.float32)
-    for start in range(0, len(indices), batch_size):
-        idx, c = indices[start : start + batch_size], coeffs[start : start + batch_size]
-        for row, i in enumerate(idx):
-            rows[row] = noise.get(int(i))
-        total += c.astype(np.float32) @ rows[: len(idx)]
-    return total
 
 
 class OpenAIES(ESOptimizer):
@@ -106,7 +97,7 @@ class OpenAIES(ESOptimizer):
         signs = np.array([p.sign for p in offspring], dtype=np.float64)
         coeffs = np.bincount(inverse, weights=signs * r, minlength=unique.size)
         scale = self.sigma * self.lam if self.divide_by_sigma else self.lam
-        g = weighted_noise_sum(self.noise, unique, coeffs, self.batch_size) / np.float32(scale)
+        g = self.noise.weighted_sum(unique, coeffs, self.batch_size) / np.float32(scale)
         step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
         self.theta += step
         return step
