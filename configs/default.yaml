@@ -29,6 +29,8 @@ optimizer:               # name picks a strategy (es_ray/registry.py); the other
   sigma: 0.1             # σ, mutation step size (> 0)
   lr: 1.0                # factor on σ·Σ w ε (the paper: 1)
   csa: false             # cumulative step-size adaptation of σ (the paper: off)
+  noise: full            # full: ε is d numbers of the noise table (the paper) | lowrank: A·Bᵀ/√r per weight matrix
+  rank: 1                # noise lowrank: r, the rank of every weight matrix's perturbation
 # name: openai takes these keys instead (a key a strategy does not take is an error):
 #   lam: 50              # λ, offspring per generation (even: λ/2 mirrored pairs)
 #   sigma: 0.1           # σ, mutation step size (> 0)
@@ -41,11 +43,14 @@ optimizer:               # name picks a strategy (es_ray/registry.py); the other
 #   divide_by_sigma: true  # g = Σ r_i ε_i / (λσ) as in the paper's Algorithm 1; false: Σ r_i ε_i / λ as
 #                        #   in the OpenAI starter code (es.py), which configs/paper/*_openai.yaml use
 #   batch_size: 32       # noise slices stacked per matrix product when summing g
+#   noise: full          # as canonical's: full | lowrank
+#   rank: 1
 workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
-  chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers))
+  chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers)), or K with lockstep
   timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
   episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
+  lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)
 noise:
   size: 250000000        # float32 entries in the shared noise table (250M = 1 GB)
   seed: null             # null = derived from the run seed

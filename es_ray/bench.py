@@ -200,8 +200,11 @@ def strategy_references(seeds: int, dim: int = 20, budget: int = 30_000) -> dict
     return out
 
 
-def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size: int, run_dir: str) -> tuple:
-    """Full ES generations on Pong with one worker per core; returns (result, driver handle)."""
+def es_generations(
+    cores: int, lam: int, cap: int, generations: int, noise_size: int, run_dir: str, extra: tuple[str, ...] = ()
+) -> tuple:
+    """Full ES generations on Pong with one worker per core (`extra`: more config settings, such
+    as lockstep); returns (result, driver handle)."""
     import ray
 
     from .driver import Driver
@@ -215,6 +218,7 @@ def es_generations(cores: int, lam: int, cap: int, generations: int, noise_size:
             f"noise.size={noise_size}",
             "eval.episodes=0",
             f"stop.generations={generations + 10}",
+            *extra,
         ]
     )
     driver = Driver.remote(config, run_dir)

@@ -72,6 +72,7 @@ class WorkersConfig:
     chunk_size: int | None = None  # offspring per request; None = λ / (4 · workers)
     timeout_s: float | None = None  # a request unanswered this long: restart its worker, hand out again
     episode_retries: int = 3  # an episode whose environment raises is retried this often, then the run stops
+    lockstep: int = 1  # K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)
 
 
 @dataclass(frozen=True)
@@ -301,6 +302,14 @@ def validate(c: Config) -> None:
     )
     _check(w.timeout_s is None or w.timeout_s > 0, "workers.timeout_s", f"{w.timeout_s}", "a number > 0, or null")
     _check(w.episode_retries >= 0, "workers.episode_retries", f"{w.episode_retries}", "an integer >= 0")
+    _check(w.lockstep >= 1, "workers.lockstep", f"{w.lockstep} is below 1", "an integer >= 1")
+    _check(
+        w.lockstep == 1 or getattr(c.optimizer.params, "noise", "full") == "lowrank",
+        "workers.lockstep",
+        f"K = {w.lockstep} slots share θ_t's weights, which needs optimizer.noise: lowrank "
+        f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
+        "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
+    )
     k = c.checkpoint
     _check(k.every is None or k.every >= 1, "checkpoint.every", f"{k.every}", "an integer >= 1, or null")
     _check(k.keep is None or k.keep >= 1, "checkpoint.keep", f"{k.keep}", "an integer >= 1, or null for all")

@@ -135,7 +135,11 @@ class Driver:
         # One pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, [self.noise_ref], Members.training(config, n), self.events_append)
-        self.chunk_size = config.workers.chunk_size or max(1, math.ceil(config.optimizer.lam / (4 * n)))
+        # A lockstep worker's chunk fills its K slots once; otherwise a quarter of a worker's share.
+        default_chunk = (
+            config.workers.lockstep if config.workers.lockstep > 1 else math.ceil(config.optimizer.lam / (4 * n))
+        )
+        self.chunk_size = config.workers.chunk_size or max(1, default_chunk)
         self.scalars = ScalarLog(run_dir)
 
         self.started = False  # the workers start in the background: on a cluster they may wait for CPUs

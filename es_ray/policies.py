@@ -63,6 +63,21 @@ class FlatPolicy(nn.Module):
         exploration noise, `act` with the episode's own noise draws."""
         return self.act
 
+    def action_noise_rng(self, seed: int, training: bool) -> np.random.Generator | None:
+        return None
+
+    def lockstep(self, slots: int, layout):
+        """A network playing `slots` offspring at once under low-rank noise (es_ray.lockstep_nets)."""
+        raise NotImplementedError(f"{type(self).__name__} has no lockstep network")
+
+    def lockstep_input(self, obs) -> np.ndarray:
+        """One observation as a row of the lockstep batch (float32)."""
+        return np.asarray(obs, dtype=np.float32)
+
+    def action_of(self, y: np.ndarray, noise_rng: np.random.Generator | None = None):
+        """The action for the network's outputs `y` (one row): the greedy argmax."""
+        return int(np.argmax(y))
+
     # Policy state besides θ (see es_ray.policy_state): a subclass that needs some declares
     # the entries it needs, how the fixed ones are made and what episodes accumulate.
     state_names: tuple[str, ...] = ()  # the entries `set_state` needs
@@ -185,7 +200,10 @@ class MLPPolicy(FlatPolicy):
         return self.net(self._obs)[0].numpy()
 
     def act(self, obs: np.ndarray, noise_rng: np.random.Generator | None = None):
-        y = self.outputs(obs)
+        return self.action_of(self.outputs(obs), noise_rng)
+
+    def action_of(self, y: np.ndarray, noise_rng: np.random.Generator | None = None):
+        """The action for the network's outputs y: argmax, or the Box action (with its noise)."""
         if self.discrete:
             return int(np.argmax(y))
         y = y.reshape(self.action_shape)
@@ -194,11 +212,23 @@ class MLPPolicy(FlatPolicy):
             a = a + self.action_noise * noise_rng.standard_normal(self.action_shape)
         return np.clip(a, self.low, self.high).astype(np.float32)
 
-    def episode_act(self, seed: int, training: bool):
+    def lockstep(self, slots: int, layout):
+        from .lockstep_nets import MLPLockstep
+
+        return MLPLockstep(self, slots, layout)
+
+    def lockstep_input(self, obs) -> np.ndarray:
+        return self.normalise(obs)
+
+    def action_noise_rng(self, seed: int, training: bool) -> np.random.Generator | None:
+        """The episode's own action-noise draws (the same on any worker), or None: no noise."""
         if not (training and self.action_noise > 0 and not self.discrete):
-            return self.act
-        rng = np.random.default_rng([ACTION_NOISE_STREAM, seed])  # the episode's own draws, on any worker
-        return lambda obs: self.act(obs, rng)
+            return None
+        return np.random.default_rng([ACTION_NOISE_STREAM, seed])
+
+    def episode_act(self, seed: int, training: bool):
+        rng = self.action_noise_rng(seed, training)
+        return self.act if rng is None else (lambda obs: self.act(obs, rng))
 
 
 class LinearPolicy(MLPPolicy):
@@ -428,6 +458,14 @@ class NaturePolicy(FlatPolicy):
         `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
         x = torch.as_tensor(np.asarray(obs)).float()
         return (self._forward_fused(x) if fused else self.features(x.div_(255.0))).numpy()
+
+    def lockstep(self, slots: int, layout):
+        from .lockstep_nets import NatureLockstep
+
+        return NatureLockstep(self, slots, layout)
+
+    def lockstep_input(self, obs) -> np.ndarray:
+        return np.asarray(obs, dtype=np.uint8)  # raw pixels, as the fused path takes them
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> int:

@@ -116,8 +116,12 @@ class WorkerPool:
         results: dict[int, Score] = {}
 
         def fill() -> None:
-            for w in members:
-                while chunks and self.available[w] and load[w] < IN_FLIGHT_PER_WORKER:
+            # Breadth first: every free member gets a chunk before any gets its second, so that
+            # as few chunks as members (lockstep's) still go one to each.
+            for depth in range(IN_FLIGHT_PER_WORKER):
+                for w in members:
+                    if not (chunks and self.available[w] and load[w] <= depth):
+                        continue
                     chunk = chunks.popleft()
                     task = Task(generation, search_ref, chunk, policy_state_ref, training, behaviour)
                     inflight[self.members[w].evaluate.remote(task)] = (

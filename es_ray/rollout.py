@@ -11,7 +11,8 @@ import torch
 
 from .config import Config
 from .envs import episode_frames, make_env, make_fast_env
-from .lowrank import noise_of_run
+from .lockstep import LockstepPlayer
+from .lowrank import LowRankNoise, noise_of_run
 from .noise import Perturbation
 from .optimizers.search import IsotropicSearch
 from .policies import FlatPolicy, make_policy
@@ -97,6 +98,7 @@ class Evaluator:
         shapes = self.policy.param_shapes()
         self.noise = noise_of_run(table, shapes, config.optimizer) if table is not None else None
         self.timings = Timings()
+        self.lockstep: LockstepPlayer | None = None  # made on the first lockstep chunk (K environments)
 
     def _make_env(self):
         if self.render_mode is not None:  # videos render through the plain wrapper stack
@@ -144,6 +146,31 @@ class Evaluator:
             f"env {self.config.env.id}: episode (seed {offspring.env_seed}) raised "
             f"{type(error).__name__}: {error} on {retries + 1} attempts"
         )
+
+    def play_chunk(self, search, offspring, training: bool = True, behaviour: str | None = None) -> list[Score]:
+        """Scores of a chunk of offspring in their order: K at a time in lockstep where the run
+        asks for it (`workers.lockstep`, training episodes of an isotropic low-rank search),
+        otherwise one after the other."""
+        k = self.config.workers.lockstep
+        lowrank = isinstance(self.noise, LowRankNoise) and isinstance(search, IsotropicSearch)
+        if not (k > 1 and training and lowrank):
+            return [self.play(search, o, training, behaviour) for o in offspring]
+        if not self.policy.has_state():
+            raise ValueError(f"this policy needs its policy state {list(self.policy.state_names)} before it plays")
+        if self.lockstep is None:
+            frames = lambda env, steps: episode_frames(self.config.env, env, steps)  # noqa: E731
+            self.lockstep = LockstepPlayer(self.policy, self.noise, k, self._make_env, frames)
+        player, t0 = self.lockstep, time.perf_counter()
+        reset, refresh = player.timings.reset, player.net.time["reference"]
+        characterise = BEHAVIOURS.get(behaviour) if behaviour else None
+        scores = player.play(search, offspring, training, characterise, self.config.workers.episode_retries)
+        reset, refresh = player.timings.reset - reset, player.net.time["reference"] - refresh
+        self.timings.reset += reset
+        self.timings.refresh += refresh  # each offspring's VBN statistics, when it enters a slot
+        self.timings.play += time.perf_counter() - t0 - reset - refresh
+        self.timings.episodes += len(scores)
+        self.timings.steps += sum(s.steps for s in scores)
+        return scores
 
     def score_theta(self, theta: np.ndarray, seed: int) -> Score:
         """An evaluation episode of θ itself (no statistic recorded)."""

@@ -59,7 +59,7 @@ class Worker:
             raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
         search = self._search_for(task)
         self._install_policy_state(task)
-        scores = tuple(self.evaluator.play(search, o, task.training, task.behaviour) for o in task.offspring)
+        scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
         return TaskResult(task.generation, self.index, scores)
 
     def take_timings(self) -> dict:

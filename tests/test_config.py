@@ -67,7 +67,7 @@ def test_each_strategy_takes_its_own_keys():
         load_config(None, ["optimizer.name=openai", "optimizer.mu=4"])
     assert str(e.value) == (
         "optimizer.mu: not a parameter of openai (allowed: name, lam, sigma, lr, step, momentum, weight_decay, "
-        "divide_by_sigma, batch_size)"
+        "divide_by_sigma, batch_size, noise, rank)"
     )
     with pytest.raises(ConfigError, match="optimizer.step: not a parameter of canonical"):
         load_config(None, ["optimizer.step=sgd"])

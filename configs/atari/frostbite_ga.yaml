@@ -23,6 +23,7 @@ noise:
   size: 50000000
 eval:
   episodes: 2
+  every: 5       # θ_t every 5th generation: on 2 cores evaluation would take ~9 % of the CPU
   num_cpus: 0.0
 stop:
   generations: null

@@ -1,0 +1,37 @@
+# Qbert from pixels on a laptop (2 cores), low-rank lockstep: configs/atari/qbert.yaml with
+# rank-1 perturbations of every weight matrix (optimizer.noise: lowrank, EGGROLL) and each
+# worker playing its 10 offspring at once in one batched forward (workers.lockstep: 10).
+# The README's "Low-rank lockstep" section compares the two. Otherwise as qbert.yaml:
+# Canonical ES with the paper's network, σ and
+# preprocessing, scaled down: λ 20 / μ 5 (the paper's μ/λ ≈ 1/16 is 50/798; log weights need
+# μ ≥ a few), a 2,000-step episode cap instead of 25,000 so one generation takes seconds,
+# and the evaluation worker sharing the two training CPUs (eval.num_cpus 0).
+name: qbert_lowrank
+seed: 0
+env:
+  id: ALE/Qbert-v5
+  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  max_episode_steps: 2000
+policy:
+  name: nature
+optimizer:
+  name: canonical
+  lam: 20
+  mu: 5
+  sigma: 0.01
+  lr: 1.0
+  noise: lowrank
+  rank: 1
+workers:
+  num: 2
+  lockstep: 10    # λ / workers: one chunk of 10 per worker, every slot busy
+noise:
+  size: 50000000
+eval:
+  episodes: 2
+  every: 5       # θ_t every 5th generation: on 2 cores evaluation would take ~9 % of the CPU
+  num_cpus: 0.0
+stop:
+  generations: null
+  time_s: 3600
+  eval_return: null

@@ -1,0 +1,166 @@
+"""Lockstep play under low-rank noise (es_ray.lockstep, es_ray.lockstep_nets): an offspring's
+outputs and episode do not depend on its slot or its companions, they match the offspring's
+materialised network, and runs are identical whatever the number of workers and after resume."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from helpers import small_cartpole
+
+from es_ray.config import load_config
+from es_ray.errors import ConfigError
+from es_ray.lowrank import LowRankLayout, LowRankNoise
+from es_ray.noise import Perturbation, make_table
+from es_ray.optimizers.search import IsotropicSearch
+from es_ray.policies import MLPPolicy, NaturePolicy
+from es_ray.protocol import Offspring
+from es_ray.rollout import Evaluator
+from es_ray.run import train
+
+SIGMA = 0.05
+
+
+def nature_slots(k: int, rank: int):
+    rng = np.random.default_rng(0)
+    policy = NaturePolicy(4, 6)
+    theta = policy.init_theta(rng)
+    policy.set_flat(theta)
+    policy.set_reference(rng.integers(0, 256, (16, 4, 84, 84), dtype=np.uint8))
+    layout = LowRankLayout(policy.param_shapes(), rank)
+    noise = LowRankNoise(make_table(500_000, seed=1), layout)
+    perturbations = [Perturbation(int(i), s) for i, s in zip(noise.sample_indices(rng, k), [1, -1] * k, strict=False)]
+    obs = rng.integers(0, 256, (k, 4, 84, 84), dtype=np.uint8)
+    return policy, theta, layout, noise, perturbations, obs
+
+
+def lockstep_outputs(policy, layout, noise, perturbations, obs) -> np.ndarray:
+    net = policy.lockstep(len(perturbations), layout)
+    net.begin()
+    for k, p in enumerate(perturbations):
+        net.load(k, p.sign * SIGMA, noise.slice(p.index) if p.sign else None)
+    x = torch.from_numpy(obs.astype(np.float32)).contiguous(memory_format=torch.channels_last)
+    return net.forward(x).numpy().copy()
+
+
+@pytest.mark.parametrize("rank", [1, 2])
+def test_nature_slot_outputs_ignore_position_and_companions(rank):
+    policy, theta, layout, noise, perturbations, obs = nature_slots(4, rank)
+    perturbations[3] = Perturbation(0, 0)  # θ_t itself in a slot
+    y = lockstep_outputs(policy, layout, noise, perturbations, obs)
+    perm = [2, 0, 3, 1]
+    y_perm = lockstep_outputs(policy, layout, noise, [perturbations[j] for j in perm], obs[perm])
+    assert np.array_equal(y_perm, y[perm])  # bit for bit, in any slot
+    others = [perturbations[0]] + [Perturbation(int(i), 1) for i in noise.sample_indices(np.random.default_rng(9), 3)]
+    y_other = lockstep_outputs(policy, layout, noise, others, np.concatenate([obs[:1], obs[:1] // 2, obs[1:3]]))
+    assert np.array_equal(y_other[0], y[0])  # whatever the companions play
+    for k, p in enumerate(perturbations):  # and it is the offspring's own network
+        alone = NaturePolicy(4, 6)
+        alone.set_reference(policy.reference.numpy())
+        noise.perturb(theta, p, SIGMA, alone.flat_numpy)
+        alone.refresh()
+        np.testing.assert_allclose(y[k], alone.forward_batch(obs[k : k + 1])[0], rtol=1e-4, atol=1e-5)
+
+
+def test_mlp_slot_outputs_ignore_position_and_match_the_materialised_network():
+    rng = np.random.default_rng(2)
+    policy = MLPPolicy(5, gym.spaces.Box(-1, 1, (3,)), [16, 16], obs_norm=False)
+    theta = policy.init_theta(rng) + 0.1
+    policy.set_flat(theta)
+    layout = LowRankLayout(policy.param_shapes(), 2)
+    noise = LowRankNoise(make_table(100_000, seed=2), layout)
+    perturbations = [
+        Perturbation(int(i), s) for i, s in zip(noise.sample_indices(rng, 5), [1, -1, 1, -1, 0], strict=True)
+    ]
+    obs = rng.standard_normal((5, 5)).astype(np.float32)
+
+    def outputs(ps, x):
+        net = policy.lockstep(len(ps), layout)
+        net.begin()
+        for k, p in enumerate(ps):
+            net.load(k, p.sign * SIGMA, noise.slice(p.index) if p.sign else None)
+        return net.forward(torch.from_numpy(x)).numpy().copy()
+
+    y = outputs(perturbations, obs)
+    perm = [4, 2, 0, 1, 3]
+    assert np.array_equal(outputs([perturbations[j] for j in perm], obs[perm]), y[perm])
+    for k, p in enumerate(perturbations):
+        alone = MLPPolicy(5, gym.spaces.Box(-1, 1, (3,)), [16, 16], obs_norm=False)
+        noise.perturb(theta, p, SIGMA, alone.flat_numpy)
+        np.testing.assert_allclose(y[k], alone.outputs(obs[k]), rtol=1e-5, atol=1e-6)
+
+
+def chunk_scores(config, order):
+    evaluator = Evaluator(config, make_table(1_000_000, seed=0))
+    rng = np.random.default_rng(3)
+    if evaluator.policy.state_names:
+        evaluator.set_state(evaluator.policy.initial_state(evaluator.env, rng))
+    search = IsotropicSearch(evaluator.policy.init_theta(rng), config.optimizer.sigma)
+    indices = evaluator.noise.sample_indices(rng, 5)
+    offspring = [Offspring(k, Perturbation(int(indices[k]), (-1) ** k), 50 + k) for k in range(5)]
+    scores = evaluator.play_chunk(search, [offspring[j] for j in order], behaviour="final_obs")
+    statistic = {s.id: {k: v.tolist() for k, v in (s.statistic or {}).items()} for s in scores}
+    return {s.id: (s.ret, s.steps, s.frames, s.behaviour.tobytes(), json.dumps(statistic[s.id])) for s in scores}
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ["env.id=CartPole-v1", "policy.hidden=[8]", "optimizer.sigma=0.5"],
+        # Box actions, observation statistics and action noise: each slot records its own episode
+        [
+            "env.id=Pendulum-v1",
+            "policy.name=linear",
+            "policy.action_noise=0.1",
+            "policy.obs_norm_prob=0.5",
+            "optimizer.sigma=0.5",
+            "env.max_episode_steps=60",
+        ],
+        [
+            "env.id=ALE/Pong-v5",
+            "policy.name=nature",
+            "env.max_episode_steps=40",
+            "policy.reference_size=8",
+            "policy.reference_prob=0.3",
+            "optimizer.sigma=0.05",
+        ],
+    ],
+    ids=["cartpole", "pendulum_obs_norm", "pong"],
+)
+def test_an_episode_does_not_depend_on_its_slot(sets):
+    config = load_config(None, [*sets, "optimizer.noise=lowrank", "workers.lockstep=3"])
+    first = chunk_scores(config, [0, 1, 2, 3, 4])
+    assert chunk_scores(config, [3, 0, 4, 2, 1]) == first  # other slots, other companions, other order
+    assert len({last for _, _, _, last, _ in first.values()}) > 1  # the offspring play differently
+
+
+def lockstep_cartpole(strategy: str, workers: int, generations: int):
+    sets = [f"optimizer.name={strategy}", "optimizer.lam=12", "optimizer.sigma=0.1", "optimizer.noise=lowrank"]
+    sets += ["optimizer.mu=4"] if strategy == "canonical" else []
+    return small_cartpole(sets, workers, generations, "workers.lockstep=4", "workers.chunk_size=5")
+
+
+@pytest.mark.parametrize("strategy", ["canonical", "openai"])
+def test_lockstep_runs_are_worker_count_independent_and_resume(ray_local, tmp_path, strategy):
+    quiet = dict(echo=lambda _: None)
+    thetas = []
+    for n in (1, 2, 3):
+        train(lockstep_cartpole(strategy, n, 4), tmp_path / f"w{n}", **quiet)
+        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
+    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+    part = tmp_path / "part"
+    train(lockstep_cartpole(strategy, 2, 2), part, **quiet)
+    train(lockstep_cartpole(strategy, 3, 4), part, resume=True, **quiet)
+    assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()
+    rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
+    assert all(r["episodes"] == 12 for r in rows) and rows[-1]["theta_norm"] != rows[0]["theta_norm"]
+
+
+def test_lockstep_needs_lowrank_noise():
+    with pytest.raises(ConfigError, match="workers.lockstep"):
+        load_config(None, ["workers.lockstep=4"])
+    with pytest.raises(ConfigError, match="workers.lockstep"):
+        load_config(None, ["optimizer.noise=lowrank", "workers.lockstep=0"])
+    assert load_config(None, ["optimizer.noise=lowrank", "workers.lockstep=4"]).workers.lockstep == 4
