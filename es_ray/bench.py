@@ -21,6 +21,12 @@
        core side by side, against steps/s per core of PGPE generations on all cores and on one
        worker, in turns; the ratios to the loop alone and to the loops side by side.
 
+    h. low-rank lockstep (issue 14): Pong, on all cores, in turns with the plain loop: the
+       full-rank path and low-rank lockstep (r = 1, K slots per worker), both with the
+       evaluation worker sharing the cores and evaluating every 5th generation — training
+       frames/s per core, their ratio, the ratio of the full-rank path to the plain loop, and
+       where a lockstep step's time goes (emulator, shared forward, corrections, VBN).
+
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
 
@@ -40,7 +46,7 @@ import numpy as np
 from .cli import ArgParser
 
 PAPER_LAMBDA, PAPER_MU = 798, 50
-PARTS = "feabdgc"  # in the order they run
+PARTS = "feabdghc"  # in the order they run
 PHASES = ("play", "reset", "refresh", "perturb")  # fields of rollout.Timings
 
 
@@ -237,6 +243,61 @@ def es_generations(
         "per_generation_fps": [round(f) for f in fps],
         "worker_time": _time_split(ray.get(driver.worker_timings.remote())),
     }, driver
+
+
+def lockstep_comparison(cores: int, quick: bool, run_dir: str) -> dict:
+    """h: the plain loop, the full-rank path, low-rank lockstep, the plain loop again."""
+    import ray
+
+    slots = 2 if quick else 8
+    lam, cap, gens = 2 * slots * cores, 100 if quick else 1000, 2 if quick else 6
+    shared = ("eval.episodes=2", "eval.num_cpus=0", "eval.every=5")  # gens 0 and 5: one measured
+    steps = 300 if quick else 3000
+    plain = [plain_limit(steps, fast=False)["frames_per_s"]]
+    runs = {}
+    for name, extra in (
+        ("full_rank", shared),
+        ("lowrank_lockstep", (*shared, "optimizer.noise=lowrank", "optimizer.rank=1", f"workers.lockstep={slots}")),
+    ):
+        result, driver = es_generations(cores, lam, cap, gens, 25_000_000, f"{run_dir}/{name}", extra)
+        if name == "lowrank_lockstep":
+            result["lockstep_split"] = _lockstep_split(ray.get(driver.worker_timings.remote()), slots)
+        ray.get(driver.shutdown.remote())
+        ray.kill(driver)
+        runs[name] = result
+    plain.append(plain_limit(steps, fast=False)["frames_per_s"])
+    full, low = runs["full_rank"]["frames_per_s_per_core"], runs["lowrank_lockstep"]["frames_per_s_per_core"]
+    return {
+        "slots": slots,
+        "lambda": lam,
+        "plain_library_path_frames_per_s": plain,
+        **runs,
+        "lowrank_over_full_rank": low / full,
+        "full_rank_over_plain": full / statistics.mean(plain),
+    }
+
+
+def _lockstep_split(timings: list[dict], slots: int) -> dict:
+    """Where the lockstep workers' time went (summed over workers): ms per agent step (one
+    batched forward of K slots) of each part of the forward, ms per slot-step of the emulator,
+    ms per episode of the reset and the slot's VBN statistics, and each part's share of the wall."""
+    parts = [t["lockstep"] for t in timings if "lockstep" in t]
+    total = {k: sum(p[k] for p in parts) for k in parts[0]}
+    wall = sum(t["wall"] for t in timings)
+    episodes = max(sum(t["episodes"] for t in timings), 1)
+    agent, slot_steps = max(total["agent_steps"], 1), max(total["slot_steps"], 1)
+    return {
+        "ms_per_agent_step": {k: round(1e3 * total[k] / agent, 3) for k in ("shared", "corrections", "vbn")},
+        "ms_per_slot_step_emulator": round(1e3 * total["emulator"] / slot_steps, 3),
+        "ms_per_episode": {
+            "reset": round(1e3 * total["reset"] / episodes, 1),
+            "vbn_statistics": round(1e3 * total["reference"] / episodes, 1),
+        },
+        "slot_occupancy": round(slot_steps / (agent * slots), 3),
+        "share": {
+            k: round(total[k] / wall, 3) for k in ("emulator", "shared", "corrections", "vbn", "reference", "reset")
+        },
+    }
 
 
 def _time_split(timings: list[dict]) -> dict:
@@ -498,7 +559,7 @@ def main(argv=None) -> int:
             f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths",
         )
 
-    if not parts & {"b", "g", "c"}:
+    if not parts & {"b", "g", "h", "c"}:
         return _write(results, args.json)
     import ray
 
@@ -570,6 +631,24 @@ def main(argv=None) -> int:
                     f"loops side by side; on 1 worker {g1['steps_per_s']:,.0f} steps/s, ratio "
                     f"{g['one_worker']['ratio_to_plain']:.2f} to the loop alone; worker time ({cores} workers): "
                     + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
+                )
+            if "h" in parts:
+                h = lockstep_comparison(cores, quick, f"{tmp}/h")
+                results["h_lockstep"] = h
+                split = h["lowrank_lockstep"]["lockstep_split"]
+                show(
+                    "h. low-rank lockstep (Pong, r = 1)",
+                    f"plain loop {h['plain_library_path_frames_per_s'][0]:,.0f} / "
+                    f"{h['plain_library_path_frames_per_s'][1]:,.0f} frames/s (library path, before / after); "
+                    f"full rank {h['full_rank']['frames_per_s_per_core']:,.0f}, low-rank lockstep (K = {h['slots']}) "
+                    f"{h['lowrank_lockstep']['frames_per_s_per_core']:,.0f} training frames/s per core "
+                    f"(λ = {h['lambda']}, evaluation every 5th generation): lockstep / full rank "
+                    f"{h['lowrank_over_full_rank']:.2f}, full rank / plain loop {h['full_rank_over_plain']:.2f}; "
+                    f"a lockstep step: forward ms per {h['slots']} slots "
+                    + ", ".join(f"{k} {v:.2f}" for k, v in split["ms_per_agent_step"].items())
+                    + f"; emulator {split['ms_per_slot_step_emulator']:.2f} ms per slot-step; per episode reset "
+                    f"{split['ms_per_episode']['reset']:.0f} ms, VBN statistics "
+                    f"{split['ms_per_episode']['vbn_statistics']:.0f} ms; slots busy {split['slot_occupancy']:.0%}",
                 )
             if "c" in parts:
                 u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)

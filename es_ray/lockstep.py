@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -36,11 +36,10 @@ class Slot:
 
 @dataclass
 class LockstepTimings:
-    """Where a lockstep worker's time went, in seconds (what the bench reports)."""
+    """Where a lockstep worker's time went besides its net's (`net.time`), in seconds."""
 
     emulator: float = 0.0  # env.step of every slot, and the observations into the batch
     reset: float = 0.0  # env.reset(seed) when an offspring enters a slot
-    forward: dict = field(default_factory=dict)  # the net's: shared, corrections, vbn, reference
     agent_steps: int = 0  # batched forwards
     slot_steps: int = 0  # steps that an offspring took (≤ agent_steps × K)
 
@@ -127,8 +126,17 @@ class LockstepPlayer:
                 if slot.recorder is not None:
                     slot.recorder.observe(obs)
             self.timings.emulator += time.perf_counter() - t0
-        self.timings.forward = dict(self.net.time)
         return [scores[o.id] for o in offspring]
+
+    def take_timings(self) -> dict:
+        """The split since the last call (emulator, reset, the net's shared / corrections / vbn /
+        reference, agent and slot steps), then count afresh."""
+        t = self.timings
+        out = {"emulator": t.emulator, "reset": t.reset, **self.net.time}
+        out |= {"agent_steps": t.agent_steps, "slot_steps": t.slot_steps}
+        self.timings = LockstepTimings()
+        self.net.time = dict.fromkeys(self.net.time, 0.0)
+        return out
 
     def _retry(self, slot: Slot, k: int, exc: Exception, retries: int, training: bool) -> None:
         from .rollout import EpisodeError

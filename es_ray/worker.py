@@ -68,6 +68,8 @@ class Worker:
         now, t = time.perf_counter(), self.evaluator.timings
         out = {**dataclasses.asdict(t), "busy": t.busy(), "wall": now - self._timings_since}
         self.evaluator.timings = Timings()
+        if self.evaluator.lockstep is not None:  # where a lockstep step's time went
+            out["lockstep"] = self.evaluator.lockstep.take_timings()
         self._timings_since = now
         return out
 

@@ -82,7 +82,7 @@ def test_genomes_rebuild_every_parent_bit_identically():
     opt = run_strategy(15, noise)
     assert all(len(g) >= 1 for g in opt.genomes) and max(len(g) for g in opt.genomes) <= 15
     for genome, parent in zip(opt.genomes, opt.parents, strict=True):
-        assert theta_of(opt.theta0, genome, SIGMA, noise).tobytes() == parent.tobytes()
+        assert theta_of(opt.theta0, genome, noise).tobytes() == parent.tobytes()
 
 
 def test_the_old_elite_can_stay_and_then_keeps_its_genome():
@@ -119,6 +119,23 @@ def test_resume_from_state_dict_through_npz_is_exact(tmp_path):
     assert fresh.theta.tobytes() == full.theta.tobytes()
     with pytest.raises(ValueError, match="does not rebuild"):
         DeepGA(np.ones(D, np.float32), noise, LAM, T, SIGMA, V, E).load_state_dict(loaded)
+
+
+def test_a_changed_sigma_keeps_the_parents_and_mutates_at_the_new_one(tmp_path):
+    """A fork (or a PBT explore) of σ: the genomes carry each mutation's σ, so the parents rebuild
+    bit for bit under the new σ, and only the next mutations use it."""
+    noise = NoiseTable(make_table(20_000, 6), D)
+    part = run_strategy(4, noise)
+    np.savez(tmp_path / "ga.npz", **{**part.state_dict(), "sigma": 4 * SIGMA})  # what es_ray.fork writes
+    loaded = dict(np.load(tmp_path / "ga.npz", allow_pickle=False))
+    forked = DeepGA(np.zeros(D, np.float32), noise, LAM, T, 4 * SIGMA, V, E)
+    forked.load_state_dict(loaded)
+    assert [p.tobytes() for p in forked.parents] == [p.tobytes() for p in part.parents]
+    run_strategy(1, noise, forked, seed=3)
+    new = [g[-1] for g in forked.genomes if g and g[-1][1] == 4 * SIGMA]
+    assert new and all(s in (SIGMA, 4 * SIGMA) for g in forked.genomes for _, s in g)
+    for genome, parent in zip(forked.genomes, forked.parents, strict=True):
+        assert theta_of(forked.theta0, genome, noise).tobytes() == parent.tobytes()
 
 
 def test_parent_search_writes_the_named_parent():

@@ -9,10 +9,12 @@
         P_{g+1} = (elite, then the top T by s without it, T in all)              tell
 
 Truncation selection and mutation only, no crossover and no σ adaptation. An individual is its
-genome, the list of noise indices that made it from θ_0, so θ(genome) = θ_0 + σ ε_1 + σ ε_2 + …
-in float32, in order (`theta_of`): workers make an offspring as parent + σ ε with the same
-float32 operations, so a θ rebuilt from its genome is bit-identical to the one that was played
-(tested), and checkpoints hold the T genomes, not the T × d parents.
+genome, the list of (noise index, σ) pairs that made it from θ_0, as in uber-research's
+compressed encoding, so θ(genome) = θ_0 + σ_1 ε_1 + σ_2 ε_2 + … in float32, in order
+(`theta_of`): workers make an offspring as parent + σ ε with the same float32 operations, so a
+θ rebuilt from its genome is bit-identical to the one that was played (tested), and checkpoints
+hold the T genomes, not the T × d parents. Each mutation keeps its own σ, so a run forked (or a
+PBT trial explored) with another σ still rebuilds its parents.
 
 Departures from the paper, on purpose: generation 0 mutates the one θ_0 of the run's seed
 instead of drawing N independent initialisations (so that every genome is a list of noise
@@ -58,10 +60,13 @@ class GAParams:
         require(self.validation_episodes >= 1, "validation_episodes", f"{self.validation_episodes}", "an integer >= 1")
 
 
-def theta_of(theta0: np.ndarray, genome: Sequence[int], sigma: float, noise: NoiseTable) -> np.ndarray:
-    """θ_0 + σ ε_1 + σ ε_2 + … in float32, one mutation after the other, as workers apply them."""
+Genome = tuple[tuple[int, float], ...]  # (noise index, σ) per mutation, from θ_0
+
+
+def theta_of(theta0: np.ndarray, genome: Genome, noise: NoiseTable) -> np.ndarray:
+    """θ_0 + σ_1 ε_1 + σ_2 ε_2 + … in float32, one mutation after the other, as workers apply them."""
     theta = np.array(theta0, dtype=np.float32)
-    for index in genome:
+    for index, sigma in genome:
         theta += np.float32(sigma) * noise.get(int(index))
     return theta
 
@@ -82,7 +87,7 @@ class DeepGA(ESOptimizer):
         super().__init__(theta0, noise, lam, sigma)
         self.truncation, self.validate, self.validation_episodes = truncation, validate, validation_episodes
         self.theta0 = self.theta.copy()
-        self.genomes: list[tuple[int, ...]] = [()]  # P_g's genomes; P_g[0] is the elite (θ)
+        self.genomes: list[Genome] = [()]  # P_g's genomes; P_g[0] is the elite (θ)
         self.parents = self.theta[None, :].copy()  # P_g's θs, |P_g| × d, put once per generation
         self.has_elite = False  # generation 0's one parent was not chosen by validation
 
@@ -124,22 +129,29 @@ class DeepGA(ESOptimizer):
         self.theta = self.parents[0].copy()
         return step
 
-    def _genome(self, p: Perturbation) -> tuple[int, ...]:
+    def _genome(self, p: Perturbation) -> Genome:
         parent = self.genomes[p.parent]
-        return parent if p.sign == 0 else (*parent, p.index)
+        return parent if p.sign == 0 else (*parent, (p.index, self.sigma))
 
     def state_dict(self) -> dict:
         lengths = np.array([len(g) for g in self.genomes], dtype=np.int64)
-        flat = np.array([i for g in self.genomes for i in g], dtype=np.int64)
-        return {**super().state_dict(), "genome_lengths": lengths, "genomes": flat, "has_elite": self.has_elite}
+        flat = np.array([i for g in self.genomes for i, _ in g], dtype=np.int64)
+        sigmas = np.array([s for g in self.genomes for _, s in g], dtype=np.float64)
+        state = {"genome_lengths": lengths, "genomes": flat, "genome_sigmas": sigmas, "has_elite": self.has_elite}
+        return {**super().state_dict(), **state}
 
     def load_state_dict(self, state: dict) -> None:
         """The parents are rebuilt from θ_0 and their genomes (bit-identical to those played)."""
         super().load_state_dict(state)
         lengths, flat = np.asarray(state["genome_lengths"]), np.asarray(state["genomes"])
+        # Checkpoints from before σ was kept per mutation made every mutation at the saved σ.
+        sigmas = np.asarray(state["genome_sigmas"]) if "genome_sigmas" in state else np.full(flat.size, self.sigma)
         ends = np.cumsum(lengths)
-        self.genomes = [tuple(int(i) for i in flat[end - n : end]) for n, end in zip(lengths, ends, strict=True)]
-        self.parents = np.stack([theta_of(self.theta0, g, self.sigma, self.noise) for g in self.genomes])
+        self.genomes = [
+            tuple((int(i), float(s)) for i, s in zip(flat[end - n : end], sigmas[end - n : end], strict=True))
+            for n, end in zip(lengths, ends, strict=True)
+        ]
+        self.parents = np.stack([theta_of(self.theta0, g, self.noise) for g in self.genomes])
         self.has_elite = bool(state["has_elite"])
         if not np.array_equal(self.parents[0], self.theta):
             raise ValueError("the elite's genome does not rebuild the saved θ (another θ_0 or noise table?)")
