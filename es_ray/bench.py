@@ -393,12 +393,16 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
     state the driver puts once per generation (pickled as Ray does, protocol 5)."""
     import pickle
 
+    from .lowrank import LowRankLayout, LowRankNoise
     from .noise import NoiseTable, make_table
     from .optimizers import PGPE, SNES, CanonicalES, DeepGA, OpenAIES, SepCMAES
     from .optimizers.novelty import NSRES
 
     dim = 1_687_212  # the Nature network with 6 actions
-    noise = NoiseTable(make_table(noise_size, 0), dim)
+    table = make_table(noise_size, 0)
+    noise = NoiseTable(table, dim)
+    shapes = [(32, 4, 8, 8), (32,), (64, 32, 4, 4), (64,), (64, 64, 3, 3), (64,), (512, 3136), (512,)]
+    lowrank = LowRankNoise(table, LowRankLayout([*shapes, (6, 512), (6,), (6,)], rank=1))
     rng = np.random.default_rng(0)
     theta0 = np.zeros(dim, np.float32)
     out = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size}
@@ -410,6 +414,8 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
         ("pgpe", PGPE(theta0, noise, PAPER_LAMBDA, radius_init=0.01 * np.sqrt(dim))),
         ("ga", DeepGA(theta0, noise, PAPER_LAMBDA, truncation=20, sigma=0.002)),  # the paper's T = 20
         ("nsr_es", NSRES(theta0, noise, PAPER_LAMBDA, sigma=0.02)),  # M = 5, k = 10, 128-byte behaviours
+        ("canonical_lowrank", CanonicalES(theta0, lowrank, PAPER_LAMBDA, PAPER_MU, 0.01)),  # r = 1, from factors
+        ("openai_lowrank", OpenAIES(theta0, lowrank, PAPER_LAMBDA, 0.02, lr=0.01)),
     )
     for name, opt in strategies:
         if name == "nsr_es":
@@ -658,6 +664,7 @@ def main(argv=None) -> int:
                     f"{n} {u[n + '_update_s']:.3f} s "
                     f"({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
                     for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe", "ga", "nsr_es")
+                    + ("canonical_lowrank", "openai_lowrank")
                 )
                 show(
                     "c. driver",

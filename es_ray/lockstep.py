@@ -31,7 +31,6 @@ class Slot:
     recorder: object = None
     noise_rng: np.random.Generator | None = None
     attempts: int = 0
-    last_obs: object = None
 
 
 @dataclass
@@ -67,7 +66,9 @@ class LockstepPlayer:
                 self.obs = self.obs.contiguous(memory_format=torch.channels_last)
         self.obs[k].copy_(torch.from_numpy(x))  # uint8 frames become float here, in the copy
 
-    def _begin(self, slot: Slot, k: int, offspring: Offspring, training: bool) -> None:
+    def _enter(self, slot: Slot, k: int, offspring: Offspring, training: bool) -> None:
+        """The offspring enters slot k: its perturbation into the net's slot (and the slot's VBN
+        statistics), its own recorder and action-noise draws, its environment reset from its seed."""
         p = offspring.perturbation
         z = self.noise.slice(p.index) if p.sign != 0 else None
         self.net.load(k, p.sign * self.search.sigma, z)
@@ -87,14 +88,13 @@ class LockstepPlayer:
     ) -> list[Score]:
         """Scores of `offspring` (in their order), played K at a time under `search`."""
         if search is not self.search:  # a new generation: θ_t into the shared weights, once
-            np.copyto(self.policy.flat_numpy, search.mean)
-            self.net.begin()
+            self.net.set_theta(search.mean)
             self.search = search
         queue, scores = deque(offspring), {}
         slots = [Slot() for _ in range(self.slots)]
         for k, slot in enumerate(slots):
             if queue:
-                self._begin(slot, k, queue.popleft(), training)
+                self._enter(slot, k, queue.popleft(), training)
         while any(s.offspring is not None for s in slots):
             y = self.net.forward(self.obs).numpy()
             self.timings.agent_steps += 1
@@ -120,7 +120,7 @@ class LockstepPlayer:
                     scores[o.id] = Score(o.id, slot.ret, slot.steps, frames, result, characterised)
                     slot.offspring, slot.attempts = None, 0
                     if queue:
-                        self._begin(slot, k, queue.popleft(), training)
+                        self._enter(slot, k, queue.popleft(), training)
                     continue
                 self._observe(k, obs)
                 if slot.recorder is not None:
@@ -152,5 +152,5 @@ class LockstepPlayer:
             pass
         self.envs[k] = self.make_env()
         attempts = slot.attempts
-        self._begin(slot, k, slot.offspring, training)
+        self._enter(slot, k, slot.offspring, training)
         slot.attempts = attempts

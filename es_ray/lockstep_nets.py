@@ -33,8 +33,9 @@ class LowRankSlots:
     """Per slot, every matrix block's Â (K × rows × r) and B (linear: K × cols × r; convolution:
     K × r × cols, so that it is r filters per slot), and every vector block's θ_v + c_k ε_v."""
 
-    def __init__(self, flat: np.ndarray, slots: int, layout: LowRankLayout, convs: dict[int, tuple[int, ...]]):
-        self.flat, self.slots, self.layout, self.convs = flat, slots, layout, convs
+    def __init__(self, slots: int, layout: LowRankLayout, convs: dict[int, tuple[int, ...]]):
+        self.slots, self.layout, self.convs = slots, layout, convs
+        self.theta: np.ndarray | None = None  # θ_t, set by `set_theta` (the search state's own array)
         r = layout.rank
         self.a_hat: dict[int, torch.Tensor] = {}
         self.b: dict[int, torch.Tensor] = {}
@@ -48,15 +49,16 @@ class LowRankSlots:
         self.a_scale = dict.fromkeys(self.a_hat, 1.0)  # a factor folded into Â (the Nature net's 1/255)
 
     def weight(self, i: int) -> torch.Tensor:
-        """θ_t's block i as its rows × cols matrix (a view of the flat buffer)."""
+        """θ_t's block i as its rows × cols matrix (a copy: θ_t is read-only, and the policy's
+        own buffer may be overwritten by a one-offspring episode meanwhile)."""
         block = self.layout.blocks[i]
-        return torch.from_numpy(self.flat[block.offset : block.offset + block.size]).view(block.rows, block.cols)
+        return torch.tensor(self.theta[block.offset : block.offset + block.size]).view(block.rows, block.cols)
 
     def load(self, slot: int, coef: float, z: np.ndarray | None) -> None:
         """Slot `slot` now plays θ_t + coef·ε(z) (coef = sign·σ; z None or coef 0: θ_t itself)."""
         layout = self.layout  # written through numpy views: the noise table is read-only memory
         for i, block in enumerate(layout.blocks):
-            theta_v = self.flat[block.offset : block.offset + block.size]
+            theta_v = self.theta[block.offset : block.offset + block.size]
             if not block.is_matrix:
                 v = theta_v if z is None or coef == 0 else np.float32(coef) * layout.factors(z, i) + theta_v
                 self.vec[i][slot].numpy()[:] = v
@@ -87,7 +89,7 @@ class NatureLockstep(LowRankSlots):
     def __init__(self, policy, slots: int, layout: LowRankLayout):
         shapes = policy.param_shapes()
         convs = {i: shapes[i][1:] for i in self.WEIGHTS[:3]}  # (channels, kh, kw)
-        super().__init__(policy.flat_numpy, slots, layout, convs)
+        super().__init__(slots, layout, convs)
         self.policy = policy
         self.a_scale[0] = 1.0 / 255.0  # the first layer takes raw pixel values, as the fused path
         self.eps = [bn.eps for bn in policy.vbn]
@@ -108,9 +110,10 @@ class NatureLockstep(LowRankSlots):
         self.time = {"shared": 0.0, "corrections": 0.0, "vbn": 0.0, "reference": 0.0}
 
     @torch.inference_mode()
-    def begin(self) -> None:
-        """θ_t is in the policy's flat buffer: make the shared weights, and the first convolution
-        of the reference batch, which is θ_t's alone and so common to every slot."""
+    def set_theta(self, theta: np.ndarray) -> None:
+        """A new θ_t: the shared weights, and the first convolution of the reference batch,
+        which is θ_t's alone and so common to every slot."""
+        self.theta = theta
         if self.policy.reference is None:
             raise RuntimeError("NaturePolicy needs a reference batch (set_reference) before use")
         self.w = []
@@ -220,13 +223,14 @@ class MLPLockstep(LowRankSlots):
     low-rank correction and its own bias, then the activation (none after the last layer)."""
 
     def __init__(self, policy, slots: int, layout: LowRankLayout):
-        super().__init__(policy.flat_numpy, slots, layout, convs={})
+        super().__init__(slots, layout, convs={})
         self.policy = policy
         self.layers = len(policy.param_shapes()) // 2  # each nn.Linear: weight, then bias
         self.activation = policy.net[1] if self.layers > 1 else None
         self.time = {"shared": 0.0, "corrections": 0.0, "vbn": 0.0, "reference": 0.0}
 
-    def begin(self) -> None:
+    def set_theta(self, theta: np.ndarray) -> None:
+        self.theta = theta
         self.w = [self.weight(2 * n) for n in range(self.layers)]
 
     @torch.inference_mode()

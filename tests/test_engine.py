@@ -140,7 +140,7 @@ def test_noise_table_is_put_once_and_mapped_zero_copy(ray_local, tmp_path):
     ray_local.kill(driver)
 
 
-@pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml"])
+@pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml", "cartpole_lowrank.yaml"])
 def test_cartpole_configs_solve_the_task(ray_local, tmp_path, name):
     config = load_config(ROOT / "configs" / name, ["stop.time_s=null"])
     last = train(config, tmp_path / "run", echo=lambda _: None)

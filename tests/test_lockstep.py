@@ -38,7 +38,7 @@ def nature_slots(k: int, rank: int):
 
 def lockstep_outputs(policy, layout, noise, perturbations, obs) -> np.ndarray:
     net = policy.lockstep(len(perturbations), layout)
-    net.begin()
+    net.set_theta(policy.get_flat())
     for k, p in enumerate(perturbations):
         net.load(k, p.sign * SIGMA, noise.slice(p.index) if p.sign else None)
     x = torch.from_numpy(obs.astype(np.float32)).contiguous(memory_format=torch.channels_last)
@@ -78,7 +78,7 @@ def test_mlp_slot_outputs_ignore_position_and_match_the_materialised_network():
 
     def outputs(ps, x):
         net = policy.lockstep(len(ps), layout)
-        net.begin()
+        net.set_theta(theta)
         for k, p in enumerate(ps):
             net.load(k, p.sign * SIGMA, noise.slice(p.index) if p.sign else None)
         return net.forward(torch.from_numpy(x)).numpy().copy()

@@ -30,7 +30,7 @@ import numpy as np
 from ..noise import NoiseTable, Perturbation
 from ..registry import BEHAVIOURS, STEP_RULES
 from .base import ESOptimizer, param, require, sanitize
-from .openai import centered_ranks
+from .openai import centered_ranks, mirrored_sum
 from .search import ParentSearch
 
 
@@ -142,10 +142,7 @@ class NoveltySearchES(ESOptimizer):
             raise ValueError(f"tell needs the behaviour of each of the λ = {self.lam} offspring")
         n = novelty(np.stack(behaviours), np.stack(self.archive), self.k)
         w = (1 - self.reward_weight) * centered_ranks(n) + self.reward_weight * centered_ranks(s)
-        unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
-        signs = np.array([p.sign for p in offspring], dtype=np.float64)
-        coeffs = np.bincount(inverse, weights=signs * w, minlength=unique.size)
-        g = self.noise.weighted_sum(unique, coeffs, self.batch_size) / np.float32(self.sigma * self.lam)
+        g = mirrored_sum(self.noise, offspring, w, self.batch_size) / np.float32(self.sigma * self.lam)
         m = self.selected
         step = self.steppers[m].step(-g)
         self.members[m] += step

@@ -4,7 +4,7 @@
         for i = 1 ... λ/2: ε_i ~ N(0, I)                                          ask (mirrored)
             s⁺_i ← F(θ_t + σ ε_i);  s⁻_i ← F(θ_t − σ ε_i)                          the runtime
         r ← centered ranks of s, r_i ∈ [−0.5, 0.5]                                centered_ranks
-        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            noise.weighted_sum
+        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            mirrored_sum
         θ_{t+1} ← θ_t + optimizer(−g + c·θ_t)   (Adam or SGD+momentum; c = weight_decay)    tell
 
 The step minimises −g + c·θ, as in the OpenAI ES starter code (es.py: `optimizer.update(-g +
@@ -63,6 +63,17 @@ def centered_ranks(x: np.ndarray) -> np.ndarray:
     return ranks / (x.size - 1) - 0.5
 
 
+def mirrored_sum(
+    noise: NoiseTable, offspring: Sequence[Perturbation], weights: np.ndarray, batch_size: int
+) -> np.ndarray:
+    """Σ_i weights_i · sign_i · ε_i. A mirrored pair shares one slice, so its coefficient is
+    w⁺ − w⁻ and each slice is read once (also NS-ES's and NSR-ES's update)."""
+    unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
+    signs = np.array([p.sign for p in offspring], dtype=np.float64)
+    coeffs = np.bincount(inverse, weights=signs * weights, minlength=unique.size)
+    return noise.weighted_sum(unique, coeffs, batch_size)
+
+
 class OpenAIES(ESOptimizer):
     Params = OpenAIParams
 
@@ -92,12 +103,8 @@ class OpenAIES(ESOptimizer):
 
     def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
         r = centered_ranks(self._check_told(offspring, scores))
-        # A mirrored pair shares one slice: its coefficient is r⁺ − r⁻, so each slice is read once.
-        unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
-        signs = np.array([p.sign for p in offspring], dtype=np.float64)
-        coeffs = np.bincount(inverse, weights=signs * r, minlength=unique.size)
         scale = self.sigma * self.lam if self.divide_by_sigma else self.lam
-        g = self.noise.weighted_sum(unique, coeffs, self.batch_size) / np.float32(scale)
+        g = mirrored_sum(self.noise, offspring, r, self.batch_size) / np.float32(scale)
         step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
         self.theta += step
         return step
