@@ -174,12 +174,12 @@ class NatureLockstep(LowRankSlots):
         return y + self.vec[self.SHIFTS[n]][slot].view(shape)
 
     def _normalise(self, n: int, y: torch.Tensor) -> torch.Tensor:
-        """VBN of every slot at once, y with the channel last (K × … × C): row k, slot k's."""
+        """VBN of every slot at once, in place, y with the channel last (K × … × C): row k, slot k's."""
         shape = (self.slots,) + (1,) * (y.dim() - 2) + (-1,)
-        y = (y - self.mean[n].view(shape)) * self.inv_std[n].view(shape)
+        y.sub_(self.mean[n].view(shape)).mul_(self.inv_std[n].view(shape))
         if n == 4:
-            y = y * (1 + self.vec[self.SCALE].view(shape))
-        return y + self.vec[self.SHIFTS[n]].view(shape)
+            y.mul_(1 + self.vec[self.SCALE].view(shape))
+        return y.add_(self.vec[self.SHIFTS[n]].view(shape))
 
     @torch.inference_mode()
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -201,7 +201,7 @@ class NatureLockstep(LowRankSlots):
             t1 = time.perf_counter()
             own = y[:, :, out:].reshape(k, y.shape[1], k, r).diagonal(dim1=0, dim2=2)  # … × r × K
             own = own.permute(2, 0, 1)  # K × positions × r: each slot's B_kᵀ x_k
-            y = y[:, :, :out] + torch.bmm(own, self.a_hat[i].transpose(1, 2))
+            y = torch.baddbmm(y[:, :, :out], own, self.a_hat[i].transpose(1, 2))  # a fresh tensor
             t2 = time.perf_counter()
             y = self._normalise(n, y)
             if n < 4:

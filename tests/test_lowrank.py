@@ -51,6 +51,14 @@ def test_layout_reads_factors_and_vectors_from_one_slice(rank):
     assert idx.max() <= noise.table.size - layout.noise_dim
 
 
+def test_the_nature_network_reads_a_slice_of_6354_numbers():
+    from es_ray.policies import NaturePolicy
+
+    layout = LowRankLayout(NaturePolicy(4, 6).param_shapes(), rank=1)
+    assert (layout.dim, layout.noise_dim) == (1_687_212, 6_354)
+    assert [b.is_matrix for b in layout.blocks] == [True, False] * 5 + [False]  # the last VBN's scale
+
+
 def test_lowrank_entries_have_unit_variance():
     layout = LowRankLayout([(512, 3136)], rank=1)
     noise = LowRankNoise(make_table(2_000_000, seed=0), layout)
