@@ -7,9 +7,13 @@ With `optimizer.noise: lowrank` (es_ray.lowrank) slot k's weight matrix is W + c
     convolution: y_k = W ∗ x_k + Σ_j Â_k[:, j] ⊗ (B_k[:, j] ∗ x_k)   (B_k's r columns as filters)
 
 The first term is one batched product for all K slots, which reads W once instead of K times
-(at batch 1 the Nature network's 3136 × 512 layer is memory-bound); the second is r numbers per
-slot and output, done as a batched matrix product (linear) or a grouped convolution (one group
-per slot). Vectors (biases, VBN shifts and scales) are θ_v + c_k ε_v per slot.
+(at batch 1 the Nature network's 3136 × 512 layer is memory-bound). In the Nature network the
+B_kᵀ x_k of every slot come out of that same product, every slot's B_k stacked into the weight
+as extra outputs; in the MLP they are a batched matrix product. Each slot then adds Â_k times its
+own r numbers per position. Vectors (biases, VBN shifts and scales) are θ_v + c_k ε_v per slot.
+`time` splits a forward into the shared product ("shared", stacked outputs included), the
+per-slot corrections ("corrections") and VBN with ELU ("vbn"); "reference" is the slots' VBN
+statistics, made when an offspring enters a slot.
 
 Every slot's numbers go through batch shapes that do not depend on which slot it is or what the
 other slots hold, so an offspring's outputs are the same bit for bit in any slot beside any

@@ -45,17 +45,19 @@ def lockstep_outputs(policy, layout, noise, perturbations, obs) -> np.ndarray:
     return net.forward(x).numpy().copy()
 
 
-@pytest.mark.parametrize("rank", [1, 2])
-def test_nature_slot_outputs_ignore_position_and_companions(rank):
-    policy, theta, layout, noise, perturbations, obs = nature_slots(4, rank)
+@pytest.mark.parametrize("slots,rank", [(4, 1), (4, 2), (10, 1)])  # 10: configs/atari/qbert_lowrank.yaml
+def test_nature_slot_outputs_ignore_position_and_companions(slots, rank):
+    policy, theta, layout, noise, perturbations, obs = nature_slots(slots, rank)
     perturbations[3] = Perturbation(0, 0)  # θ_t itself in a slot
     y = lockstep_outputs(policy, layout, noise, perturbations, obs)
-    perm = [2, 0, 3, 1]
+    perm = list(np.random.default_rng(slots).permutation(slots))
     y_perm = lockstep_outputs(policy, layout, noise, [perturbations[j] for j in perm], obs[perm])
     assert np.array_equal(y_perm, y[perm])  # bit for bit, in any slot
-    others = [perturbations[0]] + [Perturbation(int(i), 1) for i in noise.sample_indices(np.random.default_rng(9), 3)]
-    y_other = lockstep_outputs(policy, layout, noise, others, np.concatenate([obs[:1], obs[:1] // 2, obs[1:3]]))
-    assert np.array_equal(y_other[0], y[0])  # whatever the companions play
+    others = [Perturbation(int(i), 1) for i in noise.sample_indices(np.random.default_rng(9), slots - 1)]
+    x_other = obs[::-1].copy()
+    x_other[slots - 2] = obs[0]
+    y_other = lockstep_outputs(policy, layout, noise, [*others[:-1], perturbations[0], others[-1]], x_other)
+    assert np.array_equal(y_other[slots - 2], y[0])  # whatever the companions play, in another slot
     for k, p in enumerate(perturbations):  # and it is the offspring's own network
         alone = NaturePolicy(4, 6)
         alone.set_reference(policy.reference.numpy())
@@ -164,3 +166,27 @@ def test_lockstep_needs_lowrank_noise():
     with pytest.raises(ConfigError, match="workers.lockstep"):
         load_config(None, ["optimizer.noise=lowrank", "workers.lockstep=0"])
     assert load_config(None, ["optimizer.noise=lowrank", "workers.lockstep=4"]).workers.lockstep == 4
+
+
+def test_atari_lockstep_run_is_worker_count_independent(ray_local, tmp_path):
+    sets = [
+        "env.id=ALE/Pong-v5",
+        "policy.name=nature",
+        "env.max_episode_steps=60",
+        "policy.reference_size=16",
+        "policy.reference_prob=0.3",
+        "optimizer.lam=6",
+        "optimizer.mu=2",
+        "optimizer.sigma=0.05",
+        "optimizer.noise=lowrank",
+        "workers.lockstep=3",
+        "noise.size=2000000",
+        "stop.generations=2",
+        "stop.eval_return=null",
+        "eval.episodes=1",
+    ]
+    thetas = []
+    for n in (1, 2):
+        train(load_config(None, [*sets, f"workers.num={n}"]), tmp_path / f"w{n}", echo=lambda _: None)
+        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
+    assert thetas[0].tobytes() == thetas[1].tobytes()
