@@ -135,10 +135,10 @@ class Driver:
         # One pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, [self.noise_ref], Members.training(config, n), self.events_append)
-        # A lockstep worker's chunk fills its K slots once; otherwise a quarter of a worker's share.
-        default_chunk = (
-            config.workers.lockstep if config.workers.lockstep > 1 else math.ceil(config.optimizer.lam / (4 * n))
-        )
+        # A lockstep worker gets its whole share at once (at least K), so that a slot whose episode
+        # ends takes the next offspring; otherwise a quarter of a worker's share.
+        lam, slots = config.optimizer.lam, config.workers.lockstep
+        default_chunk = max(slots, math.ceil(lam / n)) if slots > 1 else math.ceil(lam / (4 * n))
         self.chunk_size = config.workers.chunk_size or max(1, default_chunk)
         self.scalars = ScalarLog(run_dir)
 
