@@ -141,7 +141,9 @@ def test_bench_refuses_unknown_parts_before_measuring(parts, tmp_path):
     )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: --parts") and "feabdgc" in lines[0], proc.stderr
+    from es_ray.bench import PARTS
+
+    assert len(lines) == 1 and lines[0].startswith("error: --parts") and PARTS in lines[0], proc.stderr
     assert proc.stdout == "" and not (tmp_path / "b.json").exists()
 
 
