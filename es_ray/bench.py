@@ -233,6 +233,7 @@ def es_generations(
     rows = [ray.get(driver.step.remote()) for _ in range(generations - 1)] or [first]
     fps = [r["gen_fps"] for r in rows]
     median = statistics.median(fps)
+    timings = ray.get(driver.worker_timings.remote())  # since the warm-up generation
     return {
         "workers": cores,
         "lambda": lam,
@@ -241,7 +242,8 @@ def es_generations(
         "frames_per_s": median,
         "frames_per_s_per_core": median / cores,
         "per_generation_fps": [round(f) for f in fps],
-        "worker_time": _time_split(ray.get(driver.worker_timings.remote())),
+        "worker_time": _time_split(timings),
+        **({"lockstep_split": _lockstep_split(timings)} if any("lockstep" in t for t in timings) else {}),
     }, driver
 
 
@@ -260,8 +262,6 @@ def lockstep_comparison(cores: int, quick: bool, run_dir: str) -> dict:
         ("lowrank_lockstep", (*shared, "optimizer.noise=lowrank", "optimizer.rank=1", f"workers.lockstep={slots}")),
     ):
         result, driver = es_generations(cores, lam, cap, gens, 25_000_000, f"{run_dir}/{name}", extra)
-        if name == "lowrank_lockstep":
-            result["lockstep_split"] = _lockstep_split(ray.get(driver.worker_timings.remote()), slots)
         ray.get(driver.shutdown.remote())
         ray.kill(driver)
         runs[name] = result
@@ -277,7 +277,7 @@ def lockstep_comparison(cores: int, quick: bool, run_dir: str) -> dict:
     }
 
 
-def _lockstep_split(timings: list[dict], slots: int) -> dict:
+def _lockstep_split(timings: list[dict]) -> dict:
     """Where the lockstep workers' time went (summed over workers): ms per agent step (one
     batched forward of K slots) of each part of the forward, ms per slot-step of the emulator,
     ms per episode of the reset and the slot's VBN statistics, and each part's share of the wall."""
@@ -286,6 +286,7 @@ def _lockstep_split(timings: list[dict], slots: int) -> dict:
     wall = sum(t["wall"] for t in timings)
     episodes = max(sum(t["episodes"] for t in timings), 1)
     agent, slot_steps = max(total["agent_steps"], 1), max(total["slot_steps"], 1)
+    slots = len(parts) and round(sum(p["slots"] for p in parts) / len(parts))
     return {
         "ms_per_agent_step": {k: round(1e3 * total[k] / agent, 3) for k in ("shared", "corrections", "vbn")},
         "ms_per_slot_step_emulator": round(1e3 * total["emulator"] / slot_steps, 3),
@@ -302,7 +303,7 @@ def _lockstep_split(timings: list[dict], slots: int) -> dict:
 
 def _time_split(timings: list[dict]) -> dict:
     """Where the workers' wall time went over the measured generations, summed over workers."""
-    total = {k: sum(t[k] for t in timings) for k in timings[0]}
+    total = {k: sum(t[k] for t in timings) for k in timings[0] if k != "lockstep"}  # lockstep: _lockstep_split
     episodes = max(total["episodes"], 1)
     share = {k: round(total[k] / total["wall"], 4) for k in PHASES}
     share["waiting_or_ray"] = round(1.0 - total["busy"] / total["wall"], 4)

@@ -133,7 +133,7 @@ class LockstepPlayer:
         reference, agent and slot steps), then count afresh."""
         t = self.timings
         out = {"emulator": t.emulator, "reset": t.reset, **self.net.time}
-        out |= {"agent_steps": t.agent_steps, "slot_steps": t.slot_steps}
+        out |= {"agent_steps": t.agent_steps, "slot_steps": t.slot_steps, "slots": self.slots}
         self.timings = LockstepTimings()
         self.net.time = dict.fromkeys(self.net.time, 0.0)
         return out
