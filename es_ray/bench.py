@@ -286,7 +286,7 @@ def _lockstep_split(timings: list[dict]) -> dict:
     wall = sum(t["wall"] for t in timings)
     episodes = max(sum(t["episodes"] for t in timings), 1)
     agent, slot_steps = max(total["agent_steps"], 1), max(total["slot_steps"], 1)
-    slots = len(parts) and round(sum(p["slots"] for p in parts) / len(parts))
+    slots = parts[0]["slots"]  # every worker of a run has the same K
     return {
         "ms_per_agent_step": {k: round(1e3 * total[k] / agent, 3) for k in ("shared", "corrections", "vbn")},
         "ms_per_slot_step_emulator": round(1e3 * total["emulator"] / slot_steps, 3),
