@@ -280,24 +280,28 @@ def lockstep_comparison(cores: int, quick: bool, run_dir: str) -> dict:
 def _lockstep_split(timings: list[dict]) -> dict:
     """Where the lockstep workers' time went (summed over workers): ms per agent step (one
     batched forward of K slots) of each part of the forward, ms per slot-step of the emulator,
-    ms per episode of the reset and the slot's VBN statistics, and each part's share of the wall."""
+    ms per episode of an offspring entering its slot (its reset and VBN statistics among it),
+    and each part's share of the wall; the disjoint parts are emulator, the forward's three,
+    entering and the rest (Ray, waiting, the chunk's bookkeeping)."""
     parts = [t["lockstep"] for t in timings if "lockstep" in t]
     total = {k: sum(p[k] for p in parts) for k in parts[0]}
     wall = sum(t["wall"] for t in timings)
     episodes = max(sum(t["episodes"] for t in timings), 1)
     agent, slot_steps = max(total["agent_steps"], 1), max(total["slot_steps"], 1)
     slots = parts[0]["slots"]  # every worker of a run has the same K
+    disjoint = ("emulator", "shared", "corrections", "vbn", "entering")
+    share = {k: round(total[k] / wall, 3) for k in (*disjoint, "reset", "reference")}
+    share["rest"] = round(1.0 - sum(total[k] for k in disjoint) / wall, 3)
     return {
         "ms_per_agent_step": {k: round(1e3 * total[k] / agent, 3) for k in ("shared", "corrections", "vbn")},
         "ms_per_slot_step_emulator": round(1e3 * total["emulator"] / slot_steps, 3),
         "ms_per_episode": {
+            "entering": round(1e3 * total["entering"] / episodes, 1),
             "reset": round(1e3 * total["reset"] / episodes, 1),
             "vbn_statistics": round(1e3 * total["reference"] / episodes, 1),
         },
         "slot_occupancy": round(slot_steps / (agent * slots), 3),
-        "share": {
-            k: round(total[k] / wall, 3) for k in ("emulator", "shared", "corrections", "vbn", "reference", "reset")
-        },
+        "share": share,
     }
 
 
@@ -653,9 +657,11 @@ def main(argv=None) -> int:
                     f"{h['lowrank_over_full_rank']:.2f}, full rank / plain loop {h['full_rank_over_plain']:.2f}; "
                     f"a lockstep step: forward ms per {h['slots']} slots "
                     + ", ".join(f"{k} {v:.2f}" for k, v in split["ms_per_agent_step"].items())
-                    + f"; emulator {split['ms_per_slot_step_emulator']:.2f} ms per slot-step; per episode reset "
-                    f"{split['ms_per_episode']['reset']:.0f} ms, VBN statistics "
-                    f"{split['ms_per_episode']['vbn_statistics']:.0f} ms; slots busy {split['slot_occupancy']:.0%}",
+                    + f"; emulator {split['ms_per_slot_step_emulator']:.2f} ms per slot-step; per episode, "
+                    f"entering its slot {split['ms_per_episode']['entering']:.0f} ms, of which reset "
+                    f"{split['ms_per_episode']['reset']:.0f} ms and VBN statistics "
+                    f"{split['ms_per_episode']['vbn_statistics']:.0f} ms; slots busy {split['slot_occupancy']:.0%}; "
+                    "share of the wall " + ", ".join(f"{k} {v:.0%}" for k, v in split["share"].items()),
                 )
             if "c" in parts:
                 u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)

@@ -38,6 +38,7 @@ class LockstepTimings:
     """Where a lockstep worker's time went besides its net's (`net.time`), in seconds."""
 
     emulator: float = 0.0  # env.step of every slot, and the observations into the batch
+    entering: float = 0.0  # an offspring entering a slot: its reset and VBN statistics, included
     reset: float = 0.0  # env.reset(seed) when an offspring enters a slot
     agent_steps: int = 0  # batched forwards
     slot_steps: int = 0  # steps that an offspring took (≤ agent_steps × K)
@@ -70,6 +71,7 @@ class LockstepPlayer:
         """The offspring enters slot k: its perturbation into the net's slot (and the slot's VBN
         statistics), its own recorder and action-noise draws, its environment reset from its seed."""
         p = offspring.perturbation
+        t_enter = time.perf_counter()
         z = self.noise.slice(p.index) if p.sign != 0 else None
         self.net.load(k, p.sign * self.search.sigma, z)
         statistic = self.policy.statistic if training else None
@@ -82,6 +84,7 @@ class LockstepPlayer:
         self._observe(k, obs)
         if slot.recorder is not None:
             slot.recorder.observe(obs)
+        self.timings.entering += time.perf_counter() - t_enter
 
     def play(
         self, search, offspring: Sequence[Offspring], training: bool, behaviour_fn=None, retries: int = 3
@@ -98,7 +101,7 @@ class LockstepPlayer:
         while any(s.offspring is not None for s in slots):
             y = self.net.forward(self.obs).numpy()
             self.timings.agent_steps += 1
-            t0 = time.perf_counter()
+            t0, entering = time.perf_counter(), self.timings.entering
             for k, slot in enumerate(slots):
                 if slot.offspring is None:
                     continue
@@ -125,14 +128,16 @@ class LockstepPlayer:
                 self._observe(k, obs)
                 if slot.recorder is not None:
                     slot.recorder.observe(obs)
-            self.timings.emulator += time.perf_counter() - t0
+            # the slots' steps alone: offspring that entered meanwhile are timed as `entering`
+            self.timings.emulator += time.perf_counter() - t0 - (self.timings.entering - entering)
         return [scores[o.id] for o in offspring]
 
     def take_timings(self) -> dict:
-        """The split since the last call (emulator, reset, the net's shared / corrections / vbn /
-        reference, agent and slot steps), then count afresh."""
+        """The split since the last call (emulator, entering with its reset, the net's shared /
+        corrections / vbn / reference, agent and slot steps), then count afresh. The parts do not
+        overlap, except that reset and reference (the slot's VBN statistics) are part of entering."""
         t = self.timings
-        out = {"emulator": t.emulator, "reset": t.reset, **self.net.time}
+        out = {"emulator": t.emulator, "entering": t.entering, "reset": t.reset, **self.net.time}
         out |= {"agent_steps": t.agent_steps, "slot_steps": t.slot_steps, "slots": self.slots}
         self.timings = LockstepTimings()
         self.net.time = dict.fromkeys(self.net.time, 0.0)

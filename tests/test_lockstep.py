@@ -3,6 +3,7 @@ outputs and episode do not depend on its slot or its companions, they match the 
 materialised network, and runs are identical whatever the number of workers and after resume."""
 
 import json
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +13,7 @@ from helpers import small_cartpole
 
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
+from es_ray.lockstep import LockstepPlayer
 from es_ray.lowrank import LowRankLayout, LowRankNoise
 from es_ray.noise import Perturbation, make_table
 from es_ray.optimizers.search import IsotropicSearch
@@ -190,3 +192,37 @@ def test_atari_lockstep_run_is_worker_count_independent(ray_local, tmp_path):
         train(load_config(None, [*sets, f"workers.num={n}"]), tmp_path / f"w{n}", echo=lambda _: None)
         thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
     assert thetas[0].tobytes() == thetas[1].tobytes()
+
+
+class SlowReset(gym.Wrapper):
+    """A reset that takes RESET_S, as an Atari ROM reload does; steps stay instant."""
+
+    RESET_S = 0.02
+
+    def reset(self, **kwargs):
+        time.sleep(self.RESET_S)
+        return self.env.reset(**kwargs)
+
+
+def test_lockstep_split_counts_an_entering_offspring_apart_from_the_emulator():
+    config = load_config(None, ["env.id=CartPole-v1", "policy.hidden=[8]", "optimizer.noise=lowrank"])
+    evaluator = Evaluator(config, make_table(100_000, seed=0))
+    rng = np.random.default_rng(0)
+    player = LockstepPlayer(
+        evaluator.policy,
+        evaluator.noise,
+        2,
+        lambda: SlowReset(gym.make("CartPole-v1", max_episode_steps=5)),
+        lambda env, steps: steps,
+    )
+    search = IsotropicSearch(evaluator.policy.init_theta(rng), 0.1)
+    indices = evaluator.noise.sample_indices(rng, 6)
+    offspring = [Offspring(k, Perturbation(int(indices[k]), 1), 10 + k) for k in range(6)]
+    scores = player.play(search, offspring, training=True)
+    assert [s.id for s in scores] == list(range(6))
+    split = player.take_timings()
+    # 6 resets, 4 of them while the other slot plays: none of them is emulator time
+    assert split["reset"] >= 6 * SlowReset.RESET_S
+    assert split["entering"] >= split["reset"] + split["reference"]
+    assert split["emulator"] < 2 * SlowReset.RESET_S
+    assert split["slot_steps"] == sum(s.steps for s in scores)
