@@ -19,7 +19,8 @@
     g. continuous control: HalfCheetah-v5, the linear policy on normalised observations — env
        steps/s of a plain loop (one process, the same env and policy, no Ray), alone and one per
        core side by side, against steps/s per core of PGPE generations on all cores and on one
-       worker, in turns; the ratios to the loop alone and to the loops side by side.
+       worker, in turns (3 rounds); the median ratios to the loop alone and to the loops side
+       by side.
 
     h. low-rank lockstep (issue 14): Pong, on all cores, in turns with the plain loop: the
        full-rank path and low-rank lockstep (r = 1, K slots per worker), both with the
@@ -393,6 +394,44 @@ def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> 
     return {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split}
 
 
+def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
+    """g: rounds in turns, so that drift hits all alike, of a lone plain loop, plain loops on
+    every core at once, the training run on every core and the run on one worker (the driver
+    and Ray then have a core of their own), closed by the two plain baselines once more. Each
+    round's ratios are to the mean of the baselines measured just before and just after it;
+    the medians over rounds are the result."""
+    plain_steps = 3_000 if quick else 30_000
+    lam, gens, rounds = (2 * cores, 1, 1) if quick else (20 * cores, 4, 3)
+    lone = [mujoco_plain(plain_steps)["steps_per_s"]]
+    side = [statistics.mean(mujoco_plain_side_by_side(cores, plain_steps))]
+    runs, one = [], []
+    for r in range(rounds):
+        runs.append(mujoco_generations(cores, lam, gens, f"{run_dir}/{r}"))
+        one.append(mujoco_generations(1, lam // cores, gens, f"{run_dir}/{r}_one"))
+        lone.append(mujoco_plain(plain_steps)["steps_per_s"])
+        side.append(statistics.mean(mujoco_plain_side_by_side(cores, plain_steps)))
+
+    def around(baseline: list[float], r: int) -> float:  # the baselines either side of round r
+        return (baseline[r] + baseline[r + 1]) / 2
+
+    per_core = [x["steps_per_s_per_core"] for x in runs]
+    one_rate = [x["steps_per_s"] for x in one]
+    return {
+        **runs[-1],
+        "rounds": rounds,
+        "steps_per_s_per_core_by_round": per_core,
+        "plain_steps_per_s": lone,
+        "plain_side_by_side_steps_per_s": side,
+        "ratio_to_plain": statistics.median(per_core[r] / around(lone, r) for r in range(rounds)),
+        "ratio_to_plain_side_by_side": statistics.median(per_core[r] / around(side, r) for r in range(rounds)),
+        "one_worker": {
+            **one[-1],
+            "steps_per_s_by_round": one_rate,
+            "ratio_to_plain": statistics.median(one_rate[r] / around(lone, r) for r in range(rounds)),
+        },
+    }
+
+
 def optimizer_updates(noise_size: int, repeats: int) -> dict:
     """One `tell` of every registered strategy at the paper's d and λ, and the bytes of the search
     state the driver puts once per generation (pickled as Ray does, protocol 5)."""
@@ -617,31 +656,22 @@ def main(argv=None) -> int:
                 ray.kill(driver)
                 del driver
             if "g" in parts:
-                # In turns, so drift hits all alike: a lone plain loop, plain loops on every core at
-                # once, the training run on every core, the run on one worker (the driver and Ray
-                # then have a core of their own), and the two plain baselines again.
-                plain_steps = 3_000 if quick else 30_000
-                lam, gens = (2 * cores, 1) if quick else (20 * cores, 4)
-                lone = [mujoco_plain(plain_steps)["steps_per_s"]]
-                side = [statistics.mean(mujoco_plain_side_by_side(cores, plain_steps))]
-                g = mujoco_generations(cores, lam, gens, f"{tmp}/g")
-                g1 = mujoco_generations(1, lam // cores, gens, f"{tmp}/g1")
-                lone.append(mujoco_plain(plain_steps)["steps_per_s"])
-                side.append(statistics.mean(mujoco_plain_side_by_side(cores, plain_steps)))
-                g["plain_steps_per_s"], g["plain_side_by_side_steps_per_s"] = lone, side
-                g["ratio_to_plain"] = g["steps_per_s_per_core"] / statistics.mean(lone)
-                g["ratio_to_plain_side_by_side"] = g["steps_per_s_per_core"] / statistics.mean(side)
-                g["one_worker"] = {**g1, "ratio_to_plain": g1["steps_per_s"] / statistics.mean(lone)}
+                g = mujoco_speed(cores, quick, f"{tmp}/g")
                 results["g_mujoco"] = g
                 show(
                     "g. HalfCheetah, linear policy + observation normalisation",
-                    f"plain loop alone {lone[0]:,.0f} / {lone[1]:,.0f} steps/s, {cores} side by side "
-                    f"{side[0]:,.0f} / {side[1]:,.0f} each (before / after); es_ray PGPE on {cores} workers "
-                    f"{g['steps_per_s_per_core']:,.0f} steps/s per core (λ = {g['lambda']}): ratio "
-                    f"{g['ratio_to_plain']:.2f} to the loop alone, {g['ratio_to_plain_side_by_side']:.2f} to the "
-                    f"loops side by side; on 1 worker {g1['steps_per_s']:,.0f} steps/s, ratio "
-                    f"{g['one_worker']['ratio_to_plain']:.2f} to the loop alone; worker time ({cores} workers): "
-                    + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
+                    f"{g['rounds']} round{'s' if g['rounds'] > 1 else ''} in turns; plain loop alone "
+                    + " / ".join(f"{v:,.0f}" for v in g["plain_steps_per_s"])
+                    + f" steps/s, {cores} side by side "
+                    + " / ".join(f"{v:,.0f}" for v in g["plain_side_by_side_steps_per_s"])
+                    + f" each; es_ray PGPE (λ = {g['lambda']}) on {cores} workers "
+                    + " / ".join(f"{v:,.0f}" for v in g["steps_per_s_per_core_by_round"])
+                    + " steps/s per core, on 1 worker "
+                    + " / ".join(f"{v:,.0f}" for v in g["one_worker"]["steps_per_s_by_round"])
+                    + f"; median ratio {g['ratio_to_plain']:.2f} to the loop alone, "
+                    f"{g['ratio_to_plain_side_by_side']:.2f} to the loops side by side, on 1 worker "
+                    f"{g['one_worker']['ratio_to_plain']:.2f} to the loop alone; worker time ({cores} workers, "
+                    "last round): " + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
                 )
             if "h" in parts:
                 h = lockstep_comparison(cores, quick, f"{tmp}/h")
