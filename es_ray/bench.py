@@ -40,6 +40,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -327,23 +328,33 @@ def _mujoco_config(sets: list[str]):
     return load_config(root / "configs" / "mujoco" / "halfcheetah.yaml", ["checkpoint.every=null", *sets])
 
 
-def mujoco_plain(steps: int, start=None) -> dict:
-    """Env steps/s of HalfCheetah with the linear policy (normalised observations, moments
-    installed) in this process: reset, then act and step until `steps` steps are done; the
-    clock starts after `start.wait()` when a barrier is given."""
+@dataclass(frozen=True)
+class PlainPolicy:
+    """What the plain loop plays: the linear policy at θ + σ·N(0, I) (a fresh draw per episode,
+    as a run's offspring), with the given policy state (observation moments)."""
+
+    theta: np.ndarray
+    sigma: float
+    state: dict
+
+
+def mujoco_plain(steps: int, plays: PlainPolicy, start=None) -> dict:
+    """Env steps/s of HalfCheetah with the linear policy in this process, playing `plays`:
+    reset, then act and step until `steps` steps are done; the clock starts after `start.wait()`
+    when a barrier is given."""
     from .envs import make_env
     from .rollout import build_policy
 
     config = _mujoco_config([])
     env = make_env(config.env)
     policy = build_policy(config, env)
-    policy.set_state(policy.initial_state(env, None))
-    rng = np.random.default_rng(0)
-    policy.set_flat((0.1 * rng.standard_normal(policy.num_params)).astype(np.float32))
+    policy.set_state(plays.state)
     if start is not None:
         start.wait()
     done, t0, episode = 0, time.perf_counter(), 0
     while done < steps:
+        draw = np.random.default_rng(episode).standard_normal(plays.theta.size)
+        policy.set_flat((plays.theta + plays.sigma * draw).astype(np.float32))
         obs, _ = env.reset(seed=episode)
         episode += 1
         while done < steps:
@@ -354,18 +365,18 @@ def mujoco_plain(steps: int, start=None) -> dict:
     return {"steps": steps, "steps_per_s": steps / (time.perf_counter() - t0)}
 
 
-def _plain_in_process(steps: int, start, results) -> None:
-    results.put(mujoco_plain(steps, start)["steps_per_s"])
+def _plain_in_process(steps: int, plays: PlainPolicy, start, results) -> None:
+    results.put(mujoco_plain(steps, plays, start)["steps_per_s"])
 
 
-def mujoco_plain_side_by_side(processes: int, steps: int) -> list[float]:
+def mujoco_plain_side_by_side(processes: int, steps: int, plays: PlainPolicy) -> list[float]:
     """`mujoco_plain` in `processes` processes at once, started together: the steps/s of a plain
     loop when every core is busy, as every core is in a training run."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # no fork of a process that holds Ray's threads
     start, results = ctx.Barrier(processes), ctx.Queue()
-    procs = [ctx.Process(target=_plain_in_process, args=(steps, start, results)) for _ in range(processes)]
+    procs = [ctx.Process(target=_plain_in_process, args=(steps, plays, start, results)) for _ in range(processes)]
     for proc in procs:
         proc.start()
     rates = [results.get(timeout=600) for _ in procs]
@@ -375,7 +386,8 @@ def mujoco_plain_side_by_side(processes: int, steps: int) -> list[float]:
 
 
 def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> dict:
-    """PGPE generations on HalfCheetah with one worker per core: env steps/s per core."""
+    """PGPE generations on HalfCheetah with one worker per core: env steps/s per core, and what
+    the run plays at its end (θ_t, its mean σ and the policy state) for the plain loop."""
     import ray
 
     from .driver import Driver
@@ -388,28 +400,39 @@ def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> 
     ray.get(driver.worker_timings.remote())
     rows = [ray.get(driver.step.remote()) for _ in range(generations)]
     split = _time_split(ray.get(driver.worker_timings.remote()))
+    plays = PlainPolicy(ray.get(driver.theta.remote()), rows[-1]["sigma"], ray.get(driver.policy_state_arrays.remote()))
     ray.get(driver.shutdown.remote())
     ray.kill(driver)
     fps = statistics.median(r["gen_fps"] for r in rows)
-    return {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split}
+    out = {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split}
+    return out, plays
 
 
 def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
-    """g: rounds in turns, so that drift hits all alike, of a lone plain loop, plain loops on
-    every core at once, the training run on every core and the run on one worker (the driver
-    and Ray then have a core of their own), closed by the two plain baselines once more. Each
-    round's ratios are to the mean of the baselines measured just before and just after it;
-    the medians over rounds are the result."""
+    """g: rounds in turns, so that drift hits all alike, of the training run on every core and
+    on one worker (the driver and Ray then have a core of their own), each followed by a lone
+    plain loop and plain loops on every core at once. The plain loops play what the runs play
+    (offspring of the run's θ_t at its σ, with its observation moments; a warm-up run gives
+    them before the first round): how fast MuJoCo steps depends on what the policy does. Each
+    round's ratios are to the mean of the baselines just before and just after it; the medians
+    over rounds are the result."""
     plain_steps = 3_000 if quick else 30_000
     lam, gens, rounds = (2 * cores, 1, 1) if quick else (20 * cores, 4, 3)
-    lone = [mujoco_plain(plain_steps)["steps_per_s"]]
-    side = [statistics.mean(mujoco_plain_side_by_side(cores, plain_steps))]
+    _, plays = mujoco_generations(cores, lam, gens, f"{run_dir}/warm_up")  # the same θ_t every run ends at
+
+    def baselines() -> tuple[float, float]:
+        return mujoco_plain(plain_steps, plays)["steps_per_s"], statistics.mean(
+            mujoco_plain_side_by_side(cores, plain_steps, plays)
+        )
+
+    lone, side = map(list, zip(baselines(), strict=True))
     runs, one = [], []
     for r in range(rounds):
-        runs.append(mujoco_generations(cores, lam, gens, f"{run_dir}/{r}"))
-        one.append(mujoco_generations(1, lam // cores, gens, f"{run_dir}/{r}_one"))
-        lone.append(mujoco_plain(plain_steps)["steps_per_s"])
-        side.append(statistics.mean(mujoco_plain_side_by_side(cores, plain_steps)))
+        runs.append(mujoco_generations(cores, lam, gens, f"{run_dir}/{r}")[0])
+        one.append(mujoco_generations(1, lam // cores, gens, f"{run_dir}/{r}_one")[0])
+        alone, beside = baselines()
+        lone.append(alone)
+        side.append(beside)
 
     def around(baseline: list[float], r: int) -> float:  # the baselines either side of round r
         return (baseline[r] + baseline[r + 1]) / 2
@@ -419,6 +442,7 @@ def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
     return {
         **runs[-1],
         "rounds": rounds,
+        "plain_plays_sigma": plays.sigma,
         "steps_per_s_per_core_by_round": per_core,
         "plain_steps_per_s": lone,
         "plain_side_by_side_steps_per_s": side,

@@ -369,6 +369,10 @@ class Driver:
     def theta(self) -> np.ndarray:
         return self.opt.theta.copy()
 
+    def policy_state_arrays(self) -> dict[str, np.ndarray]:
+        """The policy state the next generation plays with (es_ray.policy_state)."""
+        return {k: np.array(v) for k, v in (self.policy_state or {}).items()}
+
     def events_append(self, line: str) -> None:
         self.events.append(line)  # the pool's lines: self.events is swapped for a new list every step
 
