@@ -418,7 +418,7 @@ def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
     over rounds are the result."""
     plain_steps = 3_000 if quick else 30_000
     lam, gens, rounds = (2 * cores, 1, 1) if quick else (20 * cores, 4, 3)
-    _, plays = mujoco_generations(cores, lam, gens, f"{run_dir}/warm_up")  # the same θ_t every run ends at
+    _, plays = mujoco_generations(cores, lam, gens, f"{run_dir}/warm_up")  # the θ_t every run on all cores ends at
 
     def baselines() -> tuple[float, float]:
         return mujoco_plain(plain_steps, plays)["steps_per_s"], statistics.mean(
