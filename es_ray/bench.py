@@ -425,8 +425,8 @@ def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
             mujoco_plain_side_by_side(cores, plain_steps, plays)
         )
 
-    lone, side = map(list, zip(baselines(), strict=True))
-    runs, one = [], []
+    alone, beside = baselines()
+    lone, side, runs, one = [alone], [beside], [], []
     for r in range(rounds):
         runs.append(mujoco_generations(cores, lam, gens, f"{run_dir}/{r}")[0])
         one.append(mujoco_generations(1, lam // cores, gens, f"{run_dir}/{r}_one")[0])
