@@ -22,6 +22,9 @@
        worker, in turns (3 rounds); the median ratios to the loop alone and to the loops side
        by side.
 
+    b, g and h also say where the machine's CPU time went over the measured generations
+    (`es_ray.cpu_usage`: training and evaluation workers, driver, Ray's processes, the rest, idle, steal).
+
     h. low-rank lockstep (issue 14): Pong, on all cores, in turns with the plain loop: the
        full-rank path and low-rank lockstep (r = 1, K slots per worker), both with the
        evaluation worker sharing the cores and evaluating every 5th generation — training
@@ -45,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import cpu_usage
 from .cli import ArgParser
 
 PAPER_LAMBDA, PAPER_MU = 798, 50
@@ -232,7 +236,10 @@ def es_generations(
     driver = Driver.remote(config, run_dir)
     first = ray.get(driver.step.remote())  # warms up: imports, first ROM loads, page faults
     ray.get(driver.worker_timings.remote())
+    training = set(ray.get(driver.worker_pids.remote()))
+    before = cpu_usage.snapshot(training)
     rows = [ray.get(driver.step.remote()) for _ in range(generations - 1)] or [first]
+    cpu = _cpu_shares(before, training)
     fps = [r["gen_fps"] for r in rows]
     median = statistics.median(fps)
     timings = ray.get(driver.worker_timings.remote())  # since the warm-up generation
@@ -246,7 +253,18 @@ def es_generations(
         "per_generation_fps": [round(f) for f in fps],
         "worker_time": _time_split(timings),
         **({"lockstep_split": _lockstep_split(timings)} if any("lockstep" in t for t in timings) else {}),
+        **cpu,
     }, driver
+
+
+def _cpu_shares(before, training_pids: set[int]) -> dict:
+    """{"machine_cpu": shares} since `before` (a `cpu_usage.snapshot`), or {} off Linux."""
+    after = cpu_usage.snapshot(training_pids)
+    return {"machine_cpu": cpu_usage.shares(before, after)} if before and after else {}
+
+
+def _cpu_line(shares: dict) -> str:
+    return ", ".join(f"{k.replace('_', ' ')} {v:.1%}" for k, v in shares.items())
 
 
 def lockstep_comparison(cores: int, quick: bool, run_dir: str) -> dict:
@@ -398,13 +416,16 @@ def mujoco_generations(cores: int, lam: int, generations: int, run_dir: str) -> 
     driver = Driver.remote(config, run_dir)
     ray.get(driver.step.remote())  # warm-up
     ray.get(driver.worker_timings.remote())
+    training = set(ray.get(driver.worker_pids.remote()))
+    before = cpu_usage.snapshot(training)
     rows = [ray.get(driver.step.remote()) for _ in range(generations)]
+    cpu = _cpu_shares(before, training)
     split = _time_split(ray.get(driver.worker_timings.remote()))
     plays = PlainPolicy(ray.get(driver.theta.remote()), rows[-1]["sigma"], ray.get(driver.policy_state_arrays.remote()))
     ray.get(driver.shutdown.remote())
     ray.kill(driver)
     fps = statistics.median(r["gen_fps"] for r in rows)
-    out = {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split}
+    out = {"workers": cores, "lambda": lam, "steps_per_s": fps, "steps_per_s_per_core": fps / cores, **split, **cpu}
     return out, plays
 
 
@@ -439,8 +460,10 @@ def mujoco_speed(cores: int, quick: bool, run_dir: str) -> dict:
 
     per_core = [x["steps_per_s_per_core"] for x in runs]
     one_rate = [x["steps_per_s"] for x in one]
+    cpu = [x["machine_cpu"] for x in runs if "machine_cpu" in x]
     return {
         **runs[-1],
+        **({"machine_cpu_median": {k: statistics.median(c[k] for c in cpu) for k in cpu[0]}} if cpu else {}),
         "rounds": rounds,
         "plain_plays_sigma": plays.sigma,
         "steps_per_s_per_core_by_round": per_core,
@@ -665,7 +688,8 @@ def main(argv=None) -> int:
                     f"({cores} workers); b/a = {b['ratio_to_plain_library_path']:.2f} (library path), "
                     f"{b['ratio_to_plain_fast_path']:.2f} (fast path, a = {a_fast['frames_per_s']:,.0f} before and "
                     f"{a_after['frames_per_s']:,.0f} after b); worker time: "
-                    + ", ".join(f"{k} {v:.1%}" for k, v in share.items()),
+                    + ", ".join(f"{k} {v:.1%}" for k, v in share.items())
+                    + (f"; machine CPU: {_cpu_line(b['machine_cpu'])}" if "machine_cpu" in b else ""),
                 )
                 d = memory(driver, noise_size * 4)
                 results["d_memory"] = d
@@ -695,7 +719,13 @@ def main(argv=None) -> int:
                     + f"; median ratio {g['ratio_to_plain']:.2f} to the loop alone, "
                     f"{g['ratio_to_plain_side_by_side']:.2f} to the loops side by side, on 1 worker "
                     f"{g['one_worker']['ratio_to_plain']:.2f} to the loop alone; worker time ({cores} workers, "
-                    "last round): " + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items()),
+                    "last round): "
+                    + ", ".join(f"{k} {v:.1%}" for k, v in g["share"].items())
+                    + (
+                        f"; machine CPU ({cores} workers, median of rounds): {_cpu_line(g['machine_cpu_median'])}"
+                        if "machine_cpu_median" in g
+                        else ""
+                    ),
                 )
             if "h" in parts:
                 h = lockstep_comparison(cores, quick, f"{tmp}/h")
@@ -715,7 +745,13 @@ def main(argv=None) -> int:
                     f"entering its slot {split['ms_per_episode']['entering']:.0f} ms, of which reset "
                     f"{split['ms_per_episode']['reset']:.0f} ms and VBN statistics "
                     f"{split['ms_per_episode']['vbn_statistics']:.0f} ms; slots busy {split['slot_occupancy']:.0%}; "
-                    "share of the wall " + ", ".join(f"{k} {v:.0%}" for k, v in split["share"].items()),
+                    "share of the wall "
+                    + ", ".join(f"{k} {v:.0%}" for k, v in split["share"].items())
+                    + "".join(
+                        f"; machine CPU, {name.replace('_', ' ')}: {_cpu_line(h[name]['machine_cpu'])}"
+                        for name in ("full_rank", "lowrank_lockstep")
+                        if "machine_cpu" in h[name]
+                    ),
                 )
             if "c" in parts:
                 u = optimizer_updates(20_000_000 if quick else 250_000_000, repeats=1 if quick else 3)

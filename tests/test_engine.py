@@ -173,3 +173,77 @@ def test_plot_smoothing_leaves_out_generations_without_a_value():
     np.testing.assert_array_equal(smooth(y, 2), [1.0, 2.0, 3.0, 5.0, 5.0, np.nan, np.nan, 9.0])
     assert np.isnan(smooth(np.full(6, np.nan), 3)[2:]).all()
     np.testing.assert_allclose(smooth(np.arange(6.0), 3)[2:], [1.0, 2.0, 3.0, 4.0])
+
+
+def test_cpu_shares_attribute_each_process_once_and_add_up_to_the_machine():
+    """Over a stretch: a process's ticks since the first snapshot count to its role (a renamed
+    one to its new role, a new one from its start); the rest of the busy time is "other"."""
+    from es_ray.cpu_usage import CpuSnapshot, shares
+
+    zero = dict.fromkeys(("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"), 0)
+    before = CpuSnapshot(
+        zero,
+        {
+            10: ("training_workers", 1000),
+            11: ("training_workers", 2000),
+            12: ("driver", 50),
+            13: ("ray_processes", 5),
+            14: ("ray_processes", 7),  # ends before the second snapshot
+            16: ("ray_processes", 3),  # an idle Ray worker that becomes a training worker
+        },
+    )
+    after = CpuSnapshot(
+        {**zero, "user": 100, "nice": 300, "system": 20, "idle": 60, "steal": 20},  # 500 ticks
+        {
+            10: ("training_workers", 1150),
+            11: ("training_workers", 2140),
+            12: ("driver", 70),
+            13: ("ray_processes", 15),
+            15: ("evaluation_workers", 30),  # started in between
+            16: ("training_workers", 13),
+        },
+    )
+    got = shares(before, after)
+    want = {
+        "training_workers": 0.6,  # 150 + 140 + 10
+        "evaluation_workers": 0.06,
+        "driver": 0.04,
+        "ray_processes": 0.02,
+        "other": 0.12,  # busy 420 − 360
+        "idle": 0.12,
+        "steal": 0.04,
+    }
+    assert got == pytest.approx(want) and sum(got.values()) == pytest.approx(1.0)
+
+
+def test_cpu_snapshot_reads_a_ray_named_process_from_proc():
+    """A process named as Ray names an actor's (ray::Worker) and spinning between the snapshots
+    shows up as a training worker when its pid is among the training ones, else as evaluation."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from es_ray.cpu_usage import shares, snapshot
+
+    spin = (
+        "import time\n"
+        "open('/proc/self/comm', 'w').write('ray::Worker')\n"
+        "print('ready', flush=True)\n"
+        "t = time.time()\n"
+        "while time.time() - t < 30: pass\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", spin], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        cores = os.cpu_count() or 1
+        as_training, as_other = snapshot({child.pid}), snapshot(set())
+        time.sleep(1.0)
+        training = shares(as_training, snapshot({child.pid}))
+        other = shares(as_other, snapshot(set()))
+    finally:
+        child.kill()
+        child.wait()
+    assert training["training_workers"] > 0.3 / cores and training["evaluation_workers"] == 0
+    assert other["evaluation_workers"] > 0.3 / cores and other["training_workers"] == 0
+    assert sum(training.values()) == pytest.approx(1.0, abs=1e-3)
