@@ -47,7 +47,7 @@ optimizer:               # name picks a strategy (es_ray/registry.py); the other
 #   rank: 1
 workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
-  chunk_size: null       # offspring per request; null = ceil(λ / (4 · workers)); lockstep: max(K, ceil(λ / workers))
+  chunk_size: null       # offspring per request; null = decreasing, ceil(left / (4 · workers)) (few requests, single ones last); lockstep: max(K, ceil(λ / workers))
   timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
   episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
   lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)

@@ -136,10 +136,11 @@ class Driver:
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, [self.noise_ref], Members.training(config, n), self.events_append)
         # A lockstep worker gets its whole share at once (at least K), so that a slot whose episode
-        # ends takes the next offspring; otherwise a quarter of a worker's share.
+        # ends takes the next offspring; otherwise chunks that shrink as the generation goes
+        # (None: pool.chunk_sizes).
         lam, slots = config.optimizer.lam, config.workers.lockstep
-        default_chunk = max(slots, math.ceil(lam / n)) if slots > 1 else math.ceil(lam / (4 * n))
-        self.chunk_size = config.workers.chunk_size or max(1, default_chunk)
+        lockstep_chunk = max(slots, math.ceil(lam / n)) if slots > 1 else None
+        self.chunk_size = config.workers.chunk_size or lockstep_chunk
         self.scalars = ScalarLog(run_dir)
 
         self.started = False  # the workers start in the background: on a cluster they may wait for CPUs
@@ -164,7 +165,7 @@ class Driver:
             "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
             "noise_table": {"size": config.noise.size, "seed": noise_seed, "bytes": config.noise.size * 4},
             "policy_state": policy_state.describe(self.policy_state),
-            "chunk_size": self.chunk_size,
+            "chunk_size": self.chunk_size or "decreasing",
             "workers": [vars(i) for i in infos],
             "eval_worker": vars(eval_info) if eval_info else None,
             "config": to_dict(config),

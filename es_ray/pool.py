@@ -3,7 +3,8 @@
 Each member is an `es_ray.worker.Worker` (one environment, one network, the noise table). The
 pool starts them in the background (`start`, which a caller can poll to say what it waits for),
 hands out chunks of offspring to whichever member is free (`dispatch`: episode lengths vary
-100×, so a static split would wait on the slowest), hands out again a chunk whose member died
+100×, so a static split would wait on the slowest; by default the chunks shrink towards the end
+of a generation), hands out again a chunk whose member died
 or ran past `workers.timeout_s`, and lets a member that Ray restarted rejoin once it answers a
 ping. Scores come back in offspring order, whatever the arrival order.
 """
@@ -14,6 +15,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
@@ -25,6 +27,26 @@ from .rollout import EpisodeError
 from .worker import NotAttached, Worker
 
 IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
+
+
+def chunk_sizes(n: int, members: int, chunk_size: int | None) -> list[int]:
+    """How `n` offspring are cut into requests, in the order they are handed out: `chunk_size`
+    each, or (None) in decreasing sizes after the "factoring" schedule (Hummel, Schonberg and
+    Flynn 1992): `members` chunks at a time, each ⌈remaining / (4 · members)⌉. Large chunks
+    while much is left cost few requests (each one costs the driver about 2 ms of CPU); single
+    offspring at the end let the members finish nearly together. The divisor is 4, not the
+    paper's 2, because each member holds two chunks at once."""
+    if chunk_size is not None:
+        return [min(chunk_size, n - i) for i in range(0, n, chunk_size)]
+    sizes, left = [], n
+    while left:
+        size = -(-left // (4 * members))
+        for _ in range(members):
+            take = min(size, left)
+            if take:
+                sizes.append(take)
+                left -= take
+    return sizes
 
 
 class RunFailed(RuntimeError):
@@ -102,15 +124,17 @@ class WorkerPool:
         search_ref,
         offspring: list[Offspring],
         members: Sequence[int],
-        chunk_size: int,
+        chunk_size: int | None,
         policy_state_ref=None,
         training: bool = True,
         behaviour: str | None = None,
     ) -> list[Score]:
-        """Score `offspring` on `members` in chunks; see the module docstring. The tasks carry
-        `policy_state_ref` (the policy state of this generation), `training` and `behaviour`."""
+        """Score `offspring` on `members` in chunks (`chunk_sizes`); see the module docstring.
+        The tasks carry `policy_state_ref` (the policy state of this generation), `training` and
+        `behaviour`."""
         timeout = self.config.workers.timeout_s
-        chunks = deque(tuple(offspring[i : i + chunk_size]) for i in range(0, len(offspring), chunk_size))
+        ends = list(accumulate(chunk_sizes(len(offspring), len(members), chunk_size)))
+        chunks = deque(tuple(offspring[a:b]) for a, b in zip([0, *ends], ends, strict=False))
         inflight: dict = {}  # ref -> (member, chunk, submit time)
         load = dict.fromkeys(members, 0)
         results: dict[int, Score] = {}

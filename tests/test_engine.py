@@ -14,7 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def small(optimizer="canonical", workers=1, **extra):
-    sets = [
+    sets = small_sets(optimizer, workers)
+    return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
+
+
+def small_sets(optimizer: str, workers: int) -> list[str]:
+    return [
         f"optimizer.name={optimizer}",
         "optimizer.lam=12",
         *(["optimizer.mu=4"] if optimizer == "canonical" else []),  # μ is canonical's parameter only
@@ -27,7 +32,6 @@ def small(optimizer="canonical", workers=1, **extra):
         "policy.hidden=[8]",
         "env.max_episode_steps=200",
     ]
-    return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
 
 
 @pytest.mark.parametrize(
@@ -42,6 +46,33 @@ def test_theta_identical_whatever_the_number_of_workers(ray_local, tmp_path, opt
         assert len(json.loads((out / "run.json").read_text())["workers"]) == n
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
     assert np.linalg.norm(thetas[0]) > 0
+
+
+def test_theta_identical_whatever_the_chunking(ray_local, tmp_path):
+    """Decreasing chunks (the default) on 1 and 3 workers and fixed chunks of 1 give one θ:
+    scores go back in offspring order whatever the requests were."""
+    thetas = []
+    for name, n, chunk in (("fixed", 2, "1"), ("decreasing1", 1, "null"), ("decreasing3", 3, "null")):
+        config = load_config(None, [*small_sets("canonical", n), f"workers.chunk_size={chunk}"])
+        train(config, tmp_path / name, echo=lambda _: None)
+        thetas.append(np.load(tmp_path / name / "theta.npy", allow_pickle=False))
+        info = json.loads((tmp_path / name / "run.json").read_text())
+        assert info["chunk_size"] == (1 if chunk == "1" else "decreasing")
+    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+
+
+def test_decreasing_chunks_cover_the_offspring_with_few_requests_and_single_ones_last():
+    from es_ray.pool import chunk_sizes
+
+    for n, members in ((40, 2), (20, 2), (798, 2), (798, 400), (10, 3), (1, 2), (0, 2), (41, 1)):
+        sizes = chunk_sizes(n, members, None)
+        assert sum(sizes) == n and all(s >= 1 for s in sizes)
+        assert sizes == sorted(sizes, reverse=True)
+        if n >= 4 * members:  # a generation ends in single offspring, one per member at least
+            assert sizes[-members:] == [1] * members
+    assert chunk_sizes(40, 2, None) == [5, 5, 4, 4, 3, 3, 2, 2, *[2, 2], *[1] * 8]  # ⌈40/8⌉, ⌈30/8⌉, …
+    assert len(chunk_sizes(798, 2, None)) < 798 / 10  # against 798 requests of 1
+    assert chunk_sizes(10, 2, 3) == [3, 3, 3, 1] and chunk_sizes(4, 2, 5) == [4]
 
 
 def test_run_directory_outputs(ray_local, tmp_path):

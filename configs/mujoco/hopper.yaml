@@ -22,7 +22,6 @@ noise:
   size: 10000000
 workers:
   num: 2
-  chunk_size: 1         # 1000-step episodes: one per request keeps both workers busy to the end of a generation
 eval:
   episodes: 0           # the 2 cores train; evaluate the final θ with es_ray.evaluate
 stop:
