@@ -4,9 +4,9 @@ Each member is an `es_ray.worker.Worker` (one environment, one network, the nois
 pool starts them in the background (`start`, which a caller can poll to say what it waits for),
 hands out chunks of offspring to whichever member is free (`dispatch`: episode lengths vary
 100×, so a static split would wait on the slowest; by default the chunks shrink towards the end
-of a generation), hands out again a chunk whose member died
-or ran past `workers.timeout_s`, and lets a member that Ray restarted rejoin once it answers a
-ping. Scores come back in offspring order, whatever the arrival order.
+of a generation), hands out again a chunk whose member died or ran past `workers.timeout_s`,
+and lets a member that Ray restarted rejoin once it answers a ping. Scores come back in
+offspring order, whatever the arrival order.
 """
 
 from __future__ import annotations
