@@ -15,7 +15,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import accumulate
 
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
@@ -133,8 +132,10 @@ class WorkerPool:
         The tasks carry `policy_state_ref` (the policy state of this generation), `training` and
         `behaviour`."""
         timeout = self.config.workers.timeout_s
-        ends = list(accumulate(chunk_sizes(len(offspring), len(members), chunk_size)))
-        chunks = deque(tuple(offspring[a:b]) for a, b in zip([0, *ends], ends, strict=False))
+        chunks, start = deque(), 0
+        for size in chunk_sizes(len(offspring), len(members), chunk_size):
+            chunks.append(tuple(offspring[start : start + size]))
+            start += size
         inflight: dict = {}  # ref -> (member, chunk, submit time)
         load = dict.fromkeys(members, 0)
         results: dict[int, Score] = {}
