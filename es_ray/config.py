@@ -69,7 +69,7 @@ class OptimizerConfig:
 @dataclass(frozen=True)
 class WorkersConfig:
     num: int | None = None  # training workers; None = one per CPU minus one for evaluation
-    chunk_size: int | None = None  # offspring per request; None = decreasing (pool.chunk_sizes), in lockstep K+
+    chunk_size: int | None = None  # per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep
     timeout_s: float | None = None  # a request unanswered this long: restart its worker, hand out again
     episode_retries: int = 3  # an episode whose environment raises is retried this often, then the run stops
     lockstep: int = 1  # K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)
