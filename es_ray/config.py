@@ -17,8 +17,8 @@ from typing import Any
 
 import yaml
 
-from .errors import ConfigError
-from .registry import ATARI_PIPELINES, POLICIES, STRATEGIES
+from es_ray.errors import ConfigError
+from es_ray.registry import ATARI_PIPELINES, POLICIES, STRATEGIES
 
 __all__ = ["Config", "ConfigError", "load_config", "config_from_dict", "to_dict", "dump_yaml"]
 
@@ -362,9 +362,6 @@ def validate(c: Config) -> None:
         "no stop condition is set",
         "at least one of generations, frames, time_s, eval_return",
     )
-    from .envs import check_env_id  # late import: gymnasium's registry is only needed here
-
-    check_env_id(e.id)
 
 
 def to_dict(config: Config) -> dict:

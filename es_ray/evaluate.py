@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import MANIFEST
-from .cli import ArgParser, connect_ray, fail
-from .config import Config, ConfigError
-from .envs import episode_frames, frames_per_step, is_atari
-from .noise import Perturbation
-from .policy_source import load_source
-from .protocol import Offspring
-from .seeding import EVALUATE, episode_seed
+from es_ray.cli import ArgParser, fail
+from es_ray.config import Config, ConfigError
+from es_ray.envs.make import episode_frames, frames_per_step, is_atari
+from es_ray.optimizers.noise import Perturbation
+from es_ray.play.protocol import Offspring
+from es_ray.runs.checkpoint import MANIFEST
+from es_ray.runs.policy_source import load_source
+from es_ray.seeding import EVALUATE, episode_seed
 
 
 def parse_args(argv):
@@ -76,9 +76,9 @@ def evaluate_parallel(
     More workers than a Ray started here (`joined` False) has CPUs is a ConfigError."""
     import ray
 
-    from . import resources
-    from .optimizers.search import IsotropicSearch
-    from .pool import Members, WorkerPool
+    from es_ray.optimizers.search import IsotropicSearch
+    from es_ray.runtime import resources
+    from es_ray.runtime.pool import Members, WorkerPool
 
     n = num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     members = Members.evaluation(min(n, episodes))
@@ -100,8 +100,8 @@ def evaluate_parallel(
 
 def evaluate_random(config: Config, episodes: int, seed: int) -> list:
     """Uniformly random actions from the same episode starts as `evaluate_parallel`."""
-    from .envs import make_env
-    from .protocol import Score
+    from es_ray.envs.make import make_env
+    from es_ray.play.protocol import Score
 
     env, scores = make_env(config.env), []
     for k in range(episodes):
@@ -122,7 +122,7 @@ def record_video(
     """Play episode `index` of the evaluation again with colour frames and write an MP4."""
     import cv2
 
-    from .rollout import Evaluator
+    from es_ray.play.rollout import Evaluator
 
     ev = Evaluator(config, None, policy_state, render_mode="rgb_array")
     ev.policy.set_flat(theta)
@@ -171,7 +171,9 @@ def main(argv=None) -> int:
             return fail(ConfigError("--video", "not available with --random", "--video for a trained θ"))
         scores = evaluate_random(config, args.episodes, args.seed)
         return finish(args, config, "random actions", scores)
-    started = connect_ray(args.address)
+    from es_ray.runtime import resources
+
+    started = resources.connect_ray(args.address)
     try:
         scores = evaluate_parallel(
             config,

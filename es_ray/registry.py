@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 
-from .errors import ConfigError
+from es_ray.errors import ConfigError
 
 
 class Registry:
@@ -60,25 +60,25 @@ BEHAVIOURS = Registry(
     "optimizer.behaviour",
     "behaviour characterisation",
     {
-        "ram": "es_ray.behaviour:final_ram",  # Conti et al. 2018 on Atari: the RAM at the episode's end
-        "final_obs": "es_ray.behaviour:final_observation",
+        "ram": "es_ray.envs.behaviour:final_ram",  # Conti et al. 2018 on Atari: the RAM at the episode's end
+        "final_obs": "es_ray.envs.behaviour:final_observation",
     },
 )
 POLICIES = Registry(
     "policy.name",
     "policy",
     {
-        "mlp": "es_ray.policies:MLPPolicy",
-        "linear": "es_ray.policies:LinearPolicy",
-        "nature": "es_ray.policies:NaturePolicy",
+        "mlp": "es_ray.policies.networks:MLPPolicy",
+        "linear": "es_ray.policies.networks:LinearPolicy",
+        "nature": "es_ray.policies.networks:NaturePolicy",
     },
 )
 ATARI_PIPELINES = Registry(
     "env.preprocessing",
     "Atari pipeline",
     {
-        "paper": "es_ray.paper_atari:PaperPipeline",  # the published code's wrappers
-        "gymnasium": "es_ray.envs:GymnasiumPipeline",  # gymnasium's AtariPreprocessing
+        "paper": "es_ray.envs.paper_atari:PaperPipeline",  # the published code's wrappers
+        "gymnasium": "es_ray.envs.gymnasium_atari:GymnasiumPipeline",  # gymnasium's AtariPreprocessing
     },
 )
 

@@ -14,10 +14,10 @@ import signal
 import sys
 from pathlib import Path
 
-from .cli import ArgParser, connect_ray, fail
-from .config import Config, ConfigError, load_config
-from .registry import names_help
-from .rundir import new_run_dir
+from es_ray.cli import ArgParser, fail
+from es_ray.config import Config, ConfigError, load_config
+from es_ray.registry import names_help
+from es_ray.runs.rundir import new_run_dir
 
 DEFAULT_CONFIG = Path("configs/default.yaml")
 
@@ -67,7 +67,7 @@ def resume_config(args: argparse.Namespace) -> Config:
 
 
 def ckpt_config(path: Path) -> Config:
-    from . import checkpoint as ckpt
+    from es_ray.runs import checkpoint as ckpt
 
     try:
         return ckpt.load(path).config
@@ -79,7 +79,11 @@ def resolve_config(args: argparse.Namespace) -> Config:
     path = args.config
     if path is None and DEFAULT_CONFIG.is_file():
         path = DEFAULT_CONFIG
-    return load_config(path, args.set)
+    config = load_config(path, args.set)
+    from es_ray.envs.make import check_env_id  # gymnasium's registry: only once the config is read
+
+    check_env_id(config.env.id)
+    return config
 
 
 def check_out_dir(out: str | None) -> None:
@@ -142,11 +146,11 @@ def train(
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from . import resources
-    from .driver import Driver, default_num_workers, generations
-    from .pool import Members
+    from es_ray.runtime import resources
+    from es_ray.runtime.driver import Driver, default_num_workers, generations
+    from es_ray.runtime.pool import Members
 
-    started_here = connect_ray(address)
+    started_here = resources.connect_ray(address)
     if handle_signals:
         catch_signals()
     driver = None
@@ -193,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume:
             config, out = resume_config(args), Path(args.resume)
         elif args.fork:
-            from .fork import fork, forked_config, source_checkpoint
+            from es_ray.runs.fork import fork, forked_config, source_checkpoint
 
             check_out_dir(args.out)
             source = source_checkpoint(Path(args.fork))

@@ -14,7 +14,7 @@ interrupted sweep: unfinished trials continue from their newest checkpoint, exac
 
 With `--scheduler pbt` (Ray Tune's PopulationBasedTraining, Jaderberg et al. 2017) the trials are
 a population: every `--interval` generations the bottom `--quantile` copies a top trial's
-checkpoint and perturbs the `--perturb` keys; the copy is an es_ray fork (es_ray.fork), so the
+checkpoint and perturbs the `--perturb` keys; the copy is an es_ray fork (es_ray.runs.fork), so the
 trial continues in a new run directory `<trial>-fork<k>` whose run.json names its donor, and
 `<out>/lineage.json` lists every run directory's chain of forks.
 
@@ -33,9 +33,10 @@ from pathlib import Path
 
 import yaml
 
-from .cli import ArgParser, connect_ray, fail
-from .config import Config, ConfigError, load_config, to_dict
-from .registry import names_help
+from es_ray.cli import ArgParser, fail
+from es_ray.config import Config, ConfigError, load_config, to_dict
+from es_ray.envs.make import check_env_id
+from es_ray.registry import names_help
 
 EXPERIMENT = "sweep"
 
@@ -107,10 +108,10 @@ def run_trial(params: dict) -> None:
     import ray
     from ray import tune
 
-    from . import checkpoint as ckpt
-    from .driver import Driver, generations
-    from .fork import fork
-    from .rundir import RunDir
+    from es_ray.runs import checkpoint as ckpt
+    from es_ray.runs.fork import fork
+    from es_ray.runs.rundir import RunDir
+    from es_ray.runtime.driver import Driver, generations
 
     config = trial_config(None, params["sets"], params["overrides"])
     runs_root = Path(params["runs_root"])
@@ -194,7 +195,7 @@ def donor_checkpoint(runs_root: Path, restored: Path) -> Path:
 
 def flatten_overrides(config: Config) -> list[tuple[str, object]]:
     """The keys a fork may set, with the trial's values (its explored hyperparameters among them)."""
-    from .fork import FORK_KEYS
+    from es_ray.runs.fork import FORK_KEYS
 
     return [
         (k, json.loads(v))
@@ -313,6 +314,7 @@ def main(argv=None) -> int:
             for value in values
         ]  # every grid value must be valid
         first = configs[0]
+        check_env_id(first.env.id)
         if first.eval.episodes < 1:
             raise ConfigError("eval.episodes", "is 0 but Tune ranks trials by eval_return", "an integer >= 1")
         mutations = pbt_mutations(args, first, grid)
@@ -325,10 +327,10 @@ def main(argv=None) -> int:
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
 
-    from . import resources
+    from es_ray.runtime import resources
 
     out = Path(args.out).resolve()
-    started = connect_ray(args.address)
+    started = resources.connect_ray(args.address)
     watcher = None
     try:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)

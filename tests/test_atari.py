@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from es_ray.config import EnvConfig, PolicyConfig, load_config
-from es_ray.envs import make_env
-from es_ray.policies import NaturePolicy, collect_reference_batch, make_policy
-from es_ray.rollout import Evaluator
+from es_ray.envs.make import make_env
+from es_ray.play.rollout import Evaluator
+from es_ray.policies.networks import NaturePolicy, collect_reference_batch, make_policy
 from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -169,7 +169,7 @@ def test_paper_frames_count_the_fire_steps_and_no_life_history():
     """Breakout: FIRE + action 2 after reset, FIRE + 2 again after the first step (5 lives ≠ the
     0 seen); every one of those emulator frames counts. An episode does not depend on the one
     played before it on the same env (here: one cut by the step cap with lives left)."""
-    from es_ray.envs import episode_frames
+    from es_ray.envs.make import episode_frames
 
     config = EnvConfig(id="ALE/Breakout-v5", max_episode_steps=3)
     env = make_env(config)
@@ -287,7 +287,7 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path
     again = collect_reference_batch(env, 32, 0.2, stream(config.seed, REFERENCE))
     np.testing.assert_array_equal(saved, again)
     # Reloaded, it reproduces exactly the evaluation the workers made of θ_0 with it.
-    from es_ray.noise import make_table
+    from es_ray.optimizers.noise import make_table
 
     evaluator = Evaluator(config, make_table(config.noise.size, config.seed), {"reference_batch": saved})
     theta0 = evaluator.policy.init_theta(stream(config.seed, INIT))
@@ -331,8 +331,9 @@ PAPER_GAMES = ["Alien", "BeamRider", "Breakout", "Enduro", "Pong", "Qbert", "Sea
 @pytest.mark.parametrize("game", PAPER_GAMES)
 def test_fast_step_equals_the_wrapper_stack(game, preprocessing):
     """One fast env reused over episodes (as a worker does) against a fresh wrapper stack each."""
-    from es_ray.envs import FastAtariStep, episode_frames, make_fast_env
-    from es_ray.paper_atari import FastPaperStep
+    from es_ray.envs.gymnasium_atari import FastAtariStep
+    from es_ray.envs.make import episode_frames, make_fast_env
+    from es_ray.envs.paper_atari import FastPaperStep
 
     config = EnvConfig(id=f"ALE/{game}-v5", max_episode_steps=250, preprocessing=preprocessing)
     fast = make_fast_env(config)

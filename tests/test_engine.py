@@ -62,7 +62,7 @@ def test_theta_identical_whatever_the_chunking(ray_local, tmp_path):
 
 
 def test_decreasing_chunks_cover_the_offspring_with_few_requests_and_single_ones_last():
-    from es_ray.pool import chunk_sizes
+    from es_ray.runtime.pool import chunk_sizes
 
     for n, members in ((40, 2), (20, 2), (798, 2), (798, 400), (10, 3), (1, 2), (0, 2), (41, 1)):
         sizes = chunk_sizes(n, members, None)
@@ -153,7 +153,7 @@ def plasma_usage():
 
 
 def test_noise_table_is_put_once_and_mapped_zero_copy(ray_local, tmp_path):
-    from es_ray.driver import Driver
+    from es_ray.runtime.driver import Driver
 
     before_mib, _ = plasma_usage()
     size = 50_000_000  # 200 MB: large enough that a second copy would show
@@ -181,9 +181,9 @@ def test_cartpole_configs_solve_the_task(ray_local, tmp_path, name):
 def test_evaluator_timings_account_for_each_episode():
     """The bench's per-worker time split: one episode adds one count, its steps, and time to
     every phase; a fresh Timings starts from zero."""
-    from es_ray.noise import Perturbation, make_table
-    from es_ray.protocol import Offspring
-    from es_ray.rollout import Evaluator, Timings
+    from es_ray.optimizers.noise import Perturbation, make_table
+    from es_ray.play.protocol import Offspring
+    from es_ray.play.rollout import Evaluator, Timings
 
     config = load_config(None, ["env.id=CartPole-v1", "noise.size=100000"])
     evaluator = Evaluator(config, make_table(100_000, 0), None)
@@ -198,7 +198,7 @@ def test_evaluator_timings_account_for_each_episode():
 
 def test_plot_smoothing_leaves_out_generations_without_a_value():
     """A run with eval.episodes 0 (or a generation without eval_return) must not plot as 0."""
-    from es_ray.plot import smooth
+    from es_ray.analysis.curves import smooth
 
     y = np.array([1.0, 3.0, np.nan, 5.0, np.nan, np.nan, np.nan, 9.0])
     np.testing.assert_array_equal(smooth(y, 2), [1.0, 2.0, 3.0, 5.0, 5.0, np.nan, np.nan, 9.0])
@@ -209,7 +209,7 @@ def test_plot_smoothing_leaves_out_generations_without_a_value():
 def test_cpu_shares_attribute_each_process_once_and_add_up_to_the_machine():
     """Over a stretch: a process's ticks since the first snapshot count to its role (a renamed
     one to its new role, a new one from its start); the rest of the busy time is "other"."""
-    from es_ray.cpu_usage import CpuSnapshot, shares
+    from es_ray.runtime.cpu_usage import CpuSnapshot, shares
 
     zero = dict.fromkeys(("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"), 0)
     before = CpuSnapshot(
@@ -255,7 +255,7 @@ def test_cpu_snapshot_reads_a_ray_named_process_from_proc():
     import sys
     import time
 
-    from es_ray.cpu_usage import shares, snapshot
+    from es_ray.runtime.cpu_usage import shares, snapshot
 
     spin = (
         "import time\n"

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from helpers import small_cartpole
 
-from es_ray import checkpoint as ckpt
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
-from es_ray.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.ga import DeepGA, theta_of
+from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.search import ParentSearch
 from es_ray.run import train
+from es_ray.runs import checkpoint as ckpt
 
 D, LAM, T, SIGMA, V, E = 30, 16, 4, 0.1, 3, 2
 
@@ -126,7 +126,7 @@ def test_a_changed_sigma_keeps_the_parents_and_mutates_at_the_new_one(tmp_path):
     bit for bit under the new σ, and only the next mutations use it."""
     noise = NoiseTable(make_table(20_000, 6), D)
     part = run_strategy(4, noise)
-    np.savez(tmp_path / "ga.npz", **{**part.state_dict(), "sigma": 4 * SIGMA})  # what es_ray.fork writes
+    np.savez(tmp_path / "ga.npz", **{**part.state_dict(), "sigma": 4 * SIGMA})  # what es_ray.runs.fork writes
     loaded = dict(np.load(tmp_path / "ga.npz", allow_pickle=False))
     forked = DeepGA(np.zeros(D, np.float32), noise, LAM, T, 4 * SIGMA, V, E)
     forked.load_state_dict(loaded)

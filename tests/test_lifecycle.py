@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from es_ray import checkpoint as ckpt
 from es_ray.config import load_config
 from es_ray.run import train
+from es_ray.runs import checkpoint as ckpt
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = dict(echo=lambda _: None)
@@ -300,7 +300,7 @@ def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
 
 
 def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
-    from es_ray.driver import Driver
+    from es_ray.runtime.driver import Driver
 
     config = load_config(
         None,
@@ -317,7 +317,7 @@ def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
             "policy.hidden=[8]",
         ],
     )
-    from es_ray.testing_envs import SlowEnv
+    from es_ray.envs.testing import SlowEnv
 
     driver = Driver.remote(config, str(tmp_path / "run"))
     ray_local.get(driver.step.remote())
@@ -345,7 +345,7 @@ def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
 
 
 def test_straggler_timeout_restarts_a_hung_worker(ray_local, tmp_path):
-    from es_ray.testing_envs import HangOnceEnv
+    from es_ray.envs.testing import HangOnceEnv
 
     markers = [Path(HangOnceEnv.MARKER), Path(HangOnceEnv.RELEASE), Path(HangOnceEnv.EXPIRED)]
     for m in markers:

@@ -1,4 +1,4 @@
-"""Lockstep play under low-rank noise (es_ray.lockstep, es_ray.lockstep_nets): an offspring's
+"""Lockstep play under low-rank noise (es_ray.play.lockstep, es_ray.policies.lockstep_nets): an offspring's
 outputs and episode do not depend on its slot or its companions, they match the offspring's
 materialised network, and runs are identical whatever the number of workers and after resume."""
 
@@ -13,13 +13,13 @@ from helpers import small_cartpole
 
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
-from es_ray.lockstep import LockstepPlayer
-from es_ray.lowrank import LowRankLayout, LowRankNoise
-from es_ray.noise import Perturbation, make_table
+from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise
+from es_ray.optimizers.noise import Perturbation, make_table
 from es_ray.optimizers.search import IsotropicSearch
-from es_ray.policies import MLPPolicy, NaturePolicy
-from es_ray.protocol import Offspring
-from es_ray.rollout import Evaluator
+from es_ray.play.lockstep import LockstepPlayer
+from es_ray.play.protocol import Offspring
+from es_ray.play.rollout import Evaluator
+from es_ray.policies.networks import MLPPolicy, NaturePolicy
 from es_ray.run import train
 
 SIGMA = 0.05

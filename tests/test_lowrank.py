@@ -1,13 +1,13 @@
-"""Low-rank perturbations (es_ray.lowrank): the layout, updates from the factors against ε
+"""Low-rank perturbations (es_ray.optimizers.lowrank): the layout, updates from the factors against ε
 materialised offspring by offspring, and Canonical / OpenAI ES steps written out by hand."""
 
 import numpy as np
 import pytest
 
 from es_ray.config import load_config
-from es_ray.lowrank import LowRankLayout, LowRankNoise, make_noise
-from es_ray.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.canonical import CanonicalES, log_weights
+from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise, make_noise
+from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.openai import OpenAIES, centered_ranks
 
 # A small net with every kind of block: a convolution, its VBN shift, a linear layer, a bias.
@@ -20,7 +20,7 @@ def layout_and_noise(rank: int, size: int = 200_000):
 
 
 def materialised(z: np.ndarray, rank: int) -> np.ndarray:
-    """ε written out block by block from the slice z, in float64, without es_ray.lowrank."""
+    """ε written out block by block from the slice z, in float64, without es_ray.optimizers.lowrank."""
     parts, at = [], 0
     for shape in SHAPES:
         if len(shape) == 1:
@@ -52,7 +52,7 @@ def test_layout_reads_factors_and_vectors_from_one_slice(rank):
 
 
 def test_the_nature_network_reads_a_slice_of_6354_numbers():
-    from es_ray.policies import NaturePolicy
+    from es_ray.policies.networks import NaturePolicy
 
     layout = LowRankLayout(NaturePolicy(4, 6).param_shapes(), rank=1)
     assert (layout.dim, layout.noise_dim) == (1_687_212, 6_354)

@@ -8,14 +8,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from es_ray import policy_state
 from es_ray.config import PolicyConfig, load_config
-from es_ray.noise import NoiseTable, make_table
 from es_ray.optimizers import make_optimizer
+from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.pgpe import PGPE
 from es_ray.optimizers.steps import ClipUp
-from es_ray.policies import LinearPolicy, make_policy
-from es_ray.rollout import Evaluator, run_episode
+from es_ray.play.rollout import Evaluator, run_episode
+from es_ray.policies import state as policy_state
+from es_ray.policies.networks import LinearPolicy, make_policy
 from es_ray.run import train
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from es_ray.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers import SNES, CanonicalES, OpenAIES, SepCMAES, centered_ranks, log_weights
+from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 
 
 def table(dim, size=1_000_000, seed=0):

@@ -7,14 +7,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from es_ray import checkpoint as ckpt
-from es_ray import obs_norm, policy_state
 from es_ray.config import PolicyConfig, load_config
-from es_ray.obs_norm import CLIP, MIN_VAR, Moments, ObservationStatistic
-from es_ray.policies import make_policy
-from es_ray.policy_source import load_source
-from es_ray.rollout import Evaluator
+from es_ray.play.rollout import Evaluator
+from es_ray.policies import obs_norm
+from es_ray.policies import state as policy_state
+from es_ray.policies.networks import make_policy
+from es_ray.policies.obs_norm import CLIP, MIN_VAR, Moments, ObservationStatistic
 from es_ray.run import train
+from es_ray.runs import checkpoint as ckpt
+from es_ray.runs.policy_source import load_source
 from es_ray.seeding import TRAIN_EPISODE, episode_seed
 
 QUIET = {"echo": lambda _: None}
@@ -111,8 +112,8 @@ def test_observation_moments_are_those_of_the_kept_steps_and_identical_across_wo
     first = ckpt.load(tmp_path / "w1" / "checkpoints" / "gen_000001")
     evaluator = Evaluator(config, None)
     evaluator.set_state(evaluator.policy.initial_state(None, None))  # mean 0, std 1: generation 0's
-    from es_ray.noise import NoiseTable, make_table
     from es_ray.optimizers import make_optimizer
+    from es_ray.optimizers.noise import NoiseTable, make_table
     from es_ray.seeding import INIT, NOISE_INDICES, stream
 
     theta0 = evaluator.policy.init_theta(stream(config.seed, INIT))
@@ -206,7 +207,7 @@ def test_checkpoints_and_run_directories_from_before_the_channel_still_load(tmp_
 
 def test_the_merge_order_matters_so_the_driver_fixes_it():
     """Floating-point merges in another order differ in the last bits: hence offspring order
-    (es_ray.pool.dispatch returns scores in it), never arrival order."""
+    (es_ray.runtime.pool.dispatch returns scores in it), never arrival order."""
     stat = ObservationStatistic(1.0)
     rng = np.random.default_rng(2)
     episodes = [Moments.of(1e3 + rng.standard_normal((int(n), 2))).as_state() for n in rng.integers(1, 9, 12)]

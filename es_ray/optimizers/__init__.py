@@ -1,19 +1,21 @@
-"""ES optimizers behind one ask/tell interface (see `base.py`); no Ray and no config schema
-inside. Strategies are listed in `es_ray.registry.STRATEGIES`; each declares its `Params`."""
+"""ES optimizers behind one ask/tell interface (see `base.py`), and the noise they read: the
+shared noise table (`noise.py`) and its low-rank reading (`lowrank.py`). No Ray and no config
+schema inside: every strategy runs on a plain numpy objective. Strategies are listed in
+`es_ray.registry.STRATEGIES`; each declares its `Params`."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..noise import NoiseTable
-from ..registry import STRATEGIES
-from .base import ESOptimizer
-from .canonical import CanonicalES, log_weights
-from .ga import DeepGA
-from .openai import OpenAIES, centered_ranks
-from .pgpe import PGPE
-from .sep_cma import SepCMAES
-from .snes import SNES
+from es_ray.optimizers.base import ESOptimizer
+from es_ray.optimizers.canonical import CanonicalES, log_weights
+from es_ray.optimizers.ga import DeepGA
+from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
+from es_ray.optimizers.openai import OpenAIES, centered_ranks
+from es_ray.optimizers.pgpe import PGPE
+from es_ray.optimizers.sep_cma import SepCMAES
+from es_ray.optimizers.snes import SNES
+from es_ray.registry import STRATEGIES
 
 __all__ = [
     "ESOptimizer",
@@ -26,6 +28,9 @@ __all__ = [
     "log_weights",
     "centered_ranks",
     "make_optimizer",
+    "NoiseTable",
+    "Perturbation",
+    "make_table",
 ]
 
 

@@ -8,7 +8,7 @@ An optimizer knows θ, σ and the noise table, and nothing of Ray or environment
         scores = [objective(opt.candidate(p)) for p in offspring]   # higher is better
         opt.tell(offspring, scores)                                 # updates opt.theta
 
-The runtime (`es_ray.driver`) does the same with the candidates evaluated on workers.
+The runtime (`es_ray.runtime.driver`) does the same with the candidates evaluated on workers.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from dataclasses import field
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..noise import NoiseTable, Perturbation
-from .search import IsotropicSearch
+from es_ray.errors import ConfigError
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.search import IsotropicSearch
 
 
 def param(default, doc: str):
@@ -29,7 +29,7 @@ def param(default, doc: str):
     return field(default=default, metadata={"doc": doc})
 
 
-# Keys of a strategy's Params that say how the runtime reads the noise table (es_ray.lowrank):
+# Keys of a strategy's Params that say how the runtime reads the noise table (es_ray.optimizers.lowrank):
 # the runtime builds the strategy's `noise` from them, so they are not constructor keywords.
 NOISE_KEYS = ("noise", "rank")
 
@@ -43,7 +43,7 @@ def rank_param():
 
 
 def check_noise(params) -> None:
-    from ..lowrank import NOISE_KINDS
+    from es_ray.optimizers.lowrank import NOISE_KINDS
 
     require(params.noise in NOISE_KINDS, "noise", f"unknown noise {params.noise!r}", " | ".join(NOISE_KINDS))
     require(params.rank >= 1, "rank", f"r = {params.rank} is below 1", "an integer >= 1")

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.noise import NoiseTable, Perturbation
 
 
 @dataclass(frozen=True)

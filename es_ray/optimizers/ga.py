@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer, param, require, sanitize
-from .search import ParentSearch
+from es_ray.optimizers.base import ESOptimizer, param, require, sanitize
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.search import ParentSearch
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ Reinforcement Learning via a Population of Novelty-Seeking Agents", Algorithms 1
 
 Ranks are centered ranks in [−0.5, 0.5] as in OpenAI ES. A behaviour is a short float vector per
 episode, computed by the worker from the registered function `behaviour` names
-(es_ray.behaviour: the Atari RAM at the episode's end, else its final observation). Each θ^m
+(es_ray.envs.behaviour: the Atari RAM at the episode's end, else its final observation). Each θ^m
 has its own Adam state. The strategy's θ (what is evaluated and saved) is the member with the
 best return seen in its behaviour episode; the M parents are put once per generation.
 
@@ -27,11 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from ..registry import BEHAVIOURS, STEP_RULES
-from .base import ESOptimizer, param, require, sanitize
-from .openai import centered_ranks, mirrored_sum
-from .search import ParentSearch
+from es_ray.optimizers.base import ESOptimizer, param, require, sanitize
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.openai import centered_ranks, mirrored_sum
+from es_ray.optimizers.search import ParentSearch
+from es_ray.registry import BEHAVIOURS, STEP_RULES
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from ..registry import STEP_RULES
-from .base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.registry import STEP_RULES
 
 
 @dataclass(frozen=True)

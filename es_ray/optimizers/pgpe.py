@@ -20,12 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from ..registry import STEP_RULES
-from .base import ESOptimizer, param, require
-from .openai import centered_ranks
-from .search import DiagonalSearch
-from .sep_cma import weighted_sums
+from es_ray.optimizers.base import ESOptimizer, param, require
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.openai import centered_ranks
+from es_ray.optimizers.search import DiagonalSearch
+from es_ray.optimizers.sep_cma import weighted_sums
+from es_ray.registry import STEP_RULES
 
 
 @dataclass(frozen=True)

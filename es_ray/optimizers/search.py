@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
+from es_ray.optimizers.noise import NoiseTable, Perturbation
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..noise import NoiseTable, Perturbation
-from .base import ESOptimizer, param, require
-from .canonical import log_weights
-from .search import DiagonalSearch
+from es_ray.optimizers.base import ESOptimizer, param, require
+from es_ray.optimizers.canonical import log_weights
+from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.search import DiagonalSearch
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,40 @@
+"""`python -m es_ray.bench [--quick] [--json FILE] [--parts LETTERS]`: throughput, driver cost
+and memory, one module a part (plain_limit a, generations b, driver_cost c, memory d,
+atari_step e, references f, mujoco g, lockstep h; `__main__` runs them).
+
+
+    a. the plain limit: one process, one thread, Pong with the paper's preprocessing and the
+       Nature+VBN network at batch 1, no Ray — frames/s with the library path (gymnasium
+       wrappers, torch modules) and with es_ray's fast paths (the ones workers use);
+    b. es_ray itself: full ES generations on Pong on all cores — training frames/s per core,
+       and b / a;
+    c. the driver: one update (tell) at d ≈ 1.7M, λ = 798 for every strategy with the bytes of
+       the search state it puts per generation, and the
+       dispatch-and-collect cost per offspring with a null environment at λ = 10,000;
+    d. memory: the noise table (1 GB) and N workers — resident memory per worker process and
+       for the node, with the table counted once (PSS / USS from /proc);
+    f. sep-CMA-ES and SNES against pycma (CMA_diagonal=True) and EvoTorch's SNES: function
+       evaluations to 1e-8 on 20-D sphere and ellipsoid (the README's reference table);
+    e. the Atari step alone (no network), Pong, random actions, resets not counted: ms per
+       agent step of both pipelines (env.preprocessing paper | gymnasium), library wrappers and
+       fast step, measured in turns (each combination once per round, median of the rounds).
+
+    g. continuous control: HalfCheetah-v5, the linear policy on normalised observations — env
+       steps/s of a plain loop (one process, the same env and policy, no Ray), alone and one per
+       core side by side, against steps/s per core of PGPE generations on all cores and on one
+       worker, in turns (3 rounds); the median ratios to the loop alone and to the loops side
+       by side.
+
+    b, g and h also say where the machine's CPU time went over the measured generations
+    (`es_ray.runtime.cpu_usage`: training and evaluation workers, driver, Ray's processes, the rest, idle, steal).
+
+    h. low-rank lockstep (issue 14): Pong, on all cores, in turns with the plain loop: the
+       full-rank path and low-rank lockstep (r = 1, K slots per worker), both with the
+       evaluation worker sharing the cores and evaluating every 5th generation — training
+       frames/s per core, their ratio, the ratio of the full-rank path to the plain loop, and
+       where a lockstep step's time goes (emulator, shared forward, corrections, VBN).
+
+`--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
+"""
+
+PARTS = "feabdghc"  # in the order they run (python -m es_ray.bench --parts)

@@ -1,0 +1,101 @@
+"""Environments: gymnasium ids pass through (MuJoCo ones included, from the `mujoco` package);
+ALE ids get an Atari pipeline, chosen by `env.preprocessing`: `paper` (the published code's
+wrappers, `paper_atari`) or `gymnasium` (gymnasium's AtariPreprocessing, `gymnasium_atari`)."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+
+from es_ray.config import EnvConfig
+from es_ray.errors import ConfigError
+from es_ray.registry import ATARI_PIPELINES
+
+
+def is_atari(env_id: str) -> bool:
+    return env_id.startswith("ALE/")
+
+
+def _register_ale() -> None:
+    import ale_py  # the ROMs ship inside ale-py
+
+    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner from every worker
+    gym.register_envs(ale_py)
+
+
+# gymnasium's own MuJoCo model files use an attribute that MuJoCo 3.3+ deprecates; MuJoCo
+# prints that to stderr and appends it to MUJOCO_LOG.TXT in the working directory, from every
+# worker. Other MuJoCo warnings go on as Python warnings.
+_MUJOCO_MODEL_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
+
+
+def _mujoco_warning(message: str) -> None:
+    if _MUJOCO_MODEL_DEPRECATION not in message:
+        warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+def _quiet_mujoco(env_id: str) -> None:
+    entry = getattr(gym.envs.registry.get(env_id), "entry_point", "")
+    if isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco"):
+        import mujoco
+
+        mujoco.set_mju_user_warning(_mujoco_warning)
+
+
+def _register(env_id: str) -> None:
+    if is_atari(env_id):
+        _register_ale()
+    elif env_id in gym.envs.registry:
+        _quiet_mujoco(env_id)
+    elif env_id.startswith("es_ray/"):
+        from es_ray.envs import testing as testing_envs
+
+        testing_envs.register()
+
+
+def check_env_id(env_id: str) -> None:
+    _register(env_id)
+    if env_id not in gym.envs.registry:
+        raise ConfigError(
+            "env.id",
+            f"unknown environment {env_id!r}",
+            "a registered gymnasium id, e.g. CartPole-v1, Acrobot-v1, ALE/Pong-v5",
+        )
+
+
+def paper_frame_skip(env_id: str) -> int:
+    """4, or 3 for SpaceInvaders (whose laser blinks with period 4 and vanishes at skip 4)."""
+    return 3 if "SpaceInvaders" in env_id else 4
+
+
+def frames_per_step(cfg: EnvConfig) -> int:
+    if not is_atari(cfg.id):
+        return 1
+    return cfg.frame_skip or paper_frame_skip(cfg.id)
+
+
+def episode_frames(cfg: EnvConfig, env: gym.Env, steps: int) -> int:
+    """Frames of the episode `env` just played in `steps` agent steps, as its Atari pipeline
+    counts them (the paper pipeline asks the emulator, so its no-ops and FIRE steps count; the
+    gymnasium pipeline counts agent steps × frame skip); other envs, agent steps."""
+    if not is_atari(cfg.id):
+        return steps
+    return ATARI_PIPELINES.get(cfg.preprocessing).episode_frames(env, steps, frames_per_step(cfg))
+
+
+def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
+    """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps; for ALE ids
+    the pipeline that `cfg.preprocessing` names (es_ray.registry.ATARI_PIPELINES)."""
+    _register(cfg.id)
+    if not is_atari(cfg.id):
+        return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
+    return ATARI_PIPELINES.get(cfg.preprocessing).make(cfg, frames_per_step(cfg), render_mode)
+
+
+def make_fast_env(cfg: EnvConfig, fast: bool = True) -> gym.Env:
+    """`make_env`, with its Atari pipeline's faster step when `fast` (what workers play with)."""
+    env = make_env(cfg)
+    if not (fast and is_atari(cfg.id)):
+        return env
+    return ATARI_PIPELINES.get(cfg.preprocessing).make_fast(env, cfg, frames_per_step(cfg))

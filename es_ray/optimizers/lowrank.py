@@ -1,0 +1,148 @@
+"""Low-rank perturbations (EGGROLL: Sarkar et al. 2025, "Evolution Strategies at the Hyperscale").
+
+With `optimizer.noise: lowrank` an offspring's ε is no longer d numbers of the table but
+
+    for every weight matrix W (out × in; a convolution viewed as out × in·kh·kw):
+        ε_W = A Bᵀ / √r,   A: out × r,  B: in × r                     (EGGROLL eq. 4)
+    for every vector (biases, VBN shifts and scales): ε_v, full rank
+
+with A, B and ε_v read one after the other from the noise table at the offspring's index, so an
+offspring is still (index, sign) and its noise slice holds Σ r·(out + in) + Σ |v| numbers
+(`noise_dim`, about 6,300 for the Nature network at r = 1 against its 1.7M parameters). The
+entries of A Bᵀ/√r have mean 0 and variance 1, as those of full-rank ε.
+
+`LowRankNoise` has the interface of `es_ray.optimizers.noise.NoiseTable`, with `get` giving the full ε
+(for strategies and workers that need the vector), and an update Σ_k c_k ε_k computed from the
+factors, matrix by matrix, as (A_1 … A_n)·diag(c)·(B_1 … B_n)ᵀ / √r: n × noise_dim numbers are
+read, nothing n × d exists. A worker in lockstep (es_ray.play.lockstep) never builds ε at all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from es_ray.optimizers.noise import NoiseTable
+
+NOISE_KINDS = ("full", "lowrank")
+
+
+@dataclass(frozen=True)
+class Block:
+    """One parameter tensor of the flat θ: θ[offset : offset + rows·cols] is a rows × cols
+    matrix (row-major, as torch lays out a weight) or, with cols 0, a vector of `rows`."""
+
+    offset: int
+    rows: int
+    cols: int
+
+    @property
+    def size(self) -> int:
+        return self.rows * max(self.cols, 1)
+
+    @property
+    def is_matrix(self) -> bool:
+        return self.cols > 0
+
+
+class LowRankLayout:
+    """Where each block's factors sit in an offspring's noise slice: for a matrix A (rows × r)
+    then B (cols × r), for a vector its ε_v."""
+
+    def __init__(self, shapes: Sequence[tuple[int, ...]], rank: int):
+        if rank < 1:
+            raise ValueError(f"rank {rank} is below 1")
+        self.rank, self.blocks, self.noise_offsets = rank, [], []
+        offset = noise_offset = 0
+        for shape in shapes:
+            rows = int(shape[0])
+            cols = int(np.prod(shape[1:])) if len(shape) > 1 else 0
+            block = Block(offset, rows, cols)
+            self.blocks.append(block)
+            self.noise_offsets.append(noise_offset)
+            offset += block.size
+            noise_offset += rank * (rows + cols) if block.is_matrix else rows
+        self.dim, self.noise_dim = offset, noise_offset
+        self.inv_sqrt_rank = np.float32(1.0 / np.sqrt(rank))
+
+    def factors(self, z: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray] | np.ndarray:
+        """Block i's (A, B), or its vector ε_v, as views of the noise slice z."""
+        block, start, r = self.blocks[i], self.noise_offsets[i], self.rank
+        if not block.is_matrix:
+            return z[start : start + block.rows]
+        a = z[start : start + block.rows * r].reshape(block.rows, r)
+        b = z[start + block.rows * r : start + r * (block.rows + block.cols)].reshape(block.cols, r)
+        return a, b
+
+    def expand(self, z: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The full ε (d numbers) of the noise slice z, written into `out`."""
+        for i, block in enumerate(self.blocks):
+            target = out[block.offset : block.offset + block.size]
+            f = self.factors(z, i)
+            if block.is_matrix:
+                a, b = f
+                np.matmul(a * self.inv_sqrt_rank, b.T, out=target.reshape(block.rows, block.cols))
+            else:
+                target[:] = f
+        return out
+
+
+class LowRankNoise(NoiseTable):
+    """The noise table read as low-rank perturbations of the parameters `layout` describes."""
+
+    def __init__(self, table: np.ndarray, layout: LowRankLayout):
+        super().__init__(table, layout.noise_dim)
+        self.dim, self.layout = layout.dim, layout  # dim: the parameters', as for a NoiseTable
+
+    def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.integers(0, self.table.size - self.layout.noise_dim + 1, size=n)
+
+    def slice(self, index: int) -> np.ndarray:
+        """The offspring's noise slice z: its factors and vector noise, `noise_dim` numbers."""
+        return self.table[index : index + self.layout.noise_dim]
+
+    def get(self, index: int) -> np.ndarray:
+        return self.layout.expand(self.slice(index), np.empty(self.dim, dtype=np.float32))
+
+    def perturb(self, theta: np.ndarray, p, sigma: float, out: np.ndarray) -> np.ndarray:
+        if p.sign == 0:
+            np.copyto(out, theta)
+            return out
+        self.layout.expand(self.slice(p.index), out)
+        out *= np.float32(p.sign * sigma)
+        out += theta
+        return out
+
+    def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
+        """Σ_k coeffs_k · ε(indices_k) from the factors: per matrix one (rows × n·r)·(n·r × cols)
+        product of the stacked, weighted A's and the stacked B's; `batch_size` is not needed."""
+        layout = self.layout
+        slices = np.stack([self.slice(int(i)) for i in indices])  # n × noise_dim, never n × d
+        c = np.asarray(coeffs, dtype=np.float32)
+        total = np.empty(self.dim, dtype=np.float32)
+        for i, block in enumerate(layout.blocks):
+            start, target = layout.noise_offsets[i], total[block.offset : block.offset + block.size]
+            if not block.is_matrix:
+                target[:] = c @ slices[:, start : start + block.rows]
+                continue
+            r, rows, cols = layout.rank, block.rows, block.cols
+            a = slices[:, start : start + rows * r].reshape(-1, rows, r)  # n × rows × r
+            b = slices[:, start + rows * r : start + r * (rows + cols)].reshape(-1, cols, r)
+            weighted_a = (a * (c * layout.inv_sqrt_rank)[:, None, None]).transpose(1, 0, 2).reshape(rows, -1)
+            np.matmul(weighted_a, b.transpose(0, 2, 1).reshape(-1, cols), out=target.reshape(rows, cols))
+        return total
+
+
+def make_noise(table: np.ndarray, shapes: Sequence[tuple[int, ...]], kind: str = "full", rank: int = 1) -> NoiseTable:
+    """The noise of a run: the full-rank table (the paper's), or its low-rank reading."""
+    if kind == "lowrank":
+        return LowRankNoise(table, LowRankLayout(shapes, rank))
+    return NoiseTable(table, sum(int(np.prod(s)) for s in shapes))
+
+
+def noise_of_run(table: np.ndarray, shapes: Sequence[tuple[int, ...]], optimizer) -> NoiseTable:
+    """The noise a run's `optimizer:` section asks for (`noise`, `rank`; strategies without
+    them read the table full rank), for the driver and every worker alike."""
+    return make_noise(table, shapes, getattr(optimizer, "noise", "full"), getattr(optimizer, "rank", 1))

@@ -1,0 +1,60 @@
+"""Messages between the driver and its workers: small, frozen, typed.
+
+Only noise indices, signs, seeds and scores travel; θ goes once per generation as an
+ObjectRef held in `Task.search` (never a parameter vector per offspring, never one back), the
+policy state once per change as an ObjectRef held in `Task.policy_state`. A training episode
+returns its policy statistic (O(observation size), never O(d)) with its score.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from es_ray.optimizers.noise import Perturbation
+
+
+@dataclass(frozen=True)
+class Offspring:
+    id: int  # position in the generation, 0 .. λ−1 (evaluation episodes: 0 .. episodes−1)
+    perturbation: Perturbation
+    env_seed: int
+
+
+@dataclass(frozen=True)
+class Task:
+    generation: int
+    search: Any  # ray.ObjectRef to the generation's search state (θ_t and its scale), put once
+    offspring: tuple[Offspring, ...]
+    policy_state: Any = None  # ray.ObjectRef to the policy state (es_ray.policies.state), or None: none
+    training: bool = True  # training episodes record the policy's statistic; evaluation ones never
+    behaviour: str | None = None  # es_ray.registry.BEHAVIOURS name: each episode returns its behaviour
+
+
+@dataclass(frozen=True)
+class Score:
+    id: int
+    ret: float  # undiscounted episode return
+    steps: int  # agent steps
+    frames: int  # emulator frames on Atari (envs.episode_frames), else agent steps
+    statistic: dict | None = None  # what the episode recorded for the policy state (training only)
+    behaviour: Any = None  # a short float32 vector, when the task names a behaviour (novelty search)
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    generation: int
+    worker: int
+    scores: tuple[Score, ...]
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    worker: int
+    node_id: str
+    pid: int
+
+
+class EpisodeError(RuntimeError):
+    """An environment kept raising after its retries; carries the env id and the cause. Raised
+    in a worker, it reaches the driver inside Ray's RayTaskError (es_ray.runtime.pool)."""

@@ -1,0 +1,83 @@
+"""The Ray driver actor: a thin shell over one `Training` (es_ray.runtime.training), so that
+the run's own work is plain Python and the actor only adds where it runs and what it answers.
+
+`generations` is the one loop over it, shared by `python -m es_ray.run` and each Tune trial.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import ray
+import torch
+
+from es_ray.config import Config
+from es_ray.runtime.resources import REPORT_S
+from es_ray.runtime.training import Training, default_num_workers
+
+__all__ = ["Driver", "generations", "default_num_workers"]
+
+
+def generations(driver, on_pending=lambda pending: None):
+    """Start the `Driver` actor (`on_pending(n)` every REPORT_S seconds while n workers are
+    still starting), then yield one metrics row per generation until a stop condition, the
+    driver's workers shut down before the last one. On an exception the caller kills the
+    driver (its workers go with it). A finished run resumed without a larger budget yields
+    {"stop": reason, "nothing_to_do": True}."""
+    while pending := ray.get(driver.start.remote(REPORT_S)):
+        on_pending(pending)
+    done = ray.get(driver.stop_reached.remote())
+    if done:
+        ray.get(driver.shutdown.remote())
+        yield {"stop": done, "nothing_to_do": True}
+        return
+    while True:
+        row = ray.get(driver.step.remote())
+        if row["stop"]:  # the workers go before the last row is handed over (the caller may kill the driver)
+            ray.get(driver.shutdown.remote())
+        yield row
+        if row["stop"]:
+            return
+
+
+@ray.remote(num_cpus=0, max_concurrency=2)  # a second thread: save_interrupted runs beside step
+class Driver:
+    def __init__(self, config: Config, run_dir: str, resume: bool = False):
+        torch.set_num_threads(1)
+        self.training = Training(config, run_dir, resume)
+
+    # ------------------------------------------------------------------ the run
+    def start(self, timeout: float | None) -> int:
+        return self.training.start(timeout)
+
+    def stop_reached(self) -> str | None:
+        return self.training.stop_reached()
+
+    def step(self) -> dict:
+        return self.training.step()
+
+    def save_interrupted(self) -> tuple[int, str] | None:
+        return self.training.save_interrupted()
+
+    def shutdown(self) -> None:
+        self.training.close()
+
+    # ------------------------------------------------------------------ queries for tests and tools
+    def theta(self):
+        return self.training.opt.theta.copy()
+
+    def policy_state_arrays(self) -> dict:
+        """The policy state the next generation plays with (es_ray.policies.state)."""
+        return {k: np.array(v) for k, v in (self.training.policy_state or {}).items()}
+
+    def _training_workers(self) -> list:
+        return self.training.pool.members[: self.training.num_workers]
+
+    def worker_pids(self) -> list[int]:
+        return [i.pid for i in ray.get([w.info.remote() for w in self._training_workers()])]
+
+    def worker_timings(self) -> list[dict]:
+        """Each training worker's time split since the last call (see `Worker.take_timings`)."""
+        return ray.get([w.take_timings.remote() for w in self._training_workers()])
+
+    def worker_noise_flags(self) -> list[dict]:
+        return ray.get([w.noise_table_flags.remote() for w in self._training_workers()])

@@ -1,0 +1,97 @@
+"""CPUs a job asks Ray for, against what Ray has: a clear error instead of a silent hang.
+
+Ray queues an actor that asks for more CPUs than the cluster has, forever and without a word.
+On a Ray that es_ray started itself nothing will ever add CPUs, so asking for more is an
+input error (exit status 2). On a cluster joined with --address an autoscaler may add nodes,
+so the job goes on and says every `REPORT_S` seconds what it is still waiting for.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import ray
+
+from es_ray.config import Config, ConfigError
+
+REPORT_S = 30.0  # how often a job waiting for CPUs says so
+
+
+def available_cpus() -> float:
+    return float(ray.cluster_resources().get("CPU", 0.0))
+
+
+def eval_cpus(config: Config) -> float:
+    return config.eval.num_cpus if config.eval.episodes else 0.0
+
+
+def training_cpus(config: Config, num_workers: int) -> tuple[float, str]:
+    """CPUs of a training run (one per training worker plus the evaluation worker's) and what they are."""
+    ev = eval_cpus(config)
+    what = f"{num_workers} training worker{'s' if num_workers != 1 else ''} + {ev:g} for the evaluation worker"
+    return num_workers + ev, what
+
+
+def check_cpus(needed: float, what: str, joined: bool, fixes: str, echo=print, key: str = "workers.num") -> None:
+    """Raise a ConfigError (on `key`) naming both numbers and `fixes` when `needed` exceeds what a
+    Ray that es_ray started has; on a joined cluster only say that the job will wait."""
+    have = available_cpus()
+    if needed <= have:
+        return
+    if not joined:
+        raise ConfigError(key, f"the job needs {needed:g} CPUs ({what}) but Ray has {have:g} on this machine", fixes)
+    echo(
+        f"note: the job needs {needed:g} CPUs ({what}); the cluster has {have:g} now, so it waits for "
+        f"more (an autoscaler may add nodes; a line every {REPORT_S:g} s says what is pending)"
+    )
+
+
+def run_fixes(config: Config, have: float | None = None) -> str:
+    have = available_cpus() if have is None else have
+    most = max(int(have - eval_cpus(config)), 0)
+    fixes = f"workers.num <= {most}" if most >= 1 else "a machine with more CPUs"
+    if eval_cpus(config) > 0:
+        fixes += ", or eval.num_cpus: 0 to let the evaluation worker share the training CPUs"
+    return fixes
+
+
+def pending_line(pending: int, total: int, needed: float) -> str:
+    return (
+        f"waiting for {pending} of {total} workers to start: the job asks for {needed:g} CPUs, "
+        f"the cluster has {available_cpus():g}"
+    )
+
+
+class PendingWatch:
+    """For Ray Tune, whose trials wait inside `Tuner.fit`: a daemon thread that says every
+    REPORT_S seconds, while the cluster has fewer CPUs than `needed`, that `who` waits for them."""
+
+    def __init__(self, needed: float, who: str, echo=print):
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._watch, args=(needed, who, echo), daemon=True)
+        self.thread.start()
+
+    def _watch(self, needed: float, who: str, echo) -> None:
+        while not self.done.wait(REPORT_S):
+            have = available_cpus()
+            if have < needed:
+                echo(f"waiting: {who} asks for {needed:g} CPUs, the cluster has {have:g}")
+
+    def stop(self) -> None:
+        self.done.set()
+
+
+def connect_ray(address: str | None) -> bool:
+    """Join the cluster at `address`, or start Ray on this machine (no dashboard) when None.
+    Returns whether this call connected, so the caller knows to `ray.shutdown()` afterwards."""
+    import logging
+
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if address is None:
+        ray.init(include_dashboard=False, logging_level=logging.WARNING)
+    else:
+        ray.init(address=address, logging_level=logging.WARNING)
+    return True

@@ -1,0 +1,324 @@
+"""A training run, one generation at a time: the object the `Driver` actor holds.
+
+Each generation: ask the strategy for λ perturbations, put its search state (θ_t) once, hand
+the offspring out through the worker pool (es_ray.runtime.pool: whichever worker is free, a
+dead or hung one's chunk handed out again, so every generation is scored in full), let the
+evaluation worker play θ_t meanwhile, tell the strategy the scores in offspring order, fold
+what the episodes recorded into the policy state (es_ray.policies.state), log, checkpoint,
+check the budgets (es_ray.runs.budget).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import ray
+
+from es_ray.config import Config, to_dict
+from es_ray.envs.behaviour import resolve as behaviour_name
+from es_ray.envs.make import make_env
+from es_ray.optimizers import make_optimizer
+from es_ray.optimizers.lowrank import noise_of_run
+from es_ray.optimizers.noise import Perturbation
+from es_ray.play.protocol import Offspring, Score, Task
+from es_ray.play.rollout import build_policy
+from es_ray.policies import state as policy_state
+from es_ray.runs import checkpoint as ckpt
+from es_ray.runs.budget import Budget, Progress
+from es_ray.runs.checkpoint_writer import CheckpointWriter
+from es_ray.runs.metrics import MetricsLog
+from es_ray.runs.resume import Counters, resume_point
+from es_ray.runs.rundir import RunDir, versions
+from es_ray.runtime.noise_table import noise_seed, place_noise_table
+from es_ray.runtime.pool import Members, WorkerPool
+from es_ray.runtime.resources import eval_cpus
+from es_ray.seeding import (
+    BEHAVIOUR_EPISODE,
+    EVAL_EPISODE,
+    INIT,
+    NOISE_INDICES,
+    REFERENCE,
+    TRAIN_EPISODE,
+    VALIDATION_EPISODE,
+    episode_seed,
+    stream,
+)
+
+
+def default_num_workers(eval_cpus: float) -> int:
+    """One per CPU in the cluster, minus those reserved to evaluate θ_t (one, as in the paper)."""
+    return max(1, int(ray.cluster_resources().get("CPU", 1) - eval_cpus))
+
+
+class Training:
+    def __init__(self, config: Config, run_dir: str, resume: bool = False):
+        self.cfg, self.run = config, RunDir(run_dir)
+        self.events: list[str] = []  # lines for the user, handed over with the next metrics row
+        start = resume_point(self.run, self.events.append) if resume else None
+        counters = start.counters if start else Counters()
+
+        # The policy: θ_0, and the state it declares besides θ (es_ray.policies.state).
+        probe = make_env(config.env)
+        self.policy = build_policy(config, probe)
+        theta0 = self.policy.init_theta(stream(config.seed, INIT))
+        if start is not None:
+            self.policy_state = start.policy_state
+        else:  # fixed parts made once (the VBN reference batch), saved beside the run's metrics
+            self.policy_state = self.policy.initial_state(probe, stream(config.seed, REFERENCE))
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
+        probe.close()
+        self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
+
+        # The strategy, reading the one noise table that workers map too.
+        self.noise_ref = place_noise_table(config)
+        noise = noise_of_run(ray.get(self.noise_ref), self.policy.param_shapes(), config.optimizer)
+        self.opt = make_optimizer(config.optimizer, theta0, noise)
+        named = getattr(self.opt, "behaviour", None)  # novelty search names how behaviours are characterised
+        self.behaviour = behaviour_name(named, config.env.id) if named else None
+        self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
+        self.rng = stream(config.seed, NOISE_INDICES)
+        if start is not None:
+            start.restore(self.opt, self.rng)
+        self.generation, self.frames, self.episodes = counters.generation, counters.frames, counters.episodes
+        self.t_start = time.time() - counters.time_s
+
+        # What a checkpoint of the last finished generation holds, kept apart from the state that
+        # step() moves while a generation is in flight (the noise-index RNG, the elapsed time);
+        # the lock makes save_interrupted wait for a generation that is being committed.
+        self.commit_lock = threading.Lock()
+        self.interrupted = False  # set by save_interrupted: no generation is committed after it
+        self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, counters.time_s
+        self.budget = Budget(config.stop, config.checkpoint)
+        self.checkpoints = CheckpointWriter(run_dir, config.checkpoint, self.budget, bool(start and start.mark_done))
+        self.metrics = MetricsLog(self.run)
+
+        # One pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
+        n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
+        self.eval_member = n if config.eval.episodes else None
+        self.pool = WorkerPool(config, [self.noise_ref], Members.training(config, n), self.events_append)
+        self.chunk_size = chunk_size(config, n)
+        self.started = False  # the workers start in the background: on a cluster they may wait for CPUs
+        self.resumed_generation = counters.generation if start is not None else None
+
+    def start(self, timeout: float | None) -> int:
+        """Wait up to `timeout` s for the workers to start; return how many are still pending.
+        At 0 the run directory has been written and `step` may be called."""
+        if self.started:
+            return 0
+        pending = self.pool.start(timeout)
+        if pending:
+            return pending
+        self.started = True
+        infos = list(self.pool.infos)
+        eval_info = infos.pop() if self.eval_member is not None else None
+        config = self.cfg
+        run_info = {
+            "num_params": self.policy.num_params,
+            "versions": versions(),
+            "driver_host": socket.gethostname(),
+            "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
+            "noise_table": {"size": config.noise.size, "seed": noise_seed(config), "bytes": config.noise.size * 4},
+            "policy_state": policy_state.describe(self.policy_state),
+            "chunk_size": self.chunk_size or "decreasing",
+            "workers": [vars(i) for i in infos],
+            "eval_worker": vars(eval_info) if eval_info else None,
+            "config": to_dict(config),
+        }
+        if self.resumed_generation is None:
+            self.run.create(config, run_info)
+        else:
+            self.run.record_resume(config, run_info, self.resumed_generation)
+        return 0
+
+    # ------------------------------------------------------------------ one generation
+    def step(self) -> dict:
+        """One generation, as the paper's loop: λ offspring of θ_t, each scored by one episode on
+        whichever worker is free, then the strategy's update from the scores in offspring order."""
+        if not self.started:  # not started by the caller: wait for the workers however long it takes
+            self.start(None)
+        gen, seed, t_gen = self.generation, self.cfg.seed, time.time()
+        search = self.opt.search_state()
+        search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
+        if not self._play_behaviours(gen, search_ref):
+            return {"stop": "interrupted", "events": []}
+        perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign, parent)
+        offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
+
+        self.pool.collect_pings(timeout=0)  # workers back from a restart take work this generation
+        eval_ref = None  # meanwhile the evaluation worker plays θ_t itself (every eval.every generations)
+        evaluates = self.eval_member is not None and gen % self.cfg.eval.every == 0
+        if evaluates:
+            theta_parent = getattr(self.opt, "theta_parent", 0)  # which parent θ is, for strategies with several
+            theta_t = tuple(
+                Offspring(k, Perturbation(0, 0, theta_parent), episode_seed(seed, EVAL_EPISODE, gen, k))
+                for k in range(self.cfg.eval.episodes)
+            )
+            task = Task(gen, search_ref, theta_t, self.policy_state_ref, training=False)
+            eval_ref = self.pool.submit(self.eval_member, task)
+
+        scores = self._play(gen, search_ref, offspring, training=True)
+        validation = self._validate(gen, search_ref, perturbations, scores)
+        evaluation = self.pool.result(eval_ref, self.eval_member)
+        if evaluates and evaluation is None:
+            self.events.append(f"generation {gen} has no eval_return")
+        eval_return = float(np.mean([s.ret for s in evaluation.scores])) if evaluation else float("nan")
+        with self.commit_lock:
+            if self.interrupted:  # save_interrupted has run: this generation is dropped, as it said
+                return {"stop": "interrupted", "events": []}
+            return self._commit(gen, t_gen, perturbations, scores, eval_return, search, validation)
+
+    def _play_behaviours(self, gen: int, search_ref) -> bool:
+        """Novelty search needs the behaviour of each parent it may pick (the ones not played
+        since they last changed): one episode each, committed at once with its frames, so that a
+        checkpoint taken while the rest of the generation is in flight stays consistent. False:
+        the run was interrupted meanwhile."""
+        pending = self.opt.behaviour_candidates() if self.behaviour else []
+        if not pending:
+            return True
+        seed = self.cfg.seed
+        offspring = [Offspring(k, p, episode_seed(seed, BEHAVIOUR_EPISODE, gen, k)) for k, p in enumerate(pending)]
+        scores = self._play(gen, search_ref, offspring, training=False)
+        with self.commit_lock:
+            if self.interrupted:
+                return False
+            self.opt.tell_behaviours(pending, [s.ret for s in scores], [s.behaviour for s in scores])
+            self.frames += sum(s.frames for s in scores)
+            self.episodes += len(scores)
+            self.behaviour_episodes = len(scores)
+        return True
+
+    def _validate(self, gen: int, search_ref, perturbations, scores) -> list[Score] | None:
+        """Strategies that pick among their best by extra episodes (the Deep GA's elite) name
+        the candidates; each plays `validation_episodes` more episodes, no statistic recorded."""
+        repeats = getattr(self.opt, "validation_episodes", 0)
+        if not repeats:
+            return None
+        candidates = self.opt.validation_candidates(perturbations, [s.ret for s in scores])
+        episodes = [p for p in candidates for _ in range(repeats)]
+        seed = self.cfg.seed
+        offspring = [Offspring(k, p, episode_seed(seed, VALIDATION_EPISODE, gen, k)) for k, p in enumerate(episodes)]
+        return self._play(gen, search_ref, offspring, training=False)
+
+    def _play(self, gen: int, search_ref, offspring: list[Offspring], training: bool) -> list[Score]:
+        """Score `offspring` on the training workers with this generation's search and policy
+        state; training episodes record the policy's statistic, every one its behaviour if asked."""
+        return self.pool.dispatch(
+            gen,
+            search_ref,
+            offspring,
+            range(self.num_workers),
+            self.chunk_size,
+            self.policy_state_ref,
+            training=training,
+            behaviour=self.behaviour,
+        )
+
+    def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search, validation=None) -> dict:
+        """The end of a generation: counters, the update, the policy state, metrics, checkpoints."""
+        returns = np.array([s.ret for s in scores])
+        played = scores + (validation or [])  # validation episodes count in the frame budget, as in the paper
+        gen_frames = sum(s.frames for s in played)
+        self.frames += gen_frames
+        self.episodes += len(played)
+        elapsed = time.time() - self.t_start
+        progress = Progress(gen + 1, self.frames, elapsed)
+        stop = self.budget.stop_reason(progress, eval_return)
+        if stop == "eval_return":
+            step_norm = 0.0  # θ_t reached the target: keep it rather than step away from it
+        else:
+            told = {} if validation is None else {"validation": self._validation_means(validation)}
+            if self.behaviour:
+                told["behaviours"] = [s.behaviour for s in scores]
+            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
+        state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
+        if state is not self.policy_state:  # what the episodes accumulated, for the next generation
+            self.policy_state, self.policy_state_ref = state, ray.put(state)
+        self.generation = gen + 1
+        self.committed_rng_state, self.committed_elapsed = self.rng.bit_generator.state, elapsed
+        finite = returns[np.isfinite(returns)]
+        row = {
+            "generation": gen,
+            "frames": self.frames,
+            "episodes": len(played) + self.behaviour_episodes,
+            "time_s": round(elapsed, 3),
+            "train_mean": float(finite.mean()) if finite.size else float("nan"),
+            "train_max": float(finite.max()) if finite.size else float("nan"),
+            "train_min": float(finite.min()) if finite.size else float("nan"),
+            "eval_return": eval_return,
+            "sigma": search.mean_scale(),  # σ of this generation (the mean scale for per-coordinate strategies)
+            "theta_norm": float(np.linalg.norm(self.opt.theta)),
+            "step_norm": step_norm,
+            "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
+        }
+        self.behaviour_episodes = 0
+        self.metrics.add(row)
+        mark_line = self.checkpoints.after_generation(self.generation, stop, progress, self._snapshot)
+        if mark_line:
+            self.events.append(mark_line)
+        if stop:
+            self.run.save_theta(self.opt.theta)
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
+            self.metrics.close()
+        events, self.events = self.events, []
+        return {**row, "stop": stop, "events": events, "budget": self.budget.fraction(progress)}
+
+    def _validation_means(self, validation: list[Score]) -> list[float]:
+        """The mean return of each validation candidate (its episodes are consecutive)."""
+        repeats = self.opt.validation_episodes
+        returns = np.array([s.ret for s in validation], dtype=np.float64).reshape(-1, repeats)
+        return [float(r) for r in returns.mean(axis=1)]
+
+    def _snapshot(self, mark: str | None = None) -> ckpt.Checkpoint:
+        """The last finished generation, as a checkpoint holds it (call with the commit lock held)."""
+        return ckpt.Checkpoint(
+            self.generation,
+            self.frames,
+            self.episodes,
+            round(self.committed_elapsed, 3),
+            self.opt.theta.copy(),
+            self.opt.state_dict(),
+            self.committed_rng_state,
+            self.cfg,
+            self.policy_state,
+            mark,
+        )
+
+    def save_interrupted(self) -> tuple[int, str] | None:
+        """Runs beside a step in flight (the run was interrupted): checkpoint the last finished
+        generation unless its checkpoint exists already; return (generation, path), or None when
+        the workers had not started yet (no run directory, nothing to resume)."""
+        if not self.started:
+            return None
+        with self.commit_lock:
+            self.interrupted = True  # a generation finishing after this point is not written anywhere
+            existing = self.checkpoints.newest_is(self.generation)
+            path = existing or self.checkpoints.write(self._snapshot())
+            return self.generation, str(path)
+
+    def stop_reached(self) -> str | None:
+        """The stop condition already met before any step (a resumed, finished run), if any."""
+        if self.generation == 0:
+            return None
+        return self.budget.stop_reason(Progress(self.generation, self.frames, time.time() - self.t_start))
+
+    def events_append(self, line: str) -> None:
+        self.events.append(line)  # the pool's lines: self.events is swapped for a new list every step
+
+    def close(self) -> None:
+        self.metrics.close()
+        self.pool.kill()
+
+
+def chunk_size(config: Config, num_workers: int) -> int | None:
+    """Offspring per request: `workers.chunk_size`; in lockstep a worker's whole share at once
+    (at least K), so that a slot whose episode ends takes the next offspring; otherwise None,
+    chunks that shrink as the generation goes (es_ray.runtime.pool.chunk_sizes)."""
+    lam, slots = config.optimizer.lam, config.workers.lockstep
+    lockstep_chunk = max(slots, math.ceil(lam / num_workers)) if slots > 1 else None
+    return config.workers.chunk_size or lockstep_chunk

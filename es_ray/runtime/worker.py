@@ -1,0 +1,78 @@
+"""The Ray worker actor: a persistent `Evaluator` serving chunks of offspring."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import ray
+
+from es_ray.config import Config
+from es_ray.play.protocol import Task, TaskResult, WorkerInfo
+from es_ray.play.rollout import Evaluator, Timings
+
+
+class NotAttached(RuntimeError):
+    """The worker was restarted by Ray and has not been given the shared arrays again."""
+
+
+@ray.remote(num_cpus=1, max_restarts=-1)
+class Worker:
+    """Holds one environment and one network for its whole life; `attach` hands it the noise
+    table. It comes by a method call, not the constructor, so that Ray can restart the actor
+    without keeping constructor arguments in the object store; the driver attaches a restarted
+    worker again before it gets work. The search state (each generation) and the policy state
+    (each time it changes) come as ObjectRefs inside the tasks, fetched once each."""
+
+    def __init__(self, config: Config, index: int):
+        self.config, self.index = config, index
+        self.evaluator: Evaluator | None = None
+        self._search_generation, self._search = None, None
+        self._policy_state_id = None  # the ObjectRef id of the policy state installed
+        self._timings_since = time.perf_counter()
+
+    def attach(self, refs: list) -> WorkerInfo:
+        # refs = [noise table or None], inside a list so Ray hands it over unresolved; ray.get
+        # maps it read-only from this node's object store (zero-copy, one copy per node).
+        (noise_ref,) = refs
+        table = ray.get(noise_ref) if noise_ref is not None else None
+        if self.evaluator is None:
+            self.evaluator = Evaluator(self.config, table)
+        return self.info()
+
+    def info(self) -> WorkerInfo:
+        return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
+
+    def _search_for(self, task: Task):
+        if self._search_generation != task.generation:  # fetch the search state once per generation
+            self._search, self._search_generation = ray.get(task.search), task.generation
+        return self._search
+
+    def _install_policy_state(self, task: Task) -> None:
+        if task.policy_state is not None and task.policy_state.hex() != self._policy_state_id:
+            self.evaluator.set_state(ray.get(task.policy_state))
+            self._policy_state_id = task.policy_state.hex()
+
+    def evaluate(self, task: Task) -> TaskResult:
+        if self.evaluator is None:
+            raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
+        search = self._search_for(task)
+        self._install_policy_state(task)
+        scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
+        return TaskResult(task.generation, self.index, scores)
+
+    def take_timings(self) -> dict:
+        """The evaluator's `Timings` since the last call, plus the wall time they cover (the
+        difference is time spent waiting for work or in Ray), then start counting afresh."""
+        now, t = time.perf_counter(), self.evaluator.timings
+        out = {**dataclasses.asdict(t), "busy": t.busy(), "wall": now - self._timings_since}
+        self.evaluator.timings = Timings()
+        if self.evaluator.lockstep is not None:  # where a lockstep step's time went
+            out["lockstep"] = self.evaluator.lockstep.take_timings()
+        self._timings_since = now
+        return out
+
+    def noise_table_flags(self) -> dict:
+        t = self.evaluator.noise.table
+        return {"writeable": bool(t.flags.writeable), "owndata": bool(t.flags.owndata), "size": int(t.size)}
