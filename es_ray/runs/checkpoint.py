@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from es_ray.policies import state as policy_state
 from es_ray.config import Config, config_from_dict, dump_yaml
+from es_ray.policies import state as policy_state
 
 MANIFEST = "manifest.json"
 

@@ -20,8 +20,8 @@ import dataclasses
 import json
 from pathlib import Path
 
-from es_ray.runs import checkpoint as ckpt
 from es_ray.config import Config, ConfigError, apply_overrides, config_from_dict, parse_override, to_dict
+from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.rundir import RunDir
 
 FORK_KEYS = ("optimizer.", "stop.", "workers.", "checkpoint.", "eval.", "name")

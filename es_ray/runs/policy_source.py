@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from es_ray.runs import checkpoint as ckpt
 from es_ray.config import Config, ConfigError, load_config
 from es_ray.policies.state import load_run_state
+from es_ray.runs import checkpoint as ckpt
 
 
 @dataclass

@@ -49,9 +49,7 @@ def resume_point(run: RunDir, warn) -> StartPoint:
     if resumed is None:
         raise NothingToResume(f"{run.path}: no valid checkpoint to resume from")
     run.truncate_metrics(resumed.generation)  # later rows are replayed identically
-    warn(
-        f"resumed from checkpoint gen_{resumed.generation:06d} ({resumed.frames:,} frames, {resumed.time_s:.0f} s)"
-    )
+    warn(f"resumed from checkpoint gen_{resumed.generation:06d} ({resumed.frames:,} frames, {resumed.time_s:.0f} s)")
     return StartPoint(
         Counters(resumed.generation, resumed.frames, resumed.episodes, resumed.time_s),
         resumed.optimizer,

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from es_ray.policies import state as policy_state
 from es_ray.config import Config, dump_yaml
+from es_ray.policies import state as policy_state
 
 PACKAGES = ("es_ray", "ray", "torch", "gymnasium", "ale-py", "numpy", "opencv-python-headless")
 
