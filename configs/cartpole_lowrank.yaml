@@ -1,5 +1,5 @@
 # CartPole-v1 with Canonical ES under low-rank noise (rank 1 per weight matrix, EGGROLL) and
-# lockstep workers playing 10 episodes at once (README: Low-rank lockstep). As cartpole.yaml
+# lockstep workers playing 10 episodes at once (docs: Low-rank lockstep). As cartpole.yaml
 # otherwise. The MLP is tiny, so lockstep is here to show the path, not to save time.
 name: cartpole_lowrank
 seed: 0

@@ -20,32 +20,60 @@ import yaml
 from es_ray.errors import ConfigError
 from es_ray.registry import ATARI_PIPELINES, POLICIES, STRATEGIES
 
-__all__ = ["Config", "ConfigError", "load_config", "config_from_dict", "to_dict", "dump_yaml"]
+__all__ = [
+    "Config",
+    "ConfigError",
+    "load_config",
+    "config_from_dict",
+    "to_dict",
+    "dump_yaml",
+    "describe",
+    "describe_strategy",
+]
+
+
+def key(default: Any, doc: str) -> Any:
+    """A config key: its default and the one line that documents it (the config reference in
+    the documentation is generated from these; see `describe`)."""
+    return field(default=default, metadata={"doc": doc})
+
+
+def key_list(default: list, doc: str) -> Any:
+    """A key whose default is a list (a fresh copy for each config)."""
+    return field(default_factory=lambda: list(default), metadata={"doc": doc})
+
+
+def section(cls: type, doc: str) -> Any:
+    return field(default_factory=cls, metadata={"doc": doc})
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    id: str = "CartPole-v1"  # any gymnasium id; ALE/<Game>-v5 gets an Atari pipeline (preprocessing)
-    preprocessing: str = "paper"  # Atari only: paper (the published code's wrappers) | gymnasium (AtariPreprocessing)
-    max_episode_steps: int = 500  # cap on agent steps per episode (paper: 25,000 on Atari)
-    frame_skip: int | None = None  # Atari only; None = paper's choice (4, or 3 for SpaceInvaders)
-    noop_max: int = 30  # Atari only: up to this many random no-ops at reset
-    sticky_actions: float = 0.0  # Atari only: repeat_action_probability
+    id: str = key("CartPole-v1", "any gymnasium id; ALE/<Game>-v5 gets an Atari pipeline (preprocessing)")
+    preprocessing: str = key(
+        "paper", "Atari only: paper (the published code's wrappers) | gymnasium (AtariPreprocessing)"
+    )
+    max_episode_steps: int = key(500, "cap on agent steps per episode (paper: 25,000 on Atari)")
+    frame_skip: int | None = key(None, "Atari only; None = paper's choice (4, or 3 for SpaceInvaders)")
+    noop_max: int = key(30, "Atari only: up to this many random no-ops at reset")
+    sticky_actions: float = key(0.0, "Atari only: repeat_action_probability")
 
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    name: str = "auto"  # auto, or a name in es_ray.registry.POLICIES (auto: nature for pixel envs, mlp otherwise)
-    hidden: list[int] = field(default_factory=lambda: [32, 32])  # mlp hidden layer sizes
-    activation: str = "tanh"  # mlp activation: tanh | relu | elu
-    init_std: float = 0.05  # nature: weights drawn from N(0, init_std), as in the paper
-    reference_size: int = 128  # nature: states in the virtual-batch-norm reference batch
-    reference_prob: float = 0.01  # nature: chance to keep each state seen while playing randomly
-    fast: bool = True  # fast paths: fused VBN forward, a leaner Atari step (tested equal)
-    obs_norm: bool | None = None  # mlp: normalise observations by running moments; null: on for Box obs and actions
-    obs_norm_prob: float = 0.01  # mlp: chance that a training step's observation enters the moments
-    box_action: str = "clip"  # mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)
-    action_noise: float = 0.0  # mlp, linear on Box actions: std of Gaussian noise on training actions
+    name: str = key("auto", "auto, or a name in es_ray.registry.POLICIES (auto: nature for pixel envs, mlp otherwise)")
+    hidden: list[int] = key_list([32, 32], "mlp hidden layer sizes")
+    activation: str = key("tanh", "mlp activation: tanh | relu | elu")
+    init_std: float = key(0.05, "nature: weights drawn from N(0, init_std), as in the paper")
+    reference_size: int = key(128, "nature: states in the virtual-batch-norm reference batch")
+    reference_prob: float = key(0.01, "nature: chance to keep each state seen while playing randomly")
+    fast: bool = key(True, "fast paths: fused VBN forward, a leaner Atari step (tested equal)")
+    obs_norm: bool | None = key(
+        None, "mlp: normalise observations by running moments; null: on for Box obs and actions"
+    )
+    obs_norm_prob: float = key(0.01, "mlp: chance that a training step's observation enters the moments")
+    box_action: str = key("clip", "mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)")
+    action_noise: float = key(0.0, "mlp, linear on Box actions: std of Gaussian noise on training actions")
 
 
 @dataclass(frozen=True)
@@ -68,54 +96,60 @@ class OptimizerConfig:
 
 @dataclass(frozen=True)
 class WorkersConfig:
-    num: int | None = None  # training workers; None = one per CPU minus one for evaluation
-    chunk_size: int | None = None  # per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep
-    timeout_s: float | None = None  # a request unanswered this long: restart its worker, hand out again
-    episode_retries: int = 3  # an episode whose environment raises is retried this often, then the run stops
-    lockstep: int = 1  # K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)
+    num: int | None = key(None, "training workers; None = one per CPU minus one for evaluation")
+    chunk_size: int | None = key(
+        None, "per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep"
+    )
+    timeout_s: float | None = key(None, "a request unanswered this long: restart its worker, hand out again")
+    episode_retries: int = key(3, "an episode whose environment raises is retried this often, then the run stops")
+    lockstep: int = key(1, "K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)")
 
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    size: int = 250_000_000  # float32 entries in the shared noise table (1 GB)
-    seed: int | None = None  # None = derived from the run seed
+    size: int = key(250_000_000, "float32 entries in the shared noise table (1 GB)")
+    seed: int | None = key(None, "None = derived from the run seed")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = 2  # episodes of θ_t played by the evaluation worker
-    num_cpus: float = 1.0  # CPUs reserved for the evaluation worker (0 shares the training CPUs)
-    every: int = 1  # evaluate θ_t in generations 0, every, 2·every, … (the paper: every generation)
+    episodes: int = key(2, "episodes of θ_t played by the evaluation worker")
+    num_cpus: float = key(1.0, "CPUs reserved for the evaluation worker (0 shares the training CPUs)")
+    every: int = key(1, "evaluate θ_t in generations 0, every, 2·every, … (the paper: every generation)")
 
 
 @dataclass(frozen=True)
 class CheckpointConfig:
-    every: int | None = 10  # checkpoint every this many generations (and always at the end)
-    keep: int | None = 3  # keep the newest this many (marked ones are always kept); None = all
-    mark_frames: int | None = 1_000_000_000  # the paper's early mark ("1 hour"): 1 billion frames ...
-    mark_time_s: float | None = 7200.0  # ... or 2 hours of wall time, whichever comes first
+    every: int | None = key(10, "checkpoint every this many generations (and always at the end)")
+    keep: int | None = key(3, "keep the newest this many (marked ones are always kept); None = all")
+    mark_frames: int | None = key(1_000_000_000, 'the paper\'s early mark ("1 hour"): 1 billion frames ...')
+    mark_time_s: float | None = key(7200.0, "... or 2 hours of wall time, whichever comes first")
 
 
 @dataclass(frozen=True)
 class StopConfig:
-    generations: int | None = 100  # stop after this many generations
-    frames: int | None = None  # stop after this many training frames
-    time_s: float | None = None  # stop after this many seconds of wall time
-    eval_return: float | None = 475.0  # stop once the evaluation return reaches this
+    generations: int | None = key(100, "stop after this many generations")
+    frames: int | None = key(None, "stop after this many training frames")
+    time_s: float | None = key(None, "stop after this many seconds of wall time")
+    eval_return: float | None = key(475.0, "stop once the evaluation return reaches this")
 
 
 @dataclass(frozen=True)
 class Config:
-    name: str = "default"  # run name, prefix of the run directory
-    seed: int = 0  # seeds θ_0, the noise table, noise indices and episode seeds
-    env: EnvConfig = field(default_factory=EnvConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
-    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
-    workers: WorkersConfig = field(default_factory=WorkersConfig)
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
-    stop: StopConfig = field(default_factory=StopConfig)
+    name: str = key("default", "run name, prefix of the run directory")
+    seed: int = key(0, "seeds θ_0, the noise table, noise indices and episode seeds")
+    env: EnvConfig = section(EnvConfig, "the environment: a gymnasium id and, for Atari, its pipeline")
+    policy: PolicyConfig = section(PolicyConfig, "the network that maps observations to actions")
+    optimizer: OptimizerConfig = section(OptimizerConfig, "the strategy (`name`) and its own parameters")
+    workers: WorkersConfig = section(
+        WorkersConfig, "the training workers: how many, how offspring are handed out, faults"
+    )
+    noise: NoiseConfig = section(NoiseConfig, "the shared noise table")
+    eval: EvalConfig = section(EvalConfig, "the evaluation worker, which plays θ_t itself")
+    checkpoint: CheckpointConfig = section(
+        CheckpointConfig, "checkpoints: how often, how many kept, the paper's '1 hour' mark"
+    )
+    stop: StopConfig = section(StopConfig, "when the run stops (the first condition met)")
 
 
 ACTIVATIONS = ("tanh", "relu", "elu")
@@ -373,3 +407,56 @@ def to_dict(config: Config) -> dict:
 
 def dump_yaml(config: Config) -> str:
     return yaml.safe_dump(to_dict(config), sort_keys=False)
+
+
+# ----------------------------------------------------------------------------- documentation
+@dataclass(frozen=True)
+class KeyDoc:
+    """One config key as the reference documents it."""
+
+    key: str  # dotted, e.g. env.max_episode_steps
+    type: str  # as an error message says it, e.g. "an integer or null"
+    default: str  # as YAML writes it
+    doc: str
+
+
+def _yaml_value(value: Any) -> str:
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
+
+
+def describe(cls: type = Config, prefix: str = "") -> list[KeyDoc]:
+    """Every key of the schema, section by section, from the dataclasses themselves (so the
+    reference cannot drift from the code); `optimizer` lists its `name` only, as each strategy
+    documents its own keys (`describe_strategy`)."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp, key_name = hints[f.name], f"{prefix}{f.name}"
+        if tp is OptimizerConfig:
+            doc = "the strategy: " + ", ".join(STRATEGIES.names()) + "; its own keys beside it (below)"
+            rows.append(KeyDoc(f"{key_name}.name", "a string", OptimizerConfig.name, doc))
+        elif dataclasses.is_dataclass(tp):
+            rows.extend(describe(tp, f"{key_name}."))
+        else:
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            rows.append(KeyDoc(key_name, _describe(tp), _yaml_value(default), f.metadata.get("doc", "")))
+    return rows
+
+
+def describe_strategy(name: str) -> list[KeyDoc]:
+    """The keys of strategy `name` (its `Params`), as `optimizer.<key>`."""
+    params = STRATEGIES.get(name).Params
+    hints = typing.get_type_hints(params)
+    return [
+        KeyDoc(f"optimizer.{f.name}", _describe(hints[f.name]), _yaml_value(f.default), f.metadata.get("doc", ""))
+        for f in dataclasses.fields(params)
+    ]
+
+
+def section_docs() -> dict[str, str]:
+    """The one-line description of each section of the config."""
+    return {
+        f.name: f.metadata["doc"]
+        for f in dataclasses.fields(Config)
+        if "doc" in f.metadata and f.name not in ("name", "seed")
+    }

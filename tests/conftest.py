@@ -1,12 +1,100 @@
+"""What the tests share: one local Ray for the whole test run, and a check at the end that no
+process the tests started (a Ray instance, an actor, a subprocess) is left behind."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+
+import psutil
 import pytest
 
+# Every process started by this test run inherits this variable (subprocesses, Ray's daemons and
+# workers, and their orphans after a SIGKILL), which is how the end-of-run check finds them.
+RUN_MARK = "ES_RAY_TEST_RUN"
+# ray.shutdown() returns before all of its processes have exited: they get this long to go.
+LEFTOVER_GRACE_S = float(os.environ.get("ES_RAY_TEST_LEFTOVER_GRACE_S", "30"))
 
-@pytest.fixture(scope="module")
-def ray_local():
-    """A local Ray instance for one test module, shut down after it. 4 logical CPUs so that
-    tests can run 3 training workers and an evaluation worker on a 2-core machine."""
-    import ray
 
-    ray.init(num_cpus=4, include_dashboard=False, logging_level="WARNING")
-    yield ray
-    ray.shutdown()
+class SharedRay:
+    """A local Ray started on first use and kept for the rest of the run (starting one costs
+    seconds), with 4 logical CPUs so that tests can run 3 training workers and an evaluation
+    worker on a 2-core machine. A test that needs no Ray running (it starts a cluster of its
+    own) stops it; the next test that asks for it starts it again."""
+
+    def start(self):
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(num_cpus=4, include_dashboard=False, logging_level=logging.WARNING)
+        return ray
+
+    def stop(self) -> None:
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def shared_ray():
+    holder = SharedRay()
+    yield holder
+    holder.stop()
+
+
+@pytest.fixture
+def ray_local(shared_ray):
+    """The test run's local Ray (the `ray` module, initialised)."""
+    return shared_ray.start()
+
+
+@pytest.fixture
+def no_ray(shared_ray):
+    """No Ray initialised in this process: for tests that start their own cluster."""
+    shared_ray.stop()
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the controller (or a plain run) marks the whole run
+        os.environ.setdefault(RUN_MARK, f"{os.getpid()}-{time.time_ns()}")
+
+
+def _leftovers() -> list[psutil.Process]:
+    mark, me = os.environ.get(RUN_MARK), os.getpid()
+    found = []
+    for proc in psutil.process_iter(["pid", "name"]):
+        if proc.pid == me:
+            continue
+        try:
+            if proc.environ().get(RUN_MARK) == mark:
+                found.append(proc)
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+            continue
+    return found
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the run if a process it started outlives it (after a grace period); end those."""
+    if hasattr(session.config, "workerinput") or not os.environ.get(RUN_MARK):
+        return  # only the controller checks, once every worker has gone
+    deadline = time.time() + LEFTOVER_GRACE_S
+    left = _leftovers()
+    while left and time.time() < deadline:
+        time.sleep(0.5)
+        left = _leftovers()
+    if not left:
+        return
+    lines = []
+    for proc in left:
+        try:
+            lines.append(f"  pid {proc.pid}: {' '.join(proc.cmdline())[:160]}")
+            proc.kill()  # started by this run: ours to end
+        except psutil.Error:
+            pass
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    text = f"{len(left)} process(es) started by the tests outlived them:\n" + "\n".join(lines)
+    if reporter is not None:
+        reporter.write_line(f"error: {text}", red=True)
+    session.exitstatus = pytest.ExitCode.TESTS_FAILED

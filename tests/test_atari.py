@@ -397,7 +397,8 @@ def test_fast_paths_give_the_same_run(ray_local, tmp_path):
         "stop.generations=2",
         "stop.time_s=null",
         "noise.size=3000000",
-        "eval.episodes=1",
+        "workers.num=1",  # θ does not depend on the worker count (test_engine); one actor starts faster
+        "eval.episodes=0",
         "policy.reference_prob=0.2",
         "policy.reference_size=32",
     ]

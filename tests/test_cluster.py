@@ -62,7 +62,7 @@ def test_paper_configs_fill_the_cluster():
             assert c.optimizer.mu == 50
 
 
-def test_multi_node_run_survives_a_lost_node(tmp_path):
+def test_multi_node_run_survives_a_lost_node(no_ray, tmp_path):
     """`python -m es_ray.run --address` joins a 3-node cluster; one node is removed mid-run."""
     from ray.cluster_utils import Cluster
 
@@ -114,7 +114,7 @@ def test_multi_node_run_survives_a_lost_node(tmp_path):
         cluster.shutdown()
 
 
-def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(tmp_path, monkeypatch):
+def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(no_ray, tmp_path, monkeypatch):
     """On a cluster joined with --address the run asks for more CPUs than there are: it says so,
     repeats what is pending, and goes on once a node with the missing CPU joins."""
     from ray.cluster_utils import Cluster

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from es_ray.config import load_config
+from es_ray.config import dump_yaml, load_config
 from es_ray.run import train
 from es_ray.runs import checkpoint as ckpt
 
@@ -36,6 +36,28 @@ def cartpole(*sets):
         "checkpoint.keep=null",
     ]
     return load_config(None, base + list(sets))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """θ of an uninterrupted run of a config, each config trained once per module (the SIGINT
+    and SIGTERM tests resume the same run)."""
+    thetas = {}
+
+    def theta(config):
+        key = dump_yaml(config)
+        if key not in thetas:
+            out = tmp_path_factory.mktemp("uninterrupted")
+            train(config, out, **QUIET)
+            thetas[key] = np.load(out / "theta.npy")
+        return thetas[key]
+
+    return theta
+
+
+def joining(ray):
+    """`--address` of the test run's Ray, so that a resumed CLI run starts no Ray of its own."""
+    return ["--address", ray.get_runtime_context().gcs_address]
 
 
 def make_checkpoint(run, generation, theta):
@@ -142,10 +164,12 @@ def session_pids(sid):
     return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
 
 
-def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
+def test_sigkill_then_resume_is_bit_identical(ray_local, uninterrupted, tmp_path):
     sets = [
         "--set",
-        "stop.generations=30",
+        "stop.generations=12",
+        "--set",
+        "env.max_episode_steps=200",
         "--set",
         "optimizer.lam=12",
         "--set",
@@ -185,7 +209,7 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
         proc.wait()
     assert not (killed / "theta.npy").exists()  # it really died before the end
     rc = subprocess.run(
-        [sys.executable, "-m", "es_ray.run", "--resume", str(killed)],
+        [sys.executable, "-m", "es_ray.run", "--resume", str(killed), *joining(ray_local)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -193,18 +217,17 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, tmp_path):
     )
     assert rc.returncode == 0, rc.stderr
     assert "resumed from checkpoint" in rc.stdout
-    straight = tmp_path / "straight"
-    train(load_config(killed / "config.yaml"), straight, **QUIET)
-    assert np.load(killed / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+    assert np.load(killed / "theta.npy").tobytes() == uninterrupted(load_config(killed / "config.yaml")).tobytes()
 
 
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local, tmp_path, signum, code):
+def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local, uninterrupted, tmp_path, signum, code):
     """SIGINT / SIGTERM to `python -m es_ray.run`: a checkpoint of the last finished generation
     (no periodic ones here), one line naming --resume, exit 128 + signal, no Ray process left;
     the resumed run ends on the θ of an uninterrupted one."""
     sets = [
-        "stop.generations=40",
+        "stop.generations=15",
+        "env.max_episode_steps=200",
         "optimizer.lam=12",
         "workers.num=1",
         "noise.size=1000000",
@@ -244,16 +267,14 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
     finished = len(metrics.read_text().splitlines())
     assert [p.name for p in ckpt.list_checkpoints(run)] == [f"gen_{finished:06d}"]
     rc = subprocess.run(
-        [sys.executable, "-m", "es_ray.run", "--resume", str(run)],
+        [sys.executable, "-m", "es_ray.run", "--resume", str(run), *joining(ray_local)],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
-    straight = tmp_path / "straight"
-    train(load_config(run / "config.yaml"), straight, **QUIET)
-    assert np.load(run / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+    assert np.load(run / "theta.npy").tobytes() == uninterrupted(load_config(run / "config.yaml")).tobytes()
 
 
 def test_more_workers_than_cpus_is_an_error_within_seconds(tmp_path):

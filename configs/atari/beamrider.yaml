@@ -6,7 +6,7 @@ name: beamrider
 seed: 0
 env:
   id: ALE/BeamRider-v5
-  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  preprocessing: paper   # the published code's Atari wrappers (docs: Atari)
   max_episode_steps: 2000
 policy:
   name: nature

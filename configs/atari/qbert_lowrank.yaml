@@ -1,7 +1,7 @@
 # Qbert from pixels on a laptop (2 cores), low-rank lockstep: configs/atari/qbert.yaml with
 # rank-1 perturbations of every weight matrix (optimizer.noise: lowrank, EGGROLL) and each
 # worker playing its 10 offspring at once in one batched forward (workers.lockstep: 10).
-# The README's "Low-rank lockstep" section compares the two. Otherwise as qbert.yaml:
+# The docs' "Low-rank lockstep" page compares the two. Otherwise as qbert.yaml:
 # Canonical ES with the paper's network, σ and
 # preprocessing, scaled down: λ 20 / μ 5 (the paper's μ/λ ≈ 1/16 is 50/798; log weights need
 # μ ≥ a few), a 2,000-step episode cap instead of 25,000 so one generation takes seconds,
@@ -10,7 +10,7 @@ name: qbert_lowrank
 seed: 0
 env:
   id: ALE/Qbert-v5
-  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  preprocessing: paper   # the published code's Atari wrappers (docs: Atari)
   max_episode_steps: 2000
 policy:
   name: nature

@@ -6,7 +6,7 @@ name: spaceinvaders
 seed: 0
 env:
   id: ALE/SpaceInvaders-v5
-  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  preprocessing: paper   # the published code's Atari wrappers (docs: Atari)
   max_episode_steps: 2000
   # frame_skip: null gives the paper's skip 3 for SpaceInvaders
 policy:

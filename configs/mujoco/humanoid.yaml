@@ -1,6 +1,6 @@
 # Humanoid-v5 on a laptop: PGPE with ClipUp and a linear policy on normalised observations, with the
 # ClipUp paper's Walker2d/Humanoid step sizes (EvoTorch's rl_clipup.py), 40 offspring a
-# generation, 10 minutes. Not tuned here: only HalfCheetah's result is measured (README).
+# generation, 10 minutes. Not tuned here: only HalfCheetah's result is measured (docs: Continuous control).
 name: humanoid
 seed: 0
 env:

@@ -8,7 +8,7 @@ name: enduro_ga
 seed: 0
 env:
   id: ALE/Enduro-v5
-  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  preprocessing: paper   # the published code's Atari wrappers (docs: Atari)
   max_episode_steps: 25000
   noop_max: 30
 policy:

@@ -6,7 +6,7 @@ name: spaceinvaders_canonical
 seed: 0
 env:
   id: ALE/SpaceInvaders-v5
-  preprocessing: paper   # the published code's Atari wrappers (README: Atari from pixels)
+  preprocessing: paper   # the published code's Atari wrappers (docs: Atari)
   max_episode_steps: 25000
   noop_max: 30
 policy:

@@ -14,7 +14,7 @@ atari_step e, references f, mujoco g, lockstep h; `__main__` runs them).
     d. memory: the noise table (1 GB) and N workers — resident memory per worker process and
        for the node, with the table counted once (PSS / USS from /proc);
     f. sep-CMA-ES and SNES against pycma (CMA_diagonal=True) and EvoTorch's SNES: function
-       evaluations to 1e-8 on 20-D sphere and ellipsoid (the README's reference table);
+       evaluations to 1e-8 on 20-D sphere and ellipsoid (the reference table of docs: Strategies);
     e. the Atari step alone (no network), Pong, random actions, resets not counted: ms per
        agent step of both pipelines (env.preprocessing paper | gymnasium), library wrappers and
        fast step, measured in turns (each combination once per round, median of the rounds).

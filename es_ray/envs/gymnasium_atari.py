@@ -69,7 +69,7 @@ class FastAtariStep(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options=None):
         # Through the wrappers: AtariEnv reloads the ROM to seed the emulator (≈0.1 s, ~90 % of it
-        # ALE building colour-averaging tables it never reads here; README). Skipping
+        # ALE building colour-averaging tables it never reads here; docs: Performance). Skipping
         # the reload was measured equal on five games but not on BeamRider, and restoring a state
         # cloned after one reload equal on seven but not on Qbert, so the reload stays.
         obs, info = self.env.reset(seed=seed, options=options)

@@ -399,7 +399,7 @@ class NaturePolicy(FlatPolicy):
         """Per layer, the weight and the VBN statistics as one fused batch-norm call; the
         subtraction of the mean stays before the scaling, so the result matches the plain path
         (folding the mean into a bias instead loses ~1e-5 to cancellation). Each convolution
-        gets the memory format its fastest batch-1 kernel wants (measured, README): oneDNN
+        gets the memory format its fastest batch-1 kernel wants (measured, docs: Performance): oneDNN
         runs the first two 30–40 % faster in channels-last, while the 9×9 third one goes to
         torch's own kernel, which is fastest on plain NCHW."""
         self.fused = []

@@ -1,0 +1,165 @@
+"""The package's shape: layers without upward imports or cycles, every config key documented
+where the reference is generated from, and the imports and example the README documents."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import re
+import warnings
+from pathlib import Path
+
+import grimp
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_layers_contract_is_kept(monkeypatch):
+    from importlinter.cli import lint_imports
+
+    monkeypatch.chdir(ROOT)  # pyproject.toml's [tool.importlinter]
+    assert lint_imports(no_cache=True, no_logo=True) == 0
+
+
+def _cycle(graph) -> list[str] | None:
+    """One import cycle among es_ray's modules (late imports included), or None."""
+    state: dict[str, int] = {}  # 1: on the path, 2: done
+
+    def visit(module, path):
+        state[module] = 1
+        for imported in sorted(graph.find_modules_directly_imported_by(module)):
+            if state.get(imported) == 1:
+                return path[path.index(imported) :] + [imported]
+            if imported not in state and (found := visit(imported, path + [imported])):
+                return found
+        state[module] = 2
+        return None
+
+    for module in sorted(graph.modules):
+        if module not in state and (found := visit(module, [module])):
+            return found
+    return None
+
+
+def test_no_import_cycles():
+    graph = grimp.build_graph("es_ray")
+    assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_cycle_finder_finds_a_cycle():
+    graph = grimp.ImportGraph()
+    for a, b in (("p.a", "p.b"), ("p.b", "p.c"), ("p.c", "p.a"), ("p.c", "p.d")):
+        graph.add_import(importer=a, imported=b)
+    assert _cycle(graph) == ["p.a", "p.b", "p.c", "p.a"]
+
+
+def test_every_config_key_and_strategy_parameter_is_documented():
+    from es_ray.config import describe, describe_strategy
+    from es_ray.registry import STRATEGIES
+
+    rows = describe() + [r for name in STRATEGIES.names() for r in describe_strategy(name)]
+    undocumented = [r.key for r in rows if not r.doc.strip()]
+    assert not undocumented, f"keys without a doc line: {undocumented}"
+    assert len(rows) > 60
+
+
+def _flat_keys(data: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in data.items():
+        out |= _flat_keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
+    return out
+
+
+def test_default_yaml_lists_exactly_the_schema_keys():
+    """configs/default.yaml promises every key with its default: it must not drift either."""
+    from es_ray.config import describe, describe_strategy, load_config
+
+    default = yaml.safe_load((ROOT / "configs/default.yaml").read_text())
+    schema = {r.key for r in describe()} | {r.key for r in describe_strategy(default["optimizer"]["name"])}
+    assert _flat_keys(default) == schema
+    config = load_config(ROOT / "configs/default.yaml")
+    for row in describe():
+        section, _, key = row.key.rpartition(".")
+        value = getattr(getattr(config, section) if section else config, key)
+        assert yaml.safe_load(row.default) == value, row.key  # the file's values are the defaults
+
+
+def _docs_hooks():
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs/hooks.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_generated_config_reference_names_every_key():
+    from es_ray.config import describe, describe_strategy
+    from es_ray.registry import STRATEGIES
+
+    hooks = _docs_hooks()
+    page = hooks.on_page_markdown(f"# Config keys\n\n{hooks.MARKER}\n", None, None, None)
+    assert hooks.MARKER not in page
+    for row in describe() + [r for name in STRATEGIES.names() for r in describe_strategy(name)]:
+        assert f"| `{row.key}` |" in page, row.key
+    for name in STRATEGIES.names():
+        assert f"### `{name}`" in page
+
+
+def test_documented_imports_keep_working():
+    from es_ray.optimizers import SNES, CanonicalES, NoiseTable, OpenAIES, SepCMAES, make_table, noise  # noqa: F401
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        import es_ray.noise as moved
+
+        importlib.reload(moved)
+    assert moved.NoiseTable is noise.NoiseTable and moved.make_table is noise.make_table
+    assert any(issubclass(w.category, DeprecationWarning) and "es_ray.optimizers" in str(w.message) for w in caught)
+
+
+def test_readme_library_example_runs(capsys):
+    """The README's Python example, as written, minimises the sphere."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    assert blocks, "the README has no python example"
+    exec(compile(blocks[0], "README.md", "exec"), {})
+    printed = float(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed < 1e-3
+
+
+def _resolves(dotted: str) -> bool:
+    """`es_ray.a.b.Name` is a module, or an attribute path inside the longest module prefix."""
+    parts = dotted.split(".")
+    for n in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:n]))
+        except ImportError:
+            continue
+        for attribute in parts[n:]:
+            if not hasattr(obj, attribute):
+                return False
+            obj = getattr(obj, attribute)
+        return True
+    return False
+
+
+@pytest.mark.parametrize("doc_page", sorted((ROOT / "docs/pages").rglob("*.md")), ids=lambda p: p.stem)
+def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
+    """A page that names `es_ray/….py` or `es_ray.x.y` names something that exists (the layout moved)."""
+    text = doc_page.read_text()
+    for path in re.findall(r"es_ray/[\w/]+\.py", text):
+        if "your_" in path:  # a how-to's placeholder
+            continue
+        assert (ROOT / path).is_file(), f"{doc_page.name}: {path}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # es_ray.noise, the moved module
+        for dotted in sorted(set(re.findall(r"\b(es_ray(?:\.[A-Za-z_]+)+)", text))):
+            assert "your_" in dotted or _resolves(dotted), f"{doc_page.name}: {dotted}"
+
+
+def test_config_dataclasses_are_frozen():
+    from es_ray import config
+
+    for cls in (config.Config, config.EnvConfig, config.PolicyConfig, config.WorkersConfig, config.StopConfig):
+        assert cls.__dataclass_params__.frozen, cls
+        assert all("doc" in f.metadata for f in dataclasses.fields(cls)), cls
