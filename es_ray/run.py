@@ -191,6 +191,18 @@ def train(
             ray.shutdown()
 
 
+def actor_error_reason(exc: Exception) -> str:
+    """Why the driver actor died, in one line: Ray's message without its header and the actor's
+    id fields (class_name, actor_id, pid, …, one per tab-indented line); the constructor's own
+    exception, when it raised, is the last line."""
+    lines = [line for line in str(exc).splitlines() if line.strip()]
+    if "creation task" in str(exc):  # the constructor raised: its exception is the last line
+        return lines[-1].strip()
+    reasons = [line.strip() for line in lines if not line.startswith((" ", "\t"))]
+    reasons = [line for line in reasons if not line.startswith("The actor died unexpectedly before finishing")]
+    return " ".join(reasons) if reasons else str(exc)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
@@ -224,8 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)
         return 1
     except ray.exceptions.RayActorError as exc:  # the driver could not start (its constructor raised)
-        lines = [line for line in str(exc).splitlines() if line.strip()]
-        print(f"error: the run could not start: {lines[-1].strip() if lines else exc}", file=sys.stderr)
+        print(f"error: the run could not start: {actor_error_reason(exc)}", file=sys.stderr)
         return 1
     return 0
 

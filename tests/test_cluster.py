@@ -192,11 +192,13 @@ def test_paper_mu_sweep_file():
     assert config.optimizer.lam == 798 and config.optimizer.name == "canonical"
 
 
-def test_tune_grid_names_the_best_trial_and_resumes(tmp_path):
+def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
     cmd = [
         sys.executable,
         "-m",
         "es_ray.tune",
+        "--address",  # the test run's Ray: the sweep starts none of its own
+        ray_local.get_runtime_context().gcs_address,
         "--config",
         str(ROOT / "configs/cartpole.yaml"),
         "--grid",

@@ -208,3 +208,23 @@ def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
     c = load_config(tmp_path / "config.yaml", saved=True)
     assert c.optimizer.name == "openai" and c.optimizer.lr == 0.05 and c.optimizer.divide_by_sigma is True
+
+
+def test_driver_start_failure_says_why_in_one_line():
+    """`python -m es_ray.run` reports a driver that could not start by Ray's reason, without the
+    header and id fields of Ray's message; a constructor that raised by its own exception."""
+    from es_ray.run import actor_error_reason
+
+    system = (
+        "The actor died unexpectedly before finishing this task.\n\tclass_name: Driver\n\tactor_id: ab12\n\tpid: 3\n"
+        "The actor is dead because its worker process has died. Worker exit type: SYSTEM_ERROR\n"
+        "The actor never ran - it was cancelled before it started running."
+    )
+    reason = actor_error_reason(RuntimeError(system))
+    assert reason.startswith("The actor is dead because its worker process has died") and "ab12" not in reason
+    raised = (
+        "The actor died because of an error raised in its creation task, ray::Driver.__init__() (pid=7)\n"
+        '  File "training.py", line 60, in __init__\n'
+        "NothingToResume: runs/x: no valid checkpoint to resume from"
+    )
+    assert actor_error_reason(RuntimeError(raised)) == "NothingToResume: runs/x: no valid checkpoint to resume from"

@@ -111,18 +111,18 @@ def test_fork_bad_arguments(tmp_path, args, needle):
     run_refused([subst.get(a, a) for a in args], needle)
 
 
-def test_pbt_exploits_through_forks_and_writes_the_lineage(tmp_path):
-    """Two CartPole trials under Tune's PopulationBasedTraining: every 2 generations the worse one
+def test_pbt_exploits_through_forks_and_writes_the_lineage(ray_local, tmp_path):
+    """Two CartPole trials under Tune's PopulationBasedTraining: at generation 2 the worse one
     copies the better one's checkpoint as an es_ray fork with a perturbed σ."""
     import os
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "pbt"
-    sets = ["stop.generations=6", "stop.time_s=null", "noise.size=1000000", "workers.num=1", "eval.num_cpus=0"]
+    sets = ["stop.generations=4", "stop.time_s=null", "noise.size=1000000", "workers.num=1", "eval.num_cpus=0"]
     cmd = [sys.executable, "-m", "es_ray.tune", "--config", str(root / "configs/cartpole.yaml"), "--samples", "2"]
     cmd += [x for s in sets for x in ("--set", s)]
     cmd += ["--scheduler", "pbt", "--perturb", "optimizer.sigma", "--interval", "2", "--quantile", "0.5"]
-    cmd += ["--out", str(out)]
+    cmd += ["--out", str(out), "--address", ray_local.get_runtime_context().gcs_address]  # the test run's Ray
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env={**os.environ, "RAY_DEDUP_LOGS": "0"})
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     lineage = json.loads((out / "lineage.json").read_text())

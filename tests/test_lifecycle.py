@@ -250,7 +250,10 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
         deadline = time.time() + 120
         metrics = run / "metrics.jsonl"
         while not metrics.exists() or len(metrics.read_text().splitlines()) < 3:
-            assert time.time() < deadline and proc.poll() is None, "the run never reached generation 3"
+            ended = proc.poll() is not None
+            assert time.time() < deadline and not ended, "the run never reached generation 3: " + (
+                proc.stderr.read()[-3000:] if ended else "timed out"
+            )
             time.sleep(0.02)
         os.kill(proc.pid, signum)
         _, stderr = proc.communicate(timeout=60)
@@ -309,15 +312,15 @@ def test_more_workers_than_cpus_is_an_error_within_seconds(tmp_path):
 def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
     run = tmp_path / "run"
     train(cartpole("stop.generations=4"), run, **QUIET)
+    straight = np.load(run / "theta.npy")  # the θ of the run as it first finished, uninterrupted
     newest = ckpt.list_checkpoints(run)[-1]
     (newest / "optimizer.npz").write_bytes(b"garbage")
+    (run / "theta.npy").unlink()  # written again by the resumed run
     lines = []
     train(cartpole("stop.generations=4"), run, resume=True, echo=lines.append)
     assert any("skipping corrupt checkpoint" in line and newest.name in line for line in lines)
     assert any("resumed from checkpoint gen_000003" in line for line in lines)
-    straight = tmp_path / "straight"
-    train(cartpole("stop.generations=4"), straight, **QUIET)
-    assert np.load(run / "theta.npy").tobytes() == np.load(straight / "theta.npy").tobytes()
+    assert np.load(run / "theta.npy").tobytes() == straight.tobytes()
 
 
 def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
