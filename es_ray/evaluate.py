@@ -173,7 +173,7 @@ def main(argv=None) -> int:
         return finish(args, config, "random actions", scores)
     from es_ray.runtime import resources
 
-    started = resources.connect_ray(args.address)
+    ray_connection = resources.connect_ray(args.address)
     try:
         scores = evaluate_parallel(
             config,
@@ -182,12 +182,12 @@ def main(argv=None) -> int:
             args.episodes,
             args.seed,
             args.workers,
-            joined=args.address is not None or not started,
+            joined=ray_connection.joined,
         )
     except ConfigError as exc:  # more --workers than this Ray has CPUs
         return fail(exc)
     finally:
-        if started:
+        if ray_connection.connected:
             ray.shutdown()
     return finish(args, config, source.label, scores, source)
 

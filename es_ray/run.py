@@ -150,15 +150,14 @@ def train(
     from es_ray.runtime.driver import Driver, default_num_workers, generations
     from es_ray.runtime.pool import Members
 
-    started_here = resources.connect_ray(address)
+    ray_connection = resources.connect_ray(address)
     if handle_signals:
         catch_signals()
     driver = None
     try:
         n = config.workers.num or default_num_workers(resources.eval_cpus(config))
         members = Members.training(config, n)  # what the driver's pool will hold
-        joined = address is not None or not started_here  # not a Ray that this call started on this machine
-        members.check(joined, fixes=resources.run_fixes(config), echo=echo)
+        members.check(ray_connection.joined, fixes=resources.run_fixes(config), echo=echo)
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
@@ -187,7 +186,7 @@ def train(
     finally:
         if driver is not None:
             ray.kill(driver)  # its workers go with it (it owns them)
-        if started_here:
+        if ray_connection.connected:
             ray.shutdown()
 
 

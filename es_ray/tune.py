@@ -330,15 +330,13 @@ def main(argv=None) -> int:
     from es_ray.runtime import resources
 
     out = Path(args.out).resolve()
-    started = resources.connect_ray(args.address)
+    ray_connection = resources.connect_ray(args.address)
     watcher = None
     try:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)
         what = f"{first.workers.num or 1} training workers + {resources.eval_cpus(first):g} for evaluation, per trial"
         try:
-            resources.check_cpus(
-                needed, what, joined=args.address is not None or not started, fixes=resources.run_fixes(first)
-            )
+            resources.check_cpus(needed, what, joined=ray_connection.joined, fixes=resources.run_fixes(first))
         except ConfigError as exc:
             return fail(exc)
         watcher = resources.PendingWatch(needed, "each trial")
@@ -385,7 +383,7 @@ def main(argv=None) -> int:
     finally:
         if watcher is not None:
             watcher.stop()
-        if started:
+        if ray_connection.connected:
             ray.shutdown()
     keys = sorted({k for r in results for k in r.config["overrides"]})
     table = results_table(keys, results)

@@ -27,7 +27,8 @@ class SharedRay:
         import ray
 
         if not ray.is_initialized():
-            ray.init(num_cpus=4, include_dashboard=False, logging_level=logging.WARNING)
+            # "local": never the Ray of another test process or of a test's own cluster
+            ray.init(address="local", num_cpus=4, include_dashboard=False, logging_level=logging.WARNING)
         return ray
 
     def stop(self) -> None:

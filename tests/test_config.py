@@ -228,3 +228,23 @@ def test_driver_start_failure_says_why_in_one_line():
         "NothingToResume: runs/x: no valid checkpoint to resume from"
     )
     assert actor_error_reason(RuntimeError(raised)) == "NothingToResume: runs/x: no valid checkpoint to resume from"
+
+
+def test_without_address_a_new_local_ray_is_started(monkeypatch):
+    """No --address and no RAY_ADDRESS: a new Ray here, never the one that Ray's
+    /tmp/ray/ray_current_cluster names (another run's, another user's); with either, a join."""
+    import ray
+
+    from es_ray.runtime.resources import Connection, connect_ray
+
+    calls = []
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **kwargs: calls.append(kwargs))
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert connect_ray(None) == Connection(connected=True, joined=False)
+    assert calls[-1]["address"] == "local"
+    assert connect_ray("auto") == Connection(connected=True, joined=True) and calls[-1]["address"] == "auto"
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:6379")  # as `ray job submit` runs a driver
+    assert connect_ray(None) == Connection(connected=True, joined=True) and calls[-1]["address"] is None
+    monkeypatch.setattr(ray, "is_initialized", lambda: True)  # a Ray this process already holds
+    assert connect_ray(None) == Connection(connected=False, joined=True)

@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         return _write(results, args.json)
     import ray
 
-    ray.init(num_cpus=cores, include_dashboard=False, logging_level=logging.WARNING)
+    ray.init(address="local", num_cpus=cores, include_dashboard=False, logging_level=logging.WARNING)  # a new Ray
     try:
         with tempfile.TemporaryDirectory() as tmp:
             if "b" in parts:

@@ -8,7 +8,9 @@ so the job goes on and says every `REPORT_S` seconds what it is still waiting fo
 
 from __future__ import annotations
 
+import os
 import threading
+from dataclasses import dataclass
 
 import ray
 
@@ -81,17 +83,24 @@ class PendingWatch:
         self.done.set()
 
 
-def connect_ray(address: str | None) -> bool:
-    """Join the cluster at `address`, or start Ray on this machine (no dashboard) when None.
-    Returns whether this call connected, so the caller knows to `ray.shutdown()` afterwards."""
+@dataclass(frozen=True)
+class Connection:
+    connected: bool  # this call connected (or started) Ray: the caller shuts it down afterwards
+    joined: bool  # a Ray that this call did not start on this machine: an autoscaler may add CPUs
+
+
+def connect_ray(address: str | None) -> Connection:
+    """Join the cluster at `address` (or at RAY_ADDRESS, when set), or start a new Ray on this
+    machine (no dashboard) when neither is given. A Ray already initialised in this process is
+    used as it is."""
     import logging
 
-    import ray
-
     if ray.is_initialized():
-        return False
-    if address is None:
-        ray.init(include_dashboard=False, logging_level=logging.WARNING)
-    else:
-        ray.init(address=address, logging_level=logging.WARNING)
-    return True
+        return Connection(connected=False, joined=True)
+    if address is None and not os.environ.get("RAY_ADDRESS"):  # RAY_ADDRESS: `ray job submit` sets it
+        # "local": a new Ray on this machine. Without it ray.init() would join whatever Ray
+        # /tmp/ray/ray_current_cluster names (the latest `ray start` here, maybe another user's).
+        ray.init(address="local", include_dashboard=False, logging_level=logging.WARNING)
+        return Connection(connected=True, joined=False)
+    ray.init(address=address, logging_level=logging.WARNING)
+    return Connection(connected=True, joined=True)
