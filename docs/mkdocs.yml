@@ -67,4 +67,5 @@ nav:
       - Lockstep: lab/lockstep.md
       - MuJoCo speed: lab/mujoco.md
       - Performance: lab/performance.md
+      - The test suite's time: lab/test-suite.md
       - CartPole timings: results-cartpole.md

@@ -270,11 +270,15 @@ def test_cpu_snapshot_reads_a_ray_named_process_from_proc():
         cores = os.cpu_count() or 1
         as_training, as_other = snapshot({child.pid}), snapshot(set())
         time.sleep(1.0)
-        training = shares(as_training, snapshot({child.pid}))
-        other = shares(as_other, snapshot(set()))
+        after_training, after_other = snapshot({child.pid}), snapshot(set())
+        training, other = shares(as_training, after_training), shares(as_other, after_other)
     finally:
         child.kill()
         child.wait()
-    assert training["training_workers"] > 0.3 / cores and training["evaluation_workers"] == 0
+    # The child's role by its pid; other Ray workers on the machine (another test process's)
+    # may add to the evaluation share, never to the training one.
+    assert after_training.processes[child.pid][0] == "training_workers"
+    assert after_other.processes[child.pid][0] == "evaluation_workers"
+    assert training["training_workers"] > 0.3 / cores
     assert other["evaluation_workers"] > 0.3 / cores and other["training_workers"] == 0
     assert sum(training.values()) == pytest.approx(1.0, abs=1e-3)
