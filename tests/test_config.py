@@ -248,3 +248,13 @@ def test_without_address_a_new_local_ray_is_started(monkeypatch):
     assert connect_ray(None) == Connection(connected=True, joined=True) and calls[-1]["address"] is None
     monkeypatch.setattr(ray, "is_initialized", lambda: True)  # a Ray this process already holds
     assert connect_ray(None) == Connection(connected=False, joined=True)
+
+
+def test_bench_parts_read_their_configs():
+    """The bench's parts build their configs from the repository's files (CI's smoke test
+    runs them all; this catches a moved path at once)."""
+    from es_ray.bench.common import pong_config
+    from es_ray.bench.mujoco import _mujoco_config
+
+    assert _mujoco_config([]).env.id == "HalfCheetah-v5"
+    assert pong_config(["workers.num=1"]).env.id == "ALE/Pong-v5"

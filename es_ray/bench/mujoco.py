@@ -20,7 +20,7 @@ from es_ray.runtime import cpu_usage
 def _mujoco_config(sets: list[str]):
     from es_ray.config import load_config
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]  # es_ray/bench/mujoco.py → the repository
     return load_config(root / "configs" / "mujoco" / "halfcheetah.yaml", ["checkpoint.every=null", *sets])
 
 
