@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -285,9 +286,13 @@ def upgrade_saved(data: dict) -> dict:
     return data
 
 
-def load_config(path: str | Path | None, overrides: list[str] = (), saved: bool = False) -> Config:
+def load_config(
+    path: str | Path | None, overrides: list[str] = (), saved: bool = False, notes: list[str] | None = None
+) -> Config:
     """Read a YAML file (None: all defaults), apply `KEY=VALUE` overrides, validate. `saved`: the
-    file is a run's own config.yaml, maybe written by an older es_ray (see `upgrade_saved`)."""
+    file is a run's own config.yaml, maybe written by an older es_ray (see `upgrade_saved`).
+    An override that switches `optimizer.name` drops the file's optimizer keys that the new
+    strategy does not take, and says so in one line appended to `notes` (a warning when None)."""
     data: Any = {}
     if path is not None:
         p = Path(path)
@@ -303,10 +308,39 @@ def load_config(path: str | Path | None, overrides: list[str] = (), saved: bool 
         raise ConfigError("--config", f"{path} does not hold a mapping", "a YAML mapping of keys")
     if saved:
         upgrade_saved(data)
+    in_file = data.get("optimizer") if isinstance(data.get("optimizer"), dict) else {}
+    in_file = dict(in_file)
     apply_overrides(data, overrides)
+    note = _drop_keys_of_switched_strategy(data, in_file, overrides)
+    if note and notes is not None:
+        notes.append(note)
+    elif note:
+        warnings.warn(note, stacklevel=2)
     config = _build(Config, data, "")
     validate(config)
     return config
+
+
+def _drop_keys_of_switched_strategy(data: dict, in_file: dict, overrides: list[str]) -> str | None:
+    """When the overrides name another strategy than the file, the file's optimizer keys that
+    it does not take go (a key it does not take given on the command line stays an error);
+    returns the line that lists them, or None."""
+    optimizer = data.get("optimizer")
+    if not isinstance(optimizer, dict):
+        return None
+    old = in_file.get("name", OptimizerConfig.name)
+    new = optimizer.get("name", OptimizerConfig.name)
+    if new == old or not isinstance(new, str) or new not in STRATEGIES:
+        return None
+    takes = {f.name for f in dataclasses.fields(STRATEGIES.get(new).Params)}
+    on_command_line = {parse_override(text)[0].removeprefix("optimizer.") for text in overrides}
+    dropped = [k for k in in_file if k != "name" and k not in takes and k not in on_command_line]
+    for key in dropped:
+        del optimizer[key]
+    if not dropped:
+        return None
+    keys = ", ".join(f"optimizer.{k}" for k in dropped)
+    return f"optimizer.name is {new} (the file says {old}): dropped the file's {keys}, which {new} does not take"
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> None:
@@ -369,12 +403,8 @@ def validate(c: Config) -> None:
     _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
     _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
     p = c.policy
-    _check(
-        p.name == "auto" or p.name in POLICIES,
-        "policy.name",
-        f"unknown policy {p.name!r}",
-        ", ".join(("auto",) + POLICIES.names()),
-    )
+    if p.name != "auto":
+        POLICIES.check(p.name)  # a registered name, an installed one, or a plug-in's import path
     _check(
         p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS)
     )

@@ -1,36 +1,90 @@
-"""Every kind of plug-in, found by name: the one place where a strategy, a step rule, a policy
-or an Atari pipeline is listed (as evosax's `algorithms/__init__.py` or the paper code's
-`optimizer_dict` / `network_dict`). Adding one is its module plus one line here.
+"""Every kind of plug-in, found by name: the one place where a strategy, a step rule, a policy,
+a behaviour or an Atari pipeline is listed (as evosax's `algorithms/__init__.py` or the paper
+code's `optimizer_dict` / `network_dict`). Adding one to es_ray is its module plus one line here.
 
-An entry is a "module:attribute" string, imported on first use: validating a config lists
-the allowed names without importing torch or an emulator.
+A plug-in from outside es_ray needs no line here. Wherever a config takes a registered name it
+also takes
+- an import path, `"package.module:Attribute"`;
+- a name that an installed distribution declares under the kind's entry-point group
+  (`es_ray.strategies`, `es_ray.step_rules`, `es_ray.policies`, `es_ray.behaviours`,
+  `es_ray.atari_pipelines`), so that `pip install` of a plug-in makes its name valid.
+
+An entry is a "module:attribute" string, imported on first use: validating a config lists the
+allowed names without importing torch or an emulator. A plug-in that cannot be imported, lacks
+its attribute or is not of its kind is a `ConfigError` naming it, before Ray starts.
 """
 
 from __future__ import annotations
 
 import importlib
+from importlib import metadata
 
 from es_ray.errors import ConfigError
 
 
+def is_import_path(name: object) -> bool:
+    """`package.module:Attribute` (a registered name never holds a colon)."""
+    if not isinstance(name, str) or name.count(":") != 1:
+        return False
+    module, attribute = name.split(":")
+    return bool(module) and attribute.isidentifier() and all(part.isidentifier() for part in module.split("."))
+
+
 class Registry:
-    def __init__(self, key: str, kind: str, entries: dict[str, str]):
-        self.key, self.kind, self.entries = key, kind, dict(entries)
+    def __init__(self, key: str, kind: str, entries: dict[str, str], group: str, validator: str | None = None):
+        self.key, self.kind, self.entries, self.group = key, kind, dict(entries), group
+        self.validator = validator  # "module:function" raising TypeError for an object of the wrong kind
+
+    def installed(self) -> dict[str, str]:
+        """Names that installed distributions declare under this kind's entry-point group."""
+        return {ep.name: ep.value for ep in metadata.entry_points(group=self.group) if ep.name not in self.entries}
 
     def names(self) -> tuple[str, ...]:
-        return tuple(self.entries)
+        return tuple(self.entries) + tuple(self.installed())
 
     def __contains__(self, name: object) -> bool:
-        return name in self.entries
+        return isinstance(name, str) and (name in self.entries or is_import_path(name) or name in self.installed())
 
     def check(self, name: str) -> None:
+        """An unknown name is a ConfigError listing the known ones; a plug-in is imported and
+        checked to be of its kind."""
         if name not in self.entries:
-            raise ConfigError(self.key, f"unknown {self.kind} {name!r}", ", ".join(self.entries))
+            self.get(name)
 
     def get(self, name: str):
-        self.check(name)
-        module, attribute = self.entries[name].split(":")
-        return getattr(importlib.import_module(module), attribute)
+        if name in self.entries:
+            module, attribute = self.entries[name].split(":")
+            return getattr(importlib.import_module(module), attribute)
+        if name not in self:
+            raise ConfigError(
+                self.key, f"unknown {self.kind} {name!r}", ", ".join(self.names()) + ", or package.module:Attribute"
+            )
+        return self._load(name, name if is_import_path(name) else self.installed()[name])
+
+    def _load(self, name: str, target: str):
+        module, _, attribute = target.partition(":")
+        what = f"{self.kind} {name!r}" + ("" if target == name else f" ({target}, entry point of {self.group})")
+        try:
+            loaded = importlib.import_module(module)
+        except Exception as exc:  # an ImportError, or whatever the plug-in's own import raised
+            raise ConfigError(
+                self.key, f"{what}: cannot import {module!r}: {type(exc).__name__}: {exc}", _IMPORTABLE
+            ) from None
+        if not attribute or not hasattr(loaded, attribute):
+            raise ConfigError(
+                self.key, f"{what}: module {module!r} has no attribute {attribute!r}", _IMPORTABLE
+            ) from None
+        obj = getattr(loaded, attribute)
+        if self.validator is not None:
+            check_module, check_name = self.validator.split(":")
+            try:
+                getattr(importlib.import_module(check_module), check_name)(obj)
+            except TypeError as exc:
+                raise ConfigError(self.key, f"{what}: {exc}", f"a {self.kind} as docs/pages/plugins.md says") from None
+        return obj
+
+
+_IMPORTABLE = "package.module:Attribute, importable where the run's processes run"
 
 
 STRATEGIES = Registry(
@@ -46,6 +100,8 @@ STRATEGIES = Registry(
         "ns_es": "es_ray.optimizers.novelty:NSES",  # Conti et al. 2018, novelty only
         "nsr_es": "es_ray.optimizers.novelty:NSRES",  # Conti et al. 2018, reward and novelty ranks
     },
+    group="es_ray.strategies",
+    validator="es_ray.optimizers.base:check_strategy_class",
 )
 STEP_RULES = Registry(
     "optimizer.step",
@@ -55,6 +111,7 @@ STEP_RULES = Registry(
         "sgd": "es_ray.optimizers.steps:SGDMomentum",
         "clipup": "es_ray.optimizers.steps:ClipUp",
     },
+    group="es_ray.step_rules",
 )
 BEHAVIOURS = Registry(
     "optimizer.behaviour",
@@ -63,6 +120,8 @@ BEHAVIOURS = Registry(
         "ram": "es_ray.envs.behaviour:final_ram",  # Conti et al. 2018 on Atari: the RAM at the episode's end
         "final_obs": "es_ray.envs.behaviour:final_observation",
     },
+    group="es_ray.behaviours",
+    validator="es_ray.envs.behaviour:check_behaviour",
 )
 POLICIES = Registry(
     "policy.name",
@@ -72,6 +131,8 @@ POLICIES = Registry(
         "linear": "es_ray.policies.networks:LinearPolicy",
         "nature": "es_ray.policies.networks:NaturePolicy",
     },
+    group="es_ray.policies",
+    validator="es_ray.policies.networks:check_policy_class",
 )
 ATARI_PIPELINES = Registry(
     "env.preprocessing",
@@ -80,6 +141,7 @@ ATARI_PIPELINES = Registry(
         "paper": "es_ray.envs.paper_atari:PaperPipeline",  # the published code's wrappers
         "gymnasium": "es_ray.envs.gymnasium_atari:GymnasiumPipeline",  # gymnasium's AtariPreprocessing
     },
+    group="es_ray.atari_pipelines",
 )
 
 
@@ -89,5 +151,5 @@ def names_help() -> str:
         f"optimizer.name: {', '.join(STRATEGIES.names())}; "
         f"optimizer.step (openai, pgpe): {', '.join(STEP_RULES.names())}; "
         f"policy.name: auto, {', '.join(POLICIES.names())}; env.preprocessing (ALE ids): "
-        f"{', '.join(ATARI_PIPELINES.names())}"
+        f"{', '.join(ATARI_PIPELINES.names())}; each also takes a plug-in, package.module:Attribute"
     )

@@ -79,7 +79,10 @@ def resolve_config(args: argparse.Namespace) -> Config:
     path = args.config
     if path is None and DEFAULT_CONFIG.is_file():
         path = DEFAULT_CONFIG
-    config = load_config(path, args.set)
+    notes: list[str] = []
+    config = load_config(path, args.set, notes=notes)
+    for line in notes:
+        print(f"note: {line}")
     from es_ray.envs.make import check_env_id  # gymnasium's registry: only once the config is read
 
     check_env_id(config.env.id)

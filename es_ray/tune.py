@@ -84,8 +84,8 @@ def read_sweep(args) -> tuple[str | None, list[str], dict[str, list], int]:
     return base, sets, grid, samples
 
 
-def trial_config(base: str | None, sets: list[str], overrides: dict) -> Config:
-    return load_config(base, sets + [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
+def trial_config(base: str | None, sets: list[str], overrides: dict, notes: list[str] | None = None) -> Config:
+    return load_config(base, sets + [f"{k}={json.dumps(v)}" for k, v in overrides.items()], notes=notes)
 
 
 def resolved_sets(base: str | None, sets: list[str]) -> list[str]:
@@ -303,18 +303,21 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         base, sets, grid, samples = read_sweep(args)
+        notes: list[str] = []
         if samples > 1:
             if "seed" in grid:
                 raise ConfigError("--samples", "given together with a seed grid", "one of --samples or --grid seed=…")
-            seed0 = trial_config(base, sets, {}).seed
+            seed0 = trial_config(base, sets, {}, notes).seed
             grid["seed"] = list(range(seed0, seed0 + samples))
         configs = [
-            trial_config(base, sets, {k: v[0] if k != key else value for k, v in grid.items()})
+            trial_config(base, sets, {k: v[0] if k != key else value for k, v in grid.items()}, notes)
             for key, values in grid.items()
             for value in values
         ]  # every grid value must be valid
         first = configs[0]
         check_env_id(first.env.id)
+        for line in dict.fromkeys(notes):  # once each, in order
+            print(f"note: {line}")
         if first.eval.episodes < 1:
             raise ConfigError("eval.episodes", "is 0 but Tune ranks trials by eval_return", "an integer >= 1")
         mutations = pbt_mutations(args, first, grid)

@@ -72,7 +72,9 @@ def test_each_strategy_takes_its_own_keys():
     with pytest.raises(ConfigError, match="optimizer.step: not a parameter of canonical"):
         load_config(None, ["optimizer.step=sgd"])
     with pytest.raises(
-        ConfigError, match="optimizer.step: unknown step rule 'rmsprop' \\(allowed: adam, sgd, clipup\\)"
+        ConfigError,
+        match="optimizer.step: unknown step rule 'rmsprop' "
+        "\\(allowed: adam, sgd, clipup, or package.module:Attribute\\)",
     ):
         load_config(None, ["optimizer.name=openai", "optimizer.step=rmsprop"])
     for name in STRATEGIES.names():
@@ -258,3 +260,33 @@ def test_bench_parts_read_their_configs():
 
     assert _mujoco_config([]).env.id == "HalfCheetah-v5"
     assert pong_config(["workers.num=1"]).env.id == "ALE/Pong-v5"
+
+
+def test_switching_strategy_on_the_command_line_drops_the_files_keys_with_a_note(tmp_path):
+    """--set optimizer.name=ga on a canonical file: the file's μ goes, with one note; a key of
+    the old strategy given on the command line is still an error."""
+    notes = []
+    config = load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=ga"], notes=notes)
+    assert config.optimizer.name == "ga" and config.optimizer.lam == 40 and config.optimizer.sigma == 0.1
+    assert notes == [
+        "optimizer.name is ga (the file says canonical): dropped the file's optimizer.mu, which ga does not take"
+    ]
+    same = []
+    assert load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=canonical"], notes=same).optimizer.mu == 10
+    assert same == []  # the file's own strategy: nothing dropped
+    with pytest.raises(ConfigError, match=r"optimizer\.mu: not a parameter of ga"):
+        load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=ga", "optimizer.mu=3"])
+    with pytest.warns(UserWarning, match="dropped the file's optimizer.mu"):
+        load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=ga"])  # no notes list: a warning
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--config", str(ROOT / "configs/cartpole.yaml")]
+        + ["--set", "optimizer.name=openai", "--out", str(ROOT / "README.md")],  # refused after the note, before Ray
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --out"), proc.stderr
+    assert proc.stdout.splitlines() == [
+        "note: optimizer.name is openai (the file says canonical): dropped the file's optimizer.mu, which openai "
+        "does not take"
+    ]

@@ -146,6 +146,10 @@ def _resolves(dotted: str) -> bool:
 @pytest.mark.parametrize("doc_page", sorted((ROOT / "docs/pages").rglob("*.md")), ids=lambda p: p.stem)
 def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
     """A page that names `es_ray/….py` or `es_ray.x.y` names something that exists (the layout moved)."""
+    from es_ray import registry
+
+    kinds = (registry.STRATEGIES, registry.STEP_RULES, registry.POLICIES, registry.BEHAVIOURS, registry.ATARI_PIPELINES)
+    groups = {kind.group for kind in kinds}  # entry-point groups look like module names
     text = doc_page.read_text()
     for path in re.findall(r"es_ray/[\w/]+\.py", text):
         if "your_" in path:  # a how-to's placeholder
@@ -154,7 +158,7 @@ def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # es_ray.noise, the moved module
         for dotted in sorted(set(re.findall(r"\b(es_ray(?:\.[A-Za-z_]+)+)", text))):
-            assert "your_" in dotted or _resolves(dotted), f"{doc_page.name}: {dotted}"
+            assert "your_" in dotted or dotted in groups or _resolves(dotted), f"{doc_page.name}: {dotted}"
 
 
 def test_config_dataclasses_are_frozen():

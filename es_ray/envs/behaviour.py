@@ -24,6 +24,12 @@ def final_observation(env, last_obs) -> np.ndarray:
     return np.asarray(last_obs, dtype=np.float32).ravel()
 
 
+def check_behaviour(obj) -> None:
+    """What a behaviour plug-in must be (es_ray.registry's validator): `f(env, last_obs)`."""
+    if not callable(obj):
+        raise TypeError(f"{obj!r} is not callable as behaviour(env, last_obs) -> a float32 vector")
+
+
 def resolve(name: str, env_id: str) -> str:
     """`auto` is `ram` on ALE ids, `final_obs` elsewhere."""
     if name != "auto":

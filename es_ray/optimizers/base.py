@@ -49,6 +49,18 @@ def check_noise(params) -> None:
     require(params.rank >= 1, "rank", f"r = {params.rank} is below 1", "an integer >= 1")
 
 
+def check_strategy_class(obj) -> None:
+    """What a strategy plug-in must be (es_ray.registry's validator): an ESOptimizer subclass
+    whose `Params` is a frozen dataclass with `lam` and a `check()`."""
+    if not (isinstance(obj, type) and issubclass(obj, ESOptimizer)):
+        raise TypeError(f"{obj!r} is not a subclass of es_ray.optimizers.ESOptimizer")
+    params = getattr(obj, "Params", None)
+    if not (isinstance(params, type) and dataclasses.is_dataclass(params)):
+        raise TypeError(f"{obj.__name__} has no Params dataclass (its parameters, one field each)")
+    if "lam" not in {f.name for f in dataclasses.fields(params)} or not callable(getattr(params, "check", None)):
+        raise TypeError(f"{obj.__name__}.Params needs a field lam and a check() method")
+
+
 def require(ok: bool, key: str, problem: str, allowed: str) -> None:
     """A bad strategy parameter is a one-line config error on `optimizer.<key>`."""
     if not ok:

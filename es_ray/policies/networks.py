@@ -472,6 +472,12 @@ class NaturePolicy(FlatPolicy):
         return int(torch.argmax(self.features(x.div_(255.0))[0]))
 
 
+def check_policy_class(obj) -> None:
+    """What a policy plug-in must be (es_ray.registry's validator): a FlatPolicy subclass."""
+    if not (isinstance(obj, type) and issubclass(obj, FlatPolicy)):
+        raise TypeError(f"{obj!r} is not a subclass of es_ray.policies.networks.FlatPolicy")
+
+
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:
     """The policy `cfg.name` names in es_ray.registry.POLICIES (auto: nature for stacked frames,
     mlp otherwise), built by its `from_config`."""
