@@ -10,6 +10,9 @@ env:
   frame_skip: null       # Atari only; null = the paper's choice (4, or 3 for SpaceInvaders)
   noop_max: 30           # Atari only: up to this many random no-ops at reset
   sticky_actions: 0.0    # Atari only: repeat_action_probability (0 = deterministic emulator)
+  imports: []            # modules imported first, in every process (e.g. a package that registers its gymnasium ids)
+  make: null             # package.module:function returning a gymnasium.Env (then env.id only names it)
+  kwargs: {}             # keyword arguments for env.make, or for gymnasium.make(env.id)
 policy:
   name: auto             # auto | mlp | linear | nature (auto: nature for pixel observations, mlp otherwise)
   hidden: [32, 32]       # mlp: hidden layer sizes

@@ -44,6 +44,11 @@ def key_list(default: list, doc: str) -> Any:
     return field(default_factory=lambda: list(default), metadata={"doc": doc})
 
 
+def key_dict(default: dict, doc: str) -> Any:
+    """A key whose default is a mapping (a fresh copy for each config)."""
+    return field(default_factory=lambda: dict(default), metadata={"doc": doc})
+
+
 def section(cls: type, doc: str) -> Any:
     return field(default_factory=cls, metadata={"doc": doc})
 
@@ -58,6 +63,9 @@ class EnvConfig:
     frame_skip: int | None = key(None, "Atari only; None = paper's choice (4, or 3 for SpaceInvaders)")
     noop_max: int = key(30, "Atari only: up to this many random no-ops at reset")
     sticky_actions: float = key(0.0, "Atari only: repeat_action_probability")
+    imports: list[str] = key_list([], "modules imported first, in every process (they register gymnasium ids)")
+    make: str | None = key(None, "package.module:function returning a gymnasium.Env (then env.id only names it)")
+    kwargs: dict[str, Any] = key_dict({}, "keyword arguments for env.make, or for gymnasium.make(env.id)")
 
 
 @dataclass(frozen=True)
@@ -164,6 +172,8 @@ def _describe(tp: Any) -> str:
         return f"{_describe(inner)} or null"
     if typing.get_origin(tp) is list:
         return f"a list of {_describe(args[0])}"
+    if typing.get_origin(tp) is dict:
+        return "a mapping"
     return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}[tp]
 
 
@@ -180,6 +190,10 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
         if not isinstance(value, list):
             raise ConfigError(key, f"expected a list, got {value!r}", _describe(tp))
         return [_coerce(f"{key}[{i}]", v, typing.get_args(tp)[0]) for i, v in enumerate(value)]
+    if typing.get_origin(tp) is dict:
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise ConfigError(key, f"expected a mapping of names, got {value!r}", _describe(tp))
+        return dict(value)
     ok = {
         bool: isinstance(value, bool),
         int: isinstance(value, int) and not isinstance(value, bool),

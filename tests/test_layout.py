@@ -65,11 +65,11 @@ def test_every_config_key_and_strategy_parameter_is_documented():
     assert len(rows) > 60
 
 
-def _flat_keys(data: dict, prefix: str = "") -> set[str]:
-    out = set()
-    for k, v in data.items():
-        out |= _flat_keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
-    return out
+def _flat_keys(data: dict) -> set[str]:
+    """`section.key` for the sections' keys (a value may itself be a mapping: env.kwargs)."""
+    return {f"{k}.{sub}" for k, v in data.items() if isinstance(v, dict) for sub in v} | {
+        k for k, v in data.items() if not isinstance(v, dict)
+    }
 
 
 def test_default_yaml_lists_exactly_the_schema_keys():

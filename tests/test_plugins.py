@@ -152,3 +152,113 @@ def test_a_plugin_strategy_trains_bit_identically_on_1_and_2_workers(plugin_dir,
     rows = (tmp_path / "w2" / "metrics.jsonl").read_text().splitlines()
     assert len(rows) == 3 and '"config"' in (tmp_path / "w2" / "run.json").read_text()
     assert "name: hill" in (tmp_path / "w2" / "config.yaml").read_text()  # resumable by the same name
+
+
+ENVS = '''
+"""A user's own environments, outside es_ray."""
+import gymnasium as gym
+import numpy as np
+
+
+class Corridor(gym.Env):
+    """Walk right along a corridor of `length` cells: +1 at the end, -0.01 a step."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, length=5):
+        self.length = length
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = int(self.np_random.integers(0, 2))
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x = max(0, self.x + (1 if action == 1 else -1))
+        done = self.x >= self.length
+        return self._obs(), (1.0 if done else -0.01), done, False, {}
+
+    def _obs(self):
+        return np.array([self.x / self.length, 1.0], np.float32)
+
+
+def make_corridor(length=5):
+    return Corridor(length)
+
+
+def not_an_env(**kwargs):
+    return "corridor"
+
+
+gym.register("Corridor-v0", entry_point=Corridor)
+'''
+
+
+@pytest.fixture
+def env_dir(tmp_path, monkeypatch):
+    (tmp_path / "my_envs.py").write_text(ENVS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield tmp_path
+    sys.modules.pop("my_envs", None)
+    import gymnasium as gym
+
+    gym.envs.registry.pop("Corridor-v0", None)
+
+
+def test_your_own_environment_three_ways(env_dir):
+    from es_ray.envs.make import check_env, make_env
+
+    by_import = load_config(None, ["env.imports=[my_envs]", "env.id=Corridor-v0", "env.max_episode_steps=7"])
+    by_id = load_config(None, ["env.id=my_envs:Corridor-v0", "env.kwargs={length: 3}"])
+    by_make = load_config(None, ["env.make=my_envs:make_corridor", "env.kwargs={length: 9}"])
+    for config in (by_import, by_id, by_make):
+        check_env(config.env)
+    env = make_env(by_import.env)
+    env.reset(seed=0)
+    steps = sum(1 for _ in iter(lambda: env.step(0)[3], True))  # truncated at the cap, walking left
+    assert steps == 6 and env.spec.max_episode_steps == 7
+    assert make_env(by_id.env).unwrapped.length == 3
+    made = make_env(by_make.env)
+    assert made.unwrapped.length == 9 and made._max_episode_steps == by_make.env.max_episode_steps
+
+
+@pytest.mark.parametrize(
+    "sets,key,problem",
+    [
+        (["env.imports=[no_such_envs]"], "env.imports", "cannot import 'no_such_envs': ModuleNotFoundError"),
+        (["env.id=no_such_envs:Corridor-v0"], "env.id", "cannot import 'no_such_envs'"),
+        (["env.id=Corridor-v0"], "env.id", "unknown environment 'Corridor-v0'"),  # its module not imported
+        (["env.make=my_envs:missing"], "env.make", "module 'my_envs' has no callable 'missing'"),
+        (["env.make=my_envs"], "env.make", "is not package.module:function"),
+        (["env.kwargs=[1, 2]"], "env.kwargs", "expected a mapping"),
+    ],
+)
+def test_an_environment_that_cannot_be_made_is_a_config_error(env_dir, sets, key, problem):
+    from es_ray.envs.make import check_env
+
+    with pytest.raises(ConfigError, match=rf"^{key}: .*{problem}"):
+        check_env(load_config(None, sets).env)
+
+
+def test_env_make_that_returns_no_env_is_named(env_dir):
+    from es_ray.envs.make import make_env
+
+    with pytest.raises(ConfigError, match=r"^env\.make: my_envs:not_an_env returned str"):
+        make_env(load_config(None, ["env.make=my_envs:not_an_env"]).env)
+
+
+def test_your_own_environment_trains_bit_identically_on_1_and_2_workers(env_dir, tmp_path):
+    sets = ["env.make=my_envs:make_corridor", "env.kwargs={length: 4}", "env.max_episode_steps=30"]
+    sets += ["optimizer.lam=8", "optimizer.mu=2", "stop.generations=3", "stop.eval_return=null"]
+    sets += ["noise.size=100000", "policy.hidden=[4]", "eval.num_cpus=0"]
+    thetas = []
+    for n in (1, 2):
+        out = tmp_path / f"w{n}"
+        args = [a for s in [*sets, f"workers.num={n}"] for a in ("--set", s)] + ["--out", str(out)]
+        proc = _cli(args, env_dir, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        thetas.append(np.load(out / "theta.npy"))
+    assert thetas[0].tobytes() == thetas[1].tobytes()
+    proc = _cli(["--set", "env.make=my_envs:missing", "--out", str(tmp_path / "bad")], env_dir)
+    assert proc.returncode == 2 and proc.stderr.startswith("error: env.make: "), proc.stderr

@@ -4,6 +4,7 @@ wrappers, `paper_atari`) or `gymnasium` (gymnasium's AtariPreprocessing, `gymnas
 
 from __future__ import annotations
 
+import importlib
 import warnings
 
 import gymnasium as gym
@@ -54,13 +55,51 @@ def _register(env_id: str) -> None:
         testing_envs.register()
 
 
-def check_env_id(env_id: str) -> None:
-    _register(env_id)
+def _import(module: str, key: str) -> object:
+    try:
+        return importlib.import_module(module)
+    except Exception as exc:  # an ImportError, or whatever the module's own import raised
+        raise ConfigError(key, f"cannot import {module!r}: {type(exc).__name__}: {exc}", _IMPORTABLE) from None
+
+
+_IMPORTABLE = "a module importable where the run's processes run"
+
+
+def _prepare(cfg: EnvConfig) -> None:
+    """Import what the config names before an env is made: `env.imports` (they register ids)
+    and the module of a `module:EnvName-v0` id (gymnasium's own form)."""
+    for module in cfg.imports:
+        _import(module, "env.imports")
+    if cfg.make is None and ":" in cfg.id:
+        _import(cfg.id.split(":", 1)[0], "env.id")
+    _register(cfg.id.split(":", 1)[-1] if cfg.make is None else cfg.id)
+
+
+def _maker(cfg: EnvConfig):
+    """The `env.make` callable."""
+    module, _, name = cfg.make.partition(":")
+    if not (module and name):
+        raise ConfigError("env.make", f"{cfg.make!r} is not package.module:function", "package.module:function")
+    made = getattr(_import(module, "env.make"), name, None)
+    if not callable(made):
+        raise ConfigError("env.make", f"module {module!r} has no callable {name!r}", "package.module:function")
+    return made
+
+
+def check_env(cfg: EnvConfig) -> None:
+    """What the config names can be made (before Ray starts): its modules import, `env.make`
+    is a callable, or `env.id` is a registered gymnasium id."""
+    _prepare(cfg)
+    if cfg.make is not None:
+        _maker(cfg)
+        return
+    env_id = cfg.id.split(":", 1)[-1]
     if env_id not in gym.envs.registry:
         raise ConfigError(
             "env.id",
-            f"unknown environment {env_id!r}",
-            "a registered gymnasium id, e.g. CartPole-v1, Acrobot-v1, ALE/Pong-v5",
+            f"unknown environment {cfg.id!r}",
+            "a registered gymnasium id, e.g. CartPole-v1, ALE/Pong-v5, package.module:MyEnv-v0, or env.imports "
+            "naming the module that registers it, or env.make",
         )
 
 
@@ -87,9 +126,18 @@ def episode_frames(cfg: EnvConfig, env: gym.Env, steps: int) -> int:
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     """A `gymnasium.Env` for `cfg.id`, capped at `cfg.max_episode_steps` agent steps; for ALE ids
     the pipeline that `cfg.preprocessing` names (es_ray.registry.ATARI_PIPELINES)."""
-    _register(cfg.id)
+    _prepare(cfg)
+    if cfg.make is not None:
+        env = _maker(cfg)(**cfg.kwargs)
+        if not isinstance(env, gym.Env):
+            raise ConfigError("env.make", f"{cfg.make} returned {type(env).__name__}", "a gymnasium.Env")
+        if render_mode is not None and env.render_mode != render_mode:
+            raise ConfigError("env.make", f"{cfg.make} made render_mode {env.render_mode!r}", f"{render_mode!r}")
+        return gym.wrappers.TimeLimit(env, max_episode_steps=cfg.max_episode_steps)
     if not is_atari(cfg.id):
-        return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, render_mode=render_mode)
+        # render_mode only when asked: an env of a user's may not take the keyword at all
+        rendering = {} if render_mode is None else {"render_mode": render_mode}
+        return gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, **rendering, **cfg.kwargs)
     return ATARI_PIPELINES.get(cfg.preprocessing).make(cfg, frames_per_step(cfg), render_mode)
 
 
