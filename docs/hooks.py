@@ -10,7 +10,7 @@ MARKER = "<!-- config-reference -->"
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|")
+    return text.replace("|", "\\|").replace("<", "&lt;")
 
 
 def _table(rows) -> list[str]:

@@ -171,7 +171,7 @@ def _describe(tp: Any) -> str:
         inner = [a for a in args if a is not type(None)][0]
         return f"{_describe(inner)} or null"
     if typing.get_origin(tp) is list:
-        return f"a list of {_describe(args[0])}"
+        return "a list of " + {int: "integers", float: "numbers", str: "strings", bool: "true or false"}[args[0]]
     if typing.get_origin(tp) is dict:
         return "a mapping"
     return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}[tp]
