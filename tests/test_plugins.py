@@ -137,23 +137,6 @@ def test_cli_lists_installed_plugins_and_refuses_a_broken_one_before_ray(plugin_
     assert "my_plugin:NotAStrategy" in lines[0] and not (tmp_path / "run").exists()
 
 
-def test_a_plugin_strategy_trains_bit_identically_on_1_and_2_workers(plugin_dir, tmp_path):
-    """Through `python -m es_ray.run` (its own Ray, which inherits PYTHONPATH), by entry-point name."""
-    sets = ["optimizer.name=hill", "optimizer.lam=6", "stop.generations=3", "stop.eval_return=null"]
-    sets += ["noise.size=100000", "policy.hidden=[4]", "env.max_episode_steps=100", "eval.num_cpus=0"]
-    thetas = []
-    for n in (1, 2):
-        out = tmp_path / f"w{n}"
-        args = [a for s in [*sets, f"workers.num={n}"] for a in ("--set", s)] + ["--out", str(out)]
-        proc = _cli(args, plugin_dir, timeout=300)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        thetas.append(np.load(out / "theta.npy"))
-    assert thetas[0].tobytes() == thetas[1].tobytes()
-    rows = (tmp_path / "w2" / "metrics.jsonl").read_text().splitlines()
-    assert len(rows) == 3 and '"config"' in (tmp_path / "w2" / "run.json").read_text()
-    assert "name: hill" in (tmp_path / "w2" / "config.yaml").read_text()  # resumable by the same name
-
-
 ENVS = '''
 """A user's own environments, outside es_ray."""
 import gymnasium as gym
@@ -248,17 +231,24 @@ def test_env_make_that_returns_no_env_is_named(env_dir):
         make_env(load_config(None, ["env.make=my_envs:not_an_env"]).env)
 
 
-def test_your_own_environment_trains_bit_identically_on_1_and_2_workers(env_dir, tmp_path):
-    sets = ["env.make=my_envs:make_corridor", "env.kwargs={length: 4}", "env.max_episode_steps=30"]
-    sets += ["optimizer.lam=8", "optimizer.mu=2", "stop.generations=3", "stop.eval_return=null"]
-    sets += ["noise.size=100000", "policy.hidden=[4]", "eval.num_cpus=0"]
+def test_your_own_strategy_on_your_own_environment_trains_bit_identically_on_1_and_2_workers(
+    plugin_dir, env_dir, tmp_path
+):
+    """Through `python -m es_ray.run` (its own Ray, which inherits PYTHONPATH): the strategy by
+    its entry-point name, the environment by env.make; a broken env.make is refused before Ray."""
+    sets = ["optimizer.name=hill", "optimizer.lam=6", "env.make=my_envs:make_corridor", "env.kwargs={length: 4}"]
+    sets += ["env.max_episode_steps=30", "stop.generations=3", "stop.eval_return=null", "noise.size=100000"]
+    sets += ["policy.hidden=[4]", "eval.num_cpus=0"]
     thetas = []
     for n in (1, 2):
         out = tmp_path / f"w{n}"
         args = [a for s in [*sets, f"workers.num={n}"] for a in ("--set", s)] + ["--out", str(out)]
-        proc = _cli(args, env_dir, timeout=300)
+        proc = _cli(args, plugin_dir, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
         thetas.append(np.load(out / "theta.npy"))
     assert thetas[0].tobytes() == thetas[1].tobytes()
-    proc = _cli(["--set", "env.make=my_envs:missing", "--out", str(tmp_path / "bad")], env_dir)
+    assert len((tmp_path / "w2" / "metrics.jsonl").read_text().splitlines()) == 3
+    saved = (tmp_path / "w2" / "config.yaml").read_text()
+    assert "name: hill" in saved and "make: my_envs:make_corridor" in saved  # resumable by the same names
+    proc = _cli(["--set", "env.make=my_envs:missing", "--out", str(tmp_path / "bad")], plugin_dir)
     assert proc.returncode == 2 and proc.stderr.startswith("error: env.make: "), proc.stderr
