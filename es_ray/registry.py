@@ -34,6 +34,7 @@ class Registry:
     def __init__(self, key: str, kind: str, entries: dict[str, str], group: str, validator: str | None = None):
         self.key, self.kind, self.entries, self.group = key, kind, dict(entries), group
         self.validator = validator  # "module:function" raising TypeError for an object of the wrong kind
+        self._loaded: dict[str, object] = {}  # plug-ins resolved in this process: entry points are scanned once
 
     def installed(self) -> dict[str, str]:
         """Names that installed distributions declare under this kind's entry-point group."""
@@ -55,11 +56,15 @@ class Registry:
         if name in self.entries:
             module, attribute = self.entries[name].split(":")
             return getattr(importlib.import_module(module), attribute)
-        if name not in self:
+        if name in self._loaded:  # a worker asks once per episode (behaviours): no second scan
+            return self._loaded[name]
+        target = name if is_import_path(name) else self.installed().get(name)
+        if target is None:
             raise ConfigError(
                 self.key, f"unknown {self.kind} {name!r}", ", ".join(self.names()) + ", or package.module:Attribute"
             )
-        return self._load(name, name if is_import_path(name) else self.installed()[name])
+        self._loaded[name] = loaded = self._load(name, target)
+        return loaded
 
     def _load(self, name: str, target: str):
         module, _, attribute = target.partition(":")

@@ -231,22 +231,21 @@ def test_env_make_that_returns_no_env_is_named(env_dir):
         make_env(load_config(None, ["env.make=my_envs:not_an_env"]).env)
 
 
-def test_your_own_strategy_on_your_own_environment_trains_bit_identically_on_1_and_2_workers(
+def test_your_own_strategy_on_your_own_environment_is_bit_identical_on_1_and_2_workers_and_resumed(
     plugin_dir, env_dir, tmp_path
 ):
     """Through `python -m es_ray.run` (its own Ray, which inherits PYTHONPATH): the strategy by
     its entry-point name, the environment by env.make; a broken env.make is refused before Ray."""
     sets = ["optimizer.name=hill", "optimizer.lam=6", "env.make=my_envs:make_corridor", "env.kwargs={length: 4}"]
-    sets += ["env.max_episode_steps=30", "stop.generations=3", "stop.eval_return=null", "noise.size=100000"]
+    sets += ["env.max_episode_steps=30", "stop.eval_return=null", "noise.size=100000", "checkpoint.every=1"]
     sets += ["policy.hidden=[4]", "eval.num_cpus=0"]
-    thetas = []
-    for n in (1, 2):
-        out = tmp_path / f"w{n}"
-        args = [a for s in [*sets, f"workers.num={n}"] for a in ("--set", s)] + ["--out", str(out)]
-        proc = _cli(args, plugin_dir, timeout=300)
+    for n, generations in ((1, 3), (2, 2)):  # 2 workers stop after 2 generations, then resume to 3
+        args = [a for s in [*sets, f"workers.num={n}", f"stop.generations={generations}"] for a in ("--set", s)]
+        proc = _cli([*args, "--out", str(tmp_path / f"w{n}")], plugin_dir, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
-        thetas.append(np.load(out / "theta.npy"))
-    assert thetas[0].tobytes() == thetas[1].tobytes()
+    proc = _cli(["--resume", str(tmp_path / "w2"), "--set", "stop.generations=3"], plugin_dir, timeout=300)
+    assert proc.returncode == 0 and "resumed from checkpoint gen_000002" in proc.stdout, proc.stderr[-2000:]
+    assert np.load(tmp_path / "w1" / "theta.npy").tobytes() == np.load(tmp_path / "w2" / "theta.npy").tobytes()
     assert len((tmp_path / "w2" / "metrics.jsonl").read_text().splitlines()) == 3
     saved = (tmp_path / "w2" / "config.yaml").read_text()
     assert "name: hill" in saved and "make: my_envs:make_corridor" in saved  # resumable by the same names
