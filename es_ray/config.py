@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from es_ray.errors import ConfigError
-from es_ray.registry import ATARI_PIPELINES, POLICIES, STRATEGIES
+from es_ray.registry import ATARI_PIPELINES, OBJECTIVES, POLICIES, STRATEGIES
 
 __all__ = [
     "Config",
@@ -83,6 +83,28 @@ class PolicyConfig:
     obs_norm_prob: float = key(0.01, "mlp: chance that a training step's observation enters the moments")
     box_action: str = key("clip", "mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)")
     action_noise: float = key(0.0, "mlp, linear on Box actions: std of Gaussian noise on training actions")
+    kwargs: dict[str, Any] = key_dict(
+        {}, "a torch.nn.Module policy: keyword arguments of MyNet(observation_space, action_space, **kwargs)"
+    )
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    function: str | None = key(
+        None,
+        "package.module:function or an es_ray.objectives name: fitness(params, seed) -> float to maximise; "
+        "set, the run has no environment",
+    )
+    dim: int | None = key(None, "length of the parameter vector (null: the length of theta0's .npy file)")
+    theta0: float | str = key(0.0, "where the search starts: a number for every coordinate, or a .npy file")
+    kwargs: dict[str, Any] = key_dict({}, "keyword arguments passed to the function on every call")
+
+
+@dataclass(frozen=True)
+class RayConfig:
+    runtime_env: dict[str, Any] = key_dict(
+        {}, "Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node"
+    )
 
 
 @dataclass(frozen=True)
@@ -159,6 +181,10 @@ class Config:
         CheckpointConfig, "checkpoints: how often, how many kept, the paper's '1 hour' mark"
     )
     stop: StopConfig = section(StopConfig, "when the run stops (the first condition met)")
+    objective: ObjectiveConfig = section(
+        ObjectiveConfig, "a black-box function to maximise instead of an environment and a policy"
+    )
+    ray: RayConfig = section(RayConfig, "what es_ray hands to Ray when it starts or joins it")
 
 
 ACTIVATIONS = ("tanh", "relu", "elu")
@@ -167,6 +193,8 @@ ACTIVATIONS = ("tanh", "relu", "elu")
 # ----------------------------------------------------------------------------- parsing
 def _describe(tp: Any) -> str:
     args = typing.get_args(tp)
+    if isinstance(tp, types.UnionType) and not _is_optional(tp):
+        return " or ".join(_describe(a) for a in args)
     if _is_optional(tp):
         inner = [a for a in args if a is not type(None)][0]
         return f"{_describe(inner)} or null"
@@ -186,6 +214,13 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
         if value is None:
             return None
         tp = [a for a in typing.get_args(tp) if a is not type(None)][0]
+    if isinstance(tp, types.UnionType):  # e.g. float | str: the first type the value is
+        for option in typing.get_args(tp):
+            try:
+                return _coerce(key, value, option)
+            except ConfigError:
+                continue
+        raise ConfigError(key, f"wrong type {type(value).__name__} ({value!r})", _describe(tp))
     if typing.get_origin(tp) is list:
         if not isinstance(value, list):
             raise ConfigError(key, f"expected a list, got {value!r}", _describe(tp))
@@ -430,6 +465,16 @@ def validate(c: Config) -> None:
     _check(p.box_action in ("clip", "tanh"), "policy.box_action", f"{p.box_action!r}", "clip | tanh")
     _check(p.action_noise >= 0, "policy.action_noise", f"{p.action_noise} is negative", "a number >= 0")
     _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
+    o = c.objective
+    if o.function is not None:
+        OBJECTIVES.check(o.function)
+        _check(o.dim is None or o.dim >= 1, "objective.dim", f"{o.dim}", "an integer >= 1")
+        if isinstance(o.theta0, str):
+            _check(
+                Path(o.theta0).is_file(), "objective.theta0", f"no such file {o.theta0!r}", "a number or a .npy file"
+            )
+        else:
+            _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
     s = c.stop
     for key in ("generations", "frames", "time_s"):
         v = getattr(s, key)

@@ -7,7 +7,7 @@ also takes
 - an import path, `"package.module:Attribute"`;
 - a name that an installed distribution declares under the kind's entry-point group
   (`es_ray.strategies`, `es_ray.step_rules`, `es_ray.policies`, `es_ray.behaviours`,
-  `es_ray.atari_pipelines`), so that `pip install` of a plug-in makes its name valid.
+  `es_ray.objectives`, `es_ray.atari_pipelines`), so that `pip install` of a plug-in makes its name valid.
 
 An entry is a "module:attribute" string, imported on first use: validating a config lists the
 allowed names without importing torch or an emulator. A plug-in that cannot be imported, lacks
@@ -139,6 +139,16 @@ POLICIES = Registry(
     group="es_ray.policies",
     validator="es_ray.policies.networks:check_policy_class",
 )
+OBJECTIVES = Registry(
+    "objective.function",
+    "objective",
+    {
+        "sphere": "es_ray.objectives:sphere",  # −Σ x², the smoke test of every strategy
+        "rastrigin": "es_ray.objectives:rastrigin",  # Rastrigin 1974: many local optima
+    },
+    group="es_ray.objectives",
+    validator="es_ray.objectives:check_objective",
+)
 ATARI_PIPELINES = Registry(
     "env.preprocessing",
     "Atari pipeline",
@@ -155,6 +165,7 @@ def names_help() -> str:
     return (
         f"optimizer.name: {', '.join(STRATEGIES.names())}; "
         f"optimizer.step (openai, pgpe): {', '.join(STEP_RULES.names())}; "
-        f"policy.name: auto, {', '.join(POLICIES.names())}; env.preprocessing (ALE ids): "
+        f"policy.name: auto, {', '.join(POLICIES.names())}; objective.function: {', '.join(OBJECTIVES.names())}; "
+        f"env.preprocessing (ALE ids): "
         f"{', '.join(ATARI_PIPELINES.names())}; each also takes a plug-in, package.module:Attribute"
     )

@@ -83,9 +83,9 @@ def resolve_config(args: argparse.Namespace) -> Config:
     config = load_config(path, args.set, notes=notes)
     for line in notes:
         print(f"note: {line}")
-    from es_ray.envs.make import check_env  # gymnasium's registry: only once the config is read
+    from es_ray.play.players import check_playable  # gymnasium's registry: only once the config is read
 
-    check_env(config.env)
+    check_playable(config)
     return config
 
 

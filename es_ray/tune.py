@@ -35,7 +35,7 @@ import yaml
 
 from es_ray.cli import ArgParser, fail
 from es_ray.config import Config, ConfigError, load_config, to_dict
-from es_ray.envs.make import check_env
+from es_ray.play.players import check_playable
 from es_ray.registry import names_help
 
 EXPERIMENT = "sweep"
@@ -315,7 +315,7 @@ def main(argv=None) -> int:
             for value in values
         ]  # every grid value must be valid
         first = configs[0]
-        check_env(first.env)
+        check_playable(first)
         for line in dict.fromkeys(notes):  # once each, in order
             print(f"note: {line}")
         if first.eval.episodes < 1:

@@ -39,6 +39,7 @@ class Score:
     frames: int  # emulator frames on Atari (envs.episode_frames), else agent steps
     statistic: dict | None = None  # what the episode recorded for the policy state (training only)
     behaviour: Any = None  # a short float32 vector, when the task names a behaviour (novelty search)
+    error: str | None = None  # an objective's candidate that failed: what went wrong (ret is NaN)
 
 
 @dataclass(frozen=True)

@@ -118,6 +118,18 @@ class MLPPolicy(FlatPolicy):
         action_noise: float = 0.0,
     ):
         super().__init__()
+        out = self._init_io(obs_dim, action_space, obs_norm, obs_norm_prob, box_action, action_noise)
+        layers, width = [], obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
+            width = h
+        layers.append(nn.Linear(width, out))
+        self.net = nn.Sequential(*layers)
+        self._flatten()
+
+    def _init_io(self, obs_dim, action_space, obs_norm, obs_norm_prob, box_action, action_noise) -> int:
+        """What comes before and after the network: the observation moments (declared as
+        policy state with `obs_norm`) and the action mapping; returns the number of outputs."""
         self.obs_norm, self.box_action, self.action_noise = obs_norm, box_action, action_noise
         if obs_norm:  # declared: the running moments, accumulated from training episodes
             self.state_names = ("obs_count", "obs_mean", "obs_m2")
@@ -125,18 +137,11 @@ class MLPPolicy(FlatPolicy):
             self._obs_mean: np.ndarray | None = None
             self._obs_inv_std: np.ndarray | None = None
         self.discrete = isinstance(action_space, gym.spaces.Discrete)
-        out = int(action_space.n) if self.discrete else int(np.prod(action_space.shape))
-        layers, width = [], obs_dim
-        for h in hidden:
-            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
-            width = h
-        layers.append(nn.Linear(width, out))
-        self.net = nn.Sequential(*layers)
         if not self.discrete:
             self.low, self.high = action_space.low, action_space.high
             self.action_shape = action_space.shape
         self._obs = torch.zeros(1, obs_dim)
-        self._flatten()
+        return int(action_space.n) if self.discrete else int(np.prod(action_space.shape))
 
     @classmethod
     def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> MLPPolicy:
@@ -250,6 +255,58 @@ class LinearPolicy(MLPPolicy):
 
     def outputs(self, obs: np.ndarray) -> np.ndarray:
         return self._weight @ self.normalise(obs) + self._bias
+
+
+class ModulePolicy(MLPPolicy):
+    """Any `torch.nn.Module` of the user's as a policy (`policy.name: package.module:MyNet`):
+    built as `MyNet(observation_space, action_space, **policy.kwargs)` and called on a batch of
+    one observation (float32, shaped as the space), its outputs mapped to an action as the MLP's
+    are (Discrete: argmax; Box: clip or tanh, with `obs_norm` and `action_noise` as for mlp).
+    Its parameters become views into the one flat buffer; θ₀ is the module's own initialisation,
+    drawn under a torch seed taken from the run's seed (the same on every machine)."""
+
+    def __init__(self, module_class: type, observation_space: gym.Space, action_space: gym.Space, kwargs: dict, **io):
+        FlatPolicy.__init__(self)
+        self.module_class, self.kwargs = module_class, dict(kwargs)
+        self.spaces = (observation_space, action_space)
+        self.obs_shape = tuple(observation_space.shape)
+        out = self._init_io(int(np.prod(self.obs_shape)), action_space, **io)
+        self.module = self._build()
+        self._flatten()
+        if self.num_params == 0:
+            raise ValueError(f"{module_class.__name__} has no parameters for ES to search")
+        with torch.inference_mode():  # one call now: a wrong output size is named before any episode
+            y = self.module(torch.zeros((1, *self.obs_shape)))
+        y = y[0] if isinstance(y, (tuple, list)) else y
+        if not isinstance(y, torch.Tensor) or y.numel() != out:
+            got = tuple(y.shape) if isinstance(y, torch.Tensor) else type(y).__name__
+            raise ValueError(
+                f"{module_class.__name__} returned {got} for one observation; {action_space} needs {out} outputs"
+            )
+
+    def _build(self) -> nn.Module:
+        module = self.module_class(*self.spaces, **self.kwargs)
+        if not isinstance(module, nn.Module):
+            raise TypeError(f"{self.module_class!r} made a {type(module).__name__}, not a torch.nn.Module")
+        return module
+
+    def init_theta(self, rng: np.random.Generator) -> np.ndarray:
+        """The parameters of a module built afresh under torch seed ← `rng` (the run's INIT stream),
+        in the order of the flat buffer, without touching the process's own torch random state."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(rng.integers(2**63)))
+            fresh = self._build()
+        return torch.cat([p.detach().reshape(-1).float() for p in fresh.parameters()]).numpy().copy()
+
+    @torch.inference_mode()
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(self.normalise(obs)).reshape((1, *self.obs_shape))
+        y = self.module(x)
+        y = y[0] if isinstance(y, (tuple, list)) else y
+        return y.reshape(-1).numpy()
+
+    def lockstep(self, slots: int, layout):
+        raise NotImplementedError(f"{self.module_class.__name__} (a torch.nn.Module policy) has no lockstep network")
 
 
 def collect_reference_batch(env, size: int, keep_prob: float, rng: np.random.Generator) -> np.ndarray:
@@ -473,15 +530,20 @@ class NaturePolicy(FlatPolicy):
 
 
 def check_policy_class(obj) -> None:
-    """What a policy plug-in must be (es_ray.registry's validator): a FlatPolicy subclass."""
-    if not (isinstance(obj, type) and issubclass(obj, FlatPolicy)):
-        raise TypeError(f"{obj!r} is not a subclass of es_ray.policies.networks.FlatPolicy")
+    """What a policy plug-in must be (es_ray.registry's validator): a FlatPolicy subclass, or
+    any torch.nn.Module subclass (played through `ModulePolicy`)."""
+    if not (isinstance(obj, type) and issubclass(obj, nn.Module)):
+        raise TypeError(f"{obj!r} is not a torch.nn.Module subclass (nor an es_ray.policies.networks.FlatPolicy)")
 
 
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:
     """The policy `cfg.name` names in es_ray.registry.POLICIES (auto: nature for stacked frames,
-    mlp otherwise), built by its `from_config`."""
+    mlp otherwise), built by its `from_config`; a plain torch.nn.Module through `ModulePolicy`."""
     name = cfg.name
     if name == "auto":
         name = "nature" if len(observation_space.shape) == 3 else "mlp"
-    return POLICIES.get(name).from_config(cfg, observation_space, action_space)
+    cls = POLICIES.get(name)
+    if issubclass(cls, FlatPolicy):
+        return cls.from_config(cfg, observation_space, action_space)
+    obs_norm = MLPPolicy._options(cfg, observation_space, action_space)
+    return ModulePolicy(cls, observation_space, action_space, cfg.kwargs, **obs_norm)

@@ -20,12 +20,11 @@ import ray
 
 from es_ray.config import Config, to_dict
 from es_ray.envs.behaviour import resolve as behaviour_name
-from es_ray.envs.make import make_env
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_run
 from es_ray.optimizers.noise import Perturbation
+from es_ray.play.players import run_policy
 from es_ray.play.protocol import Offspring, Score, Task
-from es_ray.play.rollout import build_policy
 from es_ray.policies import state as policy_state
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.budget import Budget, Progress
@@ -61,17 +60,16 @@ class Training:
         start = resume_point(self.run, self.events.append) if resume else None
         counters = start.counters if start else Counters()
 
-        # The policy: θ_0, and the state it declares besides θ (es_ray.policies.state).
-        probe = make_env(config.env)
-        self.policy = build_policy(config, probe)
+        # The policy (or an objective's parameters): θ_0, and the state it declares besides θ
+        # (es_ray.policies.state), whose fixed parts (the VBN reference batch) are made once.
+        self.policy, fresh_state = run_policy(config, None if start else stream(config.seed, REFERENCE))
         theta0 = self.policy.init_theta(stream(config.seed, INIT))
         if start is not None:
             self.policy_state = start.policy_state
-        else:  # fixed parts made once (the VBN reference batch), saved beside the run's metrics
-            self.policy_state = self.policy.initial_state(probe, stream(config.seed, REFERENCE))
+        else:  # saved beside the run's metrics
+            self.policy_state = fresh_state
             if self.policy_state:
                 self.run.save_policy_state(self.policy_state)
-        probe.close()
         self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
 
         # The strategy, reading the one noise table that workers map too.
@@ -220,7 +218,17 @@ class Training:
 
     def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search, validation=None) -> dict:
         """The end of a generation: counters, the update, the policy state, metrics, checkpoints."""
-        returns = np.array([s.ret for s in scores])
+        returns = np.array([s.ret for s in scores], dtype=np.float64)
+        failed = [s for s in scores if not math.isfinite(s.ret)]  # an objective's candidates that raised or gave NaN
+        if failed and len(failed) == len(scores):  # nothing to learn from: stop before anything is committed
+            raise CandidateError(
+                f"generation {gen}: all {len(scores)} candidates failed, the first with: {failed[0].error}"
+            )
+        if failed:
+            self.events.append(
+                f"generation {gen}: {len(failed)} of {len(scores)} candidates failed and rank worst; "
+                f"the first with: {failed[0].error}"
+            )
         played = scores + (validation or [])  # validation episodes count in the frame budget, as in the paper
         gen_frames = sum(s.frames for s in played)
         self.frames += gen_frames
@@ -234,7 +242,7 @@ class Training:
             told = {} if validation is None else {"validation": self._validation_means(validation)}
             if self.behaviour:
                 told["behaviours"] = [s.behaviour for s in scores]
-            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
+            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, ranked_worst(returns), **told)))
         state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
@@ -254,6 +262,7 @@ class Training:
             "theta_norm": float(np.linalg.norm(self.opt.theta)),
             "step_norm": step_norm,
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
+            "failed": len(failed),
         }
         self.behaviour_episodes = 0
         self.metrics.add(row)
@@ -271,8 +280,8 @@ class Training:
     def _validation_means(self, validation: list[Score]) -> list[float]:
         """The mean return of each validation candidate (its episodes are consecutive)."""
         repeats = self.opt.validation_episodes
-        returns = np.array([s.ret for s in validation], dtype=np.float64).reshape(-1, repeats)
-        return [float(r) for r in returns.mean(axis=1)]
+        returns = ranked_worst(np.array([s.ret for s in validation], dtype=np.float64))
+        return [float(r) for r in returns.reshape(-1, repeats).mean(axis=1)]
 
     def _snapshot(self, mark: str | None = None) -> ckpt.Checkpoint:
         """The last finished generation, as a checkpoint holds it (call with the commit lock held)."""
@@ -313,6 +322,25 @@ class Training:
     def close(self) -> None:
         self.metrics.close()
         self.pool.kill()
+
+
+class CandidateError(RuntimeError):
+    """Every candidate of a generation failed (an objective that raises or returns NaN each time)."""
+
+
+def ranked_worst(returns: np.ndarray) -> np.ndarray:
+    """The scores a strategy is told: a failed candidate's NaN becomes a value below every
+    finite score of its generation, by the generation's spread (1 if they are all equal), so
+    that rank-based strategies rank it last and value-based ones (PGPE's baseline, OpenAI ES
+    without ranks) see a bad but finite score. Returns without failures come back unchanged."""
+    bad = ~np.isfinite(returns)
+    if not bad.any() or bad.all():
+        return returns
+    finite = returns[~bad]
+    spread = float(finite.max() - finite.min()) or 1.0
+    out = returns.copy()
+    out[bad] = finite.min() - spread
+    return out
 
 
 def chunk_size(config: Config, num_workers: int) -> int | None:

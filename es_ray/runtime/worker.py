@@ -9,8 +9,9 @@ import time
 import ray
 
 from es_ray.config import Config
+from es_ray.play.players import make_evaluator
 from es_ray.play.protocol import Task, TaskResult, WorkerInfo
-from es_ray.play.rollout import Evaluator, Timings
+from es_ray.play.rollout import Timings
 
 
 class NotAttached(RuntimeError):
@@ -27,7 +28,7 @@ class Worker:
 
     def __init__(self, config: Config, index: int):
         self.config, self.index = config, index
-        self.evaluator: Evaluator | None = None
+        self.evaluator = None  # an es_ray.play.players evaluator, made on attach
         self._search_generation, self._search = None, None
         self._policy_state_id = None  # the ObjectRef id of the policy state installed
         self._timings_since = time.perf_counter()
@@ -38,7 +39,7 @@ class Worker:
         (noise_ref,) = refs
         table = ray.get(noise_ref) if noise_ref is not None else None
         if self.evaluator is None:
-            self.evaluator = Evaluator(self.config, table)
+            self.evaluator = make_evaluator(self.config, table)
         return self.info()
 
     def info(self) -> WorkerInfo:

@@ -1,0 +1,47 @@
+"""What plays a run's candidates, chosen by its config: episodes of a policy in an environment
+(es_ray.play.rollout), or calls of a black-box objective (es_ray.play.objective)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from es_ray.config import Config, ConfigError
+from es_ray.envs.make import check_env, make_env
+from es_ray.play.objective import ObjectiveEvaluator, ObjectiveParams, theta0_of
+from es_ray.play.rollout import Evaluator, build_policy
+
+
+def make_evaluator(config: Config, table: np.ndarray | None, policy_state: dict | None = None):
+    """A worker's player: an `Evaluator` (env and policy) or an `ObjectiveEvaluator`."""
+    if config.objective.function is not None:
+        return ObjectiveEvaluator(config, table)
+    return Evaluator(config, table, policy_state)
+
+
+def run_policy(config: Config, reference_rng: np.random.Generator | None):
+    """The driver's policy (θ₀, parameter shapes, the statistic it declares) and, given
+    `reference_rng`, the policy state a new run starts from (the VBN reference batch, say),
+    made by playing a probe environment; an objective has neither environment nor state."""
+    if config.objective.function is not None:
+        return ObjectiveParams(config.objective), {}
+    probe = make_env(config.env)
+    try:
+        policy = build_policy(config, probe)
+        state = policy.initial_state(probe, reference_rng) if reference_rng is not None else None
+    finally:
+        probe.close()
+    return policy, state
+
+
+def check_playable(config: Config) -> None:
+    """Before Ray starts: the environment can be made (es_ray.envs.make.check_env), or the
+    objective's θ₀ can be read and has objective.dim numbers. A ConfigError otherwise."""
+    if config.objective.function is None:
+        check_env(config.env)
+        return
+    try:
+        theta0_of(config.objective)
+    except ValueError as exc:
+        raise ConfigError(
+            "objective.theta0", str(exc).removeprefix("objective.theta0 "), "a .npy file of objective.dim numbers"
+        ) from None
