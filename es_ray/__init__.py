@@ -5,15 +5,39 @@ The package is layered; a module imports only from its own layer or below (check
 `lint-imports`, configured in pyproject.toml):
 
     run, evaluate, tune, compare, plot, bench   the commands (python -m es_ray.<command>)
+    api                                         the Python API: train, evaluate, load_policy
     cli                                         what the commands share: one-line errors
     runtime | analysis                          all Ray code | reading results
     runs                                        what a run leaves on disk, when it stops
     play                                        playing episodes, driver-worker messages
     policies                                    networks in one flat buffer, policy state
-    envs | optimizers                           environments | strategies and the noise table
+    envs | optimizers | objectives              environments | strategies, noise table | black boxes
     config                                      YAML into frozen dataclasses
     registry                                    every plug-in by name
     errors | seeding                            the error of bad input | random streams
 """
 
 __version__ = "0.2.0"
+
+__all__ = ["train", "evaluate", "load_policy", "Run", "TrainedPolicy", "ConfigError", "CallbackError", "__version__"]
+
+_API = {
+    "train": "es_ray.api",
+    "load_policy": "es_ray.api",
+    "Run": "es_ray.api",
+    "TrainedPolicy": "es_ray.api",
+    "ConfigError": "es_ray.errors",
+    "CallbackError": "es_ray.runtime.launch",
+}
+
+
+def __getattr__(name: str):
+    """The Python API, imported on first use (so that `import es_ray` does not import Ray and
+    torch). `es_ray.evaluate` is the command's module, which is callable as the API's evaluate."""
+    import importlib
+
+    if name == "evaluate":
+        return importlib.import_module("es_ray.evaluate")
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'es_ray' has no attribute {name!r}")

@@ -25,6 +25,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "load_config",
+    "build_config",
     "config_from_dict",
     "to_dict",
     "dump_yaml",
@@ -355,6 +356,11 @@ def load_config(
             raise ConfigError("--config", f"cannot parse {str(p)!r}{where}", "valid YAML") from None
     if not isinstance(data, dict):
         raise ConfigError("--config", f"{path} does not hold a mapping", "a YAML mapping of keys")
+    return build_config(data, overrides, saved, notes)
+
+
+def build_config(data: dict, overrides: list[str] = (), saved: bool = False, notes: list[str] | None = None) -> Config:
+    """`load_config` for a mapping already read (changed in place: copy it first to keep it)."""
     if saved:
         upgrade_saved(data)
     in_file = data.get("optimizer") if isinstance(data.get("optimizer"), dict) else {}

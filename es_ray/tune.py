@@ -33,7 +33,7 @@ from pathlib import Path
 
 import yaml
 
-from es_ray.cli import ArgParser, fail
+from es_ray.cli import ArgParser, fail, read_runtime_env
 from es_ray.config import Config, ConfigError, load_config, to_dict
 from es_ray.play.players import check_playable
 from es_ray.registry import names_help
@@ -296,6 +296,11 @@ def parse_args(argv):
     p.add_argument("--quantile", type=float, default=0.25, help="pbt: the bottom fraction that copies the top one")
     p.add_argument("--out", default="runs/tune", help="sweep directory (rerun with the same --out to resume)")
     p.add_argument("--address", help="Ray cluster to join (default: start Ray locally)")
+    p.add_argument(
+        "--runtime-env",
+        metavar="FILE",
+        help="YAML or JSON file: Ray's runtime_env for the sweep (working_dir, py_modules, pip), as ray.runtime_env",
+    )
     return p.parse_args(argv)
 
 
@@ -303,6 +308,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         base, sets, grid, samples = read_sweep(args)
+        if args.runtime_env:  # as ray.runtime_env in the base config (applied first: the plug-ins' paths)
+            sets = [f"ray.runtime_env={json.dumps(read_runtime_env(args.runtime_env))}", *sets]
         notes: list[str] = []
         if samples > 1:
             if "seed" in grid:
@@ -333,7 +340,7 @@ def main(argv=None) -> int:
     from es_ray.runtime import resources
 
     out = Path(args.out).resolve()
-    ray_connection = resources.connect_ray(args.address)
+    ray_connection = resources.connect_ray(args.address, first.ray.runtime_env)
     watcher = None
     try:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)

@@ -261,7 +261,7 @@ def test_vbn_normalises_the_reference_batch():
 
 
 def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path):
-    from es_ray.run import train
+    from es_ray.runtime.launch import run_training as train
 
     sets = [
         "env.id=ALE/Pong-v5",
@@ -299,7 +299,7 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(ray_local, tmp_path
 
 def test_pong_smoke_run(ray_local, tmp_path):
     """The CI smoke run: 2 generations of λ = 4 on Pong with a 200-step cap."""
-    from es_ray.run import train
+    from es_ray.runtime.launch import run_training as train
 
     config = load_config(
         ROOT / "configs/atari/pong.yaml",
@@ -388,7 +388,7 @@ def test_fused_forward_matches_the_module_path():
 
 
 def test_fast_paths_give_the_same_run(ray_local, tmp_path):
-    from es_ray.run import train
+    from es_ray.runtime.launch import run_training as train
 
     sets = [
         "env.max_episode_steps=150",
@@ -434,7 +434,7 @@ def test_per_coordinate_strategies_train_on_pong(ray_local, tmp_path, strategy):
     import yaml
 
     from es_ray.config import config_from_dict
-    from es_ray.run import train
+    from es_ray.runtime.launch import run_training as train
 
     data = yaml.safe_load((ROOT / "configs/atari/pong.yaml").read_text())
     data["optimizer"] = {"name": strategy, "lam": 4, "sigma": 0.01}

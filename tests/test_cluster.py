@@ -119,7 +119,7 @@ def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(no_ray, tmp
     repeats what is pending, and goes on once a node with the missing CPU joins."""
     from ray.cluster_utils import Cluster
 
-    from es_ray.run import train
+    from es_ray.runtime.launch import run_training as train
     from es_ray.runtime import resources
 
     monkeypatch.setattr(resources, "REPORT_S", 0.5)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from es_ray.config import load_config
-from es_ray.run import train
+from es_ray.runtime.launch import run_training as train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,7 +122,7 @@ def test_eval_every_evaluates_only_those_generations_and_leaves_theta_alone(ray_
 
 
 def test_progress_line_shows_eta_while_a_budget_runs():
-    from es_ray.run import format_line
+    from es_ray.runs.metrics import format_row as format_line
 
     row = {
         "generation": 3,

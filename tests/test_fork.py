@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from helpers import small_cartpole
 
-from es_ray.run import train
+from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.fork import fork
 

@@ -20,7 +20,7 @@ from es_ray.play.lockstep import LockstepPlayer
 from es_ray.play.protocol import Offspring
 from es_ray.play.rollout import Evaluator
 from es_ray.policies.networks import MLPPolicy, NaturePolicy
-from es_ray.run import train
+from es_ray.runtime.launch import run_training as train
 
 SIGMA = 0.05
 

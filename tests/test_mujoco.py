@@ -16,7 +16,7 @@ from es_ray.optimizers.steps import ClipUp
 from es_ray.play.rollout import Evaluator, run_episode
 from es_ray.policies import state as policy_state
 from es_ray.policies.networks import LinearPolicy, make_policy
-from es_ray.run import train
+from es_ray.runtime.launch import run_training as train
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = {"echo": lambda _: None}

@@ -17,3 +17,18 @@ class MetricsLog:
 
     def close(self) -> None:
         self.scalars.close()
+
+
+def format_row(m: dict) -> str:
+    """The one line a command prints for a committed generation (ETA from the budget's fraction)."""
+    line = (
+        f"gen {m['generation']:4d} | frames {m['frames']:>11,d} | {m['gen_fps']:8,.0f} f/s | "
+        f"train mean {m['train_mean']:9.2f} max {m['train_max']:9.2f} | eval {m['eval_return']:9.2f} | "
+        f"σ {m['sigma']:.4g} | {m['time_s']:7.1f} s"
+    )
+    if m.get("failed"):
+        line += f" | {m['failed']} failed"
+    budget = m.get("budget")
+    if budget and 0 < budget < 1 and not m["stop"]:
+        line += f" | ETA {m['time_s'] * (1 - budget) / budget:6.0f} s"
+    return line

@@ -58,6 +58,9 @@ class Driver:
     def save_interrupted(self) -> tuple[int, str] | None:
         return self.training.save_interrupted()
 
+    def finish(self) -> str:
+        return self.training.finish()
+
     def shutdown(self) -> None:
         self.training.close()
 

@@ -89,18 +89,26 @@ class Connection:
     joined: bool  # a Ray that this call did not start on this machine: an autoscaler may add CPUs
 
 
-def connect_ray(address: str | None) -> Connection:
+def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connection:
     """Join the cluster at `address` (or at RAY_ADDRESS, when set), or start a new Ray on this
-    machine (no dashboard) when neither is given. A Ray already initialised in this process is
-    used as it is."""
+    machine (no dashboard) when neither is given; `runtime_env` (the config's
+    ray.runtime_env) is the job's, so that every process of the run gets it. A Ray already
+    initialised in this process is used as it is: it cannot take a runtime_env any more."""
     import logging
 
+    runtime_env = runtime_env or None
     if ray.is_initialized():
+        if runtime_env:
+            raise ConfigError(
+                "ray.runtime_env",
+                "Ray is already initialised in this process, and a job's runtime_env goes to ray.init",
+                "ray.init(runtime_env=...) in your own code, or ray.shutdown() before es_ray starts Ray",
+            )
         return Connection(connected=False, joined=True)
     if address is None and not os.environ.get("RAY_ADDRESS"):  # RAY_ADDRESS: `ray job submit` sets it
         # "local": a new Ray on this machine. Without it ray.init() would join whatever Ray
         # /tmp/ray/ray_current_cluster names (the latest `ray start` here, maybe another user's).
-        ray.init(address="local", include_dashboard=False, logging_level=logging.WARNING)
+        ray.init(address="local", include_dashboard=False, logging_level=logging.WARNING, runtime_env=runtime_env)
         return Connection(connected=True, joined=False)
-    ray.init(address=address, logging_level=logging.WARNING)
+    ray.init(address=address, logging_level=logging.WARNING, runtime_env=runtime_env)
     return Connection(connected=True, joined=True)

@@ -310,6 +310,19 @@ class Training:
             path = existing or self.checkpoints.write(self._snapshot())
             return self.generation, str(path)
 
+    def finish(self) -> str:
+        """End the run after its last committed generation (a callback asked for it): its
+        checkpoint (unless written already), theta.npy and the policy state; returns the path."""
+        with self.commit_lock:
+            self.interrupted = True  # nothing is committed after this
+            path = self.checkpoints.newest_is(self.generation) or self.checkpoints.write(self._snapshot())
+            self.run.save_theta(self.opt.theta)
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
+            self.metrics.close()
+        self.pool.kill()
+        return str(path)
+
     def stop_reached(self) -> str | None:
         """The stop condition already met before any step (a resumed, finished run), if any."""
         if self.generation == 0:

@@ -1,0 +1,155 @@
+"""One training run on Ray, start to stop: connect (or start Ray), check the CPUs, start the
+`Driver` actor beside this process, hand each committed generation's metrics row to the
+caller, and stop the run cleanly whichever way it ends: its budget, the caller's callback
+asking for it, a callback that raised, SIGINT/SIGTERM or Ctrl-C (a checkpoint of the last
+finished generation each time), or an error.
+
+`python -m es_ray.run`, `es_ray.train` and the tests all come through `run_training`.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import ray
+
+from es_ray.config import Config
+from es_ray.runs.metrics import format_row
+from es_ray.runtime import resources
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+        self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
+
+
+class CallbackError(RuntimeError):
+    """A callback raised: the run stopped with a checkpoint of the last finished generation.
+    The message is the one line that names the callback, its error and how to resume."""
+
+
+def raise_interrupted(signum, frame):
+    # A second signal while the checkpoint is being written is ignored, so that it completes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
+def catch_signals() -> None:
+    """SIGINT and SIGTERM raise `Interrupted` (after ray.init, which installs its own SIGTERM handler)."""
+    signal.signal(signal.SIGINT, raise_interrupted)
+    signal.signal(signal.SIGTERM, raise_interrupted)
+
+
+def callback_name(callback) -> str:
+    return getattr(callback, "__qualname__", None) or type(callback).__qualname__
+
+
+def run_training(
+    config: Config,
+    out: Path,
+    address: str | None = None,
+    echo=print,
+    resume: bool = False,
+    handle_signals: bool = False,
+    callbacks=(),
+) -> dict:
+    """Run the driver until a stop condition and return the last metrics row (its `stop` says
+    why: a budget's name, or `callback` when one asked for it). Each callback is called here,
+    in this process, with each committed generation's row before the next generation starts;
+    one that returns True (or a non-empty string, its reason) stops the run after that
+    generation, with its checkpoint and theta.npy written. One that raises stops it as Ctrl-C
+    does and raises `CallbackError`. With `handle_signals`, SIGINT or SIGTERM checkpoints the
+    last finished generation and raises `Interrupted` carrying the line that says how to
+    resume; without, Ctrl-C (KeyboardInterrupt) does the same and re-raises."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    from es_ray.runtime.driver import Driver, default_num_workers, generations
+    from es_ray.runtime.pool import Members
+
+    ray_connection = resources.connect_ray(address, config.ray.runtime_env)
+    if handle_signals:
+        catch_signals()
+    driver = None
+    try:
+        n = config.workers.num or default_num_workers(resources.eval_cpus(config))
+        members = Members.training(config, n)  # what the driver's pool will hold
+        members.check(ray_connection.joined, fixes=resources.run_fixes(config), echo=echo)
+        # The driver runs beside this process, so the run directory is written on this machine.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
+        for m in generations(driver, lambda pending: echo(members.pending_line(pending))):
+            if m.get("nothing_to_do"):  # a finished run resumed without a larger budget: one more would change θ
+                stop = m["stop"]
+                echo(f"nothing to do: the checkpoint already meets stop.{stop}; raise it with --set stop.{stop}=…")
+                return {"stop": m["stop"]}
+            for event in m["events"]:
+                echo(f"note: {event}")
+            echo(format_row(m))
+            if not m["stop"]:
+                reason = ask_callbacks(callbacks, m, driver, out)
+                if reason:
+                    ray.get(driver.finish.remote())
+                    m = {**m, "stop": "callback"}
+                    echo(f"note: {reason}")
+            if m["stop"]:
+                echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
+                return m
+    except (Interrupted, KeyboardInterrupt) as stop:
+        line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})")
+        if isinstance(stop, Interrupted):
+            stop.resume_line = line
+        else:
+            echo(line)
+        raise
+    finally:
+        if driver is not None:
+            ray.kill(driver)  # its workers go with it (it owns them)
+        if ray_connection.connected:
+            ray.shutdown()
+
+
+def ask_callbacks(callbacks, row: dict, driver, out: Path) -> str | None:
+    """Each callback on the row, in order; the first that asks to stop gives the reason line. A
+    callback that raises: checkpoint, then `CallbackError` naming it and its error."""
+    for callback in callbacks:
+        try:
+            answer = callback(dict(row))
+        except Exception as exc:
+            what = f"callback {callback_name(callback)} raised {type(exc).__name__}: {exc}"
+            raise CallbackError(checkpoint_line(driver, out, what, in_flight=False)) from exc
+        if answer:
+            why = f": {answer}" if isinstance(answer, str) else ""
+            return f"callback {callback_name(callback)} stopped the run after generation {row['generation']}{why}"
+    return None
+
+
+def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str:
+    """Checkpoint the last finished generation; the line that says so and how to continue
+    (`in_flight`: a generation was being played, and is dropped)."""
+    saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
+    if saved is None:
+        return f"{what} before the first generation: nothing to resume"
+    generation, path = saved
+    when = f"in generation {generation}" if in_flight else f"after generation {generation - 1}"
+    return (
+        f"{what} {when}: checkpoint {Path(path).name} holds the {generation} "
+        f"finished ones; continue with: python -m es_ray.run --resume {out}"
+    )
+
+
+def actor_error_reason(exc: Exception) -> str:
+    """Why the driver actor died, in one line: Ray's message without its header and the actor's
+    id fields (class_name, actor_id, pid, …, one per tab-indented line); the constructor's own
+    exception, when it raised, is the last line."""
+    lines = [line for line in str(exc).splitlines() if line.strip()]
+    if "creation task" in str(exc):  # the constructor raised: its exception is the last line
+        return lines[-1].strip()
+    reasons = [line.strip() for line in lines if not line.startswith((" ", "\t"))]
+    reasons = [line for line in reasons if not line.startswith("The actor died unexpectedly before finishing")]
+    return " ".join(reasons) if reasons else str(exc)
