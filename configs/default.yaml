@@ -25,6 +25,7 @@ policy:
   obs_norm_prob: 0.01    # mlp: chance that a training step's observation enters the moments
   box_action: clip       # mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)
   action_noise: 0.0      # mlp, linear on Box actions: std of Gaussian noise on training actions (never in evaluation)
+  kwargs: {}             # a torch.nn.Module policy: keyword arguments of MyNet(observation_space, action_space, **kwargs)
 optimizer:               # name picks a strategy (es_ray/registry.py); the other keys are its own parameters
   name: canonical        # canonical (paper Algorithm 2) | openai (paper Algorithm 1)
   lam: 50                # λ, offspring per generation (>= 2)
@@ -71,3 +72,10 @@ stop:                    # the run stops at the first condition met; null = no l
   frames: null           # training frames (emulator frames on Atari, agent steps elsewhere)
   time_s: null           # seconds of wall time
   eval_return: 475.0     # mean evaluation return of θ_t
+objective:               # a black-box function to maximise instead of an environment and a policy
+  function: null         # package.module:function or an es_ray.objectives name (sphere, rastrigin): fitness(params, seed) -> float
+  dim: null              # length of the parameter vector (null: the length of theta0's .npy file)
+  theta0: 0.0            # where the search starts: one number for every coordinate, or a .npy file
+  kwargs: {}             # keyword arguments passed to the function on every call
+ray:
+  runtime_env: {}        # Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from es_ray.config import Config, ConfigError, build_config, load_config, to_dict
+from es_ray.registry import plugin_search_path, runtime_env_paths
 from es_ray.runs.policy_source import PolicySource, load_source
 from es_ray.runs.rundir import RunDir, new_run_dir
 
@@ -157,7 +158,8 @@ def prepare(
         check_out_dir(run_dir)
     from es_ray.play.players import check_playable  # gymnasium's registry: only once the config is read
 
-    check_playable(chosen)
+    with plugin_search_path(runtime_env_paths(chosen.ray.runtime_env)):
+        check_playable(chosen)
     return chosen, run_dir if run_dir is not None else new_run_dir(chosen.name)
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from es_ray.errors import ConfigError
-from es_ray.registry import ATARI_PIPELINES, OBJECTIVES, POLICIES, STRATEGIES
+from es_ray.registry import ATARI_PIPELINES, OBJECTIVES, POLICIES, STRATEGIES, plugin_search_path, runtime_env_paths
 
 __all__ = [
     "Config",
@@ -360,20 +360,31 @@ def load_config(
 
 
 def build_config(data: dict, overrides: list[str] = (), saved: bool = False, notes: list[str] | None = None) -> Config:
-    """`load_config` for a mapping already read (changed in place: copy it first to keep it)."""
-    if saved:
-        upgrade_saved(data)
-    in_file = data.get("optimizer") if isinstance(data.get("optimizer"), dict) else {}
-    in_file = dict(in_file)
-    apply_overrides(data, overrides)
-    note = _drop_keys_of_switched_strategy(data, in_file, overrides)
-    if note and notes is not None:
-        notes.append(note)
-    elif note:
-        warnings.warn(note, stacklevel=2)
-    config = _build(Config, data, "")
-    validate(config)
+    """`load_config` for a mapping already read (changed in place: copy it first to keep it).
+    Plug-ins that reach the cluster only through ray.runtime_env are imported from its local
+    folders (es_ray.registry.plugin_search_path)."""
+    with plugin_search_path(_runtime_env_paths(data, overrides)):
+        if saved:
+            upgrade_saved(data)
+        in_file = data.get("optimizer") if isinstance(data.get("optimizer"), dict) else {}
+        in_file = dict(in_file)
+        apply_overrides(data, overrides)
+        note = _drop_keys_of_switched_strategy(data, in_file, overrides)
+        if note and notes is not None:
+            notes.append(note)
+        elif note:
+            warnings.warn(note, stacklevel=2)
+        config = _build(Config, data, "")
+        validate(config)
     return config
+
+
+def _runtime_env_paths(data: dict, overrides: list[str]) -> list[str]:
+    """The local folders of the runtime_env in the file and of one given as an override."""
+    section = data.get("ray") if isinstance(data.get("ray"), dict) else {}
+    envs = [section.get("runtime_env")]
+    envs += [value for key, value in map(parse_override, overrides) if key == "ray.runtime_env"]
+    return [path for env in envs for path in runtime_env_paths(env)]
 
 
 def _drop_keys_of_switched_strategy(data: dict, in_file: dict, overrides: list[str]) -> str | None:

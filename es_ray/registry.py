@@ -16,8 +16,11 @@ its attribute or is not of its kind is a `ConfigError` naming it, before Ray sta
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import sys
 from importlib import metadata
+from pathlib import Path
 
 from es_ray.errors import ConfigError
 
@@ -90,6 +93,38 @@ class Registry:
 
 
 _IMPORTABLE = "package.module:Attribute, importable where the run's processes run"
+
+
+def runtime_env_paths(runtime_env: object) -> list[str]:
+    """The folders that Ray's runtime_env puts on the workers' import path and that exist on
+    this machine: a local `working_dir`, and the parent folder of each local `py_modules`
+    package (or the folder of a single-file module). Remote URIs and pip packages are not here."""
+    if not isinstance(runtime_env, dict):
+        return []
+    paths = []
+    working_dir = runtime_env.get("working_dir")
+    if isinstance(working_dir, str) and Path(working_dir).is_dir():
+        paths.append(str(Path(working_dir).resolve()))
+    modules = runtime_env.get("py_modules") or []
+    for entry in modules if isinstance(modules, list) else []:
+        if isinstance(entry, str) and Path(entry).exists() and not entry.endswith(".whl"):
+            paths.append(str(Path(entry).resolve().parent))
+    return paths
+
+
+@contextlib.contextmanager
+def plugin_search_path(paths: list[str]):
+    """Plug-ins that reach the cluster only through the runtime_env are checked here, before
+    Ray starts, from the same local folders (`runtime_env_paths`): they are on sys.path while
+    the config is checked, then taken off again (what was imported stays imported)."""
+    added = [p for p in paths if p not in sys.path]
+    sys.path[:0] = added
+    try:
+        yield
+    finally:
+        for p in added:
+            with contextlib.suppress(ValueError):
+                sys.path.remove(p)
 
 
 STRATEGIES = Registry(

@@ -114,8 +114,8 @@ def test_a_broken_strategy_plugin_is_a_config_error(plugin_dir, name, problem):
         load_config(None, [f"optimizer.name={name}"])
 
 
-def test_a_policy_plugin_must_be_a_flat_policy(plugin_dir):
-    with pytest.raises(ConfigError, match=r"policy\.name: policy 'my_plugin:HillClimber': .* not a subclass of"):
+def test_a_policy_plugin_must_be_a_torch_module(plugin_dir):
+    with pytest.raises(ConfigError, match=r"policy\.name: policy 'my_plugin:HillClimber': .* not a torch.nn.Module"):
         load_config(None, ["policy.name=my_plugin:HillClimber"])
     assert "es_ray.policies.networks:MLPPolicy" in POLICIES  # an import path of es_ray's own works too
     assert load_config(None, ["policy.name=es_ray.policies.networks:MLPPolicy"]).policy.name.endswith("MLPPolicy")

@@ -1,0 +1,141 @@
+"""The Python API (es_ray.api): es_ray.train → Run, callbacks that stop or raise, es_ray.evaluate,
+es_ray.load_policy; the commands are thin layers over it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import es_ray
+from es_ray.config import ConfigError, load_config, to_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SMALL = {
+    "workers.num": 2,
+    "workers.chunk_size": 1,
+    "noise.size": 200_000,
+    "stop.generations": 4,
+    "stop.eval_return": None,
+    "eval.episodes": 1,
+    "eval.num_cpus": 0,
+    "policy.hidden": [8],
+    "env.max_episode_steps": 100,
+    "checkpoint.every": 1,
+    "checkpoint.keep": None,
+}
+
+
+def quiet(line: str) -> None:
+    pass
+
+
+def test_train_takes_a_path_a_mapping_or_a_config_and_returns_the_run(ray_local, tmp_path):
+    """The same config three ways gives the same θ; Run holds θ, the policy state, the metrics."""
+    sets = [f"{k}={json.dumps(v)}" for k, v in SMALL.items()] + ["stop.generations=2"]
+    by_path = es_ray.train(ROOT / "configs/cartpole.yaml", overrides=sets, out=tmp_path / "a", echo=quiet)
+    data = to_dict(load_config(ROOT / "configs/cartpole.yaml"))
+    by_mapping = es_ray.train(data, overrides={**SMALL, "stop.generations": 2}, out=tmp_path / "b", echo=quiet)
+    by_config = es_ray.train(by_path.config, out=tmp_path / "c", echo=quiet)
+    assert by_path.stop == by_mapping.stop == by_config.stop == "generations"
+    assert by_path.theta.tobytes() == by_mapping.theta.tobytes() == by_config.theta.tobytes()
+    assert by_path.theta.tobytes() == np.load(tmp_path / "a" / "theta.npy").tobytes()
+    assert [m["generation"] for m in by_path.metrics] == [0, 1]
+    assert by_path.policy_state == {}  # the CartPole MLP declares no state
+    opened = es_ray.Run.open(tmp_path / "a")
+    assert opened.config == by_path.config and opened.theta.tobytes() == by_path.theta.tobytes()
+    assert data == to_dict(load_config(ROOT / "configs/cartpole.yaml"))  # the caller's mapping is untouched
+
+
+def test_bad_input_is_a_config_error_before_ray(no_ray, tmp_path):
+    import ray
+
+    with pytest.raises(ConfigError, match=r"^optimizer\.sigmaa: not a parameter of canonical"):
+        es_ray.train(overrides=["optimizer.sigmaa=0.1"], out=tmp_path / "x", echo=quiet)
+    with pytest.raises(ConfigError, match=r"^overrides: a single string"):
+        es_ray.train(overrides="stop.generations=1", echo=quiet)
+    with pytest.raises(ConfigError, match=r"^stop\.generations: cannot change when resuming|^--resume: "):
+        es_ray.train(resume=tmp_path / "missing", echo=quiet)
+    assert not ray.is_initialized() and not (tmp_path / "x").exists()
+
+
+def test_a_callback_stops_the_run_and_one_that_raises_checkpoints_and_resumes_bit_identically(ray_local, tmp_path):
+    """A callback sees every committed row in order and stops the run after generation 1
+    (checkpoint, theta.npy); resumed, a callback raising after generation 2 leaves a checkpoint
+    of the 3 finished generations and a CallbackError naming it; resumed again to 4
+    generations, θ equals an uninterrupted 4-generation run's."""
+    straight = es_ray.train(ROOT / "configs/cartpole.yaml", overrides=SMALL, out=tmp_path / "straight", echo=quiet)
+    seen = []
+
+    def stop_after_one(row):
+        seen.append(row["generation"])
+        return row["generation"] == 1 and "enough for now"
+
+    lines = []
+    run = es_ray.train(
+        ROOT / "configs/cartpole.yaml", overrides=SMALL, out=tmp_path / "r", callbacks=[stop_after_one], echo=lines.append
+    )
+    assert run.stop == "callback" and seen == [0, 1] and len(run.metrics) == 2
+    assert any("callback test_a_callback" in line and "stop_after_one stopped the run after generation 1: enough for now" in line for line in lines)
+    assert (tmp_path / "r" / "checkpoints" / "gen_000002").is_dir() and (tmp_path / "r" / "theta.npy").is_file()
+
+    def broken(row):
+        if row["generation"] == 2:
+            raise ValueError("the logger lost its connection")
+
+    with pytest.raises(es_ray.CallbackError) as caught:
+        es_ray.train(resume=tmp_path / "r", callbacks=[broken], echo=quiet)
+    message = str(caught.value)
+    assert "\n" not in message and "broken raised ValueError: the logger lost its connection" in message
+    assert f"continue with: python -m es_ray.run --resume {tmp_path / 'r'}" in message and "gen_000003" in message
+    resumed = es_ray.train(resume=tmp_path / "r", echo=quiet)
+    assert resumed.stop == "generations" and [m["generation"] for m in resumed.metrics] == [0, 1, 2, 3]
+    assert resumed.theta.tobytes() == straight.theta.tobytes()
+
+
+def test_evaluate_and_load_policy_use_a_trained_policy(ray_local, tmp_path):
+    run = es_ray.train(ROOT / "configs/cartpole.yaml", overrides={**SMALL, "stop.generations": 2}, out=tmp_path / "r", echo=quiet)
+    result = es_ray.evaluate(run, episodes=3, workers=2, max_steps=60)
+    assert result["episodes"] == 3 and len(result["returns"]) == 3 and result["max_episode_steps"] == 60
+    assert result["mean"] == pytest.approx(np.mean(result["returns"]))
+    checkpoint = tmp_path / "r" / "checkpoints" / "gen_000001"
+    assert es_ray.evaluate(checkpoint, episodes=2, workers=1)["source"] == str(checkpoint)
+    random = es_ray.evaluate(run, episodes=2, random=True)
+    assert random["source"] == "random actions" and len(random["returns"]) == 2
+    with pytest.raises(ConfigError, match=r"^episodes: 0"):
+        es_ray.evaluate(run, episodes=0)
+
+    policy = es_ray.load_policy(run)
+    env = policy.make_env()
+    obs, _ = env.reset(seed=3)
+    total, done = 0.0, False
+    while not done:  # the policy plays a whole episode outside es_ray
+        action = policy.act(obs)
+        assert action in (0, 1)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total, done = total + reward, terminated or truncated
+    assert policy.theta.tobytes() == run.theta.tobytes() and total >= 1
+    # what the policy does is what es_ray's own evaluation plays: the same return from the same seed
+    from es_ray.play.rollout import run_episode
+
+    assert run_episode(policy.make_env(), policy.network, 3)[0] == total
+
+
+def test_the_run_command_is_a_thin_layer_over_the_api(tmp_path):
+    """`python -m es_ray.run` goes through es_ray.api.prepare and es_ray.runtime.launch.run_training."""
+    source = (ROOT / "es_ray" / "run.py").read_text()
+    assert "from es_ray.api import prepare" in source and "run_training(" in source
+    assert len(source.splitlines()) < 100
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--runtime-env", str(tmp_path / "none.yaml")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --runtime-env: no such file"), proc.stderr
