@@ -78,10 +78,18 @@ def test_a_callback_stops_the_run_and_one_that_raises_checkpoints_and_resumes_bi
 
     lines = []
     run = es_ray.train(
-        ROOT / "configs/cartpole.yaml", overrides=SMALL, out=tmp_path / "r", callbacks=[stop_after_one], echo=lines.append
+        ROOT / "configs/cartpole.yaml",
+        overrides=SMALL,
+        out=tmp_path / "r",
+        callbacks=[stop_after_one],
+        echo=lines.append,
     )
     assert run.stop == "callback" and seen == [0, 1] and len(run.metrics) == 2
-    assert any("callback test_a_callback" in line and "stop_after_one stopped the run after generation 1: enough for now" in line for line in lines)
+    assert any(
+        "callback test_a_callback" in line
+        and "stop_after_one stopped the run after generation 1: enough for now" in line
+        for line in lines
+    )
     assert (tmp_path / "r" / "checkpoints" / "gen_000002").is_dir() and (tmp_path / "r" / "theta.npy").is_file()
 
     def broken(row):
@@ -99,7 +107,9 @@ def test_a_callback_stops_the_run_and_one_that_raises_checkpoints_and_resumes_bi
 
 
 def test_evaluate_and_load_policy_use_a_trained_policy(ray_local, tmp_path):
-    run = es_ray.train(ROOT / "configs/cartpole.yaml", overrides={**SMALL, "stop.generations": 2}, out=tmp_path / "r", echo=quiet)
+    run = es_ray.train(
+        ROOT / "configs/cartpole.yaml", overrides={**SMALL, "stop.generations": 2}, out=tmp_path / "r", echo=quiet
+    )
     result = es_ray.evaluate(run, episodes=3, workers=2, max_steps=60)
     assert result["episodes"] == 3 and len(result["returns"]) == 3 and result["max_episode_steps"] == 60
     assert result["mean"] == pytest.approx(np.mean(result["returns"]))

@@ -119,8 +119,8 @@ def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(no_ray, tmp
     repeats what is pending, and goes on once a node with the missing CPU joins."""
     from ray.cluster_utils import Cluster
 
-    from es_ray.runtime.launch import run_training as train
     from es_ray.runtime import resources
+    from es_ray.runtime.launch import run_training as train
 
     monkeypatch.setattr(resources, "REPORT_S", 0.5)
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from helpers import small_cartpole
 
-from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.fork import fork
+from es_ray.runtime.launch import run_training as train
 
 QUIET = dict(echo=lambda _: None)
 

@@ -14,8 +14,8 @@ from es_ray.errors import ConfigError
 from es_ray.optimizers.ga import DeepGA, theta_of
 from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.search import ParentSearch
-from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
+from es_ray.runtime.launch import run_training as train
 
 D, LAM, T, SIGMA, V, E = 30, 16, 4, 0.1, 3, 2
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from es_ray.config import dump_yaml, load_config
-from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
+from es_ray.runtime.launch import run_training as train
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = dict(echo=lambda _: None)

@@ -14,8 +14,8 @@ from es_ray.config import load_config
 from es_ray.errors import ConfigError
 from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.novelty import NSES, NSRES, novelty
-from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
+from es_ray.runtime.launch import run_training as train
 
 D, LAM, M = 12, 10, 3
 

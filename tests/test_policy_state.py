@@ -13,9 +13,9 @@ from es_ray.policies import obs_norm
 from es_ray.policies import state as policy_state
 from es_ray.policies.networks import make_policy
 from es_ray.policies.obs_norm import CLIP, MIN_VAR, Moments, ObservationStatistic
-from es_ray.runtime.launch import run_training as train
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.policy_source import load_source
+from es_ray.runtime.launch import run_training as train
 from es_ray.seeding import TRAIN_EPISODE, episode_seed
 
 QUIET = {"echo": lambda _: None}

@@ -5,8 +5,8 @@ counts as one episode of one step and one frame, so budgets, metrics rows and th
 accounting read as for an environment. The rest is shared with episodes: the same workers and
 noise table, the search state put once per generation, the same seeds for the same candidate
 on any worker. A call that raises or returns something that is not a finite number is a
-failed candidate: its Score carries the error and a NaN, and the driver ranks it worst
-(es_ray.runtime.training).
+failed candidate: its Score carries the error and a NaN, which every strategy ranks worst
+(es_ray.optimizers.base.sanitize); the driver counts and reports them (es_ray.runtime.training).
 """
 
 from __future__ import annotations

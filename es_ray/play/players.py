@@ -9,6 +9,7 @@ from es_ray.config import Config, ConfigError
 from es_ray.envs.make import check_env, make_env
 from es_ray.play.objective import ObjectiveEvaluator, ObjectiveParams, theta0_of
 from es_ray.play.rollout import Evaluator, build_policy
+from es_ray.registry import POLICIES
 
 
 def make_evaluator(config: Config, table: np.ndarray | None, policy_state: dict | None = None):
@@ -38,6 +39,8 @@ def check_playable(config: Config) -> None:
     objective's θ₀ can be read and has objective.dim numbers. A ConfigError otherwise."""
     if config.objective.function is None:
         check_env(config.env)
+        if config.policy.name not in POLICIES.entries and config.policy.name != "auto":
+            check_policy_plugin(config)
         return
     try:
         theta0_of(config.objective)
@@ -45,3 +48,20 @@ def check_playable(config: Config) -> None:
         raise ConfigError(
             "objective.theta0", str(exc).removeprefix("objective.theta0 "), "a .npy file of objective.dim numbers"
         ) from None
+
+
+def check_policy_plugin(config: Config) -> None:
+    """A policy of the user's is built once on the environment, so that a network that does not
+    fit it (wrong input or output size, a constructor that raises) is named before Ray starts."""
+    env = make_env(config.env)
+    try:
+        build_policy(config, env)
+    except Exception as exc:  # the user's constructor or forward may raise anything
+        raise ConfigError(
+            "policy.name",
+            f"policy {config.policy.name!r} on {env.observation_space} → {env.action_space}: "
+            f"{type(exc).__name__}: {exc}",
+            "a torch.nn.Module built as MyNet(observation_space, action_space, **policy.kwargs), one output per action",
+        ) from None
+    finally:
+        env.close()

@@ -219,7 +219,9 @@ class Training:
     def _commit(self, gen: int, t_gen: float, perturbations, scores, eval_return, search, validation=None) -> dict:
         """The end of a generation: counters, the update, the policy state, metrics, checkpoints."""
         returns = np.array([s.ret for s in scores], dtype=np.float64)
-        failed = [s for s in scores if not math.isfinite(s.ret)]  # an objective's candidates that raised or gave NaN
+        # An objective's candidates that raised or gave NaN: a strategy told NaN ranks it worst
+        # (es_ray.optimizers.base.sanitize); the row counts them.
+        failed = [s for s in scores if not math.isfinite(s.ret)]
         if failed and len(failed) == len(scores):  # nothing to learn from: stop before anything is committed
             raise CandidateError(
                 f"generation {gen}: all {len(scores)} candidates failed, the first with: {failed[0].error}"
@@ -242,7 +244,7 @@ class Training:
             told = {} if validation is None else {"validation": self._validation_means(validation)}
             if self.behaviour:
                 told["behaviours"] = [s.behaviour for s in scores]
-            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, ranked_worst(returns), **told)))
+            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
         state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
@@ -280,8 +282,8 @@ class Training:
     def _validation_means(self, validation: list[Score]) -> list[float]:
         """The mean return of each validation candidate (its episodes are consecutive)."""
         repeats = self.opt.validation_episodes
-        returns = ranked_worst(np.array([s.ret for s in validation], dtype=np.float64))
-        return [float(r) for r in returns.reshape(-1, repeats).mean(axis=1)]
+        returns = np.array([s.ret for s in validation], dtype=np.float64).reshape(-1, repeats)
+        return [float(r) for r in returns.mean(axis=1)]
 
     def _snapshot(self, mark: str | None = None) -> ckpt.Checkpoint:
         """The last finished generation, as a checkpoint holds it (call with the commit lock held)."""
@@ -339,21 +341,6 @@ class Training:
 
 class CandidateError(RuntimeError):
     """Every candidate of a generation failed (an objective that raises or returns NaN each time)."""
-
-
-def ranked_worst(returns: np.ndarray) -> np.ndarray:
-    """The scores a strategy is told: a failed candidate's NaN becomes a value below every
-    finite score of its generation, by the generation's spread (1 if they are all equal), so
-    that rank-based strategies rank it last and value-based ones (PGPE's baseline, OpenAI ES
-    without ranks) see a bad but finite score. Returns without failures come back unchanged."""
-    bad = ~np.isfinite(returns)
-    if not bad.any() or bad.all():
-        return returns
-    finite = returns[~bad]
-    spread = float(finite.max() - finite.min()) or 1.0
-    out = returns.copy()
-    out[bad] = finite.min() - spread
-    return out
 
 
 def chunk_size(config: Config, num_workers: int) -> int | None:
