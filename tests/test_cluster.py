@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from es_ray.config import load_config
+from es_ray.config import ConfigError, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CPUS = 400  # 399 training workers + 1 evaluation worker
@@ -237,3 +237,61 @@ def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert again.returncode == 0 and "resuming the sweep" in again.stdout
     assert [line for line in again.stdout.splitlines() if line.startswith("best trial: ")] == best
+
+
+CLUSTER_PLUGIN = '''
+"""A user's objective that exists only in this folder: no node imports it but through py_modules."""
+import numpy as np
+
+
+def value(params, seed):
+    return -float(np.sum((params.astype(np.float64) - 0.5) ** 2))
+'''
+
+
+def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_path):
+    """The objective's package is on no node's import path: without ray.runtime_env the config is
+    refused before Ray; with py_modules naming it, a run on a two-node cluster trains with it on
+    both nodes, as on one Ray started here, bit for bit."""
+    import sys
+
+    from ray.cluster_utils import Cluster
+
+    import es_ray
+
+    package = tmp_path / "user_code" / "cluster_plugin"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(CLUSTER_PLUGIN)
+    sets = {
+        "objective.function": "cluster_plugin:value",
+        "objective.dim": 6,
+        "optimizer.lam": 12,
+        "optimizer.mu": 3,
+        "noise.size": 100_000,
+        "workers.num": 2,
+        "workers.chunk_size": 1,
+        "eval.episodes": 1,
+        "eval.num_cpus": 0,
+        "stop.eval_return": None,
+        "stop.generations": 3,
+    }
+    quiet = lambda line: None  # noqa: E731
+    with pytest.raises(ConfigError, match=r"^objective\.function: .*cannot import 'cluster_plugin'"):
+        es_ray.train(overrides=sets, out=tmp_path / "none", echo=quiet)
+    runtime_env = {"py_modules": [str(package)]}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        cluster.add_node(num_cpus=1)
+        run = es_ray.train(
+            overrides=sets, out=tmp_path / "cluster", address=cluster.address, runtime_env=runtime_env, echo=quiet
+        )
+        info = json.loads((tmp_path / "cluster" / "run.json").read_text())
+    finally:
+        cluster.shutdown()
+        sys.modules.pop("cluster_plugin", None)
+    assert run.stop == "generations" and info["ray_nodes"] == 2
+    assert len({w["node_id"] for w in info["workers"]}) == 2  # one worker on each node imported it
+    assert run.config.ray.runtime_env == runtime_env  # saved with the run: a resume gets it too
+    local = es_ray.train(overrides=sets, out=tmp_path / "local", runtime_env=runtime_env, echo=quiet)
+    sys.modules.pop("cluster_plugin", None)
+    assert local.theta.tobytes() == run.theta.tobytes()

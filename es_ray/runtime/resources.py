@@ -8,6 +8,7 @@ so the job goes on and says every `REPORT_S` seconds what it is still waiting fo
 
 from __future__ import annotations
 
+import copy
 import os
 import threading
 from dataclasses import dataclass
@@ -96,7 +97,7 @@ def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connect
     initialised in this process is used as it is: it cannot take a runtime_env any more."""
     import logging
 
-    runtime_env = runtime_env or None
+    runtime_env = copy.deepcopy(runtime_env) or None  # ray.init rewrites it in place (local paths → gcs:// URIs)
     if ray.is_initialized():
         if runtime_env:
             raise ConfigError(
