@@ -1,0 +1,123 @@
+"""The example plug-in package, examples/es_ray_plugin_example: installed with pip (into a folder
+of its own), its entry points make `cem`, `tiny_mlp` and `shifted_rastrigin` valid names. Its
+strategy trains its network on its environment and its objective, through `python -m es_ray.run`
+and through `es_ray.train`, on 2 workers, bit-identical with 1 worker and after a resume."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import es_ray
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "es_ray_plugin_example"
+
+COMMON = [
+    "optimizer.name=cem",
+    "optimizer.lam=12",
+    "noise.size=100000",
+    "workers.chunk_size=1",
+    "eval.episodes=1",
+    "eval.num_cpus=0",
+    "stop.eval_return=null",
+    "checkpoint.every=1",
+]
+ON_ITS_ENV = [*COMMON, "policy.name=tiny_mlp", "policy.kwargs={hidden: 4}"]
+ON_ITS_ENV += ["env.id=es_ray_plugin_example.envs:PluginCorridor-v0", "env.max_episode_steps=60"]
+ON_ITS_OBJECTIVE = [*COMMON, "objective.function=shifted_rastrigin", "objective.dim=8", "objective.kwargs={noise: 0.1}"]
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """`pip install` of the example into a folder that is on no path until a test puts it there."""
+    work = tmp_path_factory.mktemp("example")
+    source = shutil.copytree(EXAMPLE, work / "source")  # pip builds in the source folder: not in the repository
+    target = work / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", target, source],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    return target
+
+
+def cli(args: list[str], site: Path, timeout: int = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.run(
+        [sys.executable, "-m", "es_ray.run", *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT
+    )
+
+
+def sets(overrides: list[str]) -> list[str]:
+    return [a for s in overrides for a in ("--set", s)]
+
+
+def theta(run_dir: Path) -> bytes:
+    return np.load(run_dir / "theta.npy").tobytes()
+
+
+def test_installed_names_through_the_command_line(installed, tmp_path):
+    """CEM + TinyMLP on the Corridor: 1 worker for 3 generations, and 2 workers for 2 then
+    resumed to 3, end on the same θ; the help lists the installed names."""
+    assert all(name in cli(["--help"], installed).stdout for name in ("cem", "tiny_mlp", "shifted_rastrigin"))
+    one = cli([*sets([*ON_ITS_ENV, "workers.num=1", "stop.generations=3"]), "--out", str(tmp_path / "one")], installed)
+    assert one.returncode == 0, one.stderr[-3000:]
+    two = cli([*sets([*ON_ITS_ENV, "workers.num=2", "stop.generations=2"]), "--out", str(tmp_path / "two")], installed)
+    assert two.returncode == 0, two.stderr[-3000:]
+    resumed = cli(["--resume", str(tmp_path / "two"), "--set", "stop.generations=3"], installed)
+    assert resumed.returncode == 0 and "resumed from checkpoint gen_000002" in resumed.stdout, resumed.stderr[-3000:]
+    assert theta(tmp_path / "one") == theta(tmp_path / "two")
+    args = [*sets([*ON_ITS_OBJECTIVE, "workers.num=2", "stop.generations=3"]), "--out", str(tmp_path / "f")]
+    objective = cli(args, installed)
+    assert objective.returncode == 0 and "stopped: generations after 3 generations" in objective.stdout
+    assert np.load(tmp_path / "f" / "theta.npy").any()  # it moved from θ₀ = 0
+
+
+@pytest.fixture
+def ray_with_example(shared_ray, installed, monkeypatch):
+    """A local Ray whose processes see the installed example (as a cluster would after `pip
+    install` on every node); this process too, for the config's checks."""
+    import ray
+
+    shared_ray.stop()
+    monkeypatch.syspath_prepend(str(installed))
+    ray.init(
+        address="local",
+        num_cpus=4,
+        include_dashboard=False,
+        logging_level=logging.WARNING,
+        runtime_env={"env_vars": {"PYTHONPATH": str(installed)}},
+    )
+    yield
+    ray.shutdown()
+    for name in [m for m in sys.modules if m.startswith("es_ray_plugin_example")]:
+        del sys.modules[name]
+
+
+def test_installed_names_through_the_python_api(ray_with_example, installed, tmp_path):
+    """The same through es_ray.train: the objective with 1 worker, and with 2 workers resumed,
+    end on the same θ; CEM climbs; the network trains on the environment and plays outside."""
+    quiet = lambda line: None  # noqa: E731
+    first = [*ON_ITS_OBJECTIVE, "workers.num=1", "stop.generations=3"]
+    one = es_ray.train(overrides=first, out=tmp_path / "a", echo=quiet)
+    es_ray.train(overrides=[*ON_ITS_OBJECTIVE, "workers.num=2", "stop.generations=2"], out=tmp_path / "b", echo=quiet)
+    resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], echo=quiet)
+    assert one.theta.tobytes() == resumed.theta.tobytes()
+    assert type(resumed.config.optimizer.params).__name__ == "CEMParams"
+    rows = one.metrics
+    assert rows[-1]["train_max"] > rows[0]["train_min"] and all(r["failed"] == 0 for r in rows)
+    env_run = [*ON_ITS_ENV, "workers.num=2", "stop.generations=2"]
+    on_env = es_ray.train(overrides=env_run, out=tmp_path / "e", echo=quiet)
+    assert on_env.stop == "generations" and es_ray.load_policy(on_env).network.module.__class__.__name__ == "TinyMLP"
+    policy = es_ray.load_policy(on_env)
+    obs, _ = policy.make_env().reset(seed=0)
+    assert policy.act(obs) in (0, 1)
