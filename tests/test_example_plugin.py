@@ -121,3 +121,24 @@ def test_installed_names_through_the_python_api(ray_with_example, installed, tmp
     policy = es_ray.load_policy(on_env)
     obs, _ = policy.make_env().reset(seed=0)
     assert policy.act(obs) in (0, 1)
+
+
+def test_cem_update_follows_its_equations(monkeypatch):
+    """One CEM generation against eqs. (1) and (2) written out: the elite's mean and variance."""
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    from es_ray_plugin_example.cem import CEM
+
+    from es_ray.optimizers.noise import NoiseTable
+
+    table = np.random.default_rng(0).standard_normal(5_000).astype(np.float32)
+    noise = NoiseTable(table, 6)
+    opt = CEM(np.ones(6, np.float32), noise, lam=10, sigma=0.5, elite_frac=0.3, extra_noise=0.01)
+    offspring = opt.ask(np.random.default_rng(1))
+    z = np.stack([1.0 + 0.5 * noise.get(p.index).astype(np.float64) for p in offspring])
+    scores = -np.sum(z**2, axis=1)
+    elite = z[np.argsort(-scores)[:3]]  # ⌈0.3 · 10⌉ = 3
+    opt.tell(offspring, scores)
+    np.testing.assert_allclose(opt.theta, elite.mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(opt.scale, np.sqrt(elite.var(axis=0) + 0.01), rtol=1e-6)
+    for name in [m for m in sys.modules if m.startswith("es_ray_plugin_example")]:
+        del sys.modules[name]
