@@ -120,11 +120,59 @@ def test_documented_imports_keep_working():
 
 def test_readme_library_example_runs(capsys):
     """The README's Python example, as written, minimises the sphere."""
-    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
-    assert blocks, "the README has no python example"
-    exec(compile(blocks[0], "README.md", "exec"), {})
+    exec(compile(_readme_block("import numpy as np\n"), "README.md", "exec"), {})
     printed = float(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed < 1e-3
+
+
+def _readme_block(first_line: str) -> str:
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    found = [b for b in blocks if b.startswith(first_line)]
+    assert found, f"the README has no python example starting {first_line!r}"
+    return found[0]
+
+
+def test_readme_api_example_runs(ray_local, tmp_path, monkeypatch, capsys):
+    """The README's Python API example, as written (in a scratch folder: its run directory
+    goes to runs/), trains CartPole until its callback stops it, evaluates it and acts with it."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "configs").symlink_to(ROOT / "configs")
+    exec(compile(_readme_block("import es_ray\n"), "README.md", "exec"), {})
+    lines = capsys.readouterr().out.strip().splitlines()
+    stop, path, eval_return, shape = lines[-2].split(" ", 3)
+    assert stop == "callback" and float(eval_return) >= 200 and Path(path).parent.name == "runs"
+    mean, action = lines[-1].split()
+    assert float(mean) > 100 and action in ("0", "1")
+
+
+def test_readme_plugins_file_trains_through_the_commands_it_shows(tmp_path):
+    """`my_plugins.py` from the README, and the two commands below it, as written (with a
+    smaller noise table and the commands' other keys unchanged)."""
+    import shlex
+    import subprocess
+    import sys
+
+    (tmp_path / "my_plugins.py").write_text(_readme_block("# my_plugins.py\n"))
+    text = (ROOT / "README.md").read_text()
+    commands = re.findall(
+        r"^(python -m es_ray\.run --set optimizer\.name=my_plugins.*?)(?<!\\)$",
+        text.replace("\\\n    ", ""),
+        flags=re.M,
+    )
+    assert len(commands) == 2, commands
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    for k, command in enumerate(commands):
+        args = shlex.split(command)[3:] + ["--set", "noise.size=1000000", "--set", "stop.generations=20"]
+        args += ["--set", "workers.num=1", "--set", "eval.num_cpus=0", "--out", str(tmp_path / f"run{k}")]
+        proc = subprocess.run(
+            [sys.executable, "-m", "es_ray.run", *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=tmp_path,
+            timeout=300,
+        )
+        assert proc.returncode == 0 and "stopped: " in proc.stdout, proc.stderr[-3000:]
 
 
 def _resolves(dotted: str) -> bool:

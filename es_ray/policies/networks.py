@@ -258,14 +258,15 @@ class LinearPolicy(MLPPolicy):
 
 
 class ModulePolicy(MLPPolicy):
-    """Any `torch.nn.Module` of the user's as a policy (`policy.name: package.module:MyNet`):
-    built as `MyNet(observation_space, action_space, **policy.kwargs)` and called on a batch of
+    """Any `torch.nn.Module` of the user's as a policy (`policy.name: package.module:MyNet`, a
+    module class or a function returning a module): built as `MyNet(observation_space,
+    action_space, **policy.kwargs)` and called on a batch of
     one observation (float32, shaped as the space), its outputs mapped to an action as the MLP's
     are (Discrete: argmax; Box: clip or tanh, with `obs_norm` and `action_noise` as for mlp).
     Its parameters become views into the one flat buffer; θ₀ is the module's own initialisation,
     drawn under a torch seed taken from the run's seed (the same on every machine)."""
 
-    def __init__(self, module_class: type, observation_space: gym.Space, action_space: gym.Space, kwargs: dict, **io):
+    def __init__(self, module_class, observation_space: gym.Space, action_space: gym.Space, kwargs: dict, **io):
         FlatPolicy.__init__(self)
         self.module_class, self.kwargs = module_class, dict(kwargs)
         self.spaces = (observation_space, action_space)
@@ -530,10 +531,15 @@ class NaturePolicy(FlatPolicy):
 
 
 def check_policy_class(obj) -> None:
-    """What a policy plug-in must be (es_ray.registry's validator): a FlatPolicy subclass, or
-    any torch.nn.Module subclass (played through `ModulePolicy`)."""
-    if not (isinstance(obj, type) and issubclass(obj, nn.Module)):
-        raise TypeError(f"{obj!r} is not a torch.nn.Module subclass (nor an es_ray.policies.networks.FlatPolicy)")
+    """What a policy plug-in must be (es_ray.registry's validator): a FlatPolicy subclass, or a
+    torch.nn.Module subclass or a function returning a module (played through `ModulePolicy`)."""
+    module_class = isinstance(obj, type) and issubclass(obj, nn.Module)
+    factory = callable(obj) and not isinstance(obj, type)
+    if not (module_class or factory):
+        raise TypeError(
+            f"{obj!r} is not a torch.nn.Module subclass or a function returning one "
+            "(nor an es_ray.policies.networks.FlatPolicy)"
+        )
 
 
 def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> FlatPolicy:
@@ -543,7 +549,7 @@ def make_policy(cfg: PolicyConfig, observation_space: gym.Space, action_space: g
     if name == "auto":
         name = "nature" if len(observation_space.shape) == 3 else "mlp"
     cls = POLICIES.get(name)
-    if issubclass(cls, FlatPolicy):
+    if isinstance(cls, type) and issubclass(cls, FlatPolicy):
         return cls.from_config(cfg, observation_space, action_space)
     obs_norm = MLPPolicy._options(cfg, observation_space, action_space)
     return ModulePolicy(cls, observation_space, action_space, cfg.kwargs, **obs_norm)
