@@ -25,6 +25,7 @@ lists, `sweep.samples` repeats the grid over seeds; other top-level keys overrid
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import shutil
@@ -34,7 +35,7 @@ from pathlib import Path
 import yaml
 
 from es_ray.cli import ArgParser, fail, read_runtime_env
-from es_ray.config import Config, ConfigError, load_config, to_dict
+from es_ray.config import Config, ConfigError, build_config, load_config, to_dict
 from es_ray.play.players import check_playable
 from es_ray.registry import names_help
 
@@ -88,10 +89,19 @@ def trial_config(base: str | None, sets: list[str], overrides: dict, notes: list
     return load_config(base, sets + [f"{k}={json.dumps(v)}" for k, v in overrides.items()], notes=notes)
 
 
-def resolved_sets(base: str | None, sets: list[str]) -> list[str]:
-    """The base config and overrides as KEY=VALUE lines, so trials need no file (they run in
-    other directories, maybe on other nodes)."""
-    return flatten(to_dict(load_config(base, sets)))
+def resolved_base(base: str | None, sets: list[str]) -> dict:
+    """The base config with the --set overrides, as the YAML's mapping, so that trials need no
+    file (they run in other directories, maybe on other nodes)."""
+    return to_dict(load_config(base, sets))
+
+
+def trial_config_of(params: dict) -> Config:
+    """A trial's config: the base mapping with the trial's values over it; a grid value that
+    switches optimizer.name drops the base's keys the strategy does not take, as --set does."""
+    overrides = [f"{k}={json.dumps(v)}" for k, v in params["overrides"].items()]
+    if "base" not in params:  # a sweep started by es_ray 0.2.0 holds KEY=VALUE lines
+        return load_config(None, params["sets"] + overrides)
+    return build_config(copy.deepcopy(params["base"]), overrides)
 
 
 def trial_resources(config: Config):
@@ -113,7 +123,7 @@ def run_trial(params: dict) -> None:
     from es_ray.runs.rundir import RunDir
     from es_ray.runtime.driver import Driver, generations
 
-    config = trial_config(None, params["sets"], params["overrides"])
+    config = trial_config_of(params)
     runs_root = Path(params["runs_root"])
     run_dir = current_run_dir(runs_root, tune.get_context().get_trial_name())
     resume = ckpt.latest_valid(run_dir, warn=lambda _: None) is not None
@@ -376,7 +386,7 @@ def main(argv=None) -> int:
             overrides = {k: tune.grid_search(v) for k, v in grid.items()}
             for key in mutations:  # a perturbed key not in the grid starts at the base config's value
                 overrides.setdefault(key, config_value(first, key))
-            param_space = {"sets": resolved_sets(base, sets), "runs_root": str(out / "runs"), "overrides": overrides}
+            param_space = {"base": resolved_base(base, sets), "runs_root": str(out / "runs"), "overrides": overrides}
             tuner = tune.Tuner(
                 trainable,
                 param_space=param_space,

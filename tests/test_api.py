@@ -149,3 +149,13 @@ def test_the_run_command_is_a_thin_layer_over_the_api(tmp_path):
         timeout=60,
     )
     assert proc.returncode == 2 and proc.stderr.startswith("error: --runtime-env: no such file"), proc.stderr
+    (tmp_path / "list.yaml").write_text("[1, 2]\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.tune", "--grid", "seed=1,2", "--runtime-env", str(tmp_path / "list.yaml")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --runtime-env: "), proc.stderr
+    assert "does not hold a mapping" in proc.stderr

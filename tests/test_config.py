@@ -290,3 +290,18 @@ def test_switching_strategy_on_the_command_line_drops_the_files_keys_with_a_note
         "note: optimizer.name is openai (the file says canonical): dropped the file's optimizer.mu, which openai "
         "does not take"
     ]
+
+
+def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
+    """A trial's config comes from the base mapping with its grid values over it: a value that
+    switches optimizer.name drops the base file's keys the strategy does not take (mu, csa, …)."""
+    from es_ray import tune
+
+    base = tune.resolved_base(str(ROOT / "configs/cartpole.yaml"), ["stop.generations=3"])
+    assert "mu" in base["optimizer"]
+    ga = tune.trial_config_of({"base": base, "overrides": {"optimizer.name": "ga", "optimizer.lam": 40}})
+    assert ga.optimizer.name == "ga" and ga.optimizer.lam == 40 and ga.stop.generations == 3
+    canonical = tune.trial_config_of({"base": base, "overrides": {"optimizer.mu": 3}})
+    assert canonical.optimizer.name == "canonical" and canonical.optimizer.mu == 3
+    old = tune.trial_config_of({"sets": ["stop.generations=2"], "overrides": {"seed": 4}})  # 0.2.0's sweeps
+    assert old.seed == 4 and old.stop.generations == 2
