@@ -111,6 +111,22 @@ def resume_config(run: Path, overrides: list[str]) -> Config:
     return load_config(run / "config.yaml", overrides, saved=True)
 
 
+def check_resumable(run: Path) -> None:
+    """Before any actor starts: the run has a valid checkpoint to resume from; otherwise one
+    ConfigError that names each checkpoint and why it cannot be used."""
+    from es_ray.runs import checkpoint as ckpt
+
+    skipped: list[str] = []
+    if ckpt.latest_valid(run, warn=skipped.append) is not None:
+        return  # the driver skips the damaged ones again, and says so
+    why = "; ".join(line.removeprefix("warning: skipping corrupt checkpoint: ") for line in skipped)
+    raise ConfigError(
+        "--resume",
+        f"{str(run)!r} has no valid checkpoint" + (f" ({why})" if why else " (none was written)"),
+        "a run with a valid checkpoint; or start again from its config: --config RUN/config.yaml --out NEW",
+    )
+
+
 def check_out_dir(out: Path | None) -> None:
     if out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(
@@ -139,6 +155,7 @@ def prepare(
         if config is not None or out is not None or fork is not None:
             raise ConfigError("resume", "takes the config and directory of the run", "no config, out or fork with it")
         chosen, run_dir = resume_config(Path(resume), sets), Path(resume)
+        check_resumable(run_dir)
     elif fork is not None:
         from es_ray.runs.fork import fork as fork_run
         from es_ray.runs.fork import forked_config, source_checkpoint

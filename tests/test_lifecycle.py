@@ -309,18 +309,64 @@ def test_more_workers_than_cpus_is_an_error_within_seconds(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_resume_falls_back_past_a_corrupt_checkpoint(ray_local, tmp_path):
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _flip_one_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+DAMAGE = {  # what happens to a checkpoint on a real disk: a write cut short, a flipped bit, a lost file
+    "truncated": lambda c: _truncate(c / "theta.npy"),
+    "one byte flipped": lambda c: _flip_one_byte(c / "optimizer.npz"),
+    "a file deleted": lambda c: (c / "theta.npy").unlink(),
+}
+
+
+def test_resume_falls_back_past_a_damaged_checkpoint(ray_local, tmp_path):
+    """Each damage to the newest checkpoint: --resume warns, names it, resumes from the older
+    one and ends bit-identical to the uninterrupted run."""
+    import shutil
+
     run = tmp_path / "run"
     train(cartpole("stop.generations=4"), run, **QUIET)
     straight = np.load(run / "theta.npy")  # the θ of the run as it first finished, uninterrupted
-    newest = ckpt.list_checkpoints(run)[-1]
-    (newest / "optimizer.npz").write_bytes(b"garbage")
-    (run / "theta.npy").unlink()  # written again by the resumed run
-    lines = []
-    train(cartpole("stop.generations=4"), run, resume=True, echo=lines.append)
-    assert any("skipping corrupt checkpoint" in line and newest.name in line for line in lines)
-    assert any("resumed from checkpoint gen_000003" in line for line in lines)
-    assert np.load(run / "theta.npy").tobytes() == straight.tobytes()
+    for name, damage in DAMAGE.items():
+        copy = tmp_path / name.replace(" ", "_")
+        shutil.copytree(run, copy)
+        newest = ckpt.list_checkpoints(copy)[-1]
+        damage(newest)
+        (copy / "theta.npy").unlink()  # written again by the resumed run
+        lines = []
+        train(cartpole("stop.generations=4"), copy, resume=True, echo=lines.append)
+        assert any("skipping corrupt checkpoint" in line and newest.name in line for line in lines), (name, lines)
+        assert any("resumed from checkpoint gen_000003" in line for line in lines), name
+        assert np.load(copy / "theta.npy").tobytes() == straight.tobytes(), name
+
+
+def test_resume_with_every_checkpoint_damaged_is_one_error_before_ray(tmp_path):
+    """No valid checkpoint left: `--resume` is one `error:` line naming each and why, exit 2,
+    and no Ray started (decided before any actor)."""
+    for g in (1, 2):
+        make_checkpoint(tmp_path / "run", g, np.ones(4, np.float32))
+    (tmp_path / "run" / "config.yaml").write_text((ROOT / "configs" / "cartpole.yaml").read_text())
+    DAMAGE["truncated"](tmp_path / "run" / "checkpoints" / "gen_000002")
+    DAMAGE["a file deleted"](tmp_path / "run" / "checkpoints" / "gen_000001")
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--resume", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: --resume: ") and "has no valid checkpoint" in lines[0]
+    assert "gen_000002" in lines[0] and "gen_000001" in lines[0] and "Traceback" not in proc.stderr
+    assert "Ray" not in proc.stdout + proc.stderr.replace("error: --resume", "")
 
 
 def test_sigkilled_worker_mid_generation(ray_local, tmp_path):
