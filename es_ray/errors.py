@@ -1,4 +1,5 @@
-"""The one error type of bad input, shared by the config, the registries and the plug-ins."""
+"""The two kinds of error a user acts on: bad input (`ConfigError`, exit status 2, before Ray
+starts) and a run that had to stop (`RunError`, exit status 1, its checkpoints kept)."""
 
 from __future__ import annotations
 
@@ -13,3 +14,9 @@ class ConfigError(ValueError):
 
     def __reduce__(self):  # picklable, so Ray can carry it back from a worker
         return ConfigError, (self.key, self.problem, self.allowed)
+
+
+class RunError(RuntimeError):
+    """A run stopped for a reason the user can act on (a full disk, an environment that keeps
+    raising, an objective that fails on every candidate); the message is one line. Raised on
+    the driver, it reaches `es_ray.train` as itself, not wrapped in Ray's RayTaskError."""

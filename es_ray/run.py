@@ -15,7 +15,9 @@ import sys
 from es_ray.api import prepare
 from es_ray.cli import ArgParser, fail, read_runtime_env
 from es_ray.config import ConfigError
+from es_ray.errors import RunError
 from es_ray.registry import names_help
+from es_ray.runs.rundir import DiskWriteError
 from es_ray.runtime.launch import Interrupted, actor_error_reason, catch_signals, run_training
 
 __all__ = ["main", "actor_error_reason", "Interrupted"]
@@ -76,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except ConfigError as exc:  # asked for more CPUs than this Ray has
         return fail(exc)
+    except RunError as exc:  # the run had to stop: a full disk, an environment that keeps raising, …
+        kept = "" if isinstance(exc, DiskWriteError) else f" (checkpoints in {out} are kept)"  # it says which
+        print(f"error: {exc}{kept}", file=sys.stderr)
+        return 1
     except ray.exceptions.RayTaskError as exc:
         cause = exc.as_instanceof_cause()
         print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)

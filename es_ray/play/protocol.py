@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from es_ray.errors import RunError
 from es_ray.optimizers.noise import Perturbation
 
 
@@ -56,6 +57,6 @@ class WorkerInfo:
     pid: int
 
 
-class EpisodeError(RuntimeError):
+class EpisodeError(RunError):
     """An environment kept raising after its retries; carries the env id and the cause. Raised
     in a worker, it reaches the driver inside Ray's RayTaskError (es_ray.runtime.pool)."""

@@ -60,6 +60,14 @@ def save(run_dir: str | Path, ckpt: Checkpoint) -> Path:
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
+    try:
+        return _write(tmp, final, ckpt)
+    except BaseException:  # a full disk, an I/O error: the half-written one goes, the older ones stay
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _write(tmp: Path, final: Path, ckpt: Checkpoint) -> Path:
     np.save(tmp / "theta.npy", ckpt.theta)
     arrays = {k: np.asarray(v) for k, v in ckpt.optimizer.items()}
     np.savez(tmp / "optimizer.npz", **arrays)

@@ -3,6 +3,8 @@ policy state beside it (policy_state.npz) for policies that have one."""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import math
 import platform
@@ -13,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from es_ray.config import Config, dump_yaml
+from es_ray.errors import RunError
 from es_ray.policies import state as policy_state
+from es_ray.runs.checkpoint import list_checkpoints
 
 PACKAGES = ("es_ray", "ray", "torch", "gymnasium", "ale-py", "numpy", "opencv-python-headless")
 
@@ -43,6 +47,28 @@ def _json_safe(value):
     return value
 
 
+class DiskWriteError(RunError):
+    """Writing the run directory failed (a full disk, an I/O error, a read-only directory): the
+    run stops; what was written before, its newest checkpoint included, stays valid."""
+
+
+@contextlib.contextmanager
+def disk_writes(run_path: Path):
+    """Turn an OSError while writing the run directory into one `DiskWriteError` line that
+    names the path, the cause, the newest intact checkpoint and how to continue."""
+    try:
+        yield
+    except OSError as exc:
+        where = exc.filename or run_path
+        cause = f"{exc.strerror or exc}" + (f" ({errno.errorcode[exc.errno]})" if exc.errno in errno.errorcode else "")
+        kept = list_checkpoints(run_path)
+        intact = f"its newest checkpoint, {kept[-1].name}, is intact" if kept else "no checkpoint was written yet"
+        raise DiskWriteError(
+            f"cannot write {where}: {cause}; the run stopped and {intact}: "
+            f"free space, then continue with: python -m es_ray.run --resume {run_path}"
+        ) from None
+
+
 class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -58,8 +84,19 @@ class RunDir:
         tmp.replace(self.path / name)
 
     def append_metrics(self, row: dict) -> None:
-        with open(self.path / "metrics.jsonl", "a") as f:
-            f.write(json.dumps({k: _json_safe(v) for k, v in row.items()}) + "\n")
+        """One line, written whole or not at all: a write that fails part-way (a full disk) is
+        cut back off, so that every line stays parseable for a resume."""
+        data = (json.dumps({k: _json_safe(v) for k, v in row.items()}) + "\n").encode()
+        with open(self.path / "metrics.jsonl", "ab", buffering=0) as f:
+            start = f.tell()
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[f.write(view) :]
+            except OSError:
+                with contextlib.suppress(OSError):
+                    f.truncate(start)
+                raise
 
     def save_array(self, name: str, array: np.ndarray) -> None:
         """`np.save` to a temporary name, then rename: a reader never sees half a file."""

@@ -15,6 +15,7 @@ from pathlib import Path
 import ray
 
 from es_ray.config import Config
+from es_ray.errors import RunError
 from es_ray.runs.metrics import format_row
 from es_ray.runtime import resources
 
@@ -100,6 +101,10 @@ def run_training(
             if m["stop"]:
                 echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
                 return m
+    except ray.exceptions.RayTaskError as exc:  # the driver raised: its own kind of stop comes out as itself
+        if isinstance(exc.cause, RunError):
+            raise exc.cause from None
+        raise
     except (Interrupted, KeyboardInterrupt) as stop:
         line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})")
         if isinstance(stop, Interrupted):

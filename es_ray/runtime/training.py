@@ -20,6 +20,7 @@ import ray
 
 from es_ray.config import Config, to_dict
 from es_ray.envs.behaviour import resolve as behaviour_name
+from es_ray.errors import RunError
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_run
 from es_ray.optimizers.noise import Perturbation
@@ -31,7 +32,7 @@ from es_ray.runs.budget import Budget, Progress
 from es_ray.runs.checkpoint_writer import CheckpointWriter
 from es_ray.runs.metrics import MetricsLog
 from es_ray.runs.resume import Counters, resume_point
-from es_ray.runs.rundir import RunDir, versions
+from es_ray.runs.rundir import RunDir, disk_writes, versions
 from es_ray.runtime.noise_table import noise_seed, place_noise_table
 from es_ray.runtime.pool import Members, WorkerPool
 from es_ray.runtime.resources import eval_cpus
@@ -127,10 +128,11 @@ class Training:
             "eval_worker": vars(eval_info) if eval_info else None,
             "config": to_dict(config),
         }
-        if self.resumed_generation is None:
-            self.run.create(config, run_info)
-        else:
-            self.run.record_resume(config, run_info, self.resumed_generation)
+        with disk_writes(self.run.path):
+            if self.resumed_generation is None:
+                self.run.create(config, run_info)
+            else:
+                self.run.record_resume(config, run_info, self.resumed_generation)
         return 0
 
     # ------------------------------------------------------------------ one generation
@@ -267,15 +269,16 @@ class Training:
             "failed": len(failed),
         }
         self.behaviour_episodes = 0
-        self.metrics.add(row)
-        mark_line = self.checkpoints.after_generation(self.generation, stop, progress, self._snapshot)
+        with disk_writes(self.run.path):  # a full disk stops the run; what was written stays valid
+            self.metrics.add(row)
+            mark_line = self.checkpoints.after_generation(self.generation, stop, progress, self._snapshot)
+            if stop:
+                self.run.save_theta(self.opt.theta)
+                if self.policy_state:
+                    self.run.save_policy_state(self.policy_state)
+                self.metrics.close()
         if mark_line:
             self.events.append(mark_line)
-        if stop:
-            self.run.save_theta(self.opt.theta)
-            if self.policy_state:
-                self.run.save_policy_state(self.policy_state)
-            self.metrics.close()
         events, self.events = self.events, []
         return {**row, "stop": stop, "events": events, "budget": self.budget.fraction(progress)}
 
@@ -309,7 +312,8 @@ class Training:
         with self.commit_lock:
             self.interrupted = True  # a generation finishing after this point is not written anywhere
             existing = self.checkpoints.newest_is(self.generation)
-            path = existing or self.checkpoints.write(self._snapshot())
+            with disk_writes(self.run.path):
+                path = existing or self.checkpoints.write(self._snapshot())
             return self.generation, str(path)
 
     def finish(self) -> str:
@@ -317,11 +321,12 @@ class Training:
         checkpoint (unless written already), theta.npy and the policy state; returns the path."""
         with self.commit_lock:
             self.interrupted = True  # nothing is committed after this
-            path = self.checkpoints.newest_is(self.generation) or self.checkpoints.write(self._snapshot())
-            self.run.save_theta(self.opt.theta)
-            if self.policy_state:
-                self.run.save_policy_state(self.policy_state)
-            self.metrics.close()
+            with disk_writes(self.run.path):
+                path = self.checkpoints.newest_is(self.generation) or self.checkpoints.write(self._snapshot())
+                self.run.save_theta(self.opt.theta)
+                if self.policy_state:
+                    self.run.save_policy_state(self.policy_state)
+                self.metrics.close()
         self.pool.kill()
         return str(path)
 
@@ -339,7 +344,7 @@ class Training:
         self.pool.kill()
 
 
-class CandidateError(RuntimeError):
+class CandidateError(RunError):
     """Every candidate of a generation failed (an objective that raises or returns NaN each time)."""
 
 
