@@ -77,5 +77,7 @@ objective:               # a black-box function to maximise instead of an enviro
   dim: null              # length of the parameter vector (null: the length of theta0's .npy file)
   theta0: 0.0            # where the search starts: one number for every coordinate, or a .npy file
   kwargs: {}             # keyword arguments passed to the function on every call
+run:
+  max_restarts: 2        # the driver actor's process dies (SIGKILL, OOM, its node lost): restart it from the newest checkpoint this often
 ray:
   runtime_env: {}        # Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node

@@ -30,7 +30,7 @@ from es_ray.runs.rundir import RunDir, new_run_dir
 __all__ = ["Run", "TrainedPolicy", "train", "evaluate", "load_policy", "DEFAULT_CONFIG"]
 
 DEFAULT_CONFIG = Path("configs/default.yaml")
-RESUME_KEYS = ("stop.", "workers.", "checkpoint.", "eval.num_cpus", "ray.")  # what a resume may change
+RESUME_KEYS = ("stop.", "workers.", "checkpoint.", "eval.num_cpus", "run.", "ray.")  # what a resume may change
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ def resume_config(run: Path, overrides: list[str]) -> Config:
             raise ConfigError(
                 key,
                 "cannot change when resuming (θ would no longer match an uninterrupted run)",
-                "stop.*, workers.*, checkpoint.*, eval.num_cpus, ray.*",
+                "stop.*, workers.*, checkpoint.*, eval.num_cpus, run.*, ray.*",
             )
     return load_config(run / "config.yaml", overrides, saved=True)
 

@@ -102,6 +102,11 @@ class ObjectiveConfig:
 
 
 @dataclass(frozen=True)
+class RunConfig:
+    max_restarts: int = key(2, "the driver actor's process dies: restart it from the newest checkpoint this often")
+
+
+@dataclass(frozen=True)
 class RayConfig:
     runtime_env: dict[str, Any] = key_dict(
         {}, "Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node"
@@ -185,6 +190,7 @@ class Config:
     objective: ObjectiveConfig = section(
         ObjectiveConfig, "a black-box function to maximise instead of an environment and a policy"
     )
+    run: RunConfig = section(RunConfig, "how a run outlives its own driver")
     ray: RayConfig = section(RayConfig, "what es_ray hands to Ray when it starts or joins it")
 
 
@@ -492,6 +498,7 @@ def validate(c: Config) -> None:
             )
         else:
             _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
+    _check(c.run.max_restarts >= 0, "run.max_restarts", f"{c.run.max_restarts} is negative", "an integer >= 0")
     s = c.stop
     for key in ("generations", "frames", "time_s"):
         v = getattr(s, key)

@@ -134,6 +134,7 @@ class RunDir:
             }
         )
         info["workers"], info["eval_worker"] = run_info["workers"], run_info["eval_worker"]
+        info["driver_host"], info["driver_pid"] = run_info.get("driver_host"), run_info.get("driver_pid")
         (self.path / "config.yaml").write_text(dump_yaml(config))
         self.write_json("run.json", info)
 

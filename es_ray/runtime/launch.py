@@ -29,6 +29,11 @@ class Interrupted(Exception):
         self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
 
 
+class DriverLost(RunError):
+    """The Driver actor's process died (SIGKILL, the OOM killer, its node lost) more often than
+    run.max_restarts allows; the message says so and how to resume."""
+
+
 class CallbackError(RuntimeError):
     """A callback raised: the run stopped with a checkpoint of the last finished generation.
     The message is the one line that names the callback, its error and how to resume."""
@@ -70,7 +75,7 @@ def run_training(
     resume; without, Ctrl-C (KeyboardInterrupt) does the same and re-raises."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from es_ray.runtime.driver import Driver, default_num_workers, generations
+    from es_ray.runtime.driver import Driver, default_num_workers
     from es_ray.runtime.pool import Members
 
     ray_connection = resources.connect_ray(address, config.ray.runtime_env)
@@ -83,24 +88,23 @@ def run_training(
         members.check(ray_connection.joined, fixes=resources.run_fixes(config), echo=echo)
         # The driver runs beside this process, so the run directory is written on this machine.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
-        for m in generations(driver, lambda pending: echo(members.pending_line(pending))):
-            if m.get("nothing_to_do"):  # a finished run resumed without a larger budget: one more would change θ
-                stop = m["stop"]
-                echo(f"nothing to do: the checkpoint already meets stop.{stop}; raise it with --set stop.{stop}=…")
-                return {"stop": m["stop"]}
-            for event in m["events"]:
-                echo(f"note: {event}")
-            echo(format_row(m))
-            if not m["stop"]:
-                reason = ask_callbacks(callbacks, m, driver, out)
-                if reason:
-                    ray.get(driver.finish.remote())
-                    m = {**m, "stop": "callback"}
-                    echo(f"note: {reason}")
-            if m["stop"]:
-                echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
-                return m
+        restarts = 0
+        while True:
+            driver = Driver.options(scheduling_strategy=here).remote(config, str(out.resolve()), resume)
+            try:
+                return drive(driver, members, out, echo, callbacks)
+            except ray.exceptions.RayActorError as exc:
+                if exc.actor_init_failed:  # its constructor raised: a restart would raise again
+                    raise
+                reason = actor_error_reason(exc)
+                if restarts >= config.run.max_restarts:
+                    raise DriverLost(lost_line(out, reason, restarts)) from None
+                restarts += 1
+                point = restart_point(out)
+                start = f"checkpoint {point}" if point else "the start (no checkpoint yet)"
+                limit = config.run.max_restarts
+                echo(f"note: the driver actor died ({reason}); restart {restarts} of {limit}, from {start}")
+                resume = point is not None
     except ray.exceptions.RayTaskError as exc:  # the driver raised: its own kind of stop comes out as itself
         if isinstance(exc.cause, RunError):
             raise exc.cause from None
@@ -117,6 +121,51 @@ def run_training(
             ray.kill(driver)  # its workers go with it (it owns them)
         if ray_connection.connected:
             ray.shutdown()
+
+
+def drive(driver, members, out: Path, echo, callbacks) -> dict:
+    """One driver actor's life: its generations, each echoed and shown to the callbacks, to the
+    stop; the last row. Raises RayActorError if the actor dies on the way."""
+    from es_ray.runtime.driver import generations
+
+    for m in generations(driver, lambda pending: echo(members.pending_line(pending))):
+        if m.get("nothing_to_do"):  # a finished run resumed without a larger budget: one more would change θ
+            stop = m["stop"]
+            echo(f"nothing to do: the checkpoint already meets stop.{stop}; raise it with --set stop.{stop}=…")
+            return {"stop": m["stop"]}
+        for event in m["events"]:
+            echo(f"note: {event}")
+        echo(format_row(m))
+        if not m["stop"]:
+            reason = ask_callbacks(callbacks, m, driver, out)
+            if reason:
+                ray.get(driver.finish.remote())
+                m = {**m, "stop": "callback"}
+                echo(f"note: {reason}")
+        if m["stop"]:
+            echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
+            return m
+    raise RuntimeError("the driver stopped without a stop condition")  # generations() always ends on one
+
+
+def restart_point(out: Path) -> str | None:
+    """The checkpoint a restarted driver resumes from (its name), or None: none written yet,
+    so it starts again from the beginning (with the metrics rows of the lost attempt cut)."""
+    from es_ray.runs import checkpoint as ckpt
+    from es_ray.runs.rundir import RunDir
+
+    newest = ckpt.latest_valid(out, warn=lambda line: None)
+    if newest is None:
+        RunDir(out).truncate_metrics(0)
+        return None
+    return f"gen_{newest.generation:06d}"
+
+
+def lost_line(out: Path, reason: str, restarts: int) -> str:
+    times = f" after {restarts} restart{'s' if restarts != 1 else ''} (run.max_restarts)" if restarts else ""
+    point = restart_point(out)
+    where = f"checkpoint {point} is the newest" if point else "no checkpoint was written"
+    return f"the driver actor died ({reason}){times}; {where}; continue with: python -m es_ray.run --resume {out}"
 
 
 def ask_callbacks(callbacks, row: dict, driver, out: Path) -> str | None:
@@ -137,7 +186,15 @@ def ask_callbacks(callbacks, row: dict, driver, out: Path) -> str | None:
 def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str:
     """Checkpoint the last finished generation; the line that says so and how to continue
     (`in_flight`: a generation was being played, and is dropped)."""
-    saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
+    try:
+        saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
+    except ray.exceptions.RayActorError:  # the driver is gone: what is on disk is what there is
+        point = restart_point(out)
+        return (
+            f"{what}: checkpoint {point} is the newest; continue with: python -m es_ray.run --resume {out}"
+            if point
+            else f"{what}: nothing to resume"
+        )
     if saved is None:
         return f"{what} before the first generation: nothing to resume"
     generation, path = saved

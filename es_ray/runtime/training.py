@@ -11,6 +11,7 @@ check the budgets (es_ray.runs.budget).
 from __future__ import annotations
 
 import math
+import os
 import socket
 import threading
 import time
@@ -120,6 +121,7 @@ class Training:
             "num_params": self.policy.num_params,
             "versions": versions(),
             "driver_host": socket.gethostname(),
+            "driver_pid": os.getpid(),  # the Driver actor's process (what an operator, or a test, may kill)
             "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
             "noise_table": {"size": config.noise.size, "seed": noise_seed(config), "bytes": config.noise.size * 4},
             "policy_state": policy_state.describe(self.policy_state),

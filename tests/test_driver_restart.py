@@ -1,0 +1,112 @@
+"""The Driver actor's process dies (SIGKILL here, as the OOM killer or a lost node would): the run
+restarts it from the newest checkpoint, up to run.max_restarts times, one line each, and ends
+bit-identical to an uninterrupted run; past the limit, `python -m es_ray.run` exits within 30 s
+with one line and the --resume command, leaving none of its processes behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+import es_ray
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = {
+    "workers.num": 2,
+    "workers.chunk_size": 1,
+    "noise.size": 200_000,
+    "stop.generations": 6,
+    "stop.eval_return": None,
+    "eval.episodes": 1,
+    "eval.num_cpus": 0,
+    "policy.hidden": [8],
+    "env.max_episode_steps": 100,
+    "checkpoint.every": 1,
+    "checkpoint.keep": None,
+}
+
+
+def driver_pid(run_dir: Path) -> int:
+    return json.loads((run_dir / "run.json").read_text())["driver_pid"]
+
+
+def test_a_killed_driver_is_restarted_from_its_checkpoint_and_ends_bit_identically(ray_local, tmp_path):
+    config = ROOT / "configs/cartpole.yaml"
+    straight = es_ray.train(config, overrides=SMALL, out=tmp_path / "straight", echo=lambda line: None)
+    run_dir, killed, lines = tmp_path / "run", [], []
+
+    def kill_the_driver(row):  # twice: after generations 1 and 3 (of 0 … 5)
+        if row["generation"] in (1, 3) and row["generation"] not in [g for g, _ in killed]:
+            pid = driver_pid(run_dir)
+            killed.append((row["generation"], pid))
+            os.kill(pid, signal.SIGKILL)
+
+    run = es_ray.train(config, overrides=SMALL, out=run_dir, callbacks=[kill_the_driver], echo=lines.append)
+    assert [g for g, _ in killed] == [1, 3] and killed[0][1] != killed[1][1]  # a new process each time
+    restarts = [line for line in lines if "the driver actor died" in line]
+    assert len(restarts) == 2, lines
+    assert "restart 1 of 2, from checkpoint gen_000002" in restarts[0]
+    assert "restart 2 of 2, from checkpoint gen_000004" in restarts[1]
+    assert run.stop == "generations" and run.theta.tobytes() == straight.theta.tobytes()
+    assert [r["generation"] for r in run.metrics] == list(range(6))  # each generation once
+
+
+def own_processes(marker: str) -> list[psutil.Process]:
+    found = []
+    for proc in psutil.process_iter():
+        try:
+            if proc.environ().get("ES_RAY_TEST_CASE") == marker:
+                found.append(proc)
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+            continue
+    return found
+
+
+def test_a_driver_that_dies_past_its_restarts_ends_the_command_in_one_line(tmp_path):
+    """run.max_restarts: 0 and the driver SIGKILLed after its first generation: the command
+    exits 1 within 30 s, one `error:` line with the --resume command, and no process it
+    started (Ray's daemons and workers among them) outlives it for long."""
+    marker = uuid.uuid4().hex
+    run_dir = tmp_path / "run"
+    sets = {**SMALL, "stop.generations": 500, "run.max_restarts": 0}
+    args = [a for k, v in sets.items() for a in ("--set", f"{k}={json.dumps(v)}")]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--config", "configs/cartpole.yaml", *args, "--out", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "ES_RAY_TEST_CASE": marker},
+    )
+    try:
+        deadline = time.time() + 120
+        while not (run_dir / "checkpoints" / "gen_000002").is_dir():  # the event: two generations checkpointed
+            assert proc.poll() is None and time.time() < deadline, proc.communicate()
+            time.sleep(0.1)
+        os.kill(driver_pid(run_dir), signal.SIGKILL)
+        killed_at = time.time()
+        stdout, stderr = proc.communicate(timeout=60)
+        took = time.time() - killed_at
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert proc.returncode == 1 and len(errors) == 1 and took < 30, (took, stderr[-3000:])
+    assert errors[0].startswith("error: the driver actor died (") and "Traceback" not in stderr
+    assert f"continue with: python -m es_ray.run --resume {run_dir}" in errors[0]
+    assert "checkpoint gen_0000" in errors[0] and "is the newest" in errors[0]
+    deadline = time.time() + 20
+    while own_processes(marker) and time.time() < deadline:
+        time.sleep(0.5)
+    assert own_processes(marker) == []
+    newest = sorted(p.name for p in (run_dir / "checkpoints").iterdir())[-1]
+    assert newest in errors[0] and np.load(run_dir / "checkpoints" / newest / "theta.npy").size > 0
