@@ -48,11 +48,18 @@ available_node_types:
 
 head_node_type: head
 
+# Token authentication (RAY_AUTH_MODE=token, Ray >= 2.52): every node gets the token generated
+# once on your machine by `ray get-auth-token --generate` (kept in ~/.ray/auth_token there, never
+# in this repository); without it `ray up` stops at this mount. Jobs and clients without the
+# token are refused (cluster/README.md: how to get and rotate it).
 file_mounts:
   ~/es_ray: .
+  ~/.ray/auth_token: ~/.ray/auth_token
 rsync_exclude: [".git", ".venv", ".venv-ci", "runs"]
 
 setup_commands:
+  - chmod 600 ~/.ray/auth_token
+  - grep -q RAY_AUTH_MODE ~/.bashrc || echo 'export RAY_AUTH_MODE=token' >> ~/.bashrc  # es_ray's commands too
   - sudo apt-get update -y && sudo apt-get install -y python3-venv python3-dev build-essential
   - test -d ~/venv || python3 -m venv ~/venv
   - ~/venv/bin/pip install --upgrade pip
@@ -66,8 +73,8 @@ worker_setup_commands: []
 # Dashboard on loopback only: `ray dashboard cluster/gcp.yaml` forwards it over SSH.
 head_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
 
 worker_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076
+  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076

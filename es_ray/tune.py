@@ -350,7 +350,10 @@ def main(argv=None) -> int:
     from es_ray.runtime import resources
 
     out = Path(args.out).resolve()
-    ray_connection = resources.connect_ray(args.address, first.ray.runtime_env)
+    try:
+        ray_connection = resources.connect_ray(args.address, first.ray.runtime_env)
+    except ConfigError as exc:  # a cluster that refuses this job (its token), a runtime_env Ray cannot take
+        return fail(exc)
     watcher = None
     try:
         needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)

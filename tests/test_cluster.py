@@ -41,6 +41,11 @@ def test_cluster_file_is_valid_and_fits_the_paper_layout(name):
     # the dashboard is bound to loopback only, never to a public interface
     head = " ".join(config["head_start_ray_commands"])
     assert "--dashboard-host=127.0.0.1" in head and "0.0.0.0" not in head
+    # token authentication on every node, the token mounted from the user's machine, never from here
+    for commands in (config["head_start_ray_commands"], config["worker_start_ray_commands"]):
+        assert all("RAY_AUTH_MODE=token" in c for c in commands if "ray start" in c)
+    assert config["file_mounts"]["~/.ray/auth_token"] == "~/.ray/auth_token"
+    assert not any("RAY_AUTH_TOKEN=" in c for c in config["setup_commands"])
 
 
 def test_paper_configs_fill_the_cluster():
@@ -295,3 +300,97 @@ def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_pa
     local = es_ray.train(overrides=sets, out=tmp_path / "local", runtime_env=runtime_env, echo=quiet)
     sys.modules.pop("cluster_plugin", None)
     assert local.theta.tobytes() == run.theta.tobytes()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_a_token_authenticated_cluster_takes_es_ray_with_the_token_and_refuses_everyone_else(tmp_path):
+    """`ray start --head` with RAY_AUTH_MODE=token on loopback ports: es_ray's run and tune join
+    it with the token; without it run and tune are one `error:` line each (exit 2), and a job
+    submission to the dashboard and a Ray client connection are refused."""
+    import json as json_
+    import secrets
+    import urllib.error
+    import urllib.request
+    import uuid
+
+    import psutil
+
+    token, marker = secrets.token_hex(32), uuid.uuid4().hex
+    gcs, dashboard, client = _free_port(), _free_port(), _free_port()
+    home = tmp_path / "head_home"
+    home.mkdir()
+    base = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    head_env = {
+        **base,
+        "HOME": str(home),
+        "RAY_AUTH_MODE": "token",
+        "RAY_AUTH_TOKEN": token,
+        "ES_RAY_TEST_CASE": marker,
+    }
+    start = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--port", str(gcs), "--num-cpus", "2"]
+    start += ["--node-ip-address", "127.0.0.1", "--dashboard-host", "127.0.0.1", "--dashboard-port", str(dashboard)]
+    start += ["--ray-client-server-port", str(client), "--min-worker-port", "40000", "--max-worker-port", "40999"]
+    stranger_home = tmp_path / "stranger"
+    stranger_home.mkdir()
+    stranger = {**base, "HOME": str(stranger_home), "ES_RAY_TEST_CASE": marker}  # no token anywhere
+    user = {**stranger, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token}
+    small = ["workers.num=1", "eval.num_cpus=0", "eval.episodes=1", "noise.size=100000", "stop.generations=2"]
+    small += ["stop.eval_return=null", "policy.hidden=[4]", "optimizer.lam=6", "optimizer.mu=2"]
+    sets = [a for s in small for a in ("--set", s)]
+    address = f"127.0.0.1:{gcs}"
+
+    def command(args, env, timeout=180):
+        return subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout)
+
+    try:
+        started = command(start, head_env)
+        assert started.returncode == 0, started.stderr[-2000:]
+        run = command(
+            [sys.executable, "-m", "es_ray.run", "--address", address, *sets, "--out", str(tmp_path / "r")], user
+        )
+        assert run.returncode == 0 and "stopped: generations" in run.stdout, run.stderr[-3000:]
+        refused = command(
+            [sys.executable, "-m", "es_ray.run", "--address", address, *sets, "--out", str(tmp_path / "x")], stranger
+        )
+        lines = [line for line in refused.stderr.splitlines() if line.strip()]
+        assert refused.returncode == 2 and len(lines) == 1, refused.stderr[-3000:]
+        assert lines[0].startswith(f"error: --address: the cluster at {address} refused this job: ")
+        assert "Traceback" not in refused.stderr and not (tmp_path / "x").exists()
+        tune = [sys.executable, "-m", "es_ray.tune", "--address", address, *sets, "--grid", "seed=3"]
+        tuned = command([*tune, "--out", str(tmp_path / "sweep")], user, timeout=300)
+        assert tuned.returncode == 0 and "best trial" in tuned.stdout.lower(), (
+            tuned.stdout[-2000:] + tuned.stderr[-2000:]
+        )
+        untuned = command([*tune, "--out", str(tmp_path / "sweep2")], stranger)
+        assert untuned.returncode == 2 and untuned.stderr.startswith("error: --address: the cluster at"), untuned.stderr
+        # a job submitted over the dashboard's REST API without the token: refused, nothing runs
+        body = json_.dumps({"entrypoint": f"touch {tmp_path / 'pwned'}"}).encode()
+        request = urllib.request.Request(f"http://127.0.0.1:{dashboard}/api/jobs/", data=body, method="POST")
+        request.add_header("Content-Type", "application/json")
+        with pytest.raises(urllib.error.HTTPError) as http_error:
+            urllib.request.urlopen(request, timeout=30)
+        assert http_error.value.code in (401, 403)
+        listed = urllib.request.Request(f"http://127.0.0.1:{dashboard}/api/jobs/")
+        listed.add_header("Authorization", f"Bearer {token}")
+        jobs = json_.loads(urllib.request.urlopen(listed, timeout=30).read())  # asked with the token
+        assert [j for j in jobs if j["type"] == "SUBMISSION"] == [] and len(jobs) == 2  # es_ray's run and tune only
+        # a Ray client connection without the token
+        probe = "import ray\ntry:\n    ray.init('ray://127.0.0.1:%d')\n    print('JOINED')\nexcept Exception as e:\n"
+        probe = probe % client + "    print('REFUSED', type(e).__name__)\n"
+        clientside = command([sys.executable, "-c", probe], stranger, timeout=120)
+        assert "REFUSED AuthenticationError" in clientside.stdout, clientside.stdout + clientside.stderr[-2000:]
+        assert not (tmp_path / "pwned").exists()
+    finally:  # end what this test started (never `ray stop`: it would stop every Ray of this user)
+        for proc in psutil.process_iter():
+            try:
+                if proc.environ().get("ES_RAY_TEST_CASE") == marker:
+                    proc.kill()
+            except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+                continue

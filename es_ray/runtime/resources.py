@@ -111,5 +111,16 @@ def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connect
         # /tmp/ray/ray_current_cluster names (the latest `ray start` here, maybe another user's).
         ray.init(address="local", include_dashboard=False, logging_level=logging.WARNING, runtime_env=runtime_env)
         return Connection(connected=True, joined=False)
-    ray.init(address=address, logging_level=logging.WARNING, runtime_env=runtime_env)
+    refused = getattr(ray.exceptions, "AuthenticationError", ())  # Ray >= 2.52: token authentication
+    try:
+        ray.init(address=address, logging_level=logging.WARNING, runtime_env=runtime_env)
+    except refused as exc:
+        where = address or os.environ.get("RAY_ADDRESS")
+        why = str(exc).split(". To connect", 1)[0].removeprefix("RPC error: ")
+        raise ConfigError(
+            "--address",
+            f"the cluster at {where} refused this job: {why}",
+            "the cluster's token in ~/.ray/auth_token or RAY_AUTH_TOKEN (run `ray get-auth-token` on its head; "
+            "cluster/README.md)",
+        ) from None
     return Connection(connected=True, joined=True)
