@@ -24,12 +24,12 @@ class Worker:
     table. It comes by a method call, not the constructor, so that Ray can restart the actor
     without keeping constructor arguments in the object store; the driver attaches a restarted
     worker again before it gets work. The search state (each generation) and the policy state
-    (each time it changes) come as ObjectRefs inside the tasks, fetched once each."""
+    (each time it changes) come as ObjectRefs inside the tasks: the search state mapped for the
+    task only, the policy state installed once per change."""
 
     def __init__(self, config: Config, index: int):
         self.config, self.index = config, index
         self.evaluator = None  # an es_ray.play.players evaluator, made on attach
-        self._search_generation, self._search = None, None
         self._policy_state_id = None  # the ObjectRef id of the policy state installed
         self._timings_since = time.perf_counter()
 
@@ -45,10 +45,6 @@ class Worker:
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
 
-    def _search_for(self, task: Task):
-        if self._search_generation != task.generation:  # fetch the search state once per generation
-            self._search, self._search_generation = ray.get(task.search), task.generation
-        return self._search
 
     def _install_policy_state(self, task: Task) -> None:
         if task.policy_state is not None and task.policy_state.hex() != self._policy_state_id:
@@ -58,9 +54,14 @@ class Worker:
     def evaluate(self, task: Task) -> TaskResult:
         if self.evaluator is None:
             raise NotAttached(f"worker {self.index} restarted and has no noise table yet")
-        search = self._search_for(task)
+        # The search state is mapped from the object store (zero-copy) for this task only and let
+        # go with it: a worker that kept it would pin that generation's θ_t (128.7 MiB for the GA's
+        # 20 parents on the Nature network) until its next task, which for the evaluation worker
+        # comes only every eval.every generations (benchmarks/object_store_soak.py).
+        search = ray.get(task.search)
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
+        del search
         return TaskResult(task.generation, self.index, scores)
 
     def take_timings(self) -> dict:
