@@ -59,6 +59,7 @@ CASES = {
         "stop.time_s=null",
         "stop.frames=null",
         "checkpoint.every=50",
+        "policy.reference_prob=0.5",  # the VBN reference batch from 256 random steps, not 12,800
     ],
 }
 
