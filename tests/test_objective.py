@@ -153,3 +153,26 @@ def test_theta0_from_a_npy_file_sets_the_dimension(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"^objective\.theta0: .*holds 7 numbers, objective.dim is 3"):
         check_playable(wrong)
+
+
+def test_a_tune_sweep_over_an_objective(ray_local, tmp_path):
+    """`python -m es_ray.tune` on an objective (its σ swept): every trial trains on the function
+    and the best trial is named; each trial's metrics are the function's values."""
+    sets = {**SETS, "workers.num": 1, "stop.generations": 3, "stop.time_s": None}
+    args = [a for k, v in sets.items() if k != "optimizer.sigma" for a in ("--set", f"{k}={json.dumps(v)}")]
+    proc = subprocess.run(
+        [sys.executable, "-m", "es_ray.tune", "--address", ray_local.get_runtime_context().gcs_address, *args]
+        + ["--grid", "optimizer.sigma=0.05,0.2", "--out", str(tmp_path / "sweep")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert any(line.startswith("best trial: ") and "optimizer.sigma" in line for line in proc.stdout.splitlines())
+    runs = sorted((tmp_path / "sweep" / "runs").iterdir())
+    assert len(runs) == 2
+    for run in runs:
+        rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+        assert len(rows) == 3 and all(r["frames"] == 16 * (r["generation"] + 1) for r in rows)
+        assert rows[0]["eval_return"] == rastrigin(np.full(12, 1.5, np.float32), 0)

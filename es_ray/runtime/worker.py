@@ -45,7 +45,6 @@ class Worker:
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
 
-
     def _install_policy_state(self, task: Task) -> None:
         if task.policy_state is not None and task.policy_state.hex() != self._policy_state_id:
             self.evaluator.set_state(ray.get(task.policy_state))
