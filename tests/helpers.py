@@ -1,4 +1,5 @@
-"""Shared by the strategy test modules: a small CartPole run that checkpoints every generation."""
+"""Shared by the test modules: a small CartPole run that checkpoints every generation, as a
+Config (`small_cartpole`) or as overrides for es_ray.train (`small_cartpole_overrides`)."""
 
 from __future__ import annotations
 
@@ -25,3 +26,21 @@ def small_cartpole(strategy: list[str], workers: int, generations: int, *extra: 
             *extra,
         ],
     )
+
+
+def small_cartpole_overrides(generations: int) -> dict:
+    """configs/cartpole.yaml made small for es_ray.train: 2 workers, chunks of one, an 8-unit
+    MLP, 100-step episodes, one evaluation episode sharing the CPUs, every checkpoint kept."""
+    return {
+        "workers.num": 2,
+        "workers.chunk_size": 1,
+        "noise.size": 200_000,
+        "stop.generations": generations,
+        "stop.eval_return": None,
+        "eval.episodes": 1,
+        "eval.num_cpus": 0,
+        "policy.hidden": [8],
+        "env.max_episode_steps": 100,
+        "checkpoint.every": 1,
+        "checkpoint.keep": None,
+    }

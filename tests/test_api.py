@@ -13,22 +13,11 @@ import pytest
 
 import es_ray
 from es_ray.config import ConfigError, load_config, to_dict
+from tests.helpers import small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SMALL = {
-    "workers.num": 2,
-    "workers.chunk_size": 1,
-    "noise.size": 200_000,
-    "stop.generations": 4,
-    "stop.eval_return": None,
-    "eval.episodes": 1,
-    "eval.num_cpus": 0,
-    "policy.hidden": [8],
-    "env.max_episode_steps": 100,
-    "checkpoint.every": 1,
-    "checkpoint.keep": None,
-}
+SMALL = small_cartpole_overrides(generations=4)
 
 
 def quiet(line: str) -> None:

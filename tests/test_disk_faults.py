@@ -19,21 +19,10 @@ import es_ray
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs import rundir
 from es_ray.runs.rundir import DiskWriteError, RunDir
+from tests.helpers import small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = {
-    "workers.num": 2,
-    "workers.chunk_size": 1,
-    "noise.size": 200_000,
-    "stop.generations": 5,
-    "stop.eval_return": None,
-    "eval.episodes": 1,
-    "eval.num_cpus": 0,
-    "policy.hidden": [8],
-    "env.max_episode_steps": 100,
-    "checkpoint.every": 1,
-    "checkpoint.keep": None,
-}
+SMALL = small_cartpole_overrides(generations=5)
 
 
 def quiet(line: str) -> None:

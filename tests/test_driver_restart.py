@@ -18,21 +18,10 @@ import numpy as np
 import psutil
 
 import es_ray
+from tests.helpers import small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = {
-    "workers.num": 2,
-    "workers.chunk_size": 1,
-    "noise.size": 200_000,
-    "stop.generations": 6,
-    "stop.eval_return": None,
-    "eval.episodes": 1,
-    "eval.num_cpus": 0,
-    "policy.hidden": [8],
-    "env.max_episode_steps": 100,
-    "checkpoint.every": 1,
-    "checkpoint.keep": None,
-}
+SMALL = small_cartpole_overrides(generations=6)
 
 
 def driver_pid(run_dir: Path) -> int:

@@ -17,6 +17,7 @@ import ray
 from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.runs.metrics import format_row
+from es_ray.runs.rundir import RunDir
 from es_ray.runtime import resources
 
 
@@ -100,7 +101,9 @@ def run_training(
                 if restarts >= config.run.max_restarts:
                     raise DriverLost(lost_line(out, reason, restarts)) from None
                 restarts += 1
-                point = restart_point(out)
+                point = newest_checkpoint(out)
+                if point is None:  # the restart starts afresh: the lost attempt's rows go
+                    RunDir(out).truncate_metrics(0)
                 start = f"checkpoint {point}" if point else "the start (no checkpoint yet)"
                 limit = config.run.max_restarts
                 echo(f"note: the driver actor died ({reason}); restart {restarts} of {limit}, from {start}")
@@ -148,22 +151,18 @@ def drive(driver, members, out: Path, echo, callbacks) -> dict:
     raise RuntimeError("the driver stopped without a stop condition")  # generations() always ends on one
 
 
-def restart_point(out: Path) -> str | None:
-    """The checkpoint a restarted driver resumes from (its name), or None: none written yet,
-    so it starts again from the beginning (with the metrics rows of the lost attempt cut)."""
+def newest_checkpoint(out: Path) -> str | None:
+    """The name of the run's newest valid checkpoint (what a restart or a --resume starts
+    from), or None when none was written yet."""
     from es_ray.runs import checkpoint as ckpt
-    from es_ray.runs.rundir import RunDir
 
     newest = ckpt.latest_valid(out, warn=lambda line: None)
-    if newest is None:
-        RunDir(out).truncate_metrics(0)
-        return None
-    return f"gen_{newest.generation:06d}"
+    return None if newest is None else f"gen_{newest.generation:06d}"
 
 
 def lost_line(out: Path, reason: str, restarts: int) -> str:
     times = f" after {restarts} restart{'s' if restarts != 1 else ''} (run.max_restarts)" if restarts else ""
-    point = restart_point(out)
+    point = newest_checkpoint(out)
     where = f"checkpoint {point} is the newest" if point else "no checkpoint was written"
     return f"the driver actor died ({reason}){times}; {where}; continue with: python -m es_ray.run --resume {out}"
 
@@ -189,7 +188,7 @@ def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str
     try:
         saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
     except ray.exceptions.RayActorError:  # the driver is gone: what is on disk is what there is
-        point = restart_point(out)
+        point = newest_checkpoint(out)
         return (
             f"{what}: checkpoint {point} is the newest; continue with: python -m es_ray.run --resume {out}"
             if point
