@@ -342,6 +342,11 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(kept_actors, tmp_pa
     row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[0])
     assert score.ret == row["eval_return"]
     assert json.loads((tmp_path / "run" / "run.json").read_text())["num_params"] == evaluator.policy.num_params
+    # Training worker 0 made θ_0, the batch and the parameter count for the driver (PolicyFacts),
+    # which itself imports no torch (its process is kept for the next test's runs).
+    import ray
+
+    assert kept_actors.driver is not None and "torch" not in ray.get(kept_actors.driver.modules.remote())
 
 
 def test_pong_smoke_run(kept_actors, tmp_path):

@@ -497,12 +497,14 @@ def test_nan_returns_rank_worst_in_a_run(kept_actors, tmp_path, optimizer):
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy")).all()
 
 
-def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(tmp_path):
+def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(ray_local, tmp_path):
+    """On the test run's Ray (--address): what is tested is the error line, not Ray's start."""
     proc = subprocess.run(
         [
             sys.executable,
             "-m",
             "es_ray.run",
+            *joining(ray_local),
             "--set",
             "env.id=es_ray/Crashing-v0",
             "--set",

@@ -90,10 +90,12 @@ def test_a_failed_candidate_is_never_selected(kept_actors, tmp_path, strategy):
     assert 0 < run.metrics[0]["failed"] < 16 and np.isfinite(run.theta).all() and run.theta[0] < 0
 
 
-def test_an_objective_that_fails_on_every_candidate_stops_the_run_with_its_error(tmp_path):
-    """Through `python -m es_ray.run`: exit status 1, one error line with the exception's text."""
+def test_an_objective_that_fails_on_every_candidate_stops_the_run_with_its_error(ray_local, tmp_path):
+    """Through `python -m es_ray.run` (on the test run's Ray): exit status 1, one error line
+    with the exception's text."""
     sets = {**SETS, "objective.function": "tests.user_plugins:always_fails", "workers.num": 1}
     args = [a for k, v in sets.items() for a in ("--set", f"{k}={'null' if v is None else v}")]
+    args += ["--address", ray_local.get_runtime_context().gcs_address]
     proc = subprocess.run(
         [sys.executable, "-m", "es_ray.run", *args, "--out", str(tmp_path / "r")],
         capture_output=True,

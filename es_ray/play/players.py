@@ -8,7 +8,9 @@ import numpy as np
 from es_ray.config import Config, ConfigError
 from es_ray.envs.make import check_env, make_env
 from es_ray.play.objective import ObjectiveEvaluator, ObjectiveParams, theta0_of
+from es_ray.play.protocol import PolicyFacts
 from es_ray.registry import POLICIES
+from es_ray.seeding import INIT, REFERENCE, stream
 
 # es_ray.play.rollout (episodes, networks) imports torch, 1.2 s: it is imported where an episode
 # or a network is made, so that the commands check a config, and start Ray, without it.
@@ -38,6 +40,15 @@ def run_policy(config: Config, reference_rng: np.random.Generator | None):
     finally:
         probe.close()
     return policy, state
+
+
+def policy_facts(config: Config, fresh: bool) -> PolicyFacts:
+    """θ₀ (from the run's INIT stream), the parameter shapes and statistic of the run's policy
+    and, if `fresh` (a new run, not a resume), the policy state it starts from (REFERENCE
+    stream): the same numbers in any process on any machine."""
+    policy, state = run_policy(config, stream(config.seed, REFERENCE) if fresh else None)
+    shapes = tuple(tuple(int(n) for n in shape) for shape in policy.param_shapes())
+    return PolicyFacts(policy.init_theta(stream(config.seed, INIT)), shapes, policy.statistic, state)
 
 
 def check_playable(config: Config) -> None:

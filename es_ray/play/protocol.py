@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from es_ray.errors import RunError
 from es_ray.optimizers.noise import Perturbation
 
@@ -48,6 +50,24 @@ class TaskResult:
     generation: int
     worker: int
     scores: tuple[Score, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class PolicyFacts:
+    """What the driver needs of a run's policy, made once per run: θ₀, the parameter shapes (the
+    low-rank noise reads them), the statistic the policy declares (es_ray.policies.state) and,
+    for a new run, the policy state it starts from (None on a resume: the checkpoint holds it).
+    Training worker 0 makes them (es_ray.play.players.policy_facts), so that the driver needs
+    no torch; θ₀ crosses the wire this once."""
+
+    theta0: np.ndarray
+    param_shapes: tuple[tuple[int, ...], ...]
+    statistic: Any = None  # an es_ray.policies.state.EpisodeStatistic, or None
+    fresh_state: dict | None = None
+
+    @property
+    def num_params(self) -> int:
+        return int(self.theta0.size)
 
 
 @dataclass(frozen=True)

@@ -3,15 +3,31 @@
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 SCALARS = ("train_mean", "train_max", "train_min", "eval_return", "sigma", "theta_norm", "step_norm", "gen_fps")
 
 
-class ScalarLog:
-    def __init__(self, run_dir: str | Path):
+def summary_writer_class():
+    """tensorboardX's SummaryWriter. tensorboardX imports torch when it can (to accept tensors);
+    the driver writes floats only and otherwise imports no torch (1.2 s of CPU and ~200 MB per
+    run), so torch is hidden while tensorboardX is first imported, unless it is there already."""
+    if "tensorboardX" in sys.modules or "torch" in sys.modules:
         from tensorboardX import SummaryWriter
 
+        return SummaryWriter
+    sys.modules["torch"] = None  # meanwhile `import torch` raises ImportError, which tensorboardX expects
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        del sys.modules["torch"]
+    return SummaryWriter
+
+
+class ScalarLog:
+    def __init__(self, run_dir: str | Path):
+        SummaryWriter = summary_writer_class()
         self.writer = SummaryWriter(str(Path(run_dir) / "tensorboard"), flush_secs=10)
 
     def add(self, row: dict) -> None:

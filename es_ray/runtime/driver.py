@@ -51,10 +51,8 @@ class Driver:
         keep_workers: bool = False,
     ):
         """One run's Training; with `keep_workers` its workers outlive it, idle in this actor,
-        for the next run that `begin` starts here (es_ray.runtime.kept)."""
-        import torch  # here, in the actor: the process that starts the run needs no torch
-
-        torch.set_num_threads(1)
+        for the next run that `begin` starts here (es_ray.runtime.kept). It imports no torch:
+        the policy's θ_0 and state come from a worker (es_ray.runtime.training)."""
         self.keep_workers, self.spare_workers, self.closed = keep_workers, [], False
         self.training = Training(config, run_dir, resume, table_from_caller, launched)
 
@@ -105,6 +103,12 @@ class Driver:
     def worker_timings(self) -> list[dict]:
         """Each training worker's time split since the last call (see `Worker.take_timings`)."""
         return ray.get([w.take_timings.remote() for w in self._training_workers()])
+
+    def modules(self) -> list[str]:
+        """The modules imported in this process (a test checks that torch is not among them)."""
+        import sys
+
+        return sorted(sys.modules)
 
     def worker_noise_flags(self) -> list[dict]:
         return ray.get([w.noise_table_flags.remote() for w in self._training_workers()])

@@ -25,8 +25,8 @@ from es_ray.errors import RunError
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_run
 from es_ray.optimizers.noise import Perturbation
-from es_ray.play.players import run_policy
-from es_ray.play.protocol import Offspring, Score, Task
+from es_ray.play.players import policy_facts
+from es_ray.play.protocol import Offspring, PolicyFacts, Score, Task
 from es_ray.policies import state as policy_state
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.budget import Budget, Progress
@@ -40,9 +40,7 @@ from es_ray.runtime.resources import eval_cpus
 from es_ray.seeding import (
     BEHAVIOUR_EPISODE,
     EVAL_EPISODE,
-    INIT,
     NOISE_INDICES,
-    REFERENCE,
     TRAIN_EPISODE,
     VALIDATION_EPISODE,
     episode_seed,
@@ -78,29 +76,25 @@ class Training:
 
         # The slow parts of a start, side by side: the workers start, each a process of its own
         # (importing torch, making its environment), while the noise table is made (in a thread
-        # here, or by the caller) and this process builds the policy; the workers and the
-        # strategy get the table in `start`. One pool: members 0 … n−1 train, member n (if any)
-        # plays θ_t, as the paper's one CPU does.
+        # here, or by the caller); the workers and the strategy get the table in `start`. One
+        # pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.noise_table = None if table_from_caller else NoiseTableMaker(config)
         n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, None, Members.training(config, n), self.events_append, spare_workers)
         self.chunk_size = chunk_size(config, n)
 
-        # The policy (or an objective's parameters): θ_0, and the state it declares besides θ
-        # (es_ray.policies.state), whose fixed parts (the VBN reference batch) are made once.
-        self.policy, fresh_state = run_policy(config, None if self.start_point else stream(config.seed, REFERENCE))
-        self.theta0 = self.policy.init_theta(stream(config.seed, INIT))
-        if self.start_point is not None:
-            self.policy_state = self.start_point.policy_state
-        else:  # saved beside the run's metrics
-            self.policy_state = fresh_state
-            if self.policy_state:
-                self.run.save_policy_state(self.policy_state)
-        self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
-        self.startup["policy"] = time.time()
+        # The policy's facts (PolicyFacts: θ_0, parameter shapes, the statistic it declares and a
+        # new run's policy state, es_ray.policies.state): an objective's made here, a network's by
+        # training worker 0 once it is up (it imports torch anyway; this process then needs none,
+        # 1.2 s of CPU and ~200 MB less per run), asked for in `start`.
+        self.fresh = self.start_point is None
+        self.facts = policy_facts(config, self.fresh) if config.objective.function is not None else None
+        self.facts_ref = None
+        self.num_params = self.statistic = None
+        self.policy_state = self.policy_state_ref = None
 
-        self.noise_ref = self.opt = None  # the strategy comes with the noise table, in `start`
+        self.noise_ref = self.opt = None  # the strategy comes with the noise table and the facts, in `start`
         self.behaviour = None
         self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
         self.rng = stream(config.seed, NOISE_INDICES)
@@ -121,18 +115,39 @@ class Training:
         self.started = False  # the workers start in the background: on a cluster they may wait for CPUs
         self.resumed_generation = counters.generation if self.start_point is not None else None
 
-    def _make_strategy(self, noise: list | None) -> None:
-        """The strategy, reading the one noise table that the workers map too (`noise` = [its
-        ref] from the caller, or the table made here), restored to the resume point if any."""
+    def _attach(self, noise: list | None) -> None:
+        """Hand the workers the one noise table (`noise` = [its ref] from the caller, or the
+        table made here) and ask training worker 0 for the policy's facts (queued behind its
+        `attach`, so it answers once it is up)."""
         if noise is None and self.noise_table is None:
             raise ValueError("this run's noise table comes from its caller: start(timeout, [ref])")
         self.noise_ref = noise[0] if noise is not None else self.noise_table.put()
         self.noise_table = None
-        self.pool.attach([self.noise_ref])
-        config = self.cfg
-        table = noise_of_run(ray.get(self.noise_ref), self.policy.param_shapes(), config.optimizer)
         self.startup["noise_table"] = time.time()
-        self.opt = make_optimizer(config.optimizer, self.theta0, table)
+        self.pool.attach([self.noise_ref])
+        if self.facts is None:
+            self.facts_ref = self.pool.members[0].policy_facts.remote(self.fresh)
+
+    def _take_facts(self, facts: PolicyFacts) -> None:
+        """The policy state the run starts from: a new run's, saved beside its metrics, or the
+        resume point's; put once for the workers."""
+        self.num_params, self.statistic = facts.num_params, facts.statistic
+        if self.start_point is not None:
+            self.policy_state = self.start_point.policy_state
+        else:
+            self.policy_state = facts.fresh_state
+            if self.policy_state:
+                self.run.save_policy_state(self.policy_state)
+        self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
+        self.startup["policy"] = time.time()
+
+    def _make_strategy(self, facts: PolicyFacts) -> None:
+        """The strategy at θ_0, reading the noise table that the workers map too, restored to
+        the resume point if any."""
+        self._take_facts(facts)
+        config = self.cfg
+        table = noise_of_run(ray.get(self.noise_ref), list(facts.param_shapes), config.optimizer)
+        self.opt = make_optimizer(config.optimizer, facts.theta0, table)
         named = getattr(self.opt, "behaviour", None)  # novelty search names how behaviours are characterised
         self.behaviour = behaviour_name(named, config.env.id) if named else None
         if self.start_point is not None:
@@ -145,18 +160,22 @@ class Training:
         noise table's ref] when the caller makes it (given on the first call at least)."""
         if self.started:
             return 0
-        if self.opt is None:
-            self._make_strategy(noise)
+        if self.noise_ref is None:
+            self._attach(noise)
         pending = self.pool.start(timeout)
         if pending:
             return pending
+        if self.opt is None:
+            if self.facts is None:  # worker 0 is up: seconds at most (it may play a VBN reference batch)
+                self.facts = ray.get(self.facts_ref)
+            self._make_strategy(self.facts)
         self.started = True
         self.startup["workers"] = time.time()
         infos = list(self.pool.infos)
         eval_info = infos.pop() if self.eval_member is not None else None
         config = self.cfg
         run_info = {
-            "num_params": self.policy.num_params,
+            "num_params": self.num_params,
             "versions": versions(),
             "driver_host": socket.gethostname(),
             "driver_pid": os.getpid(),  # the Driver actor's process (what an operator, or a test, may kill)
@@ -288,7 +307,7 @@ class Training:
             if self.behaviour:
                 told["behaviours"] = [s.behaviour for s in scores]
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
-        state = policy_state.advance(self.policy.statistic, self.policy_state, scores)
+        state = policy_state.advance(self.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
         self.generation = gen + 1

@@ -9,8 +9,8 @@ import time
 import ray
 
 from es_ray.config import Config
-from es_ray.play.players import make_evaluator
-from es_ray.play.protocol import Task, TaskResult, WorkerInfo
+from es_ray.play.players import make_evaluator, policy_facts
+from es_ray.play.protocol import PolicyFacts, Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
 
 
@@ -58,6 +58,11 @@ class Worker:
         if noise_ref is not None and self.evaluator.noise is None:
             self.evaluator.use_noise_table(ray.get(noise_ref))
         return self.info()
+
+    def policy_facts(self, fresh: bool) -> PolicyFacts:
+        """The run's θ₀, parameter shapes, statistic and (`fresh`) first policy state, for the
+        driver, which imports no torch (es_ray.runtime.training)."""
+        return policy_facts(self.config, fresh)
 
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
