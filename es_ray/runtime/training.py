@@ -86,11 +86,14 @@ class Training:
 
         # The policy's facts (PolicyFacts: θ_0, parameter shapes, the statistic it declares and a
         # new run's policy state, es_ray.policies.state): an objective's made here, a network's by
-        # training worker 0 once it is up (it imports torch anyway; this process then needs none,
-        # 1.2 s of CPU and ~200 MB less per run), asked for in `start`.
+        # training worker 0 (it imports torch anyway; this process then needs none, 1.2 s of CPU
+        # and ~200 MB less per run), asked for now so that it makes them, a VBN reference batch
+        # played maybe, as soon as its process is up, while the noise table is still being made.
         self.fresh = self.start_point is None
         self.facts = policy_facts(config, self.fresh) if config.objective.function is not None else None
-        self.facts_ref = None
+        self.facts_ref = (
+            None if self.facts is not None else self.pool.members[0].policy_facts.remote(self.fresh, config, 0)
+        )
         self.num_params = self.statistic = None
         self.policy_state = self.policy_state_ref = None
 
@@ -117,16 +120,13 @@ class Training:
 
     def _attach(self, noise: list | None) -> None:
         """Hand the workers the one noise table (`noise` = [its ref] from the caller, or the
-        table made here) and ask training worker 0 for the policy's facts (queued behind its
-        `attach`, so it answers once it is up)."""
+        table made here)."""
         if noise is None and self.noise_table is None:
             raise ValueError("this run's noise table comes from its caller: start(timeout, [ref])")
         self.noise_ref = noise[0] if noise is not None else self.noise_table.put()
         self.noise_table = None
         self.startup["noise_table"] = time.time()
         self.pool.attach([self.noise_ref])
-        if self.facts is None:
-            self.facts_ref = self.pool.members[0].policy_facts.remote(self.fresh)
 
     def _take_facts(self, facts: PolicyFacts) -> None:
         """The policy state the run starts from: a new run's, saved beside its metrics, or the
@@ -166,7 +166,7 @@ class Training:
         if pending:
             return pending
         if self.opt is None:
-            if self.facts is None:  # worker 0 is up: seconds at most (it may play a VBN reference batch)
+            if self.facts is None:  # worker 0 is up and has made them, or is finishing them
                 self.facts = ray.get(self.facts_ref)
             self._make_strategy(self.facts)
         self.started = True

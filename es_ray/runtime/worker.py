@@ -59,9 +59,12 @@ class Worker:
             self.evaluator.use_noise_table(ray.get(noise_ref))
         return self.info()
 
-    def policy_facts(self, fresh: bool) -> PolicyFacts:
+    def policy_facts(self, fresh: bool, config: Config, index: int) -> PolicyFacts:
         """The run's θ₀, parameter shapes, statistic and (`fresh`) first policy state, for the
-        driver, which imports no torch (es_ray.runtime.training)."""
+        driver, which imports no torch (es_ray.runtime.training). `config`, `index`: the run's,
+        as for `attach` (a worker that Ray restarted holds the arguments it was made with)."""
+        if (config, index) != (self.config, self.index):
+            self.reset(config, index)
         return policy_facts(self.config, fresh)
 
     def info(self) -> WorkerInfo:
