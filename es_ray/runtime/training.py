@@ -94,7 +94,6 @@ class Training:
         self.facts_ref = (
             None if self.facts is not None else self.pool.members[0].policy_facts.remote(self.fresh, config, 0)
         )
-        self.num_params = self.statistic = None
         self.policy_state = self.policy_state_ref = None
 
         self.noise_ref = self.opt = None  # the strategy comes with the noise table and the facts, in `start`
@@ -131,7 +130,6 @@ class Training:
     def _take_facts(self, facts: PolicyFacts) -> None:
         """The policy state the run starts from: a new run's, saved beside its metrics, or the
         resume point's; put once for the workers."""
-        self.num_params, self.statistic = facts.num_params, facts.statistic
         if self.start_point is not None:
             self.policy_state = self.start_point.policy_state
         else:
@@ -141,9 +139,10 @@ class Training:
         self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
         self.startup["policy"] = time.time()
 
-    def _make_strategy(self, facts: PolicyFacts) -> None:
-        """The strategy at θ_0, reading the noise table that the workers map too, restored to
-        the resume point if any."""
+    def _make_strategy(self) -> None:
+        """The strategy at θ_0 (self.facts), reading the noise table that the workers map too,
+        restored to the resume point if any."""
+        facts = self.facts
         self._take_facts(facts)
         config = self.cfg
         table = noise_of_run(ray.get(self.noise_ref), list(facts.param_shapes), config.optimizer)
@@ -168,14 +167,14 @@ class Training:
         if self.opt is None:
             if self.facts is None:  # worker 0 is up and has made them, or is finishing them
                 self.facts = ray.get(self.facts_ref)
-            self._make_strategy(self.facts)
+            self._make_strategy()
         self.started = True
         self.startup["workers"] = time.time()
         infos = list(self.pool.infos)
         eval_info = infos.pop() if self.eval_member is not None else None
         config = self.cfg
         run_info = {
-            "num_params": self.num_params,
+            "num_params": self.facts.num_params,
             "versions": versions(),
             "driver_host": socket.gethostname(),
             "driver_pid": os.getpid(),  # the Driver actor's process (what an operator, or a test, may kill)
@@ -307,7 +306,7 @@ class Training:
             if self.behaviour:
                 told["behaviours"] = [s.behaviour for s in scores]
             step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
-        state = policy_state.advance(self.statistic, self.policy_state, scores)
+        state = policy_state.advance(self.facts.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
         self.generation = gen + 1
