@@ -45,16 +45,30 @@ def test_train_takes_a_path_a_mapping_or_a_config_and_returns_the_run(kept_actor
     assert data == to_dict(load_config(ROOT / "configs/cartpole.yaml"))  # the caller's mapping is untouched
 
 
-def test_bad_input_is_a_config_error_before_ray(no_ray, tmp_path):
+def test_bad_input_is_a_config_error_before_ray(tmp_path, monkeypatch):
+    """Refused before es_ray connects to Ray or starts one: both would go through
+    resources.connect_ray (or ray.init), and either call fails this test. The test run's Ray,
+    if this process has one, is left as it is (stopping it would cost the next test a restart)."""
     import ray
 
+    from es_ray.runtime import resources
+
+    calls = []
+
+    def refuse(*args, **kwargs):
+        calls.append(args)
+        raise AssertionError("Ray was reached before the config was checked")
+
+    monkeypatch.setattr(resources, "connect_ray", refuse)
+    monkeypatch.setattr(ray, "init", refuse)
+    was_initialised = ray.is_initialized()
     with pytest.raises(ConfigError, match=r"^optimizer\.sigmaa: not a parameter of canonical"):
         es_ray.train(overrides=["optimizer.sigmaa=0.1"], out=tmp_path / "x", echo=quiet)
     with pytest.raises(ConfigError, match=r"^overrides: a single string"):
         es_ray.train(overrides="stop.generations=1", echo=quiet)
     with pytest.raises(ConfigError, match=r"^stop\.generations: cannot change when resuming|^--resume: "):
         es_ray.train(resume=tmp_path / "missing", echo=quiet)
-    assert not ray.is_initialized() and not (tmp_path / "x").exists()
+    assert calls == [] and ray.is_initialized() == was_initialised and not (tmp_path / "x").exists()
 
 
 def test_a_callback_stops_the_run_and_one_that_raises_checkpoints_and_resumes_bit_identically(kept_actors, tmp_path):

@@ -67,6 +67,8 @@ def test_paper_configs_fill_the_cluster():
             assert c.optimizer.mu == 50
 
 
+# The three tests that stop the test run's Ray (no_ray: each starts a cluster of its own) stand
+# together, so that a test process that runs them in turn restarts its Ray once, not three times.
 def test_multi_node_run_survives_a_lost_node(no_ray, tmp_path):
     """`python -m es_ray.run --address` joins a 3-node cluster; one node is removed mid-run."""
     from ray.cluster_utils import Cluster
@@ -164,6 +166,64 @@ def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(no_ray, tmp
         cluster.shutdown()
 
 
+CLUSTER_PLUGIN = '''
+"""A user's objective that exists only in this folder: no node imports it but through py_modules."""
+import numpy as np
+
+
+def value(params, seed):
+    return -float(np.sum((params.astype(np.float64) - 0.5) ** 2))
+'''
+
+
+def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_path):
+    """The objective's package is on no node's import path: without ray.runtime_env the config is
+    refused before Ray; with py_modules naming it, a run on a two-node cluster trains with it on
+    both nodes, as on one Ray started here, bit for bit."""
+    import sys
+
+    from ray.cluster_utils import Cluster
+
+    import es_ray
+
+    package = tmp_path / "user_code" / "cluster_plugin"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(CLUSTER_PLUGIN)
+    sets = {
+        "objective.function": "cluster_plugin:value",
+        "objective.dim": 6,
+        "optimizer.lam": 12,
+        "optimizer.mu": 3,
+        "noise.size": 100_000,
+        "workers.num": 2,
+        "workers.chunk_size": 1,
+        "eval.episodes": 1,
+        "eval.num_cpus": 0,
+        "stop.eval_return": None,
+        "stop.generations": 3,
+    }
+    quiet = lambda line: None  # noqa: E731
+    with pytest.raises(ConfigError, match=r"^objective\.function: .*cannot import 'cluster_plugin'"):
+        es_ray.train(overrides=sets, out=tmp_path / "none", echo=quiet)
+    runtime_env = {"py_modules": [str(package)]}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        cluster.add_node(num_cpus=1)
+        run = es_ray.train(
+            overrides=sets, out=tmp_path / "cluster", address=cluster.address, runtime_env=runtime_env, echo=quiet
+        )
+        info = json.loads((tmp_path / "cluster" / "run.json").read_text())
+    finally:
+        cluster.shutdown()
+        sys.modules.pop("cluster_plugin", None)
+    assert run.stop == "generations" and info["ray_nodes"] == 2
+    assert len({w["node_id"] for w in info["workers"]}) == 2  # one worker on each node imported it
+    assert run.config.ray.runtime_env == runtime_env  # saved with the run: a resume gets it too
+    local = es_ray.train(overrides=sets, out=tmp_path / "local", runtime_env=runtime_env, echo=quiet)
+    sys.modules.pop("cluster_plugin", None)
+    assert local.theta.tobytes() == run.theta.tobytes()
+
+
 def test_tune_trial_larger_than_this_machine_is_an_error(ray_tmpdir):
     """Refused before Ray starts (a Ray that started would have made its folder in RAY_TMPDIR)."""
     cpus, ray_tmp = len(os.sched_getaffinity(0)), ray_tmpdir
@@ -245,64 +305,6 @@ def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert again.returncode == 0 and "resuming the sweep" in again.stdout
     assert [line for line in again.stdout.splitlines() if line.startswith("best trial: ")] == best
-
-
-CLUSTER_PLUGIN = '''
-"""A user's objective that exists only in this folder: no node imports it but through py_modules."""
-import numpy as np
-
-
-def value(params, seed):
-    return -float(np.sum((params.astype(np.float64) - 0.5) ** 2))
-'''
-
-
-def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_path):
-    """The objective's package is on no node's import path: without ray.runtime_env the config is
-    refused before Ray; with py_modules naming it, a run on a two-node cluster trains with it on
-    both nodes, as on one Ray started here, bit for bit."""
-    import sys
-
-    from ray.cluster_utils import Cluster
-
-    import es_ray
-
-    package = tmp_path / "user_code" / "cluster_plugin"
-    package.mkdir(parents=True)
-    (package / "__init__.py").write_text(CLUSTER_PLUGIN)
-    sets = {
-        "objective.function": "cluster_plugin:value",
-        "objective.dim": 6,
-        "optimizer.lam": 12,
-        "optimizer.mu": 3,
-        "noise.size": 100_000,
-        "workers.num": 2,
-        "workers.chunk_size": 1,
-        "eval.episodes": 1,
-        "eval.num_cpus": 0,
-        "stop.eval_return": None,
-        "stop.generations": 3,
-    }
-    quiet = lambda line: None  # noqa: E731
-    with pytest.raises(ConfigError, match=r"^objective\.function: .*cannot import 'cluster_plugin'"):
-        es_ray.train(overrides=sets, out=tmp_path / "none", echo=quiet)
-    runtime_env = {"py_modules": [str(package)]}
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    try:
-        cluster.add_node(num_cpus=1)
-        run = es_ray.train(
-            overrides=sets, out=tmp_path / "cluster", address=cluster.address, runtime_env=runtime_env, echo=quiet
-        )
-        info = json.loads((tmp_path / "cluster" / "run.json").read_text())
-    finally:
-        cluster.shutdown()
-        sys.modules.pop("cluster_plugin", None)
-    assert run.stop == "generations" and info["ray_nodes"] == 2
-    assert len({w["node_id"] for w in info["workers"]}) == 2  # one worker on each node imported it
-    assert run.config.ray.runtime_env == runtime_env  # saved with the run: a resume gets it too
-    local = es_ray.train(overrides=sets, out=tmp_path / "local", runtime_env=runtime_env, echo=quiet)
-    sys.modules.pop("cluster_plugin", None)
-    assert local.theta.tobytes() == run.theta.tobytes()
 
 
 WORKER_PORTS = range(40000, 41000)  # the head's worker ports (--min/--max-worker-port)
