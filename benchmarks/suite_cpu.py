@@ -12,7 +12,9 @@ process that started Ray). A process's kind is read from its command line, again
 worker starts as `default_worker.py`, shows `ray::IDLE` until it takes an actor, then the actor's
 class (`ray::Worker`, `ray::Driver`). What a process spends after its last sample is not seen
 (at most 0.25 s of CPU each), and the sampling itself costs the test process a little CPU, so
-use it to see where CPU goes, not to time the suite.
+use it to see where CPU goes, not to time the suite. Every 2 s it also looks for torch's library
+in the memory maps of the actors and commands that have not loaded it yet, and counts those that
+have (one that loads it less than 2 s before it ends is missed).
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ KINDS = (
     "python",
 )
 BOOTING = ("?", "default_worker", "ray::IDLE", "python")  # kinds that may still change
+TORCH_EVERY = 8  # samples between looks for torch in the memory maps of the processes without it
+TORCH_LIBRARY = b"libtorch_cpu"
 
 
 def kind_of(command: str) -> str:
@@ -72,6 +76,8 @@ class Sampler:
         self.cpu: dict[str, Counter] = {}
         self.started: dict[str, Counter] = {}
         self.wall: dict[str, float] = {}
+        self.torch: dict[int, str] = {}  # pid → the test during which it was first seen with torch loaded
+        self.samples = 0
         self.lock = threading.Lock()
 
     def _kind(self, pid: int) -> str | None:
@@ -87,8 +93,13 @@ class Sampler:
             self.kind[pid] = kind
         return kind
 
+    def _look_for_torch(self, pid: int) -> None:
+        if pid not in self.torch and TORCH_LIBRARY in Path(f"/proc/{pid}/maps").read_bytes():
+            self.torch[pid] = self.test
+
     def sample(self) -> None:
         with self.lock:
+            self.samples += 1
             for name in os.listdir("/proc"):
                 if not name.isdigit():
                     continue
@@ -98,6 +109,8 @@ class Sampler:
                     if kind is None:
                         continue
                     stat = Path(f"/proc/{pid}/stat").read_text()
+                    if self.samples % TORCH_EVERY == 0 and kind.startswith(("ray::", "es_ray")):
+                        self._look_for_torch(pid)  # actors and commands: the daemons never load it
                 except (FileNotFoundError, ProcessLookupError, PermissionError):
                     continue  # gone (or not ours to read) between the listing and the read
                 fields = stat[stat.rfind(")") + 2 :].split()
@@ -117,6 +130,7 @@ class Sampler:
         with path.open("w") as out:
             for test, cpu in self.cpu.items():
                 row = {"test": test, "cpu": dict(cpu), "started": dict(self.started.get(test, {}))}
+                row["with_torch"] = sum(1 for t in self.torch.values() if t == test)
                 out.write(json.dumps({**row, "wall": self.wall.get(test)}) + "\n")
 
 
@@ -161,8 +175,9 @@ def report(folder: Path, top: int = 30) -> str:
         by_kind.update(row["cpu"])
         started.update(row["started"])
     total = sum(by_kind.values())
+    with_torch = sum(row.get("with_torch", 0) for row in rows)
     lines = [
-        f"{total:.0f} CPU-s in all",
+        f"{total:.0f} CPU-s in all; {with_torch} processes (besides the test processes) loaded torch",
         "",
         "| kind | CPU-s | share | processes first seen as this kind |",
         "|---|---|---|---|",
@@ -170,14 +185,14 @@ def report(folder: Path, top: int = 30) -> str:
     lines += [f"| {k} | {v:.0f} | {v / total:.1%} | {started[k]} |" for k, v in by_kind.most_common()]
     lines += [
         "",
-        f"| test (the {top} costliest) | CPU-s | wall s | processes started | most CPU in |",
-        "|---|---|---|---|---|",
+        f"| test (the {top} costliest) | CPU-s | wall s | processes started | of them with torch | most CPU in |",
+        "|---|---|---|---|---|---|",
     ]
     for row in sorted(rows, key=lambda r: -sum(r["cpu"].values()))[:top]:
         most = ", ".join(f"{k} {v:.0f}" for k, v in Counter(row["cpu"]).most_common(3))
         wall = f"{row['wall']:.0f}" if row["wall"] is not None else ""
         cpu, n = sum(row["cpu"].values()), sum(row["started"].values())
-        lines.append(f"| {row['test']} | {cpu:.0f} | {wall} | {n} | {most} |")
+        lines.append(f"| {row['test']} | {cpu:.0f} | {wall} | {n} | {row.get('with_torch', 0)} | {most} |")
     return "\n".join(lines)
 
 
