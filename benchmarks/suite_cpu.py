@@ -75,8 +75,10 @@ class Sampler:
         self.cpu_seen: dict[int, float] = {}
         self.cpu: dict[str, Counter] = {}
         self.started: dict[str, Counter] = {}
-        self.wall: dict[str, float] = {}
-        self.torch: dict[int, str] = {}  # pid → the test during which it was first seen with torch loaded
+        self.wall: dict[str, float] = {}  # test → seconds
+        self.test_began = 0.0  # time.time() when the running test began
+        self.torch_pids: set[int] = set()  # processes seen with torch loaded
+        self.with_torch: Counter = Counter()  # test → processes first seen with torch loaded during it
         self.samples = 0
         self.lock = threading.Lock()
 
@@ -94,8 +96,9 @@ class Sampler:
         return kind
 
     def _look_for_torch(self, pid: int) -> None:
-        if pid not in self.torch and TORCH_LIBRARY in Path(f"/proc/{pid}/maps").read_bytes():
-            self.torch[pid] = self.test
+        if pid not in self.torch_pids and TORCH_LIBRARY in Path(f"/proc/{pid}/maps").read_bytes():
+            self.torch_pids.add(pid)
+            self.with_torch[self.test] += 1
 
     def sample(self) -> None:
         with self.lock:
@@ -130,7 +133,7 @@ class Sampler:
         with path.open("w") as out:
             for test, cpu in self.cpu.items():
                 row = {"test": test, "cpu": dict(cpu), "started": dict(self.started.get(test, {}))}
-                row["with_torch"] = sum(1 for t in self.torch.values() if t == test)
+                row["with_torch"] = self.with_torch[test]
                 out.write(json.dumps({**row, "wall": self.wall.get(test)}) + "\n")
 
 
@@ -149,13 +152,13 @@ def pytest_configure(config):
 def pytest_runtest_protocol(item, nextitem):
     if _sampler is not None:
         _sampler.sample()
-        _sampler.test, _sampler.wall[item.nodeid] = item.nodeid, time.time()
+        _sampler.test, _sampler.test_began = item.nodeid, time.time()
 
 
 def pytest_runtest_logfinish(nodeid, location):
     if _sampler is not None:
         _sampler.sample()
-        _sampler.wall[nodeid] = time.time() - _sampler.wall[nodeid]
+        _sampler.wall[nodeid] = time.time() - _sampler.test_began
         _sampler.test = "<between tests>"
 
 

@@ -3,7 +3,12 @@ Config (`small_cartpole`) or as overrides for es_ray.train (`small_cartpole_over
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 from es_ray.config import load_config
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def small_cartpole(strategy: list[str], workers: int, generations: int, *extra: str):
@@ -44,3 +49,11 @@ def small_cartpole_overrides(generations: int) -> dict:
         "checkpoint.every": 1,
         "checkpoint.keep": None,
     }
+
+
+def load_benchmark(name: str):
+    """A script of benchmarks/ (not a package) as a module, for tests of its functions."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

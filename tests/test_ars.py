@@ -198,12 +198,11 @@ def test_the_peer_comparison_puts_the_survival_bonus_back_into_ars_training_retu
     """benchmarks/peer_comparison.py compares learning curves on the environment's own rewards:
     an ARS run's training returns lost reward_shift per step, which its curve adds back with
     each generation's mean episode length (steps over episodes); steps to the threshold follow."""
-    import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location("peer_comparison", ROOT / "benchmarks" / "peer_comparison.py")
-    peers = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(peers)
+    from tests.helpers import load_benchmark
+
+    peers = load_benchmark("peer_comparison")
     run = tmp_path / "ars_s0_run"
     run.mkdir()
     (run / "config.yaml").write_text("env:\n  id: Hopper-v5\n  reward_shift: 1\n")

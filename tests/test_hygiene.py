@@ -57,16 +57,13 @@ def test_a_tidy_run_passes(pytester, monkeypatch):
 def test_suite_cpu_charges_a_child_to_the_running_test_and_skips_strangers(monkeypatch, tmp_path):
     """benchmarks/suite_cpu.py (where the suite's CPU goes): a process started while test "A" runs
     is charged to "A" by its kind; one without the sampler's tag in its environment is not."""
-    import importlib.util
     import os
     import subprocess
     import sys
 
-    spec = importlib.util.spec_from_file_location(
-        "suite_cpu", Path(__file__).parents[1] / "benchmarks" / "suite_cpu.py"
-    )
-    suite_cpu = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(suite_cpu)
+    from tests.helpers import load_benchmark
+
+    suite_cpu = load_benchmark("suite_cpu")
     monkeypatch.setenv(suite_cpu.TAG, "before")  # restored (removed) after the test
     sampler = suite_cpu.Sampler("hygiene-test")
     sampler.test = "A"
