@@ -21,6 +21,7 @@ policy:
   name: auto             # auto | mlp | linear | nature (auto: nature for pixel observations, mlp otherwise)
   hidden: [32, 32]       # mlp: hidden layer sizes
   activation: tanh       # mlp: tanh | relu | elu
+  backend: numpy         # mlp computed by: numpy (workers import no torch) | torch (torch.nn layers, as es_ray 0.2)
   init_std: 0.05         # nature: weights drawn from N(0, init_std), as in the paper
   reference_size: 128    # nature: states in the virtual-batch-norm reference batch
   reference_prob: 0.01   # nature: chance to keep each state seen while playing randomly

@@ -84,6 +84,11 @@ class PolicyConfig:
     name: str = key("auto", "auto, or a name in es_ray.registry.POLICIES (auto: nature for pixel envs, mlp otherwise)")
     hidden: list[int] = key_list([32, 32], "mlp hidden layer sizes")
     activation: str = key("tanh", "mlp activation: tanh | relu | elu")
+    backend: str = key(
+        "numpy",
+        "mlp computed by: numpy (faster at batch 1; workers import no torch) | torch (torch.nn layers, as es_ray 0.2; "
+        "outputs differ in the last bits, so a run saved by 0.2 resumes with it)",
+    )
     init_std: float = key(0.05, "nature: weights drawn from N(0, init_std), as in the paper")
     reference_size: int = key(128, "nature: states in the virtual-batch-norm reference batch")
     reference_prob: float = key(0.01, "nature: chance to keep each state seen while playing randomly")
@@ -340,10 +345,14 @@ def parse_override(text: str) -> tuple[str, Any]:
 def upgrade_saved(data: dict) -> dict:
     """A run's saved config (config.yaml of a run or checkpoint) as today's schema reads it.
     Written before `env.preprocessing` existed, an Atari run played what is now `gymnasium`;
-    before `env.reset`, what is now `reload`; and
+    before `env.reset`, what is now `reload`; before `policy.backend`, the MLP was computed by
+    torch (`torch`); and
     its optimizer section lists every key of the one flat schema of then, of which the strategy
     used its own only, so the others are dropped."""
     env, optimizer = data.get("env"), data.get("optimizer")
+    policy = data.setdefault("policy", {})
+    if isinstance(policy, dict) and "backend" not in policy:  # written by es_ray 0.2: torch.nn layers
+        policy["backend"] = "torch"
     atari = isinstance(env, dict) and str(env.get("id", "")).startswith("ALE/")
     if atari and "preprocessing" not in env:
         env["preprocessing"] = "gymnasium"
@@ -533,6 +542,7 @@ def validate(c: Config) -> None:
     _check(0 < p.reference_prob <= 1, "policy.reference_prob", f"{p.reference_prob}", "a probability in (0, 1]")
     _check(0 < p.obs_norm_prob <= 1, "policy.obs_norm_prob", f"{p.obs_norm_prob}", "a probability in (0, 1]")
     _check(p.box_action in ("clip", "tanh"), "policy.box_action", f"{p.box_action!r}", "clip | tanh")
+    _check(p.backend in ("numpy", "torch"), "policy.backend", f"{p.backend!r}", "numpy | torch")
     _check(p.action_noise >= 0, "policy.action_noise", f"{p.action_noise} is negative", "a number >= 0")
     _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
     o = c.objective

@@ -168,12 +168,12 @@ POLICIES = Registry(
     "policy.name",
     "policy",
     {
-        "mlp": "es_ray.policies.networks:MLPPolicy",
-        "linear": "es_ray.policies.networks:LinearPolicy",
+        "mlp": "es_ray.policies.mlp:MLPPolicy",
+        "linear": "es_ray.policies.mlp:LinearPolicy",
         "nature": "es_ray.policies.networks:NaturePolicy",
     },
     group="es_ray.policies",
-    validator="es_ray.policies.networks:check_policy_class",
+    validator="es_ray.policies.make:check_policy_class",
 )
 OBJECTIVES = Registry(
     "objective.function",

@@ -99,9 +99,11 @@ def trial_config_of(params: dict) -> Config:
     """A trial's config: the base mapping with the trial's values over it; a grid value that
     switches optimizer.name drops the base's keys the strategy does not take, as --set does."""
     overrides = [f"{k}={json.dumps(v)}" for k, v in params["overrides"].items()]
+    # The sweep's saved base, maybe written by an older es_ray: read as a run's saved config is
+    # (es_ray.config.upgrade_saved), so that its trials resume as they ran.
     if "base" not in params:  # a sweep started by es_ray 0.2.0 holds KEY=VALUE lines
-        return load_config(None, params["sets"] + overrides)
-    return build_config(copy.deepcopy(params["base"]), overrides)
+        return build_config({}, params["sets"] + overrides, saved=True)
+    return build_config(copy.deepcopy(params["base"]), overrides, saved=True)
 
 
 def trial_resources(config: Config):

@@ -1,10 +1,15 @@
 """Shared by the test modules: a small CartPole run that checkpoints every generation, as a
-Config (`small_cartpole`) or as overrides for es_ray.train (`small_cartpole_overrides`)."""
+Config (`small_cartpole`) or as overrides for es_ray.train (`small_cartpole_overrides`); saved
+configs edited as an older es_ray wrote them (`edit_saved_configs`)."""
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
+import json
 from pathlib import Path
+
+import yaml
 
 from es_ray.config import load_config
 
@@ -57,3 +62,21 @@ def load_benchmark(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def edit_saved_configs(run: Path, edit) -> None:
+    """Apply `edit` (a function changing the mapping in place) to the config.yaml of a run and of
+    each of its checkpoints, as an older es_ray would have written them; a checkpoint's manifest
+    then lists the edited file, so that it still loads as intact."""
+    for path in [run / "config.yaml", *run.glob("checkpoints/*/config.yaml")]:
+        data = yaml.safe_load(path.read_text())
+        edit(data)
+        path.write_text(yaml.safe_dump(data))
+        manifest = path.parent / "manifest.json"
+        if manifest.exists():
+            listed = json.loads(manifest.read_text())
+            listed["files"]["config.yaml"] = {
+                "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                "bytes": path.stat().st_size,
+            }
+            manifest.write_text(json.dumps(listed, indent=2))

@@ -5,7 +5,6 @@ in test_atari.py; here: the config, and whole runs."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 
 import numpy as np
@@ -15,6 +14,7 @@ import yaml
 from es_ray.config import ConfigError, config_from_dict, load_config
 from es_ray.runtime.launch import run_training
 from es_ray.seeding import POWER_ON, episode_seed
+from tests.helpers import edit_saved_configs
 
 
 def quiet(line):
@@ -99,18 +99,11 @@ def test_a_reload_run_saved_before_env_reset_resumes_as_it_ran(kept_actors, tmp_
     whole, old = tmp_path / "whole", tmp_path / "old"
     run_training(qbert("paper", 2, 2, "env.reset=reload"), whole, echo=quiet, actors=kept_actors)
     run_training(qbert("paper", 2, 1, "env.reset=reload"), old, echo=quiet, actors=kept_actors)
-    for path in [old / "config.yaml", *old.glob("checkpoints/*/config.yaml")]:
-        data = yaml.safe_load(path.read_text())
+
+    def as_0_2_wrote_it(data):
         del data["env"]["reset"], data["env"]["power_on_seed"]
-        path.write_text(yaml.safe_dump(data))
-        manifest = path.parent / "manifest.json"
-        if manifest.exists():  # a checkpoint: its manifest records what 0.2 wrote
-            listed = json.loads(manifest.read_text())
-            listed["files"]["config.yaml"] = {
-                "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                "bytes": path.stat().st_size,
-            }
-            manifest.write_text(json.dumps(listed, indent=2))
+
+    edit_saved_configs(old, as_0_2_wrote_it)
     from es_ray.api import prepare
 
     config, _ = prepare(resume=old, overrides=["stop.generations=2"], echo=quiet)

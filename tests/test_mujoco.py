@@ -98,11 +98,13 @@ def test_linear_policy_acts_as_the_torch_layer_and_clips_to_the_bounds():
     rng = np.random.default_rng(1)
     policy.set_flat(rng.standard_normal(policy.num_params).astype(np.float32))
     import torch
+    from torch.nn import functional as F
 
+    theta = torch.from_numpy(policy.get_flat())
+    weight, bias = theta[:15].view(3, 5), theta[15:]  # torch.nn.Linear's order: weight, then bias
     for _ in range(20):
         obs = rng.standard_normal(5) * 3
-        with torch.inference_mode():
-            torch_out = policy.net(torch.tensor(obs, dtype=torch.float32)[None])[0].numpy()
+        torch_out = F.linear(torch.tensor(obs, dtype=torch.float32)[None], weight, bias)[0].numpy()
         np.testing.assert_allclose(policy.outputs(obs), torch_out, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(
             policy.act(obs), np.clip(torch_out, act_space.low, act_space.high), rtol=1e-5, atol=1e-6

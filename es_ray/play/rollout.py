@@ -1,28 +1,29 @@
-"""Playing episodes: one environment, one policy network, the noise table. No Ray here."""
+"""Playing episodes: one environment, one policy network, the noise table. No Ray here, and no
+torch unless the policy or lockstep play needs it (a numpy MLP's worker never imports it)."""
 
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 
 import cv2
 import numpy as np
-import torch
 
 from es_ray.config import Config
 from es_ray.envs.make import episode_frames, make_env, make_fast_env
 from es_ray.optimizers.lowrank import LowRankNoise, noise_of_run
 from es_ray.optimizers.noise import Perturbation
 from es_ray.optimizers.search import IsotropicSearch
-from es_ray.play.lockstep import LockstepPlayer
 from es_ray.play.protocol import EpisodeError, Offspring, Score
 from es_ray.play.timings import Timings
-from es_ray.policies.networks import FlatPolicy, make_policy
+from es_ray.policies.base import Policy
+from es_ray.policies.make import make_policy
 from es_ray.registry import BEHAVIOURS
 
 
 def run_episode(
-    env, policy: FlatPolicy, seed: int, timings: Timings | None = None, recorder=None, training: bool = False
+    env, policy: Policy, seed: int, timings: Timings | None = None, recorder=None, training: bool = False
 ) -> tuple[float, int]:
     """Episode from `env.reset(seed=seed)` until termination or the env's step cap, greedy
     unless a training episode of a policy with exploration noise; `recorder` (an
@@ -46,7 +47,14 @@ def run_episode(
             return total, steps
 
 
-def build_policy(config: Config, env) -> FlatPolicy:
+def one_torch_thread() -> None:
+    """One core per worker (Ray gives each worker one CPU) for torch, where it is loaded."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def build_policy(config: Config, env) -> Policy:
     return make_policy(config.policy, env.observation_space, env.action_space)
 
 
@@ -63,18 +71,18 @@ class Evaluator:
     ):
         """`table` may be None for an evaluator that only plays θ itself (sign 0); a policy that
         declares state cannot play before it has some (here or from `set_state`)."""
-        torch.set_num_threads(1)  # one core per worker; Ray gives each worker one CPU
         cv2.setNumThreads(1)  # opencv's resize pool would oversubscribe the cores too
         self.config, self.render_mode = config, render_mode
         self.env = self._make_env()
         self.policy = build_policy(config, self.env)
+        one_torch_thread()
         if policy_state is not None:
             self.set_state(policy_state)
         self.noise = None
         if table is not None:
             self.use_noise_table(table)
         self.timings = Timings()
-        self.lockstep: LockstepPlayer | None = None  # made on the first lockstep chunk (K environments)
+        self.lockstep = None  # an es_ray.play.lockstep.LockstepPlayer, made on the first lockstep chunk
 
     def use_noise_table(self, table: np.ndarray) -> None:
         """Read offspring from `table` (given later by a worker that starts before it exists)."""
@@ -146,8 +154,11 @@ class Evaluator:
         if not self.policy.has_state():
             raise ValueError(f"this policy needs its policy state {list(self.policy.state_names)} before it plays")
         if self.lockstep is None:
+            from es_ray.play.lockstep import LockstepPlayer  # torch: only where lockstep plays
+
             frames = lambda env, steps: episode_frames(self.config.env, env, steps)  # noqa: E731
             self.lockstep = LockstepPlayer(self.policy, self.noise, k, self._make_env, frames)
+            one_torch_thread()
         player, t0 = self.lockstep, time.perf_counter()
         reset, refresh = player.timings.reset, player.net.time["reference"]
         characterise = BEHAVIOURS.get(behaviour) if behaviour else None

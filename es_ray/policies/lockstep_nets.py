@@ -32,6 +32,8 @@ from torch.nn import functional as F
 
 from es_ray.optimizers.lowrank import LowRankLayout
 
+ACTIVATIONS = {"tanh": torch.tanh, "relu": F.relu, "elu": F.elu}  # what torch.nn's Tanh, ReLU, ELU call
+
 
 class LowRankSlots:
     """Per slot, every matrix block's Â (K × rows × r) and B (linear: K × cols × r; convolution:
@@ -230,7 +232,7 @@ class MLPLockstep(LowRankSlots):
         super().__init__(slots, layout, convs={})
         self.policy = policy
         self.layers = len(policy.param_shapes()) // 2  # each nn.Linear: weight, then bias
-        self.activation = policy.net[1] if self.layers > 1 else None
+        self.activation = ACTIVATIONS[policy.activation] if self.layers > 1 else None
         self.time = {"shared": 0.0, "corrections": 0.0, "vbn": 0.0, "reference": 0.0}
 
     def set_theta(self, theta: np.ndarray) -> None:

@@ -110,5 +110,9 @@ class Driver:
 
         return sorted(sys.modules)
 
+    def worker_modules(self) -> list[list[str]]:
+        """Each training worker's imported modules (`Worker.modules`)."""
+        return ray.get([w.modules.remote() for w in self._training_workers()])
+
     def worker_noise_flags(self) -> list[dict]:
         return ray.get([w.noise_table_flags.remote() for w in self._training_workers()])

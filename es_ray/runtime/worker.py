@@ -99,6 +99,12 @@ class Worker:
         self._timings_since = now
         return out
 
+    def modules(self) -> list[str]:
+        """The modules imported in this process (a test checks that a numpy MLP's has no torch)."""
+        import sys
+
+        return sorted(sys.modules)
+
     def noise_table_flags(self) -> dict:
         t = self.evaluator.noise.table
         return {"writeable": bool(t.flags.writeable), "owndata": bool(t.flags.owndata), "size": int(t.size)}
