@@ -169,3 +169,33 @@ def test_a_run_saved_by_0_2_resumes_with_torch_layers_and_the_torch_backend_is_w
         assert other_theta == theta and state.keys() == other_state.keys()
         assert all(state[k].tobytes() == other_state[k].tobytes() for k in state)
     assert any(state[k].tobytes() != numpy_end[1][k].tobytes() for k in state)
+
+
+OUTPUTS_WITH_THREADS = """
+import sys
+import gymnasium as gym
+import numpy as np
+from es_ray.policies.mlp import MLPPolicy
+policy = MLPPolicy(376, gym.spaces.Box(-1, 1, (17,), np.float32), [256, 256])
+rng = np.random.default_rng(0)
+policy.set_flat(policy.init_theta(rng))
+sys.stdout.write(np.stack([policy.outputs(rng.standard_normal(376)) for _ in range(50)]).tobytes().hex())
+"""
+
+
+def test_the_numpy_mlp_gives_the_same_bits_with_any_number_of_blas_threads():
+    """Ray gives a worker one thread (OMP_NUM_THREADS=1); a process of the user's may run BLAS on
+    every core: its products above OpenBLAS's threading threshold (m·n ≥ 9,216) must not
+    depend on that, or `evaluate` in a notebook would play other actions than a worker."""
+    import os
+    import subprocess
+    import sys
+
+    def outputs(threads: int) -> str:
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+        run = subprocess.run([sys.executable, "-c", OUTPUTS_WITH_THREADS], env=env, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        return run.stdout
+
+    one = outputs(1)
+    assert len(one) == 50 * 17 * 4 * 2 and outputs(2) == one == outputs(4)

@@ -64,16 +64,16 @@ def test_an_objective_trains_bit_identically_on_1_and_2_workers_and_resumed(kept
 
 
 def test_failed_candidates_rank_worst_are_counted_and_reported(kept_actors, tmp_path):
-    """tests.user_plugins:flaky raises on one seed in five and returns NaN on another: those
+    """tests.user_objectives:flaky raises on one seed in five and returns NaN on another: those
     candidates are told below every finite score, each row counts them, a note line says why."""
     lines = []
-    sets = {**SETS, "objective.function": "tests.user_plugins:flaky", "workers.num": 2, "stop.generations": 3}
+    sets = {**SETS, "objective.function": "tests.user_objectives:flaky", "workers.num": 2, "stop.generations": 3}
     run = es_ray.train(overrides=sets, out=tmp_path / "r", echo=lines.append, actors=kept_actors)
     rows = run.metrics
     assert run.stop == "generations" and all(r["failed"] > 0 for r in rows)
     assert all(math.isfinite(r["train_mean"]) and r["train_max"] <= 0 for r in rows)
     notes = [line for line in lines if "candidates failed and rank worst" in line]
-    assert len(notes) == 3 and "objective tests.user_plugins:flaky" in notes[0]
+    assert len(notes) == 3 and "objective tests.user_objectives:flaky" in notes[0]
     assert any("raised ValueError: simulator crashed on seed" in n or "returned nan" in n for n in notes)
     assert any(" failed" in line and line.startswith("gen ") for line in lines)
 
@@ -83,7 +83,7 @@ def test_a_failed_candidate_is_never_selected(kept_actors, tmp_path, strategy):
     """The function rewards x0 (+10·x0) but refuses x0 > 0: were a failure ranked anything but
     worst, the strategy would step towards x0 > 0 (or to NaN); told correctly, it steps away."""
     sets = {k: v for k, v in SETS.items() if k != "optimizer.mu"}
-    sets.update({"objective.function": "tests.user_plugins:fails_above", "objective.theta0": 0.0})
+    sets.update({"objective.function": "tests.user_objectives:fails_above", "objective.theta0": 0.0})
     sets.update({"workers.num": 2, "stop.generations": 1})
     overrides = [f"{k}={json.dumps(v)}" for k, v in sets.items()] + strategy
     run = es_ray.train(overrides=overrides, out=tmp_path / "r", echo=quiet, actors=kept_actors)
@@ -93,7 +93,7 @@ def test_a_failed_candidate_is_never_selected(kept_actors, tmp_path, strategy):
 def test_an_objective_that_fails_on_every_candidate_stops_the_run_with_its_error(ray_local, tmp_path):
     """Through `python -m es_ray.run` (on the test run's Ray): exit status 1, one error line
     with the exception's text."""
-    sets = {**SETS, "objective.function": "tests.user_plugins:always_fails", "workers.num": 1}
+    sets = {**SETS, "objective.function": "tests.user_objectives:always_fails", "workers.num": 1}
     args = [a for k, v in sets.items() for a in ("--set", f"{k}={'null' if v is None else v}")]
     args += ["--address", ray_local.get_runtime_context().gcs_address]
     proc = subprocess.run(
@@ -113,7 +113,7 @@ def test_an_objective_that_fails_on_every_candidate_stops_the_run_with_its_error
 def test_the_function_sees_each_candidate_read_only_with_its_seed():
     """A worker's evaluator writes θ + σε into one buffer, hands it over read-only with the
     episode seed, and turns a raise, NaN or a non-number into a failed Score."""
-    config = load_config(None, ["objective.function=tests.user_plugins:shifted_sphere", "objective.dim=5"])
+    config = load_config(None, ["objective.function=tests.user_objectives:shifted_sphere", "objective.dim=5"])
     table = np.random.default_rng(3).standard_normal(10_000).astype(np.float32)
     ev = ObjectiveEvaluator(config, table)
     theta = np.arange(5, dtype=np.float32)
@@ -121,7 +121,7 @@ def test_the_function_sees_each_candidate_read_only_with_its_seed():
     x = theta - np.float32(0.5) * table[7:12]
     assert score.ret == -float(np.sum((x.astype(np.float64) - 1.0) ** 2)) and score.error is None
     assert (score.steps, score.frames) == (1, 1)
-    broken = load_config(None, ["objective.function=tests.user_plugins:writes_its_input", "objective.dim=5"])
+    broken = load_config(None, ["objective.function=tests.user_objectives:writes_its_input", "objective.dim=5"])
     failed = ObjectiveEvaluator(broken, table).play(IsotropicSearch(theta, 0.5), Offspring(0, Perturbation(7, 1), 11))
     assert math.isnan(failed.ret) and "ValueError" in failed.error and "read-only" in failed.error
 
@@ -133,7 +133,7 @@ def test_the_function_sees_each_candidate_read_only_with_its_seed():
         (["objective.function=tests.user_plugins:missing"], "objective.function", "has no attribute 'missing'"),
         (["objective.function=tests.user_plugins:NotAModule"], "objective.function", "is not a function"),
         (
-            ["objective.function=tests.user_plugins:two_arguments_too_many"],
+            ["objective.function=tests.user_objectives:two_arguments_too_many"],
             "objective.function",
             "cannot be called as fitness",
         ),

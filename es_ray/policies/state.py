@@ -3,9 +3,9 @@
 A policy declares its state (as the OpenAI starter's policies declare `needs_ob_stat`), in two
 kinds that share one channel:
 
-- fixed when a run starts: `FlatPolicy.initial_state(env, rng)`, made once by the driver from
+- fixed when a run starts: `Policy.initial_state(env, rng)`, made once by the driver from
   the environment (the Nature network's virtual-batch-norm reference batch);
-- accumulated from episodes: `FlatPolicy.statistic`, an `EpisodeStatistic`. Each training
+- accumulated from episodes: `Policy.statistic`, an `EpisodeStatistic`. Each training
   episode records one statistic, which travels back with the episode's `Score`; the driver
   merges a generation's statistics **in offspring order** (so the result never depends on
   which worker played which episode) and folds the total into the state, which every episode of
