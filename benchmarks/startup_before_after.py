@@ -13,16 +13,13 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
 import statistics
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-from es_ray.bench.startup import one_start
+from before_after import in_turns, versions
 
-ROOT = Path(__file__).resolve().parents[1]
+from es_ray.bench.startup import one_start
 
 
 def timed_run(cwd: Path, env: dict, sets: list[str], out: Path) -> dict:
@@ -37,25 +34,15 @@ def main(argv=None) -> int:
     p.add_argument("--pairs", type=int, default=5)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        old = Path(tmp) / "before"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(old), args.before], check=True)
-        try:
-            envs = {
-                "before": (old, {**os.environ, "PYTHONPATH": str(old)}),
-                "now": (ROOT, {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}),
-            }
-            runs: dict = {"before": [], "now": []}
-            for k in range(args.pairs):
-                order = ("before", "now") if k % 2 == 0 else ("now", "before")
-                for name in order:
-                    cwd, env = envs[name]
-                    r = timed_run(cwd, env, args.set, Path(tmp) / f"{name}{k}")
-                    runs[name].append(r)
-                    first, end = r["first_generation"], r["exit"]
-                    print(f"pair {k} {name:6s}: first generation {first:.2f} s, exit {end:.2f} s, θ {r['theta']}")
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], check=False)
+    runs: dict = {"before": [], "now": []}
+    with versions(args.before) as (envs, tmp):
+        for k in range(args.pairs):
+            for name in in_turns(k):
+                cwd, env = envs[name]
+                r = timed_run(cwd, env, args.set, tmp / f"{name}{k}")
+                runs[name].append(r)
+                first, end = r["first_generation"], r["exit"]
+                print(f"pair {k} {name:6s}: first generation {first:.2f} s, exit {end:.2f} s, θ {r['theta']}")
     med = {n: {m: statistics.median(r[m] for r in rs) for m in ("first_generation", "exit")} for n, rs in runs.items()}
     for name in ("before", "now"):
         print(

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+from before_after import in_turns, versions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,26 +59,17 @@ def main(argv=None) -> int:
     p.add_argument("--config", default="configs/cartpole.yaml")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        old = Path(tmp) / "before"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(old), args.before], check=True)
-        try:
-            envs = {
-                "before": (old, {**os.environ, "PYTHONPATH": str(old)}),
-                "now": (ROOT, {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}),
-            }
-            runs: dict = {"before": [], "now": []}
-            for k in range(args.pairs):
-                for name in ("before", "now") if k % 2 == 0 else ("now", "before"):
-                    cwd, env = envs[name]
-                    r = one_worker(cwd, env, args.config, args.steps, args.set)
-                    runs[name].append(r)
-                    print(
-                        f"pair {k} {name:6s}: ready after {r['ready_cpu_s']:.2f} CPU-s, "
-                        f"{r['steps_per_s']:.0f} steps/s, torch loaded: {r['torch']}"
-                    )
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], check=False)
+    runs: dict = {"before": [], "now": []}
+    with versions(args.before) as (envs, _):
+        for k in range(args.pairs):
+            for name in in_turns(k):
+                cwd, env = envs[name]
+                r = one_worker(cwd, env, args.config, args.steps, args.set)
+                runs[name].append(r)
+                print(
+                    f"pair {k} {name:6s}: ready after {r['ready_cpu_s']:.2f} CPU-s, "
+                    f"{r['steps_per_s']:.0f} steps/s, torch loaded: {r['torch']}"
+                )
     for name in ("before", "now"):
         ready = statistics.median(r["ready_cpu_s"] for r in runs[name])
         rate = statistics.median(r["steps_per_s"] for r in runs[name])
