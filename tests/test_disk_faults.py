@@ -121,7 +121,9 @@ def small_filesystem(tmp_path):
         subprocess.run(["umount", "-l", str(mount)], check=False)
 
 
-def test_a_full_filesystem_stops_the_command_with_one_line_and_loses_nothing(small_filesystem, ray_local, tmp_path):
+def test_a_full_filesystem_stops_the_command_with_one_line_and_loses_nothing(
+    small_filesystem, ray_local, kept_actors, tmp_path
+):
     """`python -m es_ray.run` into a 1 MiB filesystem with 100 KiB checkpoints: it fills after a
     few generations, the command exits 1 with one `error:` line (the path, ENOSPC, the intact
     checkpoint, the --resume command), and the newest checkpoint loads."""
@@ -129,7 +131,9 @@ def test_a_full_filesystem_stops_the_command_with_one_line_and_loses_nothing(sma
     sets = {**SMALL, "policy.hidden": [128, 128], "stop.generations": 40, "workers.num": 1}
     args = [a for k, v in sets.items() for a in ("--set", f"{k}={json.dumps(v)}")]
     proc = subprocess.run(
-        [sys.executable, "-m", "es_ray.run", "--config", "configs/cartpole.yaml", *args, "--out", str(run_dir)],
+        # on the test run's Ray (--address): what is tested is the write that fails, not Ray's start
+        [sys.executable, "-m", "es_ray.run", "--config", "configs/cartpole.yaml", *args, "--out", str(run_dir)]
+        + ["--address", ray_local.get_runtime_context().gcs_address],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -145,8 +149,13 @@ def test_a_full_filesystem_stops_the_command_with_one_line_and_loses_nothing(sma
     assert len(rows) >= newest.generation
     shutil.copytree(run_dir, tmp_path / "copy")  # and the run resumes elsewhere, with room, exactly
     more = {**sets, "stop.generations": newest.generation + 1}
-    straight = es_ray.train("configs/cartpole.yaml", overrides=more, out=tmp_path / "straight", echo=quiet)
+    straight = es_ray.train(
+        "configs/cartpole.yaml", overrides=more, out=tmp_path / "straight", echo=quiet, actors=kept_actors
+    )
     resumed = es_ray.train(
-        resume=tmp_path / "copy", overrides=[f"stop.generations={newest.generation + 1}"], echo=quiet
+        resume=tmp_path / "copy",
+        overrides=[f"stop.generations={newest.generation + 1}"],
+        echo=quiet,
+        actors=kept_actors,
     )
     assert resumed.theta.tobytes() == straight.theta.tobytes()

@@ -729,7 +729,7 @@ def test_plot_writes_png(kept_actors, tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
 
-def test_video_is_a_playable_colour_mp4(ray_local, tmp_path):
+def test_video_is_a_playable_colour_mp4(kept_actors, tmp_path):
     import cv2
 
     from es_ray import evaluate
@@ -752,7 +752,9 @@ def test_video_is_a_playable_colour_mp4(ray_local, tmp_path):
         ),
         run,
         **QUIET,
+        actors=kept_actors,  # workers that may have loaded torch for an earlier test's network
     )
+    kept_actors.end()  # the evaluation below starts workers of its own: all the CPUs free
     assert (
         evaluate.main(
             [
