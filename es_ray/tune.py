@@ -35,7 +35,7 @@ from pathlib import Path
 import yaml
 
 from es_ray.cli import ArgParser, fail, read_runtime_env
-from es_ray.config import Config, ConfigError, build_config, load_config, to_dict
+from es_ray.config import Config, ConfigError, apply_overrides, build_config, load_config, to_dict
 from es_ray.play.players import check_playable
 from es_ray.registry import names_help
 
@@ -101,8 +101,10 @@ def trial_config_of(params: dict) -> Config:
     overrides = [f"{k}={json.dumps(v)}" for k, v in params["overrides"].items()]
     # The sweep's saved base, maybe written by an older es_ray: read as a run's saved config is
     # (es_ray.config.upgrade_saved), so that its trials resume as they ran.
-    if "base" not in params:  # a sweep started by es_ray 0.2.0 holds KEY=VALUE lines
-        return build_config({}, params["sets"] + overrides, saved=True)
+    if "base" not in params:  # a sweep started by es_ray 0.2.0 holds KEY=VALUE lines: its whole config
+        data: dict = {}
+        apply_overrides(data, params["sets"])
+        return build_config(data, overrides, saved=True)
     return build_config(copy.deepcopy(params["base"]), overrides, saved=True)
 
 

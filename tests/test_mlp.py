@@ -114,6 +114,8 @@ def test_backend_keys_saved_configs_and_sweeps():
     # a sweep's base written before the key, and 0.2.0's KEY=VALUE sweeps: their trials resume with torch
     assert tune.trial_config_of({"base": data, "overrides": {"seed": 2}}).policy.backend == "torch"
     assert tune.trial_config_of({"sets": ["seed=1"], "overrides": {}}).policy.backend == "torch"
+    atari = tune.trial_config_of({"sets": ["env.id=ALE/Pong-v5"], "overrides": {}})  # read as 0.2.0 played it
+    assert atari.policy.backend == "torch" and atari.env.reset == "reload" and atari.env.preprocessing == "gymnasium"
     base = tune.resolved_base(None, ["stop.generations=2"])  # a sweep started now keeps numpy
     assert tune.trial_config_of({"base": base, "overrides": {}}).policy.backend == "numpy"
 
