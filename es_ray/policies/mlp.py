@@ -153,6 +153,7 @@ class MLPPolicy(VectorPolicy):
             views.append(self.flat_numpy[offset : offset + size].reshape(shape))
             offset += size
         self._layers = list(zip(views[0::2], views[1::2], strict=True))  # (W, b) per layer
+        self._activation = ACTIVATIONS[activation]
 
     @classmethod
     def from_config(cls, cfg: PolicyConfig, observation_space: gym.Space, action_space: gym.Space) -> MLPPolicy:
@@ -178,12 +179,10 @@ class MLPPolicy(VectorPolicy):
 
     def outputs(self, obs: np.ndarray) -> np.ndarray:
         x = self.normalise(obs)
-        activation, last = ACTIVATIONS[self.activation], len(self._layers) - 1
-        for n, (weight, bias) in enumerate(self._layers):
-            x = weight @ x + bias
-            if n < last:
-                x = activation(x)
-        return x
+        for weight, bias in self._layers[:-1]:
+            x = self._activation(weight @ x + bias)
+        weight, bias = self._layers[-1]
+        return weight @ x + bias
 
     def lockstep(self, slots: int, layout):
         from es_ray.policies.lockstep_nets import MLPLockstep
