@@ -299,7 +299,10 @@ def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
 
     base = tune.resolved_base(str(ROOT / "configs/cartpole.yaml"), ["stop.generations=3"])
     assert "mu" in base["optimizer"]
-    ga = tune.trial_config_of({"base": base, "overrides": {"optimizer.name": "ga", "optimizer.lam": 40}})
+    with pytest.warns(
+        UserWarning, match=r"optimizer.name is ga \(the file says canonical\): dropped the file's optimizer.mu"
+    ):
+        ga = tune.trial_config_of({"base": base, "overrides": {"optimizer.name": "ga", "optimizer.lam": 40}})
     assert ga.optimizer.name == "ga" and ga.optimizer.lam == 40 and ga.stop.generations == 3
     canonical = tune.trial_config_of({"base": base, "overrides": {"optimizer.mu": 3}})
     assert canonical.optimizer.name == "canonical" and canonical.optimizer.mu == 3
