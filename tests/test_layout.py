@@ -225,3 +225,37 @@ def test_config_dataclasses_are_frozen():
     for cls in (config.Config, config.EnvConfig, config.PolicyConfig, config.WorkersConfig, config.StopConfig):
         assert cls.__dataclass_params__.frozen, cls
         assert all("doc" in f.metadata for f in dataclasses.fields(cls)), cls
+
+
+def _architecture_tree() -> set[str]:
+    """The module files the tree in docs/pages/architecture.md names, as paths under es_ray/."""
+    text = (ROOT / "docs/pages/architecture.md").read_text()
+    block = text.split("## Where each piece lives", 1)[1].split("```", 2)[1]
+    folders: list[str] = []  # the open folder at each depth below es_ray/
+    named = set()
+    for line in block.splitlines()[1:]:
+        if not line.strip() or not line.startswith("  "):  # es_ray/ itself, and configs/, docs/, … at the top
+            folders = [] if line.strip() else folders
+            continue
+        depth = (len(line) - len(line.lstrip())) // 2 - 1
+        names = re.split(r"\s{2,}", line.strip(), maxsplit=1)[0].split()
+        folders = folders[:depth]
+        if names[0].endswith("/"):
+            folders.append(names[0].rstrip("/"))
+            continue
+        named |= {"/".join([*folders, n]) for n in names if n.endswith(".py")}
+    return named
+
+
+def test_the_architecture_tree_names_every_module_and_only_those():
+    """The tree of "How es_ray works" lists every module of the package (a newcomer's map does
+    not drift as modules are added or moved), and no module that is not there."""
+    package = ROOT / "es_ray"
+    modules = {
+        str(p.relative_to(package))
+        for p in package.rglob("*.py")
+        if p.name not in ("__init__.py", "__main__.py") and p.parent.name != "bench"  # bench: "one module per part"
+    }
+    named = _architecture_tree()
+    assert modules - named == set(), "modules missing from docs/pages/architecture.md's tree"
+    assert named - modules == set(), "the tree names modules that do not exist"
