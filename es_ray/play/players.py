@@ -12,8 +12,9 @@ from es_ray.play.protocol import PolicyFacts
 from es_ray.registry import POLICIES
 from es_ray.seeding import INIT, REFERENCE, stream
 
-# es_ray.play.rollout (episodes, networks) imports torch, 1.2 s: it is imported where an episode
-# or a network is made, so that the commands check a config, and start Ray, without it.
+# es_ray.play.rollout (episodes, networks) imports gymnasium, cv2 and the environments, and a
+# torch network imports torch (1.2 s): it is imported where an episode or a network is made, so
+# that the commands check a config, and start Ray, without them.
 
 
 def make_evaluator(config: Config, table: np.ndarray | None, policy_state: dict | None = None):

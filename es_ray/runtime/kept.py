@@ -1,8 +1,9 @@
 """Keeping a run's actors for the next run of the same process: `es_ray.KeptActors`.
 
 Every run starts a `Driver` actor and its workers, each a process of its own (a worker imports
-torch and builds its environment): 1–2 s of CPU each, for runs whose generations may take less than a
-second (a notebook's sweep over σ, a test suite). Inside
+its libraries, torch for a torch network, and builds its environment): 1–2 s of CPU each, for
+runs whose generations may take less than a second (a notebook's sweep over σ, a test suite).
+Inside
 
     with es_ray.KeptActors() as actors:
         for sigma in (0.01, 0.02, 0.05):

@@ -77,7 +77,7 @@ class Training:
         counters = self.start_point.counters if self.start_point else Counters()
 
         # The slow parts of a start, side by side: the workers start, each a process of its own
-        # (importing torch, making its environment), while the noise table is made (in a thread
+        # (importing its libraries, making its environment), while the noise table is made (in a thread
         # here, or by the caller); the workers and the strategy get the table in `start`. One
         # pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.noise_table = None if table_from_caller else NoiseTableMaker(config)
@@ -88,9 +88,10 @@ class Training:
 
         # The policy's facts (PolicyFacts: θ_0, parameter shapes, the statistic it declares and a
         # new run's policy state, es_ray.policies.state): an objective's made here, a network's by
-        # training worker 0 (it imports torch anyway; this process then needs none, 1.2 s of CPU
-        # and ~200 MB less per run), asked for now so that it makes them, a VBN reference batch
-        # played maybe, as soon as its process is up, while the noise table is still being made.
+        # training worker 0 (it builds the network anyway; this process then needs no torch for a
+        # torch network, 1.2 s of CPU and ~200 MB less per run), asked for now so that it makes
+        # them, a VBN reference batch played maybe, as soon as its process is up, while the noise
+        # table is still being made.
         self.fresh = self.start_point is None
         self.facts = policy_facts(config, self.fresh) if config.objective.function is not None else None
         self.facts_ref = (
