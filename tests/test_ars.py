@@ -53,6 +53,20 @@ def test_one_update_follows_algorithm_2(top):
     np.testing.assert_allclose(step, expected - theta0, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize(("dim", "slices", "batch_size"), [(7, 5, 4), (40_000, 70, 32), (1, 1, 32)])
+def test_the_step_sum_without_squares_is_the_full_sums_first_bit_for_bit(dim, slices, batch_size):
+    """ARS asks es_ray.optimizers.sep_cma.weighted_sums for Σ c ε only (no Σ c ε², half the
+    work): the same bits as the first sum of the full call, so ARS's θ is what it was."""
+    from es_ray.optimizers.sep_cma import weighted_sums
+
+    noise = NoiseTable(make_table(200_000, 1), dim)
+    rng = np.random.default_rng(dim)
+    indices, coeffs = list(noise.sample_indices(rng, slices)), rng.standard_normal(slices)
+    first, second = weighted_sums(noise, indices, coeffs, batch_size)
+    alone, none = weighted_sums(noise, indices, coeffs, batch_size, squares=False)
+    assert none is None and second is not None and alone.tobytes() == first.tobytes()
+
+
 def test_the_top_directions_are_those_with_the_best_side_and_failed_ones_are_left_out():
     from es_ray.optimizers.ars import top_directions
 

@@ -209,8 +209,7 @@ def main(argv=None) -> int:
                 updates = ", ".join(
                     f"{n} {u[n + '_update_s']:.3f} s "
                     f"({u[n + '_search_state_bytes'] / 2**20:.1f} MiB put per generation)"
-                    for n in ("canonical", "openai", "sep_cma_es", "snes", "pgpe", "ga", "nsr_es")
-                    + ("canonical_lowrank", "openai_lowrank")
+                    for n in u["strategies"]
                 )
                 show(
                     "c. driver",

@@ -19,7 +19,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
     state the driver puts once per generation (pickled as Ray does, protocol 5)."""
     import pickle
 
-    from es_ray.optimizers import PGPE, SNES, CanonicalES, DeepGA, OpenAIES, SepCMAES
+    from es_ray.optimizers import ARS, PGPE, SNES, CanonicalES, DeepGA, OpenAIES, SepCMAES
     from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise
     from es_ray.optimizers.noise import NoiseTable, make_table
     from es_ray.optimizers.novelty import NSRES
@@ -31,7 +31,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
     lowrank = LowRankNoise(table, LowRankLayout([*shapes, (6, 512), (6,), (6,)], rank=1))
     rng = np.random.default_rng(0)
     theta0 = np.zeros(dim, np.float32)
-    out = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size}
+    out: dict = {"dim": dim, "lambda": PAPER_LAMBDA, "mu": PAPER_MU, "noise_size": noise_size, "strategies": []}
     strategies = (
         ("canonical", CanonicalES(theta0, noise, PAPER_LAMBDA, PAPER_MU, 0.01)),
         ("openai", OpenAIES(theta0, noise, PAPER_LAMBDA, 0.02, lr=0.01)),
@@ -40,6 +40,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
         ("pgpe", PGPE(theta0, noise, PAPER_LAMBDA, radius_init=0.01 * np.sqrt(dim))),
         ("ga", DeepGA(theta0, noise, PAPER_LAMBDA, truncation=20, sigma=0.002)),  # the paper's T = 20
         ("nsr_es", NSRES(theta0, noise, PAPER_LAMBDA, sigma=0.02)),  # M = 5, k = 10, 128-byte behaviours
+        ("ars", ARS(theta0, noise, PAPER_LAMBDA, sigma=0.02)),  # b = N = 399 directions
         ("canonical_lowrank", CanonicalES(theta0, lowrank, PAPER_LAMBDA, PAPER_MU, 0.01)),  # r = 1, from factors
         ("openai_lowrank", OpenAIES(theta0, lowrank, PAPER_LAMBDA, 0.02, lr=0.01)),
     )
@@ -63,6 +64,7 @@ def optimizer_updates(noise_size: int, repeats: int) -> dict:
             opt.tell(offspring, scores, **told)
             times.append(time.perf_counter() - t0)
         times = times[1:] if name == "ga" else times
+        out["strategies"].append(name)
         out[f"{name}_update_s"] = statistics.median(times)
         out[f"{name}_search_state_bytes"] = len(pickle.dumps(opt.search_state(), protocol=5))
     return out

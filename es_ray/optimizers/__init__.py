@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from es_ray.optimizers.ars import ARS
 from es_ray.optimizers.base import ESOptimizer
 from es_ray.optimizers.canonical import CanonicalES, log_weights
 from es_ray.optimizers.ga import DeepGA
@@ -25,6 +26,7 @@ __all__ = [
     "SNES",
     "PGPE",
     "DeepGA",
+    "ARS",
     "log_weights",
     "centered_ranks",
     "make_optimizer",

@@ -119,7 +119,7 @@ class ARS(ESOptimizer):
         if sigma_r == 0.0:  # all 2b returns equal: no direction is better than another
             return step
         indices = [offspring[2 * k].index for k in used]
-        total, _ = weighted_sums(self.noise, indices, plus[used] - minus[used], self.batch_size)
+        total, _ = weighted_sums(self.noise, indices, plus[used] - minus[used], self.batch_size, squares=False)
         step = (self.lr / (used.size * sigma_r) * total).astype(np.float32)
         self.theta += step
         return step
