@@ -69,10 +69,12 @@ worker_setup_commands: []
 
 # The dashboard listens on the head's loopback only: reach it with `ray dashboard cluster/cluster.yaml`
 # (an SSH port-forward), never through an open port.
+# Every node computes the same numbers (numerics.env: kernels capped at AVX2; README.md, "The
+# same numbers on every node"): Ray's workers inherit what `ray start` was started with.
 head_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - ulimit -n 65536; set -a; . ~/es_ray/cluster/numerics.env; set +a; RAY_AUTH_MODE=token ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
 
 worker_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076
+  - ulimit -n 65536; set -a; . ~/es_ray/cluster/numerics.env; set +a; RAY_AUTH_MODE=token ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076

@@ -71,10 +71,12 @@ head_setup_commands: []
 worker_setup_commands: []
 
 # Dashboard on loopback only: `ray dashboard cluster/gcp.yaml` forwards it over SSH.
+# Every node computes the same numbers (numerics.env: kernels capped at AVX2; README.md, "The
+# same numbers on every node"): Ray's workers inherit what `ray start` was started with.
 head_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - ulimit -n 65536; set -a; . ~/es_ray/cluster/numerics.env; set +a; RAY_AUTH_MODE=token ~/venv/bin/ray start --head --port=6379 --object-manager-port=8076 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
 
 worker_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ulimit -n 65536; RAY_AUTH_MODE=token ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076
+  - ulimit -n 65536; set -a; . ~/es_ray/cluster/numerics.env; set +a; RAY_AUTH_MODE=token ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076

@@ -155,6 +155,9 @@ class WorkersConfig:
     timeout_s: float | None = key(None, "a request unanswered this long: restart its worker, hand out again")
     episode_retries: int = key(3, "an episode whose environment raises is retried this often, then the run stops")
     lockstep: int = key(1, "K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)")
+    require_identical_numerics: bool = key(
+        True, "stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on"
+    )
 
 
 @dataclass(frozen=True)

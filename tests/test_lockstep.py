@@ -47,10 +47,11 @@ def lockstep_outputs(policy, layout, noise, perturbations, obs) -> np.ndarray:
     return net.forward(x).numpy().copy()
 
 
-@pytest.mark.parametrize("slots,rank", [(4, 1), (4, 2), (10, 1)])  # 10: configs/atari/qbert_lowrank.yaml
+# 10: configs/atari/qbert_lowrank.yaml; the others, other blockings of the kernels' rows and channels
+@pytest.mark.parametrize("slots,rank", [(4, 1), (4, 2), (10, 1), (3, 3), (7, 1), (16, 2)])
 def test_nature_slot_outputs_ignore_position_and_companions(slots, rank):
     policy, theta, layout, noise, perturbations, obs = nature_slots(slots, rank)
-    perturbations[3] = Perturbation(0, 0)  # θ_t itself in a slot
+    perturbations[min(3, slots - 1)] = Perturbation(0, 0)  # θ_t itself in a slot
     y = lockstep_outputs(policy, layout, noise, perturbations, obs)
     perm = list(np.random.default_rng(slots).permutation(slots))
     y_perm = lockstep_outputs(policy, layout, noise, [perturbations[j] for j in perm], obs[perm])
@@ -68,17 +69,24 @@ def test_nature_slot_outputs_ignore_position_and_companions(slots, rank):
         np.testing.assert_allclose(y[k], alone.forward_batch(obs[k : k + 1])[0], rtol=1e-4, atol=1e-5)
 
 
-def test_mlp_slot_outputs_ignore_position_and_match_the_materialised_network():
+@pytest.mark.parametrize(
+    "slots,hidden,activation,rank",
+    [(5, [16, 16], "tanh", 2), (5, [7, 13], "tanh", 1), (3, [8], "elu", 1), (9, [33, 5], "relu", 3)],
+)
+def test_mlp_slot_outputs_ignore_position_and_match_the_materialised_network(slots, hidden, activation, rank):
     rng = np.random.default_rng(2)
-    policy = MLPPolicy(5, gym.spaces.Box(-1, 1, (3,)), [16, 16], obs_norm=False)
+
+    def mlp():
+        return MLPPolicy(5, gym.spaces.Box(-1, 1, (3,)), hidden, activation=activation, obs_norm=False)
+
+    policy = mlp()
     theta = policy.init_theta(rng) + 0.1
     policy.set_flat(theta)
-    layout = LowRankLayout(policy.param_shapes(), 2)
+    layout = LowRankLayout(policy.param_shapes(), rank)
     noise = LowRankNoise(make_table(100_000, seed=2), layout)
-    perturbations = [
-        Perturbation(int(i), s) for i, s in zip(noise.sample_indices(rng, 5), [1, -1, 1, -1, 0], strict=True)
-    ]
-    obs = rng.standard_normal((5, 5)).astype(np.float32)
+    signs = [(1, -1)[k % 2] for k in range(slots - 1)] + [0]
+    perturbations = [Perturbation(int(i), s) for i, s in zip(noise.sample_indices(rng, slots), signs, strict=True)]
+    obs = (3 * rng.standard_normal((slots, 5))).astype(np.float32)
 
     def outputs(ps, x):
         net = policy.lockstep(len(ps), layout)
@@ -88,10 +96,11 @@ def test_mlp_slot_outputs_ignore_position_and_match_the_materialised_network():
         return net.forward(torch.from_numpy(x)).numpy().copy()
 
     y = outputs(perturbations, obs)
-    perm = [4, 2, 0, 1, 3]
-    assert np.array_equal(outputs([perturbations[j] for j in perm], obs[perm]), y[perm])
+    for seed in range(3):
+        perm = list(np.random.default_rng(seed).permutation(slots))
+        assert np.array_equal(outputs([perturbations[j] for j in perm], obs[perm]), y[perm])
     for k, p in enumerate(perturbations):
-        alone = MLPPolicy(5, gym.spaces.Box(-1, 1, (3,)), [16, 16], obs_norm=False)
+        alone = mlp()
         noise.perturb(theta, p, SIGMA, alone.flat_numpy)
         np.testing.assert_allclose(y[k], alone.outputs(obs[k]), rtol=1e-5, atol=1e-6)
 

@@ -79,6 +79,12 @@ class ObjectiveEvaluator:
     def set_state(self, policy_state: dict) -> None:
         pass
 
+    def numerics(self):
+        """This process's numeric fingerprint: numpy's kernels (es_ray.play.numerics)."""
+        from es_ray.play.numerics import fingerprint
+
+        return fingerprint()
+
     def close(self) -> None:
         pass
 

@@ -75,6 +75,14 @@ class WorkerInfo:
     worker: int
     node_id: str
     pid: int
+    numerics: Any = None  # its es_ray.play.numerics.Numerics, made once as it starts
+
+    def record(self) -> dict:
+        """What run.json says of the worker."""
+        numerics = self.numerics
+        if numerics is not None:
+            numerics = {"digest": numerics.digest, "parts": dict(numerics.parts), "machine": numerics.machine}
+        return {"worker": self.worker, "node_id": self.node_id, "pid": self.pid, "numerics": numerics}
 
 
 class EpisodeError(RunError):

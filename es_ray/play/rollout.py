@@ -102,6 +102,15 @@ class Evaluator:
     def set_state(self, policy_state: dict[str, np.ndarray]) -> None:
         self.policy.set_state(policy_state)
 
+    def numerics(self):
+        """This process's numeric fingerprint (es_ray.play.numerics): numpy's kernels, a fresh
+        policy of the run's on fixed inputs and, with `workers.lockstep`, its K-slot network."""
+        from es_ray.play.numerics import fingerprint
+
+        k, opt = self.config.workers.lockstep, self.config.optimizer
+        lockstep = (k, opt.rank) if k > 1 and opt.noise == "lowrank" else None
+        return fingerprint(build_policy(self.config, self.env), self.env.observation_space, lockstep)
+
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:
         """`play` with the isotropic search of Canonical and OpenAI ES: θ + sign·σ·ε."""
         return self.play(IsotropicSearch(theta, sigma), offspring)

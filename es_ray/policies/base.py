@@ -31,6 +31,12 @@ class Policy:
     def act(self, obs: np.ndarray):
         raise NotImplementedError
 
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        """The raw numbers `act` maps to an action, for one observation, computed as an episode
+        computes them; the numeric fingerprint hashes them (es_ray.play.numerics). A subclass
+        whose `act` hides its outputs overrides this; the default is the action itself."""
+        return np.asarray(self.act(obs))
+
     def refresh(self) -> None:
         """Called after new parameters were written into `flat_numpy`."""
 
@@ -61,6 +67,14 @@ class Policy:
 
     def initial_state(self, env, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """The state a run starts from, made once by the driver (may play `env`, draw from `rng`)."""
+        return {}
+
+    def probe_state(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """A made-up state of the right shapes, drawn from `rng` and playing nothing, for the
+        numeric fingerprint (es_ray.play.numerics); a policy that declares state and does not
+        implement this is fingerprinted by numpy's kernels alone."""
+        if self.state_names:
+            raise NotImplementedError(f"{type(self).__name__} makes no probe state")
         return {}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:

@@ -6,20 +6,30 @@ With `optimizer.noise: lowrank` (es_ray.optimizers.lowrank) slot k's weight matr
     linear:      y_k = W x_k + Â_k (B_kᵀ x_k),                Â_k = c_k A_k / √r
     convolution: y_k = W ∗ x_k + Σ_j Â_k[:, j] ⊗ (B_k[:, j] ∗ x_k)   (B_k's r columns as filters)
 
-The first term is one batched product for all K slots, which reads W once instead of K times
-(at batch 1 the Nature network's 3136 × 512 layer is memory-bound). In the Nature network the
-B_kᵀ x_k of every slot come out of that same product, every slot's B_k stacked into the weight
-as extra outputs; in the MLP they are a batched matrix product. Each slot then adds Â_k times its
-own r numbers per position. Vectors (biases, VBN shifts and scales) are θ_v + c_k ε_v per slot.
-`time` splits a forward into the shared product ("shared", stacked outputs included), the
-per-slot corrections ("corrections") and VBN with ELU ("vbn"); "reference" is the slots' VBN
-statistics, made when an offspring enters a slot.
+The convolutions' first term is one batched convolution for all K slots, which reads W once
+instead of K times; every slot's B_kᵀ x_k comes out of that same convolution, every slot's B_k
+stacked into the weight as extra output channels. The linear layers' products run one slot at a
+time. Each slot then adds Â_k times its own r numbers per position. Vectors (biases, VBN shifts
+and scales) are θ_v + c_k ε_v per slot. `time` splits a forward into the shared products
+("shared", stacked outputs included), the per-slot corrections ("corrections") and VBN with ELU
+("vbn"); "reference" is the slots' VBN statistics, made when an offspring enters a slot.
 
-Every slot's numbers go through batch shapes that do not depend on which slot it is or what the
-other slots hold, so an offspring's outputs are the same bit for bit in any slot beside any
-companions (tests/test_lockstep.py); that keeps θ identical whatever the number of workers.
+An offspring's outputs are the same bit for bit in any slot beside any companions
+(tests/test_lockstep.py, under each of oneDNN's and ATen's instruction-set limits); that keeps θ
+identical whatever the number of workers. What makes it so, operation by operation:
+- a convolution (oneDNN) computes every image of the batch with the same kernel, and a slot's
+  B_k is one more output channel of it;
+- a matrix product (MKL) does not: sgemm blocks the rows of a product and a row's bits depend on
+  its place in the blocking, so every product whose rows are slots (the Nature network's linear
+  layers, each MLP layer) runs one slot at a time on a fresh copy of the slot's row, and a
+  batched correction Â_k (B_kᵀ x_k) is elementwise multiplies and adds instead of torch.baddbmm;
+- an elementwise function (ELU, tanh) may compute a vectorised body and a scalar tail apart
+  (libm against SLEEF), so a batched call must not put one slot in the tail: the Nature
+  network's layers hold a multiple of 64 numbers per slot (one thread, as a Ray worker has), and
+  the MLP calls its activation per slot.
 The outputs are not bit-equal to the one-offspring path (another order of float operations),
-only close: a run with `workers.lockstep: K` is reproducible with the same K.
+only close: a run with `workers.lockstep: K` is reproducible with the same K. Across CPUs of other
+instruction sets the bits may differ (docs: Running, "Bit-identity across machines").
 """
 
 from __future__ import annotations
@@ -33,6 +43,24 @@ from torch.nn import functional as F
 from es_ray.optimizers.lowrank import LowRankLayout
 
 ACTIVATIONS = {"tanh": torch.tanh, "relu": F.relu, "elu": F.elu}  # what torch.nn's Tanh, ReLU, ELU call
+
+
+def one_row_products(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """x @ w one row at a time, each row a fresh (so equally aligned) copy. MKL's sgemm blocks the
+    rows of a product, and a row's bits depend on its place in the blocking, so one product over
+    the slots would tie a slot's output to its position; a one-row product depends on the row alone."""
+    return torch.cat([x[k : k + 1].clone() @ w for k in range(x.shape[0])])
+
+
+def add_low_rank(y: torch.Tensor, own: torch.Tensor, a_hat: torch.Tensor) -> torch.Tensor:
+    """y + own_k Â_kᵀ for every slot k (y: K × positions × out, own: K × positions × r, a_hat:
+    K × out × r) as a fresh tensor, in elementwise multiplies and adds, one rank term after the
+    other: every element gets the same operations wherever it sits (a batched matrix product,
+    torch.baddbmm, is again blocked by position)."""
+    acc = own[:, :, 0:1] * a_hat[:, None, :, 0]
+    for j in range(1, own.shape[2]):
+        acc += own[:, :, j : j + 1] * a_hat[:, None, :, j]
+    return acc.add_(y)
 
 
 class LowRankSlots:
@@ -83,11 +111,12 @@ class NatureLockstep(LowRankSlots):
     low-rank corrections and per-slot VBN statistics, computed on the reference batch through
     the slot's own perturbed network when an offspring enters the slot.
 
-    Each layer's weight is stacked with every slot's B_kᵀ (K·r more output channels or rows:
+    Each layer's weight is stacked with every slot's B_kᵀ (K·r more output channels or columns:
     +25 % of the first convolution's work at K = 8, r = 1, +1.6 % of the 3136 → 512 layer's),
-    so one product gives both θ_t's outputs and each slot's B_kᵀ x for all slots; a slot uses
-    the r of its own. That is K² r instead of K r correction outputs, but through the batched
-    kernel of the shared product, far faster here than a grouped convolution per slot."""
+    so one convolution gives both θ_t's outputs and each slot's B_kᵀ x for all slots, and a
+    linear layer's one-slot product gives θ_t's outputs with every slot's B_kᵀ x; a slot uses
+    the r of its own. That is K² r instead of K r correction outputs, but through the kernel of
+    the shared product, far faster here than a grouped convolution per slot."""
 
     WEIGHTS, SHIFTS, SCALE = (0, 2, 4, 6, 8), (1, 3, 5, 7, 9), 10
     STRIDES = (4, 2, 1)
@@ -103,8 +132,7 @@ class NatureLockstep(LowRankSlots):
         self.mean = [torch.zeros(slots, out) for out in self.outs]
         self.inv_std = [torch.zeros(slots, out) for out in self.outs]
         # The stacked weights: θ_t's outputs first, then slot k's B_kᵀ at outputs out + k·r …;
-        # convolutions channels last, linear layers stored in × out (x @ W is ~2× faster than
-        # torch's linear at batch 8 here: measured in docs/lockstep.md).
+        # convolutions channels last, linear layers stored in × out.
         r = layout.rank
         self.stacked = []
         for n, i in enumerate(self.WEIGHTS):
@@ -195,19 +223,19 @@ class NatureLockstep(LowRankSlots):
         for n in range(5):
             i, out = self.WEIGHTS[n], self.outs[n]
             t0 = time.perf_counter()
-            if n < 3:
+            if n < 3:  # oneDNN's convolution: every image through the same kernel
                 y = F.conv2d(x, self.stacked[n], stride=self.STRIDES[n])  # K × (out + K·r) × H × W
                 y = y.permute(0, 2, 3, 1)  # channels last: a view of the kernel's NHWC output
                 if not y.is_contiguous():
                     y = y.contiguous()
                 h, w = y.shape[1], y.shape[2]
                 y = y.reshape(k, h * w, -1)
-            else:
-                y = (x.flatten(1) @ self.stacked[n]).unsqueeze(1)  # K × 1 × (out + K·r)
+            else:  # a matrix product per slot (see the module's docstring)
+                y = one_row_products(x.flatten(1), self.stacked[n]).unsqueeze(1)  # K × 1 × (out + K·r)
             t1 = time.perf_counter()
             own = y[:, :, out:].reshape(k, y.shape[1], k, r).diagonal(dim1=0, dim2=2)  # … × r × K
             own = own.permute(2, 0, 1)  # K × positions × r: each slot's B_kᵀ x_k
-            y = torch.baddbmm(y[:, :, :out], own, self.a_hat[i].transpose(1, 2))  # a fresh tensor
+            y = add_low_rank(y[:, :, :out], own, self.a_hat[i])  # a fresh tensor
             t2 = time.perf_counter()
             y = self._normalise(n, y)
             if n < 4:
@@ -234,18 +262,35 @@ class MLPLockstep(LowRankSlots):
         self.layers = len(policy.param_shapes()) // 2  # each nn.Linear: weight, then bias
         self.activation = ACTIVATIONS[policy.activation] if self.layers > 1 else None
         self.time = {"shared": 0.0, "corrections": 0.0, "vbn": 0.0, "reference": 0.0}
+        # per slot and layer, B_k (cols × r) and Â_kᵀ (r × rows) as tensors of their own: a
+        # product's bits may depend on its operands' alignment, which views into one K × … tensor vary
+        # (zero until an offspring enters: a slot left idle computes with them, its outputs unused)
+        self.own: list[dict[int, tuple[torch.Tensor, torch.Tensor]]] = [self._own(k) for k in range(slots)]
+
+    def _own(self, slot: int) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+        return {i: (self.b[i][slot].clone(), self.a_hat[i][slot].T.contiguous()) for i in self.a_hat}
+
+    def load(self, slot: int, coef: float, z: np.ndarray | None) -> None:
+        super().load(slot, coef, z)
+        self.own[slot] = self._own(slot)
 
     def set_theta(self, theta: np.ndarray) -> None:
         self.theta = theta
-        self.w = [self.weight(2 * n) for n in range(self.layers)]
+        self.w_t = [self.weight(2 * n).T.contiguous() for n in range(self.layers)]  # in × out
 
     @torch.inference_mode()
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Outputs (K × outputs) for K stacked (normalised) observations, row k slot k's."""
-        for n in range(self.layers):
-            i = 2 * n
-            y = F.linear(x, self.w[n])
-            y += torch.bmm(torch.bmm(x.unsqueeze(1), self.b[i]), self.a_hat[i].transpose(1, 2)).squeeze(1)
-            y += self.vec[i + 1]
-            x = self.activation(y) if n < self.layers - 1 else y
-        return x
+        """Outputs (K × outputs) for K stacked (normalised) observations, row k slot k's: each slot
+        through its own products and its own activation call (see the module's docstring)."""
+        rows = []
+        for slot in range(self.slots):
+            h = x[slot : slot + 1].clone()  # a row of its own: the same alignment in every slot
+            for n in range(self.layers):
+                i = 2 * n
+                b, a_hat_t = self.own[slot][i]
+                y = h @ self.w_t[n]
+                y += (h @ b) @ a_hat_t
+                y += self.vec[i + 1][slot]
+                h = self.activation(y) if n < self.layers - 1 else y
+            rows.append(h)
+        return torch.cat(rows)

@@ -81,6 +81,12 @@ class VectorPolicy(Policy):
     def initial_state(self, env, rng: np.random.Generator) -> dict[str, np.ndarray]:
         return obs_norm.initial_state((self.obs_dim,)) if self.obs_norm else {}
 
+    def probe_state(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        if not self.obs_norm:
+            return {}
+        mean = rng.standard_normal(self.obs_dim)
+        return obs_norm.Moments(100.0, mean, 100.0 * rng.uniform(0.5, 2.0, self.obs_dim)).as_state()
+
     def _install_state(self, state: dict[str, np.ndarray]) -> None:
         if self.obs_norm:
             self._obs_mean, self._obs_inv_std = obs_norm.Moments.from_state(state).mean_and_inv_std()

@@ -154,6 +154,10 @@ class NaturePolicy(FlatPolicy):
         """The VBN reference batch, fixed for the whole run."""
         return {"reference_batch": collect_reference_batch(env, self.reference_size, self.reference_prob, rng)}
 
+    def probe_state(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """16 uniform random frames as the reference batch (its statistics are what the probe needs)."""
+        return {"reference_batch": rng.integers(0, 256, (16, *self._obs.shape[1:]), dtype=np.uint8)}
+
     def _install_state(self, state: dict[str, np.ndarray]) -> None:
         self.set_reference(state["reference_batch"])
 
@@ -236,8 +240,9 @@ class NaturePolicy(FlatPolicy):
 
     @torch.inference_mode()
     def forward_batch(self, obs: np.ndarray, fused: bool = False) -> np.ndarray:
-        """Outputs for a batch of uint8 states; row i equals the output for state i alone.
-        `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
+        """Outputs for a batch of uint8 states; row i is state i's output up to float rounding, not
+        bit for bit: a batched kernel may sum in another order than one state's (which `act`
+        computes). `fused` uses the fast path of `act` (one fused batch-norm call per layer)."""
         x = torch.as_tensor(np.asarray(obs)).float()
         return (self._forward_fused(x) if fused else self.features(x.div_(255.0))).numpy()
 
@@ -248,6 +253,15 @@ class NaturePolicy(FlatPolicy):
 
     def lockstep_input(self, obs) -> np.ndarray:
         return np.asarray(obs, dtype=np.uint8)  # raw pixels, as the fused path takes them
+
+    @torch.inference_mode()
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        """The network's outputs for one state, through the path `act` takes."""
+        x = self._obs
+        x[0].copy_(torch.as_tensor(np.asarray(obs)))
+        if self.fast:
+            return self._forward_fused(x).numpy()[0].copy()
+        return self.features(x.div_(255.0))[0].numpy().copy()
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> int:

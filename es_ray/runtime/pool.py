@@ -20,7 +20,9 @@ import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
 from es_ray.config import Config
-from es_ray.play.protocol import EpisodeError, Offspring, Score, Task
+from es_ray.errors import RunError
+from es_ray.play.numerics import mismatch_line
+from es_ray.play.protocol import EpisodeError, Offspring, Score, Task, WorkerInfo
 from es_ray.runtime import resources
 from es_ray.runtime.worker import NotAttached, Worker
 
@@ -45,6 +47,28 @@ def chunk_sizes(n: int, members: int, chunk_size: int | None) -> list[int]:
                 sizes.append(take)
                 left -= take
     return sizes
+
+
+class NumericsDiffer(RunError):
+    """Workers on different nodes compute different numbers (es_ray.play.numerics), and the run
+    requires them to agree (`workers.require_identical_numerics`)."""
+
+
+NUMERICS_FIX = (
+    "give every node the same numeric settings (cluster/README.md, 'The same numbers on every node') "
+    "or set workers.require_identical_numerics: false"
+)
+
+
+def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | None:
+    """One line naming the nodes whose workers' numeric fingerprints differ, or None."""
+    groups: dict[str, list[tuple[str, str]]] = {}
+    numerics = {}
+    for info, name in zip(infos, names, strict=True):
+        if info.numerics is not None:
+            groups.setdefault(info.numerics.digest, []).append((info.node_id, name))
+            numerics[info.numerics.digest] = info.numerics
+    return mismatch_line(groups, numerics)
 
 
 class RunFailed(RuntimeError):
@@ -168,7 +192,18 @@ class WorkerPool:
             if pending:
                 return len(pending)
             self.infos, self.starting = ray.get(self.starting), []
+            self.check_numerics()
         return 0
+
+    def check_numerics(self) -> None:
+        """Every member's numeric fingerprint the same: else NumericsDiffer, or (with
+        `workers.require_identical_numerics: false`) a warning line, and the run goes on."""
+        line = numerics_line(self.infos, self.names)
+        if line is None:
+            return
+        if self.config.workers.require_identical_numerics:
+            raise NumericsDiffer(f"{line}; θ would depend on which node plays which offspring: {NUMERICS_FIX}")
+        self.say(f"warning: {line}; θ now depends on which node plays which offspring")
 
     def dispatch(
         self,
@@ -303,6 +338,14 @@ class WorkerPool:
             # died again while restarting: ask again
             self.pings[self.members[w].attach.remote(self.refs, self.config, w)] = w
             return
+        if self.infos:
+            self.infos[w] = info
+            line = numerics_line(self.infos, self.names)
+            if line is not None and self.config.workers.require_identical_numerics:
+                self.say(f"{self.names[w]} rejoined where {line}: it stays out of the run ({NUMERICS_FIX})")
+                return
+            if line is not None:
+                self.say(f"warning: {self.names[w]} rejoined where {line}; θ now depends on placement")
         self.available[w] = True
         self.say(f"{self.names[w]} rejoined (pid {info.pid}, node {info.node_id[:12]})")
 

@@ -185,8 +185,8 @@ class Training:
             "noise_table": {"size": config.noise.size, "seed": noise_seed(config), "bytes": config.noise.size * 4},
             "policy_state": policy_state.describe(self.policy_state),
             "chunk_size": self.chunk_size or "decreasing",
-            "workers": [vars(i) for i in infos],
-            "eval_worker": vars(eval_info) if eval_info else None,
+            "workers": [i.record() for i in infos],
+            "eval_worker": eval_info.record() if eval_info else None,
             "config": to_dict(config),
             "startup": self.startup,  # time.time() of each: launched, ray, driver, policy, noise_table, workers
         }

@@ -30,6 +30,7 @@ class Worker:
     def __init__(self, config: Config, index: int):
         self.config, self.index = config, index
         self.evaluator = None  # an es_ray.play.players evaluator, made on attach
+        self.numerics = None  # its numeric fingerprint (es_ray.play.numerics), made with it
         self._policy_state_id = None  # the ObjectRef id of the policy state installed
         self._timings_since = time.perf_counter()
 
@@ -55,6 +56,7 @@ class Worker:
         (noise_ref,) = refs
         if self.evaluator is None:
             self.evaluator = make_evaluator(self.config, None)
+            self.numerics = self.evaluator.numerics()
         if noise_ref is not None and self.evaluator.noise is None:
             self.evaluator.use_noise_table(ray.get(noise_ref))
         return self.info()
@@ -68,7 +70,7 @@ class Worker:
         return policy_facts(self.config, fresh)
 
     def info(self) -> WorkerInfo:
-        return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid())
+        return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid(), self.numerics)
 
     def _install_policy_state(self, task: Task) -> None:
         if task.policy_state is not None and task.policy_state.hex() != self._policy_state_id:
