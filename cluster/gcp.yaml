@@ -63,7 +63,7 @@ setup_commands:
   - sudo apt-get update -y && sudo apt-get install -y python3-venv python3-dev build-essential
   - test -d ~/venv || python3 -m venv ~/venv
   - ~/venv/bin/pip install --upgrade pip
-  - ~/venv/bin/pip install torch --index-url https://download.pytorch.org/whl/cpu
+  - ~/venv/bin/pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
   - ~/venv/bin/pip install -e ~/es_ray
   - grep -q 'venv/bin/activate' ~/.bashrc || echo 'source ~/venv/bin/activate' >> ~/.bashrc
 
