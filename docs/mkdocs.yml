@@ -21,6 +21,8 @@ theme:
     - search.highlight
 hooks:
   - hooks.py
+extra_css:
+  - stylesheets/extra.css
 plugins:
   - search
   - mkdocstrings:
@@ -59,13 +61,12 @@ nav:
       - Scaling out (cluster, Tune, PBT): scaling-out.md
       - Low-rank lockstep: lockstep.md
       - Performance: performance.md
-  - Results: results.md
+  - Results:
+      - Results: results.md
+      - CartPole timings: results-cartpole.md
   - Reference:
       - Config keys: reference/config.md
       - Python API: reference/api.md
-  - Lab notes:
-      - Lockstep: lab/lockstep.md
-      - MuJoCo speed: lab/mujoco.md
-      - Performance: lab/performance.md
-      - The test suite's time: lab/test-suite.md
-      - CartPole timings: results-cartpole.md
+# What was tried and dropped: built and linked from the home page's last line, not in the navigation.
+not_in_nav: |
+  /lab/*.md

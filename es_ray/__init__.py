@@ -17,7 +17,7 @@ The package is layered; a module imports only from its own layer or below (check
     errors | seeding                            the error of bad input | random streams
 """
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "train",

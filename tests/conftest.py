@@ -1,5 +1,7 @@
-"""What the tests share: one local Ray for the whole test run, and a check at the end that no
-process the tests started (a Ray instance, an actor, a subprocess) is left behind."""
+"""What the tests share: one local Ray for the whole test run, a check at the end that no
+process the tests started (a Ray instance, an actor, a subprocess) is left behind, and the fast
+tier's guard: a test marked `unit` (`python -m pytest -m unit`) fails if it starts Ray, a
+subprocess or an Atari emulator."""
 
 from __future__ import annotations
 
@@ -89,6 +91,34 @@ def ray_tmpdir():
     root = Path(tempfile.mkdtemp(prefix="es_ray_", dir="/tmp"))
     yield root / "ray"
     shutil.rmtree(root, ignore_errors=True)
+
+
+class NotInTheFastTier(RuntimeError):
+    """A `unit` test reached what the fast tier leaves out."""
+
+
+def _refuse(what: str):
+    def refused(*args, **kwargs):
+        raise NotInTheFastTier(f"a test marked unit {what}: drop the mark, or the call")
+
+    return refused
+
+
+@pytest.fixture(autouse=True)
+def fast_tier_guard(request, monkeypatch):
+    """For a test marked `unit`: starting Ray, a subprocess or an ALE emulator raises."""
+    if request.node.get_closest_marker("unit") is None:
+        yield
+        return
+    import subprocess
+
+    import ale_py
+    import ray
+
+    monkeypatch.setattr(ray, "init", _refuse("starts Ray"))
+    monkeypatch.setattr(subprocess.Popen, "__init__", _refuse("starts a subprocess"))
+    monkeypatch.setattr(ale_py.ALEInterface, "loadROM", _refuse("loads an Atari ROM"))
+    yield
 
 
 def pytest_configure(config):

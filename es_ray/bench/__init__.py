@@ -33,13 +33,13 @@ atari_step e, references f, mujoco g, lockstep h, startup s, atari_reset r; `__m
     b, g and h also say where the machine's CPU time went over the measured generations
     (`es_ray.runtime.cpu_usage`: training and evaluation workers, driver, Ray's processes, the rest, idle, steal).
 
-    h. low-rank lockstep (issue 14): Pong, on all cores, in turns with the plain loop: the
+    h. low-rank lockstep: Pong, on all cores, in turns with the plain loop: the
        full-rank path and low-rank lockstep (r = 1, K slots per worker), both with the
        evaluation worker sharing the cores and evaluating every 5th generation — training
        frames/s per core, their ratio, the ratio of the full-rank path to the plain loop, and
        where a lockstep step's time goes (emulator, shared forward, corrections, VBN).
 
-    r. Atari resets (issue 25): full ES generations on all cores with `env.reset: reload` and
+    r. Atari resets: full ES generations on all cores with `env.reset: reload` and
        `snapshot` in turns (3 rounds, the order alternating), on Pong and on Breakout, the
        paper's 25,000-step cap — training frames/s per core and the ratio of the medians.
 
