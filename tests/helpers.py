@@ -1,11 +1,11 @@
-"""Shared by the test modules: a small CartPole run that checkpoints every generation, as a
-Config (`small_cartpole`) or as overrides for es_ray.train (`small_cartpole_overrides`); saved
-configs edited as an older es_ray wrote them (`edit_saved_configs`)."""
+"""Shared by the test modules: the one small CartPole run that checkpoints every generation
+(`SMALL_CARTPOLE`), as a Config (`small_cartpole`) or as overrides for es_ray.train
+(`small_cartpole_overrides`); an `echo` that prints nothing (`quiet`); saved configs edited as
+an older es_ray wrote them (`edit_saved_configs`)."""
 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
@@ -13,55 +13,48 @@ import yaml
 
 from es_ray.config import load_config
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+# The one small run that runtime tests start from (a key given later, by a test, wins).
+SMALL_CARTPOLE = {
+    "workers.num": 2,
+    "workers.chunk_size": 1,
+    "noise.size": 1_000_000,
+    "stop.generations": 3,
+    "stop.eval_return": None,
+    "eval.episodes": 1,
+    "policy.hidden": [8],
+    "env.max_episode_steps": 200,
+    "checkpoint.every": 1,
+    "checkpoint.keep": None,
+}
+WITH_MU = ("canonical", "sep_cma_es")  # the strategies that take optimizer.mu
 
 
-def small_cartpole(strategy: list[str], workers: int, generations: int, *extra: str):
-    """`strategy` (optimizer.name first, then its keys) on CartPole: λ small, 200-step episodes,
-    an 8-unit MLP, one evaluation episode, a checkpoint every generation, all kept."""
-    return load_config(
-        None,
-        [
-            *strategy,
-            f"workers.num={workers}",
-            "workers.chunk_size=1",
-            "noise.size=1000000",
-            f"stop.generations={generations}",
-            "stop.eval_return=null",
-            "eval.episodes=1",
-            "policy.hidden=[8]",
-            "env.max_episode_steps=200",
-            "checkpoint.every=1",
-            "checkpoint.keep=null",
-            *extra,
-        ],
-    )
+def quiet(line: str) -> None:
+    """An `echo` for runs whose lines a test does not read."""
+
+
+def strategy_sets(name: str) -> list[str]:
+    """`name` with λ = 12 (and μ = 4 where it takes one), optimizer.name first so that the keys
+    after it are read as its own."""
+    return [f"optimizer.name={name}", "optimizer.lam=12", *(["optimizer.mu=4"] if name in WITH_MU else [])]
+
+
+def _sets(keys: dict) -> list[str]:
+    return [f"{k}={'null' if v is None else v}" for k, v in keys.items()]
+
+
+def small_cartpole(strategy, workers: int, generations: int, *extra: str):
+    """SMALL_CARTPOLE as a Config: `strategy` a name (strategy_sets) or its --set lines
+    (optimizer.name first), `workers` training workers, `generations`, then `extra` --set lines."""
+    strategy = strategy_sets(strategy) if isinstance(strategy, str) else list(strategy)
+    keys = {**SMALL_CARTPOLE, "workers.num": workers, "stop.generations": generations}
+    return load_config(None, [*strategy, *_sets(keys), *extra])
 
 
 def small_cartpole_overrides(generations: int) -> dict:
-    """configs/cartpole.yaml made small for es_ray.train: 2 workers, chunks of one, an 8-unit
-    MLP, 100-step episodes, one evaluation episode sharing the CPUs, every checkpoint kept."""
-    return {
-        "workers.num": 2,
-        "workers.chunk_size": 1,
-        "noise.size": 200_000,
-        "stop.generations": generations,
-        "stop.eval_return": None,
-        "eval.episodes": 1,
-        "eval.num_cpus": 0,
-        "policy.hidden": [8],
-        "env.max_episode_steps": 100,
-        "checkpoint.every": 1,
-        "checkpoint.keep": None,
-    }
-
-
-def load_benchmark(name: str):
-    """A script of benchmarks/ (not a package) as a module, for tests of its functions."""
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """SMALL_CARTPOLE as overrides of configs/cartpole.yaml for es_ray.train, the evaluation
+    worker sharing the training CPUs (eval.num_cpus 0)."""
+    return {**SMALL_CARTPOLE, "stop.generations": generations, "eval.num_cpus": 0}
 
 
 def edit_saved_configs(run: Path, edit) -> None:

@@ -13,15 +13,11 @@ import pytest
 
 import es_ray
 from es_ray.config import ConfigError, load_config, to_dict
-from tests.helpers import small_cartpole_overrides
+from tests.helpers import quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 
 SMALL = small_cartpole_overrides(generations=4)
-
-
-def quiet(line: str) -> None:
-    pass
 
 
 def test_train_takes_a_path_a_mapping_or_a_config_and_returns_the_run(kept_actors, tmp_path):
@@ -45,6 +41,7 @@ def test_train_takes_a_path_a_mapping_or_a_config_and_returns_the_run(kept_actor
     assert data == to_dict(load_config(ROOT / "configs/cartpole.yaml"))  # the caller's mapping is untouched
 
 
+@pytest.mark.unit
 def test_bad_input_is_a_config_error_before_ray(tmp_path, monkeypatch):
     """Refused before es_ray connects to Ray or starts one: both would go through
     resources.connect_ray (or ray.init), and either call fails this test. The test run's Ray,

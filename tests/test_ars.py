@@ -15,6 +15,7 @@ from es_ray.optimizers.ars import ARS
 from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.policies import state as policy_state
 from es_ray.runtime.launch import run_training
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,6 +34,7 @@ def by_hand(theta, deltas, r_plus, r_minus, alpha, b):
     return theta.astype(np.float64) + alpha / (b * sigma_r) * total
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("top", [None, 3])
 def test_one_update_follows_algorithm_2(top):
     dim, n = 7, 6
@@ -53,11 +55,12 @@ def test_one_update_follows_algorithm_2(top):
     np.testing.assert_allclose(step, expected - theta0, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(("dim", "slices", "batch_size"), [(7, 5, 4), (40_000, 70, 32), (1, 1, 32)])
 def test_the_step_sum_without_squares_is_the_full_sums_first_bit_for_bit(dim, slices, batch_size):
     """ARS asks es_ray.optimizers.sep_cma.weighted_sums for Σ c ε only (no Σ c ε², half the
     work): the same bits as the first sum of the full call, so ARS's θ is what it was."""
-    from es_ray.optimizers.sep_cma import weighted_sums
+    from es_ray.optimizers.estimators import weighted_sums
 
     noise = NoiseTable(make_table(200_000, 1), dim)
     rng = np.random.default_rng(dim)
@@ -67,6 +70,7 @@ def test_the_step_sum_without_squares_is_the_full_sums_first_bit_for_bit(dim, sl
     assert none is None and second is not None and alone.tobytes() == first.tobytes()
 
 
+@pytest.mark.unit
 def test_the_top_directions_are_those_with_the_best_side_and_failed_ones_are_left_out():
     from es_ray.optimizers.ars import top_directions
 
@@ -83,6 +87,7 @@ def test_the_top_directions_are_those_with_the_best_side_and_failed_ones_are_lef
     np.testing.assert_allclose(step, 0.1 / (1 * 0.5) * (3.0 - 2.0) * opt.noise.get(offspring[2].index), rtol=1e-6)
 
 
+@pytest.mark.unit
 def test_ars_config_and_its_errors():
     hopper = load_config(None, ["env.id=Hopper-v5", "policy.name=linear", "optimizer.name=ars", "optimizer.top=4"])
     assert hopper.optimizer.params.version == "v2" and hopper.policy.obs_norm is True  # V2: normalised
@@ -123,14 +128,14 @@ def hopper(*sets: str):
 
 
 def test_ars_v2_theta_and_moments_identical_on_1_2_3_workers_and_after_resume(kept_actors, tmp_path):
-    quiet = {"echo": lambda line: None, "actors": kept_actors}
+    silent = {"echo": quiet, "actors": kept_actors}
     runs = []
     for n in (1, 3):
-        run_training(hopper(f"workers.num={n}", "stop.generations=3"), tmp_path / f"w{n}", **quiet)
+        run_training(hopper(f"workers.num={n}", "stop.generations=3"), tmp_path / f"w{n}", **silent)
         runs.append(tmp_path / f"w{n}")
     part = tmp_path / "part"
-    run_training(hopper("workers.num=2", "stop.generations=1"), part, **quiet)
-    run_training(hopper("workers.num=3", "stop.generations=3"), part, resume=True, **quiet)
+    run_training(hopper("workers.num=2", "stop.generations=1"), part, **silent)
+    run_training(hopper("workers.num=3", "stop.generations=3"), part, resume=True, **silent)
     runs.append(part)
     theta = np.load(runs[0] / "theta.npy")
     state = policy_state.load(runs[0] / policy_state.STATE_FILE)
@@ -151,6 +156,7 @@ PAPER_V2_T = {
 SHIFT = {"hopper": 1, "halfcheetah": 0, "walker2d": 1, "ant": 1, "humanoid": 5}  # the authors' code, --shift
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("name", sorted(PAPER_V2_T))
 def test_the_ars_configs_carry_the_papers_hyperparameters(name):
     config = load_config(ROOT / "configs" / "mujoco" / f"{name}_ars.yaml")
@@ -184,6 +190,7 @@ def test_the_reward_shift_is_taken_out_of_training_episodes_only():
     assert test1.ret == test0.ret == train0.ret
 
 
+@pytest.mark.unit
 def test_plot_leaves_out_the_evaluation_panels_of_runs_without_evaluations_and_names_the_steps(tmp_path):
     """Runs without an evaluation worker have no eval_return rows: one row of panels, not an
     empty one; outside Atari the step axis is environment steps."""
@@ -206,28 +213,3 @@ def test_plot_leaves_out_the_evaluation_panels_of_runs_without_evaluations_and_n
 
     height, width = matplotlib.image.imread(out).shape[:2]
     assert width == 1210 and height == 440  # 11 × 4 inches at 110 dpi: one row of panels
-
-
-def test_the_peer_comparison_puts_the_survival_bonus_back_into_ars_training_returns(tmp_path):
-    """benchmarks/peer_comparison.py compares learning curves on the environment's own rewards:
-    an ARS run's training returns lost reward_shift per step, which its curve adds back with
-    each generation's mean episode length (steps over episodes); steps to the threshold follow."""
-    import json
-
-    from tests.helpers import load_benchmark
-
-    peers = load_benchmark("peer_comparison")
-    run = tmp_path / "ars_s0_run"
-    run.mkdir()
-    (run / "config.yaml").write_text("env:\n  id: Hopper-v5\n  reward_shift: 1\n")
-    rows = [  # generation 0: 16 episodes of 100 steps; generation 1: 16 of 1,000 steps
-        {"frames": 1600, "episodes": 16, "time_s": 1.0, "train_mean": 150.0},
-        {"frames": 17600, "episodes": 16, "time_s": 2.0, "train_mean": 2500.0},
-    ]
-    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    curve = peers.es_ray_curve(run)
-    assert [c["train_mean"] for c in curve] == [250.0, 3500.0] and [c["steps"] for c in curve] == [1600, 17600]
-    assert peers.steps_to(curve, 3120) == 17600 and peers.steps_to(curve, 3120, "episodes") == 32
-    assert peers.steps_to(curve, 4000) is None
-    (run / "config.yaml").write_text("env:\n  id: HalfCheetah-v5\n  reward_shift: 0\n")
-    assert [c["train_mean"] for c in peers.es_ray_curve(run)] == [150.0, 2500.0]

@@ -14,6 +14,7 @@ from es_ray.envs.make import make_env
 from es_ray.play.rollout import Evaluator
 from es_ray.policies.networks import NaturePolicy, collect_reference_batch, make_policy
 from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -236,6 +237,7 @@ def test_paper_frames_count_the_fire_steps_and_no_life_history():
         assert r1 == r2
 
 
+@pytest.mark.unit
 def test_unknown_preprocessing_is_a_config_error():
     from es_ray.config import ConfigError
 
@@ -325,7 +327,7 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(kept_actors, tmp_pa
         "policy.reference_size=32",
     ]
     config = load_config(None, sets)
-    train(config, tmp_path / "run", echo=lambda _: None, actors=kept_actors)
+    train(config, tmp_path / "run", echo=quiet, actors=kept_actors)
     with np.load(tmp_path / "run" / "policy_state.npz", allow_pickle=False) as z:
         saved = z["reference_batch"]
     assert saved.shape == (32, 4, 84, 84) and saved.dtype == np.uint8
@@ -366,7 +368,7 @@ def test_pong_smoke_run(kept_actors, tmp_path):
             "policy.reference_prob=0.2",
         ],
     )
-    last = train(config, tmp_path / "run", echo=lambda _: None, actors=kept_actors)
+    last = train(config, tmp_path / "run", echo=quiet, actors=kept_actors)
     assert last["stop"] == "generations" and last["generation"] == 1
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     # Every Pong episode hits the cap (200 agent steps of 4 frames); the paper pipeline also counts
@@ -459,7 +461,7 @@ def test_fast_paths_give_the_same_run(kept_actors, tmp_path):
     for fast in ("true", "false"):
         out = tmp_path / fast
         config = load_config(ROOT / "configs/atari/pong.yaml", sets + [f"policy.fast={fast}"])
-        train(config, out, echo=lambda _: None, actors=kept_actors)
+        train(config, out, echo=quiet, actors=kept_actors)
         thetas.append(np.load(out / "theta.npy"))
     assert thetas[0].tobytes() == thetas[1].tobytes()
 
@@ -497,7 +499,7 @@ def test_per_coordinate_strategies_train_on_pong(kept_actors, tmp_path, strategy
     data["noise"] = {"size": 3_000_000}
     data["eval"] = {"episodes": 1, "num_cpus": 0.0}
     data["policy"].update({"reference_prob": 0.2, "reference_size": 16})
-    last = train(config_from_dict(data), tmp_path / "run", echo=lambda _: None, actors=kept_actors)
+    last = train(config_from_dict(data), tmp_path / "run", echo=quiet, actors=kept_actors)
     assert last["stop"] == "generations" and last["episodes"] == 4
     theta = np.load(tmp_path / "run" / "theta.npy", allow_pickle=False)
     assert np.isfinite(theta).all() and theta.size == 1_687_212

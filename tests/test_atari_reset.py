@@ -14,13 +14,10 @@ import yaml
 from es_ray.config import ConfigError, config_from_dict, load_config
 from es_ray.runtime.launch import run_training
 from es_ray.seeding import POWER_ON, episode_seed
-from tests.helpers import edit_saved_configs
+from tests.helpers import edit_saved_configs, quiet
 
 
-def quiet(line):
-    pass
-
-
+@pytest.mark.unit
 def test_new_atari_runs_reset_from_a_snapshot_whose_seed_comes_from_the_run():
     pong = load_config(None, ["env.id=ALE/Pong-v5"])
     assert pong.env.reset == "snapshot" and pong.env.power_on_seed == episode_seed(0, POWER_ON, 0, 0)
@@ -30,6 +27,7 @@ def test_new_atari_runs_reset_from_a_snapshot_whose_seed_comes_from_the_run():
     assert load_config(None, []).env.power_on_seed is None  # CartPole: no emulator to power on
 
 
+@pytest.mark.unit
 def test_a_run_saved_before_env_reset_existed_resets_by_reloading():
     saved = {"env": {"id": "ALE/Pong-v5", "preprocessing": "paper"}, "seed": 3}
     config = config_from_dict(saved, saved=True)
@@ -38,6 +36,7 @@ def test_a_run_saved_before_env_reset_existed_resets_by_reloading():
     assert fresh.env.reset == "snapshot"
 
 
+@pytest.mark.unit
 def test_reset_errors_name_the_key_and_the_fix():
     with pytest.raises(ConfigError, match=r"env.reset: 'again' \(allowed: snapshot \| reload\)"):
         load_config(None, ["env.id=ALE/Pong-v5", "env.reset=again"])

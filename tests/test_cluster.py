@@ -11,11 +11,13 @@ import pytest
 import yaml
 
 from es_ray.config import ConfigError, load_config
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CPUS = 400  # 399 training workers + 1 evaluation worker
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("name", ["cluster.yaml", "gcp.yaml"])
 def test_cluster_file_is_valid_and_fits_the_paper_layout(name):
     from ray.autoscaler._private.util import fillout_defaults, validate_config
@@ -48,6 +50,7 @@ def test_cluster_file_is_valid_and_fits_the_paper_layout(name):
     assert not any("RAY_AUTH_TOKEN=" in c for c in config["setup_commands"])
 
 
+@pytest.mark.unit
 def test_paper_configs_fill_the_cluster():
     paths = sorted((ROOT / "configs" / "paper").glob("*.yaml"))
     assert len([p for p in paths if p.stem.endswith("_ga")]) == 8
@@ -202,7 +205,6 @@ def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_pa
         "stop.eval_return": None,
         "stop.generations": 3,
     }
-    quiet = lambda line: None  # noqa: E731
     with pytest.raises(ConfigError, match=r"^objective\.function: .*cannot import 'cluster_plugin'"):
         es_ray.train(overrides=sets, out=tmp_path / "none", echo=quiet)
     runtime_env = {"py_modules": [str(package)]}
@@ -251,6 +253,7 @@ def test_tune_trial_larger_than_this_machine_is_an_error(ray_tmpdir):
     assert not ray_tmp.exists()
 
 
+@pytest.mark.unit
 def test_paper_mu_sweep_file():
     from es_ray.tune import parse_args, read_sweep
 

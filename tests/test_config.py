@@ -11,6 +11,7 @@ from es_ray.config import Config, ConfigError, load_config, to_dict
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.unit
 def test_default_yaml_lists_every_key_with_its_default():
     """Every key of every section, in its own section, with the default value and a comment."""
     import yaml
@@ -34,11 +35,60 @@ def test_default_yaml_lists_every_key_with_its_default():
             assert "#" in line, f"no comment on {line!r}"
 
 
-@pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml", "default.yaml"])
-def test_shipped_configs_load(name):
-    load_config(ROOT / "configs" / name)
+SHIPPED = sorted(
+    str(p.relative_to(ROOT / "configs")) for p in (ROOT / "configs").rglob("*.yaml") if p.parent.name != "tune"
+)
 
 
+def _leaves(data: dict, prefix: str = ""):
+    for key, value in data.items():
+        if isinstance(value, dict) and key not in ("kwargs", "runtime_env"):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_shipped_config_loads_validates_and_holds_what_its_file_says(name):
+    """Each of configs/**.yaml loads and validates (its strategy's check included), and every
+    value its file writes is the value the Config holds (a key read into the wrong place, or
+    dropped, fails here)."""
+    import yaml
+
+    from es_ray.config import to_dict
+
+    path = ROOT / "configs" / name
+    written = yaml.safe_load(path.read_text())
+    held = to_dict(load_config(path))
+    for key, value in _leaves(written):
+        got = held
+        for part in key.split("."):
+            got = got[part]
+        if isinstance(value, float) or isinstance(got, float):
+            assert got == pytest.approx(value), f"{name}: {key}"
+        else:
+            assert got == value, f"{name}: {key} is {got!r}, the file says {value!r}"
+
+
+@pytest.mark.unit
+def test_the_shipped_sweep_names_a_shipped_base_and_real_keys():
+    import yaml
+
+    from es_ray.config import to_dict
+
+    sweep = yaml.safe_load((ROOT / "configs/tune/paper_mu.yaml").read_text())["sweep"]
+    base = (ROOT / "configs/tune" / sweep["base"]).resolve()
+    assert str(base.relative_to(ROOT / "configs")) in SHIPPED
+    held = to_dict(load_config(base))
+    for key, values in sweep["grid"].items():
+        section, field = key.split(".")
+        assert field in held[section] and values == sorted(values)
+        for value in values:  # each grid point is a valid config
+            assert to_dict(load_config(base, [f"{key}={value}"]))[section][field] == value
+
+
+@pytest.mark.unit
 def test_overrides_are_typed_yaml():
     c = load_config(
         None,
@@ -57,6 +107,7 @@ def test_overrides_are_typed_yaml():
     assert c.optimizer.name == "openai" and c.optimizer.divide_by_sigma is False and c.optimizer.lam == 10
 
 
+@pytest.mark.unit
 def test_each_strategy_takes_its_own_keys():
     """optimizer.name picks the strategy; a key it does not take is one error listing those it takes."""
     import dataclasses as dc
@@ -87,10 +138,12 @@ def test_each_strategy_takes_its_own_keys():
         assert to_dict(c)["optimizer"] == {"name": name, **dc.asdict(params())}
 
 
+@pytest.mark.unit
 def test_int_accepted_where_float_expected():
     assert load_config(None, ["optimizer.sigma=1"]).optimizer.sigma == 1.0
 
 
+@pytest.mark.unit
 def test_error_names_key_and_allowed_values():
     with pytest.raises(ConfigError) as e:
         load_config(None, ["optimizer.mu=60"])
@@ -173,6 +226,7 @@ def test_help_lists_the_registered_names():
         assert f"{registry.key}" in " ".join(out.split()) and all(n in out for n in registry.names())
 
 
+@pytest.mark.unit
 def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
     """Its config.yaml lists every key of the old flat optimizer schema and, on Atari, no
     env.preprocessing (it played what is now `gymnasium`)."""
@@ -212,6 +266,7 @@ def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
     assert c.optimizer.name == "openai" and c.optimizer.lr == 0.05 and c.optimizer.divide_by_sigma is True
 
 
+@pytest.mark.unit
 def test_driver_start_failure_says_why_in_one_line():
     """`python -m es_ray.run` reports a driver that could not start by Ray's reason, without the
     header and id fields of Ray's message; a constructor that raised by its own exception."""
@@ -232,6 +287,7 @@ def test_driver_start_failure_says_why_in_one_line():
     assert actor_error_reason(RuntimeError(raised)) == "NothingToResume: runs/x: no valid checkpoint to resume from"
 
 
+@pytest.mark.unit
 def test_without_address_a_new_local_ray_is_started(monkeypatch):
     """No --address and no RAY_ADDRESS: a new Ray here, never the one that Ray's
     /tmp/ray/ray_current_cluster names (another run's, another user's); with either, a join."""
@@ -252,6 +308,7 @@ def test_without_address_a_new_local_ray_is_started(monkeypatch):
     assert connect_ray(None) == Connection(connected=False, joined=True)
 
 
+@pytest.mark.unit
 def test_bench_parts_read_their_configs():
     """The bench's parts build their configs from the repository's files (CI's smoke test
     runs them all; this catches a moved path at once)."""
@@ -292,6 +349,7 @@ def test_switching_strategy_on_the_command_line_drops_the_files_keys_with_a_note
     ]
 
 
+@pytest.mark.unit
 def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
     """A trial's config comes from the base mapping with its grid values over it: a value that
     switches optimizer.name drops the base file's keys the strategy does not take (mu, csa, …)."""

@@ -19,20 +19,17 @@ import es_ray
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs import rundir
 from es_ray.runs.rundir import DiskWriteError, RunDir
-from tests.helpers import small_cartpole_overrides
+from tests.helpers import quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = small_cartpole_overrides(generations=5)
-
-
-def quiet(line: str) -> None:
-    pass
 
 
 def full_disk(*args, **kwargs):
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "optimizer.npz")
 
 
+@pytest.mark.unit
 def test_a_checkpoint_cut_short_leaves_no_trace_and_the_older_one_valid(tmp_path, monkeypatch):
     from tests.test_lifecycle import make_checkpoint
 
@@ -44,6 +41,7 @@ def test_a_checkpoint_cut_short_leaves_no_trace_and_the_older_one_valid(tmp_path
     assert ckpt.latest_valid(tmp_path).generation == 1
 
 
+@pytest.mark.unit
 def test_a_metrics_line_cut_short_is_cut_off(tmp_path, monkeypatch):
     run = RunDir(tmp_path)
     run.append_metrics({"generation": 0, "frames": 10})

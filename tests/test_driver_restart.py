@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 
 import es_ray
-from tests.helpers import small_cartpole_overrides
+from tests.helpers import quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = small_cartpole_overrides(generations=6)
@@ -31,7 +31,6 @@ def driver_pid(run_dir: Path) -> int:
 def test_a_killed_driver_is_restarted_from_its_checkpoint_and_ends_bit_identically(kept_actors, tmp_path):
     """Kept actors too: the run starts on the driver the straight run left, which is killed."""
     config = ROOT / "configs/cartpole.yaml"
-    quiet = lambda line: None  # noqa: E731
     straight = es_ray.train(config, overrides=SMALL, out=tmp_path / "straight", echo=quiet, actors=kept_actors)
     first_driver = kept_actors.driver
     run_dir, killed, lines = tmp_path / "run", [], []

@@ -10,29 +10,13 @@ import pytest
 
 from es_ray.config import load_config
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def small(optimizer="canonical", workers=1, **extra):
-    sets = small_sets(optimizer, workers)
-    return load_config(None, sets + [f"{k}={v}" for k, v in extra.items()])
-
-
-def small_sets(optimizer: str, workers: int) -> list[str]:
-    return [
-        f"optimizer.name={optimizer}",
-        "optimizer.lam=12",
-        *(["optimizer.mu=4"] if optimizer == "canonical" else []),  # μ is canonical's parameter only
-        f"workers.num={workers}",
-        "workers.chunk_size=1",
-        "noise.size=1000000",
-        "stop.generations=3",
-        "stop.eval_return=null",
-        "eval.episodes=1",
-        "policy.hidden=[8]",
-        "env.max_episode_steps=200",
-    ]
+    return small_cartpole(optimizer, workers, 3, *[f"{k}={v}" for k, v in extra.items()])
 
 
 @pytest.mark.parametrize(
@@ -42,7 +26,7 @@ def test_theta_identical_whatever_the_number_of_workers(kept_actors, tmp_path, o
     thetas = []
     for n in workers:
         out = tmp_path / f"w{n}"
-        train(small(optimizer, n), out, echo=lambda _: None, actors=kept_actors)
+        train(small(optimizer, n), out, echo=quiet, actors=kept_actors)
         thetas.append(np.load(out / "theta.npy", allow_pickle=False))
         assert len(json.loads((out / "run.json").read_text())["workers"]) == n
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
@@ -54,14 +38,15 @@ def test_theta_identical_whatever_the_chunking(kept_actors, tmp_path):
     scores go back in offspring order whatever the requests were."""
     thetas = []
     for name, n, chunk in (("fixed", 2, "1"), ("decreasing1", 1, "null"), ("decreasing3", 3, "null")):
-        config = load_config(None, [*small_sets("canonical", n), f"workers.chunk_size={chunk}"])
-        train(config, tmp_path / name, echo=lambda _: None, actors=kept_actors)
+        config = small_cartpole("canonical", n, 3, f"workers.chunk_size={chunk}")
+        train(config, tmp_path / name, echo=quiet, actors=kept_actors)
         thetas.append(np.load(tmp_path / name / "theta.npy", allow_pickle=False))
         info = json.loads((tmp_path / name / "run.json").read_text())
         assert info["chunk_size"] == (1 if chunk == "1" else "decreasing")
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
 
 
+@pytest.mark.unit
 def test_decreasing_chunks_cover_the_offspring_with_few_requests_and_single_ones_last():
     from es_ray.runtime.pool import chunk_sizes
 
@@ -78,7 +63,7 @@ def test_decreasing_chunks_cover_the_offspring_with_few_requests_and_single_ones
 
 def test_run_directory_outputs(kept_actors, tmp_path):
     out = tmp_path / "run"
-    last = train(small(), out, echo=lambda _: None, actors=kept_actors)
+    last = train(small(), out, echo=quiet, actors=kept_actors)
     assert last["stop"] == "generations"
     assert load_config(out / "config.yaml") == small()
     info = json.loads((out / "run.json").read_text())
@@ -113,10 +98,8 @@ def test_run_directory_outputs(kept_actors, tmp_path):
 
 
 def test_eval_every_evaluates_only_those_generations_and_leaves_theta_alone(kept_actors, tmp_path):
-    train(small(**{"stop.generations": 5}), tmp_path / "every1", echo=lambda _: None, actors=kept_actors)
-    train(
-        small(**{"stop.generations": 5, "eval.every": 2}), tmp_path / "every2", echo=lambda _: None, actors=kept_actors
-    )
+    train(small(**{"stop.generations": 5}), tmp_path / "every1", echo=quiet, actors=kept_actors)
+    train(small(**{"stop.generations": 5, "eval.every": 2}), tmp_path / "every2", echo=quiet, actors=kept_actors)
     rows = [json.loads(line) for line in (tmp_path / "every2" / "metrics.jsonl").read_text().splitlines()]
     evaluated = [r["generation"] for r in rows if r["eval_return"] is not None]  # NaN is written as null
     assert evaluated == [0, 2, 4]
@@ -124,6 +107,7 @@ def test_eval_every_evaluates_only_those_generations_and_leaves_theta_alone(kept
     assert thetas[0].tobytes() == thetas[1].tobytes()  # evaluation never touches θ
 
 
+@pytest.mark.unit
 def test_progress_line_shows_eta_while_a_budget_runs():
     from es_ray.runs.metrics import format_row as format_line
 
@@ -190,10 +174,11 @@ def test_noise_table_is_put_once_and_mapped_zero_copy(ray_local, tmp_path):
 @pytest.mark.parametrize("name", ["cartpole.yaml", "cartpole_openai.yaml", "cartpole_lowrank.yaml"])
 def test_cartpole_configs_solve_the_task(kept_actors, tmp_path, name):
     config = load_config(ROOT / "configs" / name, ["stop.time_s=null"])
-    last = train(config, tmp_path / "run", echo=lambda _: None, actors=kept_actors)
+    last = train(config, tmp_path / "run", echo=quiet, actors=kept_actors)
     assert last["stop"] == "eval_return" and last["eval_return"] >= 475
 
 
+@pytest.mark.unit
 def test_evaluator_timings_account_for_each_episode():
     """The bench's per-worker time split: one episode adds one count, its steps, and time to
     every phase; a fresh Timings starts from zero."""
@@ -212,6 +197,7 @@ def test_evaluator_timings_account_for_each_episode():
     assert Timings().busy() == 0.0
 
 
+@pytest.mark.unit
 def test_plot_smoothing_leaves_out_generations_without_a_value():
     """A run with eval.episodes 0 (or a generation without eval_return) must not plot as 0."""
     from es_ray.analysis.curves import smooth
@@ -222,6 +208,7 @@ def test_plot_smoothing_leaves_out_generations_without_a_value():
     np.testing.assert_allclose(smooth(np.arange(6.0), 3)[2:], [1.0, 2.0, 3.0, 4.0])
 
 
+@pytest.mark.unit
 def test_cpu_shares_attribute_each_process_once_and_add_up_to_the_machine():
     """Over a stretch: a process's ticks since the first snapshot count to its role (a renamed
     one to its new role, a new one from its start); the rest of the busy time is "other"."""

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import es_ray
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "es_ray_plugin_example"
@@ -113,14 +114,14 @@ def test_installed_names_through_the_python_api(ray_with_example, installed, tmp
     """The same through es_ray.train: the objective with 1 worker, and with 2 workers resumed,
     end on the same θ; CEM climbs; the network trains on the environment and plays outside."""
     with es_ray.KeptActors() as actors:  # the runs after the first on the same processes
-        quiet = {"echo": lambda line: None, "actors": actors}
+        silent = {"echo": quiet, "actors": actors}
         first = [*ON_ITS_OBJECTIVE, "workers.num=1", "stop.generations=3"]
-        one = es_ray.train(overrides=first, out=tmp_path / "a", **quiet)
+        one = es_ray.train(overrides=first, out=tmp_path / "a", **silent)
         two = [*ON_ITS_OBJECTIVE, "workers.num=2", "stop.generations=2"]
-        es_ray.train(overrides=two, out=tmp_path / "b", **quiet)
-        resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **quiet)
+        es_ray.train(overrides=two, out=tmp_path / "b", **silent)
+        resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **silent)
         env_run = [*ON_ITS_ENV, "workers.num=2", "stop.generations=2"]
-        on_env = es_ray.train(overrides=env_run, out=tmp_path / "e", **quiet)
+        on_env = es_ray.train(overrides=env_run, out=tmp_path / "e", **silent)
     assert one.theta.tobytes() == resumed.theta.tobytes()
     assert type(resumed.config.optimizer.params).__name__ == "CEMParams"
     rows = one.metrics
@@ -131,6 +132,7 @@ def test_installed_names_through_the_python_api(ray_with_example, installed, tmp
     assert policy.act(obs) in (0, 1)
 
 
+@pytest.mark.unit
 def test_cem_update_follows_its_equations(monkeypatch):
     """One CEM generation against eqs. (1) and (2) written out: the elite's mean and variance."""
     monkeypatch.syspath_prepend(str(EXAMPLE))

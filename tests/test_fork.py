@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import small_cartpole
 
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.fork import fork
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
-QUIET = dict(echo=lambda _: None)
+QUIET = dict(echo=quiet)
 
 
 def cartpole(generations: int, *extra: str):

@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from helpers import small_cartpole
 
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
@@ -16,6 +15,7 @@ from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.search import ParentSearch
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
 D, LAM, T, SIGMA, V, E = 30, 16, 4, 0.1, 3, 2
 
@@ -65,6 +65,7 @@ def reference_ga(generations: int, noise: NoiseTable, seed: int = 0):
     return parents
 
 
+@pytest.mark.unit
 def test_selection_equals_the_step_by_step_loop():
     noise = NoiseTable(make_table(20_000, 3), D)
     opt = run_strategy(40, noise)
@@ -77,6 +78,7 @@ def test_selection_equals_the_step_by_step_loop():
     assert np.sum((opt.theta - 0.5) ** 2) < 0.6 * np.sum((np.zeros(D) - 0.5) ** 2)
 
 
+@pytest.mark.unit
 def test_genomes_rebuild_every_parent_bit_identically():
     noise = NoiseTable(make_table(20_000, 4), D)
     opt = run_strategy(15, noise)
@@ -85,6 +87,7 @@ def test_genomes_rebuild_every_parent_bit_identically():
         assert theta_of(opt.theta0, genome, noise).tobytes() == parent.tobytes()
 
 
+@pytest.mark.unit
 def test_the_old_elite_can_stay_and_then_keeps_its_genome():
     """With the old elite far better than every child (σ huge), it wins validation and stays
     the first parent, unchanged, generation after generation."""
@@ -96,6 +99,7 @@ def test_the_old_elite_can_stay_and_then_keeps_its_genome():
     assert opt.theta.tobytes() == elite.tobytes() and opt.genomes[0] == genome
 
 
+@pytest.mark.unit
 def test_resume_from_state_dict_through_npz_is_exact(tmp_path):
     noise = NoiseTable(make_table(20_000, 6), D)
     full = run_strategy(8, noise)
@@ -121,6 +125,7 @@ def test_resume_from_state_dict_through_npz_is_exact(tmp_path):
         DeepGA(np.ones(D, np.float32), noise, LAM, T, SIGMA, V, E).load_state_dict(loaded)
 
 
+@pytest.mark.unit
 def test_a_changed_sigma_keeps_the_parents_and_mutates_at_the_new_one(tmp_path):
     """A fork (or a PBT explore) of σ: the genomes carry each mutation's σ, so the parents rebuild
     bit for bit under the new σ, and only the next mutations use it."""
@@ -138,6 +143,7 @@ def test_a_changed_sigma_keeps_the_parents_and_mutates_at_the_new_one(tmp_path):
         assert theta_of(forked.theta0, genome, noise).tobytes() == parent.tobytes()
 
 
+@pytest.mark.unit
 def test_parent_search_writes_the_named_parent():
     noise = NoiseTable(make_table(1_000, 7), 5)
     parents = np.arange(15, dtype=np.float32).reshape(3, 5)
@@ -148,6 +154,7 @@ def test_parent_search_writes_the_named_parent():
     assert search.write(noise, Perturbation(10, +1, 1), out).tobytes() == expected.tobytes()
 
 
+@pytest.mark.unit
 def test_tell_needs_the_validation_returns():
     noise = NoiseTable(make_table(20_000, 8), D)
     opt = DeepGA(np.zeros(D, np.float32), noise, LAM, T, SIGMA, V, E)
@@ -156,6 +163,7 @@ def test_tell_needs_the_validation_returns():
         opt.tell(offspring, list(range(LAM)))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "sets,key",
     [
@@ -180,17 +188,17 @@ def cartpole_ga(workers: int, generations: int, *extra: str):
 
 
 def test_ga_runtime_is_worker_count_independent_and_resumes(kept_actors, tmp_path):
-    quiet = dict(echo=lambda _: None, actors=kept_actors)
+    silent = dict(echo=quiet, actors=kept_actors)
     thetas = []
     for n in (1, 2, 3):
-        train(cartpole_ga(n, 4), tmp_path / f"w{n}", **quiet)
+        train(cartpole_ga(n, 4), tmp_path / f"w{n}", **silent)
         thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
     assert all(r["episodes"] == 12 + 3 * 2 for r in rows)  # λ training episodes + the validation ones
     part = tmp_path / "part"
-    train(cartpole_ga(2, 2), part, **quiet)
-    train(cartpole_ga(1, 4), part, resume=True, **quiet)
+    train(cartpole_ga(2, 2), part, **silent)
+    train(cartpole_ga(1, 4), part, resume=True, **silent)
     assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()
     # the checkpoint holds the T genomes, not the T × d parents; resuming rebuilt the parents
     # from them (DeepGA.load_state_dict refuses a genome that does not rebuild the saved θ)

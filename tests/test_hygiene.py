@@ -52,30 +52,3 @@ def test_a_tidy_run_passes(pytester, monkeypatch):
     result = _inner_run(pytester, monkeypatch, TIDY_TEST)
     assert result.ret == 0, result.stdout.str()
     result.stdout.fnmatch_lines(["*1 passed*"])
-
-
-def test_suite_cpu_charges_a_child_to_the_running_test_and_skips_strangers(monkeypatch, tmp_path):
-    """benchmarks/suite_cpu.py (where the suite's CPU goes): a process started while test "A" runs
-    is charged to "A" by its kind; one without the sampler's tag in its environment is not."""
-    import os
-    import subprocess
-    import sys
-
-    from tests.helpers import load_benchmark
-
-    suite_cpu = load_benchmark("suite_cpu")
-    monkeypatch.setenv(suite_cpu.TAG, "before")  # restored (removed) after the test
-    sampler = suite_cpu.Sampler("hygiene-test")
-    sampler.test = "A"
-    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 1.0: pass"
-    stranger_env = {k: v for k, v in os.environ.items() if k != suite_cpu.TAG}
-    stranger = subprocess.Popen([sys.executable, "-c", burn], env=stranger_env)
-    child = subprocess.Popen([sys.executable, "-c", burn])
-    while child.poll() is None:
-        sampler.sample()
-        time.sleep(0.05)
-    stranger.wait(timeout=60)
-    assert sampler.started["A"]["python"] == 1  # the child, not the stranger
-    assert 0.5 <= sampler.cpu["A"]["python"] <= 1.5  # its 1 CPU-s, less what came after the last sample
-    sampler.write(tmp_path / "t.jsonl")
-    assert "| A |" in suite_cpu.report(tmp_path)

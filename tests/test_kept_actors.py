@@ -13,18 +13,14 @@ import time
 import psutil
 import pytest
 import ray
-from helpers import small_cartpole_overrides
 
 import es_ray
 from es_ray.runtime.kept import KeptActors
 from es_ray.runtime.launch import CallbackError
+from tests.helpers import quiet, small_cartpole_overrides
 
 ROOT = es_ray.__file__.rsplit("/", 2)[0]
 CARTPOLE = f"{ROOT}/configs/cartpole.yaml"
-
-
-def quiet(line: str) -> None:
-    pass
 
 
 # One sequence of runs, each unlike the one before it on the same processes.

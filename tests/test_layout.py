@@ -16,6 +16,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.unit
 def test_layers_contract_is_kept(monkeypatch):
     from importlinter.cli import lint_imports
 
@@ -43,11 +44,13 @@ def _cycle(graph) -> list[str] | None:
     return None
 
 
+@pytest.mark.unit
 def test_no_import_cycles():
     graph = grimp.build_graph("es_ray")
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
 
 
+@pytest.mark.unit
 def test_cycle_finder_finds_a_cycle():
     graph = grimp.ImportGraph()
     for a, b in (("p.a", "p.b"), ("p.b", "p.c"), ("p.c", "p.a"), ("p.c", "p.d")):
@@ -55,6 +58,7 @@ def test_cycle_finder_finds_a_cycle():
     assert _cycle(graph) == ["p.a", "p.b", "p.c", "p.a"]
 
 
+@pytest.mark.unit
 def test_every_config_key_and_strategy_parameter_is_documented():
     from es_ray.config import describe, describe_strategy
     from es_ray.registry import STRATEGIES
@@ -72,6 +76,7 @@ def _flat_keys(data: dict) -> set[str]:
     }
 
 
+@pytest.mark.unit
 def test_default_yaml_lists_exactly_the_schema_keys():
     """configs/default.yaml promises every key with its default: it must not drift either."""
     from es_ray.config import describe, describe_strategy, load_config
@@ -93,6 +98,7 @@ def _docs_hooks():
     return module
 
 
+@pytest.mark.unit
 def test_generated_config_reference_names_every_key():
     from es_ray.config import describe, describe_strategy
     from es_ray.registry import STRATEGIES
@@ -106,6 +112,7 @@ def test_generated_config_reference_names_every_key():
         assert f"### `{name}`" in page
 
 
+@pytest.mark.unit
 def test_documented_imports_keep_working():
     from es_ray.optimizers import SNES, CanonicalES, NoiseTable, OpenAIES, SepCMAES, make_table, noise  # noqa: F401
 
@@ -118,6 +125,7 @@ def test_documented_imports_keep_working():
     assert any(issubclass(w.category, DeprecationWarning) and "es_ray.optimizers" in str(w.message) for w in caught)
 
 
+@pytest.mark.unit
 def test_readme_library_example_runs(capsys):
     """The README's Python example, as written, minimises the sphere."""
     exec(compile(_readme_block("import numpy as np\n"), "README.md", "exec"), {})
@@ -201,6 +209,7 @@ def _resolves(dotted: str) -> bool:
     return False
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("doc_page", sorted((ROOT / "docs/pages").rglob("*.md")), ids=lambda p: p.stem)
 def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
     """A page that names `es_ray/….py` or `es_ray.x.y` names something that exists (the layout moved)."""
@@ -219,6 +228,7 @@ def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
             assert "your_" in dotted or dotted in groups or _resolves(dotted), f"{doc_page.name}: {dotted}"
 
 
+@pytest.mark.unit
 def test_config_dataclasses_are_frozen():
     from es_ray import config
 
@@ -247,6 +257,7 @@ def _architecture_tree() -> set[str]:
     return named
 
 
+@pytest.mark.unit
 def test_the_architecture_tree_names_every_module_and_only_those():
     """The tree of "How es_ray works" lists every module of the package (a newcomer's map does
     not drift as modules are added or moved), and no module that is not there."""

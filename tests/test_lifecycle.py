@@ -14,28 +14,16 @@ import pytest
 from es_ray.config import dump_yaml, load_config
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
-QUIET = dict(echo=lambda _: None)
+QUIET = dict(echo=quiet)
 
 
 def cartpole(*sets):
+    """The shared small run on 2 workers, its strategy the sets' optimizer.name (canonical if none)."""
     names = [s.split("=", 1)[1] for s in sets if s.startswith("optimizer.name=")]
-    name = names[0] if names else "canonical"
-    base = [
-        f"optimizer.name={name}",  # first, so that the keys below are read as its own
-        "optimizer.lam=12",
-        *(["optimizer.mu=4"] if name in ("canonical", "sep_cma_es") else []),  # strategies with a μ
-        "workers.num=2",
-        "workers.chunk_size=1",
-        "noise.size=1000000",
-        "stop.eval_return=null",
-        "eval.episodes=1",
-        "policy.hidden=[8]",
-        "checkpoint.every=1",
-        "checkpoint.keep=null",
-    ]
-    return load_config(None, base + list(sets))
+    return small_cartpole(names[0] if names else "canonical", 2, 100, *sets)
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +65,7 @@ def make_checkpoint(run, generation, theta):
     )
 
 
+@pytest.mark.unit
 def test_checkpoint_round_trip_and_no_pickle(tmp_path):
     theta = np.arange(5, dtype=np.float32)
     path = make_checkpoint(tmp_path, 3, theta)
@@ -90,6 +79,7 @@ def test_checkpoint_round_trip_and_no_pickle(tmp_path):
         assert set(z.files) == {"theta", "sigma", "path"}
 
 
+@pytest.mark.unit
 def test_crash_during_save_leaves_previous_checkpoint_newest(tmp_path, monkeypatch):
     make_checkpoint(tmp_path, 1, np.ones(4, np.float32))
 
@@ -103,6 +93,7 @@ def test_crash_during_save_leaves_previous_checkpoint_newest(tmp_path, monkeypat
     assert ckpt.latest_valid(tmp_path).generation == 1
 
 
+@pytest.mark.unit
 def test_corrupt_checkpoint_is_reported_and_skipped(tmp_path):
     make_checkpoint(tmp_path, 1, np.ones(4, np.float32))
     newest = make_checkpoint(tmp_path, 2, np.full(4, 2, np.float32))
@@ -119,6 +110,7 @@ def test_corrupt_checkpoint_is_reported_and_skipped(tmp_path):
     assert ckpt.latest_valid(tmp_path, warn=warnings.append) is None
 
 
+@pytest.mark.unit
 def test_prune_keeps_newest_and_marked(tmp_path):
     for g in range(1, 6):
         make_checkpoint(tmp_path, g, np.ones(3, np.float32))
@@ -131,11 +123,11 @@ def test_prune_keeps_newest_and_marked(tmp_path):
 
 
 def test_stop_and_resume_is_bit_identical(kept_actors, tmp_path):
-    quiet = {**QUIET, "actors": kept_actors}
+    silent = {**QUIET, "actors": kept_actors}
     full, part = tmp_path / "full", tmp_path / "part"
-    train(cartpole("stop.generations=6", "optimizer.name=openai"), full, **quiet)
-    train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **quiet)
-    train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **quiet)
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), full, **silent)
+    train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **silent)
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **silent)
     assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
     rows = [json.loads(line) for line in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["generation"] for r in rows] == list(range(6))
@@ -157,11 +149,11 @@ def test_stop_and_resume_is_bit_identical(kept_actors, tmp_path):
 
 @pytest.mark.parametrize("strategy", ["sep_cma_es", "snes"])
 def test_per_coordinate_strategies_resume_bit_identically(kept_actors, tmp_path, strategy):
-    quiet = {**QUIET, "actors": kept_actors}
+    silent = {**QUIET, "actors": kept_actors}
     full, part = tmp_path / "full", tmp_path / "part"
-    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), full, **quiet)
-    train(cartpole("stop.generations=2", f"optimizer.name={strategy}"), part, **quiet)
-    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), part, resume=True, **quiet)
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), full, **silent)
+    train(cartpole("stop.generations=2", f"optimizer.name={strategy}"), part, **silent)
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), part, resume=True, **silent)
     assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
     rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
     assert len({r["sigma"] for r in rows}) > 1  # the logged mean scale moves: the strategy adapts it
@@ -341,9 +333,9 @@ def test_resume_falls_back_past_a_damaged_checkpoint(kept_actors, tmp_path):
     one and ends bit-identical to the uninterrupted run."""
     import shutil
 
-    quiet = {**QUIET, "actors": kept_actors}
+    silent = {**QUIET, "actors": kept_actors}
     run = tmp_path / "run"
-    train(cartpole("stop.generations=4"), run, **quiet)
+    train(cartpole("stop.generations=4"), run, **silent)
     straight = np.load(run / "theta.npy")  # the θ of the run as it first finished, uninterrupted
     for name, damage in DAMAGE.items():
         copy = tmp_path / name.replace(" ", "_")
@@ -581,6 +573,7 @@ def write_eval(path, returns):
     return str(path)
 
 
+@pytest.mark.unit
 def test_compare_prints_table_with_p_values(tmp_path, capsys):
     from scipy.stats import mannwhitneyu
 
@@ -601,6 +594,7 @@ def test_compare_prints_table_with_p_values(tmp_path, capsys):
     assert "| env | canonical (n=30) | openai (n=30) | other (n=30) |" in out
 
 
+@pytest.mark.unit
 def test_compare_bad_input(tmp_path, capsys):
     from es_ray import compare
 
@@ -641,6 +635,7 @@ def write_eval_env(path, env, returns):
     return str(path)
 
 
+@pytest.mark.unit
 def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
     """IQM of human-normalised scores (random play from the --random files as 0) and the
     probability of improvement, against the definitions computed by hand."""
@@ -691,6 +686,7 @@ def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
     assert text.startswith("Normalised scores ((score − random) / (threshold 3430 − random)) over 2 game(s)")
 
 
+@pytest.mark.unit
 def test_compare_aggregate_bad_input(tmp_path, capsys):
     from es_ray import compare
 
@@ -709,6 +705,7 @@ def test_compare_aggregate_bad_input(tmp_path, capsys):
         assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], err
 
 
+@pytest.mark.unit
 def test_plot_interval_estimates_png(tmp_path):
     from es_ray import plot
 

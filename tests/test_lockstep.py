@@ -9,7 +9,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from helpers import small_cartpole
 
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
@@ -21,6 +20,7 @@ from es_ray.play.protocol import Offspring
 from es_ray.play.rollout import Evaluator
 from es_ray.policies.networks import MLPPolicy, NaturePolicy
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
 SIGMA = 0.05
 
@@ -48,6 +48,7 @@ def lockstep_outputs(policy, layout, noise, perturbations, obs) -> np.ndarray:
 
 
 # 10: configs/atari/qbert_lowrank.yaml; the others, other blockings of the kernels' rows and channels
+@pytest.mark.unit
 @pytest.mark.parametrize("slots,rank", [(4, 1), (4, 2), (10, 1), (3, 3), (7, 1), (16, 2)])
 def test_nature_slot_outputs_ignore_position_and_companions(slots, rank):
     policy, theta, layout, noise, perturbations, obs = nature_slots(slots, rank)
@@ -69,6 +70,7 @@ def test_nature_slot_outputs_ignore_position_and_companions(slots, rank):
         np.testing.assert_allclose(y[k], alone.forward_batch(obs[k : k + 1])[0], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "slots,hidden,activation,rank",
     [(5, [16, 16], "tanh", 2), (5, [7, 13], "tanh", 1), (3, [8], "elu", 1), (9, [33, 5], "relu", 3)],
@@ -157,20 +159,21 @@ def lockstep_cartpole(strategy: str, workers: int, generations: int):
 
 @pytest.mark.parametrize("strategy", ["canonical", "openai"])
 def test_lockstep_runs_are_worker_count_independent_and_resume(kept_actors, tmp_path, strategy):
-    quiet = dict(echo=lambda _: None, actors=kept_actors)
+    silent = dict(echo=quiet, actors=kept_actors)
     thetas = []
     for n in (1, 2, 3):
-        train(lockstep_cartpole(strategy, n, 4), tmp_path / f"w{n}", **quiet)
+        train(lockstep_cartpole(strategy, n, 4), tmp_path / f"w{n}", **silent)
         thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
     part = tmp_path / "part"
-    train(lockstep_cartpole(strategy, 2, 2), part, **quiet)
-    train(lockstep_cartpole(strategy, 3, 4), part, resume=True, **quiet)
+    train(lockstep_cartpole(strategy, 2, 2), part, **silent)
+    train(lockstep_cartpole(strategy, 3, 4), part, resume=True, **silent)
     assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
     assert all(r["episodes"] == 12 for r in rows) and rows[-1]["theta_norm"] != rows[0]["theta_norm"]
 
 
+@pytest.mark.unit
 def test_lockstep_needs_lowrank_noise():
     with pytest.raises(ConfigError, match="workers.lockstep"):
         load_config(None, ["workers.lockstep=4"])
@@ -198,9 +201,7 @@ def test_atari_lockstep_run_is_worker_count_independent(kept_actors, tmp_path):
     ]
     thetas = []
     for n in (1, 2):
-        train(
-            load_config(None, [*sets, f"workers.num={n}"]), tmp_path / f"w{n}", echo=lambda _: None, actors=kept_actors
-        )
+        train(load_config(None, [*sets, f"workers.num={n}"]), tmp_path / f"w{n}", echo=quiet, actors=kept_actors)
         thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
     assert thetas[0].tobytes() == thetas[1].tobytes()
 
@@ -215,6 +216,7 @@ class SlowReset(gym.Wrapper):
         return self.env.reset(**kwargs)
 
 
+@pytest.mark.unit
 def test_lockstep_split_counts_an_entering_offspring_apart_from_the_emulator():
     config = load_config(None, ["env.id=CartPole-v1", "policy.hidden=[8]", "optimizer.noise=lowrank"])
     evaluator = Evaluator(config, make_table(100_000, seed=0))

@@ -5,10 +5,13 @@ import numpy as np
 import pytest
 
 from es_ray.config import load_config
-from es_ray.optimizers.canonical import CanonicalES, log_weights
+from es_ray.optimizers.canonical import CanonicalES
+from es_ray.optimizers.estimators import centered_ranks, log_weights
 from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise, make_noise
 from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
-from es_ray.optimizers.openai import OpenAIES, centered_ranks
+from es_ray.optimizers.openai import OpenAIES
+
+pytestmark = pytest.mark.unit  # the fast tier: no Ray, no subprocess, no emulator
 
 # A small net with every kind of block: a convolution, its VBN shift, a linear layer, a bias.
 SHAPES = [(6, 3, 4, 4), (6,), (5, 24), (5,)]

@@ -19,7 +19,7 @@ from es_ray.policies.make import make_policy
 from es_ray.policies.mlp import LinearPolicy, MLPPolicy
 from es_ray.policies.torch_policy import TorchMLPPolicy
 from es_ray.runtime.launch import run_training
-from tests.helpers import edit_saved_configs, small_cartpole
+from tests.helpers import edit_saved_configs, quiet, small_cartpole
 
 TORCH_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 SHAPES = [  # observation size, hidden layers, action space
@@ -27,10 +27,6 @@ SHAPES = [  # observation size, hidden layers, action space
     (17, [64, 64], gym.spaces.Box(-1, 1, (6,), np.float32)),
     (376, [256, 256], gym.spaces.Box(-0.4, 0.4, (17,), np.float32)),
 ]
-
-
-def quiet(line: str) -> None:
-    pass
 
 
 def torch_layers(obs_dim: int, hidden: list[int], outputs: int, activation: str, theta: np.ndarray) -> nn.Sequential:
@@ -53,6 +49,7 @@ def outputs_of(space) -> int:
     return int(space.n) if isinstance(space, gym.spaces.Discrete) else int(np.prod(space.shape))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("activation", ["tanh", "relu", "elu"])
 @pytest.mark.parametrize("obs_dim,hidden,space", SHAPES)
 def test_the_numpy_mlp_computes_what_torch_nn_layers_compute(obs_dim, hidden, space, activation):
@@ -74,6 +71,7 @@ def test_the_numpy_mlp_computes_what_torch_nn_layers_compute(obs_dim, hidden, sp
                 np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5 * max(1.0, float(np.abs(want).max())))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("obs_dim,hidden,space", SHAPES)
 def test_the_torch_backend_is_the_mlp_of_es_ray_0_2_bit_for_bit(obs_dim, hidden, space):
     """`policy.backend: torch` builds torch.nn.Linear layers (0.2's network): its outputs are
@@ -99,6 +97,7 @@ def test_the_torch_backend_is_the_mlp_of_es_ray_0_2_bit_for_bit(obs_dim, hidden,
         assert type(linear) is LinearPolicy
 
 
+@pytest.mark.unit
 def test_backend_keys_saved_configs_and_sweeps():
     assert load_config(None).policy.backend == "numpy"
     with pytest.raises(ConfigError, match="policy.backend") as err:

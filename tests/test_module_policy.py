@@ -18,6 +18,7 @@ from es_ray.config import ConfigError, load_config
 from es_ray.play.players import check_playable
 from es_ray.policies.networks import ModulePolicy, make_policy
 from es_ray.seeding import INIT, stream
+from tests.helpers import quiet
 from tests.user_plugins import TinyNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,6 +31,7 @@ def policy_of(spaces, *sets):
     return make_policy(config.policy, *spaces)
 
 
+@pytest.mark.unit
 def test_theta0_is_the_modules_own_initialisation_under_the_run_seed():
     """Computed independently: torch seeded with the first draw of the run's INIT stream, then
     TinyNet(spaces, hidden=5) as torch would build it; the process's torch RNG is left alone."""
@@ -46,6 +48,7 @@ def test_theta0_is_the_modules_own_initialisation_under_the_run_seed():
     assert policy.init_theta(stream(8, INIT)).tobytes() != theta0.tobytes()  # another seed, another θ₀
 
 
+@pytest.mark.unit
 def test_parameters_are_views_of_the_flat_buffer_and_outputs_become_actions():
     policy = policy_of(CARTPOLE)
     start, end = policy.flat.data_ptr(), policy.flat.data_ptr() + 4 * policy.num_params
@@ -72,6 +75,7 @@ def test_parameters_are_views_of_the_flat_buffer_and_outputs_become_actions():
     assert clipped.act(np.ones(3, np.float32))[0] == 2.0
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "name, problem",
     [
@@ -101,13 +105,13 @@ def test_a_module_policy_trains_bit_identically_on_1_and_2_workers_and_resumed(k
         "stop.generations": 3,
         "checkpoint.every": 1,
     }
-    quiet = {"echo": lambda line: None, "actors": kept_actors}
+    silent = {"echo": quiet, "actors": kept_actors}
     one = es_ray.train(
-        ROOT / "configs/cartpole.yaml", overrides={**sets, "workers.num": 1}, out=tmp_path / "a", **quiet
+        ROOT / "configs/cartpole.yaml", overrides={**sets, "workers.num": 1}, out=tmp_path / "a", **silent
     )
     two = {**sets, "workers.num": 2, "stop.generations": 2}
-    es_ray.train(ROOT / "configs/cartpole.yaml", overrides=two, out=tmp_path / "b", **quiet)
-    resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **quiet)
+    es_ray.train(ROOT / "configs/cartpole.yaml", overrides=two, out=tmp_path / "b", **silent)
+    resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **silent)
     assert one.theta.tobytes() == resumed.theta.tobytes()
     assert json.loads(json.dumps(one.metrics[-1]["train_max"])) == resumed.metrics[-1]["train_max"]
     assert es_ray.load_policy(one).network.module.__class__.__name__ == "TinyNet"

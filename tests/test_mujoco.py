@@ -17,15 +17,17 @@ from es_ray.play.rollout import Evaluator, run_episode
 from es_ray.policies import state as policy_state
 from es_ray.policies.networks import LinearPolicy, make_policy
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
-QUIET = {"echo": lambda _: None}
+QUIET = {"echo": quiet}
 MUJOCO = ["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5"]
 
 
 # ---------------------------------------------------------------- ClipUp and PGPE, by hand and against EvoTorch
 
 
+@pytest.mark.unit
 def test_clipup_steps_as_its_algorithm_1_by_hand():
     rule = ClipUp(3, lr=0.5, max_speed=0.6, momentum=0.9)
     grads = [np.array([3.0, 4.0, 0.0]), np.array([0.0, 0.0, -2.0]), np.zeros(3), np.array([-1.0, 0.0, 0.0])]
@@ -40,6 +42,7 @@ def test_clipup_steps_as_its_algorithm_1_by_hand():
     assert ClipUp.build(3, 0.1, 0.9).max_speed == pytest.approx(0.2)  # the paper's α = v_max / 2
 
 
+@pytest.mark.unit
 def test_pgpe_update_equals_evotorch_functional_pgpe_on_the_same_samples():
     """EvoTorch's functional PGPE told the very candidates es_ray's PGPE made (center ± σ ⊙ ε from
     the noise table): the new center and σ agree, generation after generation."""
@@ -70,6 +73,7 @@ def test_pgpe_update_equals_evotorch_functional_pgpe_on_the_same_samples():
         np.testing.assert_allclose(ours.scale, ref.stdev.numpy(), rtol=1e-5)
 
 
+@pytest.mark.unit
 def test_pgpe_resumes_from_its_state_dict_exactly():
     d = 20
     noise = NoiseTable(make_table(100_000, 1), d)
@@ -89,6 +93,7 @@ def test_pgpe_resumes_from_its_state_dict_exactly():
 # ---------------------------------------------------------------- policies on Box actions
 
 
+@pytest.mark.unit
 def test_linear_policy_acts_as_the_torch_layer_and_clips_to_the_bounds():
     obs_space = gym.spaces.Box(-np.inf, np.inf, (5,), np.float64)
     act_space = gym.spaces.Box(-0.4, np.array([0.4, 1.0, 2.0], np.float32), (3,), np.float32)
@@ -117,6 +122,7 @@ def test_linear_policy_acts_as_the_torch_layer_and_clips_to_the_bounds():
     )
 
 
+@pytest.mark.unit
 def test_action_noise_only_in_training_episodes_and_drawn_from_the_episode_seed():
     config = load_config(
         None,
@@ -201,6 +207,7 @@ def test_hopper_theta_and_moments_identical_with_1_2_3_workers_and_after_resume(
         assert policy_state.same_state(policy_state.load(r / policy_state.STATE_FILE), state), r
 
 
+@pytest.mark.unit
 def test_mujoco_configs_load_and_name_what_they_say():
     for name in ["hopper", "halfcheetah", "walker2d", "ant", "humanoid"]:
         c = load_config(ROOT / "configs" / "mujoco" / f"{name}.yaml")

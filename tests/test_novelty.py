@@ -8,7 +8,6 @@ import json
 
 import numpy as np
 import pytest
-from helpers import small_cartpole
 
 from es_ray.config import load_config
 from es_ray.errors import ConfigError
@@ -16,10 +15,12 @@ from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.novelty import NSES, NSRES, novelty
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
+from tests.helpers import quiet, small_cartpole
 
 D, LAM, M = 12, 10, 3
 
 
+@pytest.mark.unit
 def test_novelty_is_the_mean_distance_to_the_k_nearest():
     rng = np.random.default_rng(0)
     archive, queries = rng.normal(size=(15, 4)), rng.normal(size=(6, 4))
@@ -48,6 +49,7 @@ def generation(opt, noise, rng):
     return offspring, [r for r, _ in played], [b for _, b in played]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("cls,reward_weight", [(NSES, 0.0), (NSRES, 0.5)])
 def test_one_update_follows_the_equations(cls, reward_weight):
     noise = NoiseTable(make_table(50_000, 1), D)
@@ -80,6 +82,7 @@ def test_one_update_follows_the_equations(cls, reward_weight):
     assert changed == [m] and opt.behaviour_candidates()[0].parent == m
 
 
+@pytest.mark.unit
 def test_selection_favours_the_novel_member():
     noise = NoiseTable(make_table(50_000, 2), D)
     opt = NSES(np.zeros(D, np.float32), noise, lam=LAM, sigma=0.1, meta_population=M, k=1)
@@ -90,6 +93,7 @@ def test_selection_favours_the_novel_member():
     assert picks.count(M - 1) == 30  # every other member's novelty is 0
 
 
+@pytest.mark.unit
 def test_resume_through_npz_is_exact(tmp_path):
     noise = NoiseTable(make_table(50_000, 3), D)
 
@@ -113,6 +117,7 @@ def test_resume_through_npz_is_exact(tmp_path):
     assert resumed.theta.tobytes() == full.theta.tobytes()
 
 
+@pytest.mark.unit
 def test_bad_novelty_parameters_name_their_key():
     with pytest.raises(ConfigError, match="optimizer.behaviour"):
         load_config(None, ["optimizer.name=ns_es", "optimizer.behaviour=pixels"])
@@ -129,10 +134,10 @@ def cartpole_ns(workers: int, generations: int, name: str = "nsr_es"):
 
 
 def test_novelty_runtime_is_worker_count_independent_and_resumes(kept_actors, tmp_path):
-    quiet = dict(echo=lambda _: None, actors=kept_actors)
+    silent = dict(echo=quiet, actors=kept_actors)
     thetas = []
     for n in (1, 2, 3):
-        train(cartpole_ns(n, 4), tmp_path / f"w{n}", **quiet)
+        train(cartpole_ns(n, 4), tmp_path / f"w{n}", **silent)
         thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
     assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
@@ -141,6 +146,6 @@ def test_novelty_runtime_is_worker_count_independent_and_resumes(kept_actors, tm
     assert state["archive"].shape == (3 + 3, 4)  # CartPole's final observations: M, then one per generation
     assert state["members"].shape[0] == 3
     part = tmp_path / "part"
-    train(cartpole_ns(2, 2), part, **quiet)
-    train(cartpole_ns(3, 4), part, resume=True, **quiet)
+    train(cartpole_ns(2, 2), part, **silent)
+    train(cartpole_ns(3, 4), part, resume=True, **silent)
     assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()

@@ -75,6 +75,7 @@ def test_fingerprint_is_the_same_for_the_same_kernels_and_differs_between_polici
     assert numerics_of([*sets, other]).differing(first) == parts[1:]  # another network: its parts
 
 
+@pytest.mark.unit
 def test_objective_fingerprint_is_numpys_alone():
     from es_ray.play.objective import ObjectiveEvaluator
 
@@ -98,6 +99,7 @@ def test_another_onednn_isa_changes_the_nature_networks_part_alone():
     assert other["policy"] != base["policy"] and other["lockstep"] != base["lockstep"]
 
 
+@pytest.mark.unit
 def test_mismatch_line_names_the_nodes_the_workers_and_the_parts():
     a = Numerics((("numpy", "1" * 16), ("policy", "2" * 16)), "CPU A")
     b = Numerics((("numpy", "1" * 16), ("policy", "3" * 16)), "CPU B, ONEDNN_MAX_CPU_ISA=AVX2")
@@ -167,6 +169,7 @@ def test_a_node_that_computes_differently_stops_the_run_or_with_the_key_off_is_n
         cluster.shutdown()
 
 
+@pytest.mark.unit
 def test_every_node_of_the_cluster_files_starts_ray_under_the_recipe():
     import yaml
 

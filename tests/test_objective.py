@@ -21,6 +21,7 @@ from es_ray.optimizers.search import IsotropicSearch
 from es_ray.play.objective import ObjectiveEvaluator
 from es_ray.play.players import check_playable
 from es_ray.play.protocol import Offspring
+from tests.helpers import quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,10 +40,6 @@ SETS = {
     "stop.generations": 6,
     "checkpoint.every": 1,
 }
-
-
-def quiet(line: str) -> None:
-    pass
 
 
 def test_an_objective_trains_bit_identically_on_1_and_2_workers_and_resumed(kept_actors, tmp_path):
@@ -110,6 +107,7 @@ def test_an_objective_that_fails_on_every_candidate_stops_the_run_with_its_error
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.unit
 def test_the_function_sees_each_candidate_read_only_with_its_seed():
     """A worker's evaluator writes θ + σε into one buffer, hands it over read-only with the
     episode seed, and turns a raise, NaN or a non-number into a failed Score."""
@@ -126,6 +124,7 @@ def test_the_function_sees_each_candidate_read_only_with_its_seed():
     assert math.isnan(failed.ret) and "ValueError" in failed.error and "read-only" in failed.error
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "sets, key, problem",
     [
@@ -148,6 +147,7 @@ def test_a_bad_objective_is_a_config_error(sets, key, problem):
         load_config(None, sets)
 
 
+@pytest.mark.unit
 def test_theta0_from_a_npy_file_sets_the_dimension(tmp_path):
     np.save(tmp_path / "start.npy", np.linspace(-1, 1, 7))
     config = load_config(None, ["objective.function=sphere", f"objective.theta0={tmp_path / 'start.npy'}"])

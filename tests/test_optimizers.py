@@ -8,6 +8,8 @@ import pytest
 from es_ray.optimizers import SNES, CanonicalES, OpenAIES, SepCMAES, centered_ranks, log_weights
 from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 
+pytestmark = pytest.mark.unit  # the fast tier: no Ray, no subprocess, no emulator
+
 
 def table(dim, size=1_000_000, seed=0):
     return NoiseTable(make_table(size, seed), dim)
@@ -399,3 +401,63 @@ def test_snes_matches_evotorch(f):
         theirs.append(evals)
     assert max(theirs) < 30_000
     assert np.median(ours) <= 1.25 * np.median(theirs), (ours, theirs)
+
+
+@pytest.mark.unit
+def test_shared_math_lives_in_estimators_and_the_old_paths_still_import_it():
+    """A strategy imports shared math from es_ray.optimizers.estimators, never from a sibling
+    strategy; the names stay importable where es_ray 0.2 had them."""
+    import ast
+    from pathlib import Path
+
+    from es_ray.optimizers import canonical, estimators, openai, sep_cma
+
+    assert canonical.log_weights is estimators.log_weights is sep_cma.log_weights
+    assert openai.centered_ranks is estimators.centered_ranks and openai.mirrored_sum is estimators.mirrored_sum
+    assert sep_cma.weighted_sums is estimators.weighted_sums
+    folder = Path(estimators.__file__).parent
+    strategies = {"ars", "canonical", "ga", "novelty", "openai", "pgpe", "sep_cma", "snes"}
+    for name in strategies:
+        tree = ast.parse((folder / f"{name}.py").read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        siblings = {m for m in imported if m.removeprefix("es_ray.optimizers.") in strategies}
+        assert not siblings, f"{name}.py imports from a sibling strategy: {siblings}"
+
+
+@pytest.mark.unit
+def test_every_hook_the_runtime_calls_on_a_strategy_is_declared_on_esoptimizer_with_a_docstring():
+    """The whole strategy protocol is one class: each `self.opt.<name>` in the runtime is a method
+    of ESOptimizer with a docstring, or an attribute it declares with a default and a docstring."""
+    import ast
+    from pathlib import Path
+
+    from es_ray.optimizers.base import ESOptimizer
+
+    root = Path(__file__).resolve().parents[1] / "es_ray"
+    used = set()
+    for path in (root / "runtime").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Attribute):
+                if (
+                    node.value.attr == "opt"
+                    and isinstance(node.value.value, ast.Name)
+                    and node.value.value.id == "self"
+                ):
+                    used.add(node.attr)
+    assert {"ask", "tell", "search_state", "behaviour_candidates", "validation_episodes", "theta_parent"} <= used
+    body = next(
+        n for n in ast.parse((root / "optimizers/base.py").read_text()).body if getattr(n, "name", "") == "ESOptimizer"
+    )
+    documented = set()
+    for before, after in zip(body.body, body.body[1:], strict=False):
+        if isinstance(before, ast.AnnAssign) and before.value is not None and isinstance(after, ast.Expr):
+            documented.add(before.target.id)
+    for name in sorted(used - {"theta", "sigma"}):  # those two: set by __init__, documented there
+        value = getattr(ESOptimizer, name, None)
+        assert value is not None or name in documented, (
+            f"the runtime calls opt.{name}, which ESOptimizer does not declare"
+        )
+        if callable(value):
+            assert value.__doc__, f"ESOptimizer.{name} has no docstring"
+        else:
+            assert name in documented, f"ESOptimizer.{name} has no default with a docstring"

@@ -89,6 +89,7 @@ def plugin_dir(tmp_path, monkeypatch):
     sys.modules.pop("my_plugin", None)
 
 
+@pytest.mark.unit
 def test_a_strategy_by_import_path_and_by_entry_point(plugin_dir):
     by_path = load_config(None, ["optimizer.name=my_plugin:HillClimber", "optimizer.lam=6"])
     assert type(by_path.optimizer.params).__name__ == "HillClimberParams" and by_path.optimizer.lam == 6
@@ -99,6 +100,7 @@ def test_a_strategy_by_import_path_and_by_entry_point(plugin_dir):
         load_config(None, ["optimizer.name=hill", "optimizer.mu=2"])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "name,problem",
     [
@@ -114,6 +116,7 @@ def test_a_broken_strategy_plugin_is_a_config_error(plugin_dir, name, problem):
         load_config(None, [f"optimizer.name={name}"])
 
 
+@pytest.mark.unit
 def test_a_policy_plugin_must_be_a_torch_module(plugin_dir):
     with pytest.raises(ConfigError, match=r"policy\.name: policy 'my_plugin:HillClimber': .* not a torch.nn.Module"):
         load_config(None, ["policy.name=my_plugin:HillClimber"])
@@ -189,6 +192,7 @@ def env_dir(tmp_path, monkeypatch):
     gym.envs.registry.pop("Corridor-v0", None)
 
 
+@pytest.mark.unit
 def test_your_own_environment_three_ways(env_dir):
     from es_ray.envs.make import check_env, make_env
 
@@ -206,6 +210,7 @@ def test_your_own_environment_three_ways(env_dir):
     assert made.unwrapped.length == 9 and made._max_episode_steps == by_make.env.max_episode_steps
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "sets,key,problem",
     [
@@ -224,6 +229,7 @@ def test_an_environment_that_cannot_be_made_is_a_config_error(env_dir, sets, key
         check_env(load_config(None, sets).env)
 
 
+@pytest.mark.unit
 def test_env_make_that_returns_no_env_is_named(env_dir):
     from es_ray.envs.make import make_env
 

@@ -17,8 +17,9 @@ from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.policy_source import load_source
 from es_ray.runtime.launch import run_training as train
 from es_ray.seeding import TRAIN_EPISODE, episode_seed
+from tests.helpers import quiet
 
-QUIET = {"echo": lambda _: None}
+QUIET = {"echo": quiet}
 
 
 def obs_norm_run(*sets):
@@ -44,6 +45,7 @@ def obs_norm_run(*sets):
 # ---------------------------------------------------------------- the moments and their merge
 
 
+@pytest.mark.unit
 def test_pairwise_merge_equals_numpy_on_the_concatenation_even_far_from_zero():
     rng = np.random.default_rng(0)
     # A large offset and a small spread: sum and sum of squares would lose every digit here.
@@ -61,6 +63,7 @@ def test_pairwise_merge_equals_numpy_on_the_concatenation_even_far_from_zero():
     assert empty.merge(total) is total and total.merge(empty) is total
 
 
+@pytest.mark.unit
 def test_an_episode_keeps_the_same_steps_wherever_it_is_played():
     stat = ObservationStatistic(0.25)
     obs = np.random.default_rng(1).standard_normal((400, 2))
@@ -73,6 +76,7 @@ def test_an_episode_keeps_the_same_steps_wherever_it_is_played():
     assert ObservationStatistic(1e-9).recorder(3).result() is None  # kept nothing: adds nothing
 
 
+@pytest.mark.unit
 def test_mlp_normalises_and_clips_by_the_installed_moments():
     box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     policy = make_policy(PolicyConfig(hidden=[4]), box, box)
@@ -170,6 +174,7 @@ def test_observation_moments_resume_bit_identically_and_reach_evaluate(kept_acto
     assert without.score_theta(source.theta, episode_seed(5, EVALUATE, 0, 0)).ret != scores[0].ret
 
 
+@pytest.mark.unit
 def test_a_policy_with_state_cannot_play_before_it_has_one():
     config = obs_norm_run()
     evaluator = Evaluator(config, None)
@@ -180,6 +185,7 @@ def test_a_policy_with_state_cannot_play_before_it_has_one():
 # ---------------------------------------------------------------- files of older runs
 
 
+@pytest.mark.unit
 def test_checkpoints_and_run_directories_from_before_the_channel_still_load(tmp_path):
     reference = np.arange(2 * 4 * 84 * 84, dtype=np.uint8).reshape(2, 4, 84, 84)
     config = load_config(None, ["env.id=ALE/Pong-v5"])
@@ -206,6 +212,7 @@ def test_checkpoints_and_run_directories_from_before_the_channel_still_load(tmp_
     assert policy_state.load_run_state(tmp_path / "nothing") == {}
 
 
+@pytest.mark.unit
 def test_the_merge_order_matters_so_the_driver_fixes_it():
     """Floating-point merges in another order differ in the last bits: hence offspring order
     (es_ray.runtime.pool.dispatch returns scores in it), never arrival order."""

@@ -9,10 +9,11 @@ import numpy as np
 
 from es_ray.optimizers.ars import ARS
 from es_ray.optimizers.base import ESOptimizer
-from es_ray.optimizers.canonical import CanonicalES, log_weights
+from es_ray.optimizers.canonical import CanonicalES
+from es_ray.optimizers.estimators import centered_ranks, log_weights
 from es_ray.optimizers.ga import DeepGA
 from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
-from es_ray.optimizers.openai import OpenAIES, centered_ranks
+from es_ray.optimizers.openai import OpenAIES
 from es_ray.optimizers.pgpe import PGPE
 from es_ray.optimizers.sep_cma import SepCMAES
 from es_ray.optimizers.snes import SNES

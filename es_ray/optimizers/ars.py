@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, param, require
+from es_ray.optimizers.estimators import weighted_sums
 from es_ray.optimizers.noise import NoiseTable, Perturbation
-from es_ray.optimizers.sep_cma import weighted_sums
 
 VERSIONS = ("v1", "v2")
 

@@ -76,9 +76,27 @@ def sanitize(scores: Sequence[float]) -> np.ndarray:
 
 class ESOptimizer:
     """θ, σ and the noise table; subclasses implement `ask` and `tell`, and declare their
-    parameters as a frozen `Params` dataclass whose fields are the constructor's keywords."""
+    parameters as a frozen `Params` dataclass whose fields are the constructor's keywords.
+
+    This class is the whole protocol between a strategy and the runtime (es_ray.runtime.training):
+    each generation the runtime calls `search_state`, plays `behaviour_candidates` (if the
+    strategy names a `behaviour`), `ask`s, plays the offspring and θ itself (parent
+    `theta_parent`), plays `validation_candidates` (if `validation_episodes`), then `tell`s;
+    checkpoints go through `state_dict` / `load_state_dict`. Every hook has a default here that a
+    strategy needing none of them keeps."""
 
     Params: type
+
+    behaviour: str | None = None
+    """The behaviour characterisation (an es_ray.registry.BEHAVIOURS name, or "auto") that each
+    episode returns with its score, for novelty search; None: episodes return none."""
+
+    theta_parent: int = 0
+    """Which parent of the search state θ is (strategies with several parents): the evaluation
+    worker plays that parent."""
+
+    validation_episodes: int = 0
+    """Extra episodes of each of `validation_candidates` (the Deep GA's elite); 0: none."""
 
     @classmethod
     def from_params(cls, params, theta0: np.ndarray, noise: NoiseTable) -> ESOptimizer:
@@ -86,17 +104,46 @@ class ESOptimizer:
         return cls(theta0, noise, **keywords)
 
     def __init__(self, theta0: np.ndarray, noise: NoiseTable, lam: int, sigma: float):
+        """`theta` (float32, the search's mean θ_t, which `tell` moves), `noise` (the shared table),
+        `lam` (offspring per generation) and `sigma` (the mutation scale, which a strategy may adapt)."""
         if theta0.ndim != 1 or theta0.size != noise.dim:
             raise ValueError(f"θ has shape {theta0.shape}, the noise table serves dim {noise.dim}")
         self.theta = np.array(theta0, dtype=np.float32)
         self.noise, self.lam, self.sigma = noise, lam, float(sigma)
 
     def ask(self, rng: np.random.Generator) -> list[Perturbation]:
+        """This generation's λ offspring, each (noise index, sign, parent), drawn from `rng` (the
+        run's noise-index stream: the same on any number of workers)."""
         raise NotImplementedError
 
-    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
-        """Update θ from the scores of `offspring` (as returned by `ask`); return the step."""
+    def tell(
+        self,
+        offspring: Sequence[Perturbation],
+        scores: Sequence[float],
+        *,
+        validation: Sequence[float] | None = None,
+        behaviours: Sequence[np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """Update θ from the scores of `offspring` (as returned by `ask`); return the step. The
+        runtime also passes, as keywords and only where the strategy asks for them, `validation`
+        (with `validation_episodes`: each validation candidate's mean return, in their order)
+        and `behaviours` (with a `behaviour`: each offspring's, in offspring order)."""
         raise NotImplementedError
+
+    def behaviour_candidates(self) -> list[Perturbation]:
+        """With a `behaviour`: the parents whose behaviour must be played before `ask` (one
+        episode each), as Perturbation(0, 0, parent). Default: none."""
+        return []
+
+    def tell_behaviours(
+        self, candidates: Sequence[Perturbation], returns: Sequence[float], behaviours: Sequence[np.ndarray]
+    ) -> None:
+        """The returns and behaviours of the `behaviour_candidates` episodes, in their order."""
+
+    def validation_candidates(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> list[Perturbation]:
+        """With `validation_episodes`: after the generation's scores, the candidates that play
+        `validation_episodes` more episodes each. Default: none."""
+        return []
 
     def search_state(self):
         """What workers need to make this generation's candidates (see `search.py`); strategies
@@ -104,6 +151,8 @@ class ESOptimizer:
         return IsotropicSearch(self.theta, self.sigma)
 
     def candidate(self, p: Perturbation) -> np.ndarray:
+        """The parameter vector that offspring `p` plays (for use as a library: a worker writes it
+        into its policy's buffer instead)."""
         return self.search_state().write(self.noise, p, out=np.empty_like(self.theta))
 
     def _check_told(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
@@ -112,9 +161,11 @@ class ESOptimizer:
         return sanitize(scores)
 
     def state_dict(self) -> dict:
+        """Everything `tell` changes, as numpy arrays and numbers (a checkpoint's optimizer.npz)."""
         return {"theta": self.theta.copy(), "sigma": self.sigma}
 
     def load_state_dict(self, state: dict) -> None:
+        """Back to a `state_dict` (a resume): the next `tell` is the one the saved run would have made."""
         theta = np.asarray(state["theta"], dtype=np.float32)
         if theta.shape != self.theta.shape:
             raise ValueError(f"state θ has shape {theta.shape}, expected {self.theta.shape}")

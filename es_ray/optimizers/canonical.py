@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.estimators import log_weights
 from es_ray.optimizers.noise import NoiseTable, Perturbation
 
 
@@ -44,11 +45,6 @@ class CanonicalParams:
         require(self.sigma > 0, "sigma", f"σ = {self.sigma} is not positive", "a number > 0")
         require(self.lr > 0, "lr", f"{self.lr} is not positive", "a number > 0")
         check_noise(self)
-
-
-def log_weights(mu: int) -> np.ndarray:
-    w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
-    return w / w.sum()
 
 
 class CanonicalES(ESOptimizer):

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, param, require, sanitize
+from es_ray.optimizers.estimators import centered_ranks, mirrored_sum
 from es_ray.optimizers.noise import NoiseTable, Perturbation
-from es_ray.optimizers.openai import centered_ranks, mirrored_sum
 from es_ray.optimizers.search import ParentSearch
 from es_ray.registry import BEHAVIOURS, STEP_RULES
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
+from es_ray.optimizers.estimators import centered_ranks, mirrored_sum
 from es_ray.optimizers.noise import NoiseTable, Perturbation
 from es_ray.registry import STEP_RULES
 
@@ -54,24 +55,6 @@ class OpenAIParams:
         require(self.weight_decay >= 0, "weight_decay", f"{self.weight_decay} is negative", "a number >= 0")
         require(self.batch_size >= 1, "batch_size", f"{self.batch_size} is below 1", "an integer >= 1")
         check_noise(self)
-
-
-def centered_ranks(x: np.ndarray) -> np.ndarray:
-    """Ranks of x scaled to [−0.5, 0.5]; ties broken by position so the result is deterministic."""
-    ranks = np.empty(x.size, dtype=np.float64)
-    ranks[np.argsort(x, kind="stable")] = np.arange(x.size)
-    return ranks / (x.size - 1) - 0.5
-
-
-def mirrored_sum(
-    noise: NoiseTable, offspring: Sequence[Perturbation], weights: np.ndarray, batch_size: int
-) -> np.ndarray:
-    """Σ_i weights_i · sign_i · ε_i. A mirrored pair shares one slice, so its coefficient is
-    w⁺ − w⁻ and each slice is read once (also NS-ES's and NSR-ES's update)."""
-    unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
-    signs = np.array([p.sign for p in offspring], dtype=np.float64)
-    coeffs = np.bincount(inverse, weights=signs * weights, minlength=unique.size)
-    return noise.weighted_sum(unique, coeffs, batch_size)
 
 
 class OpenAIES(ESOptimizer):

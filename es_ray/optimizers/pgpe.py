@@ -21,10 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, param, require
+from es_ray.optimizers.estimators import centered_ranks, weighted_sums
 from es_ray.optimizers.noise import NoiseTable, Perturbation
-from es_ray.optimizers.openai import centered_ranks
 from es_ray.optimizers.search import DiagonalSearch
-from es_ray.optimizers.sep_cma import weighted_sums
 from es_ray.registry import STEP_RULES
 
 

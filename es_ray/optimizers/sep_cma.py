@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, param, require
-from es_ray.optimizers.canonical import log_weights
+from es_ray.optimizers.estimators import log_weights, weighted_sums
 from es_ray.optimizers.noise import NoiseTable, Perturbation
 from es_ray.optimizers.search import DiagonalSearch
 
@@ -46,32 +46,6 @@ class SepCMAParams:
         )
         require(self.sigma > 0, "sigma", f"σ = {self.sigma} is not positive", "a number > 0")
         require(self.batch_size >= 1, "batch_size", f"{self.batch_size} is below 1", "an integer >= 1")
-
-
-def weighted_sums(
-    noise: NoiseTable,
-    indices,
-    coeffs: np.ndarray,
-    batch_size: int,
-    coeffs_sq: np.ndarray | None = None,
-    squares: bool = True,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(Σ_k c_k ε_k, Σ_k c'_k ε_k²) in float64, c' = `coeffs_sq` or c, reading each slice once and
-    at most `batch_size` slices at a time. `squares=False` (ARS, which needs no second moment):
-    (Σ_k c_k ε_k, None), the same first sum for half the work."""
-    coeffs_sq = coeffs if coeffs_sq is None else coeffs_sq
-    first, second = np.zeros(noise.dim), (np.zeros(noise.dim) if squares else None)
-    rows = np.empty((min(batch_size, len(indices)), noise.dim), dtype=np.float32)
-    for start in range(0, len(indices), batch_size):
-        idx, c = indices[start : start + batch_size], np.asarray(coeffs[start : start + batch_size], np.float32)
-        for row, i in enumerate(idx):
-            rows[row] = noise.get(int(i))
-        block = rows[: len(idx)]
-        first += c @ block
-        if second is not None:
-            np.square(block, out=block)
-            second += np.asarray(coeffs_sq[start : start + batch_size], np.float32) @ block
-    return first, second
 
 
 class SepCMAES(ESOptimizer):

@@ -150,7 +150,7 @@ class Training:
         config = self.cfg
         table = noise_of_run(ray.get(self.noise_ref), list(facts.param_shapes), config.optimizer)
         self.opt = make_optimizer(config.optimizer, facts.theta0, table)
-        named = getattr(self.opt, "behaviour", None)  # novelty search names how behaviours are characterised
+        named = self.opt.behaviour  # novelty search names how behaviours are characterised
         self.behaviour = behaviour_name(named, config.env.id) if named else None
         if self.start_point is not None:
             self.start_point.restore(self.opt, self.rng)
@@ -215,7 +215,7 @@ class Training:
         eval_ref = None  # meanwhile the evaluation worker plays θ_t itself (every eval.every generations)
         evaluates = self.eval_member is not None and gen % self.cfg.eval.every == 0
         if evaluates:
-            theta_parent = getattr(self.opt, "theta_parent", 0)  # which parent θ is, for strategies with several
+            theta_parent = self.opt.theta_parent  # which parent θ is, for strategies with several
             theta_t = tuple(
                 Offspring(k, Perturbation(0, 0, theta_parent), episode_seed(seed, EVAL_EPISODE, gen, k))
                 for k in range(self.cfg.eval.episodes)
@@ -257,7 +257,7 @@ class Training:
     def _validate(self, gen: int, search_ref, perturbations, scores) -> list[Score] | None:
         """Strategies that pick among their best by extra episodes (the Deep GA's elite) name
         the candidates; each plays `validation_episodes` more episodes, no statistic recorded."""
-        repeats = getattr(self.opt, "validation_episodes", 0)
+        repeats = self.opt.validation_episodes
         if not repeats:
             return None
         candidates = self.opt.validation_candidates(perturbations, [s.ret for s in scores])
