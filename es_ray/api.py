@@ -302,14 +302,10 @@ def _evaluate_on_ray(config: Config, source: PolicySource, episodes: int, seed: 
     if resources.starts_ray_here(address):  # refused before Ray starts
         cpus = resources.local_cpus()
         check_evaluation_workers(evaluation_members(episodes, workers, cpus), False, cpus, have=cpus)
-    ray_connection = resources.connect_ray(address, config.ray.runtime_env if not ray.is_initialized() else None)
-    try:
+    with resources.ray_session(address, config.ray.runtime_env if not ray.is_initialized() else None) as connection:
         return evaluate_parallel(
-            config, source.theta, source.policy_state, episodes, seed, workers, joined=ray_connection.joined
+            config, source.theta, source.policy_state, episodes, seed, workers, joined=connection.joined
         )
-    finally:
-        if ray_connection.connected:
-            ray.shutdown()
 
 
 class TrainedPolicy:

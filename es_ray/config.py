@@ -35,15 +35,75 @@ __all__ = [
 ]
 
 
-def key(default: Any, doc: str) -> Any:
-    """A config key: its default and the one line that documents it (the config reference in
-    the documentation is generated from these; see `describe`)."""
-    return field(default=default, metadata={"doc": doc})
+@dataclass(frozen=True)
+class Range:
+    """A number's allowed range, checked when the key is not null: at least `low` (more than it,
+    with `open_low`), at most `high`; a bad value is the error line `<key>: <problem> (allowed:
+    <allowed>)`, `problem` formatted with the value."""
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    allowed: str = ""
+    problem: str = "{}"
+
+    def holds(self, value) -> bool:
+        if self.low is not None and (value <= self.low if self.open_low else value < self.low):
+            return False
+        return self.high is None or value <= self.high
 
 
-def key_list(default: list, doc: str) -> Any:
+@dataclass(frozen=True)
+class OneOf:
+    """A string key's allowed values, written once: the check and the error line's allowed part
+    (`a | b`) come from `choices`."""
+
+    choices: tuple[str, ...]
+    problem: str = "{!r}"
+    separator: str = " | "
+
+    @property
+    def allowed(self) -> str:
+        return self.separator.join(self.choices)
+
+    def holds(self, value) -> bool:
+        return value in self.choices
+
+
+@dataclass(frozen=True)
+class Each:
+    """Every item of a list key within `range`."""
+
+    range: Range
+    allowed: str = ""
+    problem: str = "{}"
+
+    def holds(self, value) -> bool:
+        return all(self.range.holds(v) for v in value)
+
+
+def key(default: Any, doc: str, check: Range | OneOf | Each | None = None) -> Any:
+    """A config key: its default, the one line that documents it (the config reference in the
+    documentation is generated from these; see `describe`) and the constraint its value must
+    meet (`check`), declared here beside it and checked for every key alike (`check_keys`)."""
+    return field(default=default, metadata={"doc": doc, "check": check})
+
+
+# Allowed values written once: the keys' checks, their documentation and the code that reads them.
+RESETS = ("snapshot", "reload")
+ACTIVATIONS = ("tanh", "relu", "elu")
+BACKENDS = ("numpy", "torch")
+BOX_ACTIONS = ("clip", "tanh")
+AT_LEAST_1_OR_NULL = Range(1, allowed="an integer >= 1, or null")
+PROBABILITY = Range(0, 1, open_low=True, allowed="a probability in (0, 1]")
+NO_LIMIT_OR_POSITIVE = Range(
+    0, open_low=True, allowed="a positive number, or null for no limit", problem="{} is not positive"
+)
+
+
+def key_list(default: list, doc: str, check: Each | None = None) -> Any:
     """A key whose default is a list (a fresh copy for each config)."""
-    return field(default_factory=lambda: list(default), metadata={"doc": doc})
+    return field(default_factory=lambda: list(default), metadata={"doc": doc, "check": check})
 
 
 def key_dict(default: dict, doc: str) -> Any:
@@ -61,14 +121,27 @@ class EnvConfig:
     preprocessing: str = key(
         "paper", "Atari only: paper (the published code's wrappers) | gymnasium (AtariPreprocessing)"
     )
-    max_episode_steps: int = key(500, "cap on agent steps per episode (paper: 25,000 on Atari)")
-    frame_skip: int | None = key(None, "Atari only; None = paper's choice (4, or 3 for SpaceInvaders)")
-    noop_max: int = key(30, "Atari only: up to this many random no-ops at reset")
-    sticky_actions: float = key(0.0, "Atari only: repeat_action_probability (> 0 needs reset: reload)")
+    max_episode_steps: int = key(
+        500, "cap on agent steps per episode (paper: 25,000 on Atari)", Range(1, allowed="an integer >= 1")
+    )
+    frame_skip: int | None = key(
+        None, "Atari only; None = paper's choice (4, or 3 for SpaceInvaders)", AT_LEAST_1_OR_NULL
+    )
+    noop_max: int = key(
+        30,
+        "Atari only: up to this many random no-ops at reset",
+        Range(0, allowed="an integer >= 0", problem="{} is negative"),
+    )
+    sticky_actions: float = key(
+        0.0,
+        "Atari only: repeat_action_probability (> 0 needs reset: reload)",
+        Range(0, 1, allowed="a probability in [0, 1]"),
+    )
     reset: str = key(
         "snapshot",
         "Atari only: snapshot (every episode restores the emulator state saved after one ROM load) | reload (the "
         "ROM loaded again, seeded, at every episode: runs saved before es_ray 0.3)",
+        OneOf(RESETS),
     )
     power_on_seed: int | None = key(None, "Atari, reset snapshot: the seed of that one ROM load; null: from seed")
     reward_shift: float = key(
@@ -82,23 +155,40 @@ class EnvConfig:
 @dataclass(frozen=True)
 class PolicyConfig:
     name: str = key("auto", "auto, or a name in es_ray.registry.POLICIES (auto: nature for pixel envs, mlp otherwise)")
-    hidden: list[int] = key_list([32, 32], "mlp hidden layer sizes")
-    activation: str = key("tanh", "mlp activation: tanh | relu | elu")
+    hidden: list[int] = key_list(
+        [32, 32], "mlp hidden layer sizes", Each(Range(1), allowed="a list of positive integers")
+    )
+    activation: str = key(
+        "tanh", "mlp activation: tanh | relu | elu", OneOf(ACTIVATIONS, "unknown activation {!r}", ", ")
+    )
     backend: str = key(
         "numpy",
         "mlp computed by: numpy (faster at batch 1; workers import no torch) | torch (torch.nn layers, as es_ray 0.2; "
         "outputs differ in the last bits, so a run saved by 0.2 resumes with it)",
+        OneOf(BACKENDS),
     )
-    init_std: float = key(0.05, "nature: weights drawn from N(0, init_std), as in the paper")
-    reference_size: int = key(128, "nature: states in the virtual-batch-norm reference batch")
-    reference_prob: float = key(0.01, "nature: chance to keep each state seen while playing randomly")
+    init_std: float = key(
+        0.05,
+        "nature: weights drawn from N(0, init_std), as in the paper",
+        Range(0, open_low=True, allowed="a number > 0", problem="{} is not positive"),
+    )
+    reference_size: int = key(
+        128, "nature: states in the virtual-batch-norm reference batch", Range(2, allowed="an integer >= 2")
+    )
+    reference_prob: float = key(0.01, "nature: chance to keep each state seen while playing randomly", PROBABILITY)
     fast: bool = key(True, "fast paths: fused VBN forward, a leaner Atari step (tested equal)")
     obs_norm: bool | None = key(
         None, "mlp: normalise observations by running moments; null: on for Box obs and actions"
     )
-    obs_norm_prob: float = key(0.01, "mlp: chance that a training step's observation enters the moments")
-    box_action: str = key("clip", "mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)")
-    action_noise: float = key(0.0, "mlp, linear on Box actions: std of Gaussian noise on training actions")
+    obs_norm_prob: float = key(0.01, "mlp: chance that a training step's observation enters the moments", PROBABILITY)
+    box_action: str = key(
+        "clip", "mlp, linear on Box actions: clip (outputs clipped to the bounds) | tanh (squashed)", OneOf(BOX_ACTIONS)
+    )
+    action_noise: float = key(
+        0.0,
+        "mlp, linear on Box actions: std of Gaussian noise on training actions",
+        Range(0, allowed="a number >= 0", problem="{} is negative"),
+    )
     kwargs: dict[str, Any] = key_dict(
         {}, "a torch.nn.Module policy: keyword arguments of MyNet(observation_space, action_space, **kwargs)"
     )
@@ -118,7 +208,11 @@ class ObjectiveConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    max_restarts: int = key(2, "the driver actor's process dies: restart it from the newest checkpoint this often")
+    max_restarts: int = key(
+        2,
+        "the driver actor's process dies: restart it from the newest checkpoint this often",
+        Range(0, allowed="an integer >= 0", problem="{} is negative"),
+    )
 
 
 @dataclass(frozen=True)
@@ -148,13 +242,29 @@ class OptimizerConfig:
 
 @dataclass(frozen=True)
 class WorkersConfig:
-    num: int | None = key(None, "training workers; None = one per CPU minus one for evaluation")
-    chunk_size: int | None = key(
-        None, "per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep"
+    num: int | None = key(
+        None,
+        "training workers; None = one per CPU minus one for evaluation",
+        Range(1, allowed="an integer >= 1, or null for one per CPU", problem="{} workers"),
     )
-    timeout_s: float | None = key(None, "a request unanswered this long: restart its worker, hand out again")
-    episode_retries: int = key(3, "an episode whose environment raises is retried this often, then the run stops")
-    lockstep: int = key(1, "K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)")
+    chunk_size: int | None = key(
+        None, "per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep", AT_LEAST_1_OR_NULL
+    )
+    timeout_s: float | None = key(
+        None,
+        "a request unanswered this long: restart its worker, hand out again",
+        Range(0, open_low=True, allowed="a number > 0, or null"),
+    )
+    episode_retries: int = key(
+        3,
+        "an episode whose environment raises is retried this often, then the run stops",
+        Range(0, allowed="an integer >= 0"),
+    )
+    lockstep: int = key(
+        1,
+        "K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)",
+        Range(1, allowed="an integer >= 1", problem="{} is below 1"),
+    )
     require_identical_numerics: bool = key(
         True, "stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on"
     )
@@ -162,30 +272,58 @@ class WorkersConfig:
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    size: int = key(250_000_000, "float32 entries in the shared noise table (1 GB)")
+    size: int = key(
+        250_000_000,
+        "float32 entries in the shared noise table (1 GB)",
+        Range(1000, allowed="an integer >= 1000", problem="{} entries is too small"),
+    )
     seed: int | None = key(None, "None = derived from the run seed")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = key(2, "episodes of θ_t played by the evaluation worker")
-    num_cpus: float = key(1.0, "CPUs reserved for the evaluation worker (0 shares the training CPUs)")
-    every: int = key(1, "evaluate θ_t in generations 0, every, 2·every, … (the paper: every generation)")
+    episodes: int = key(
+        2,
+        "episodes of θ_t played by the evaluation worker",
+        Range(0, allowed="an integer >= 0", problem="{} is negative"),
+    )
+    num_cpus: float = key(
+        1.0,
+        "CPUs reserved for the evaluation worker (0 shares the training CPUs)",
+        Range(0, allowed="a number >= 0", problem="{} is negative"),
+    )
+    every: int = key(
+        1,
+        "evaluate θ_t in generations 0, every, 2·every, … (the paper: every generation)",
+        Range(1, allowed="an integer >= 1", problem="{} is below 1"),
+    )
 
 
 @dataclass(frozen=True)
 class CheckpointConfig:
-    every: int | None = key(10, "checkpoint every this many generations (and always at the end)")
-    keep: int | None = key(3, "keep the newest this many (marked ones are always kept); None = all")
-    mark_frames: int | None = key(1_000_000_000, 'the paper\'s early mark ("1 hour"): 1 billion frames ...')
-    mark_time_s: float | None = key(7200.0, "... or 2 hours of wall time, whichever comes first")
+    every: int | None = key(10, "checkpoint every this many generations (and always at the end)", AT_LEAST_1_OR_NULL)
+    keep: int | None = key(
+        3,
+        "keep the newest this many (marked ones are always kept); None = all",
+        Range(1, allowed="an integer >= 1, or null for all"),
+    )
+    mark_frames: int | None = key(
+        1_000_000_000,
+        'the paper\'s early mark ("1 hour"): 1 billion frames ...',
+        Range(0, open_low=True, allowed="an integer > 0, or null"),
+    )
+    mark_time_s: float | None = key(
+        7200.0,
+        "... or 2 hours of wall time, whichever comes first",
+        Range(0, open_low=True, allowed="a number > 0, or null"),
+    )
 
 
 @dataclass(frozen=True)
 class StopConfig:
-    generations: int | None = key(100, "stop after this many generations")
-    frames: int | None = key(None, "stop after this many training frames")
-    time_s: float | None = key(None, "stop after this many seconds of wall time")
+    generations: int | None = key(100, "stop after this many generations", NO_LIMIT_OR_POSITIVE)
+    frames: int | None = key(None, "stop after this many training frames", NO_LIMIT_OR_POSITIVE)
+    time_s: float | None = key(None, "stop after this many seconds of wall time", NO_LIMIT_OR_POSITIVE)
     eval_return: float | None = key(475.0, "stop once the evaluation return reaches this")
 
 
@@ -210,9 +348,6 @@ class Config:
     )
     run: RunConfig = section(RunConfig, "how a run outlives its own driver")
     ray: RayConfig = section(RayConfig, "what es_ray hands to Ray when it starts or joins it")
-
-
-ACTIVATIONS = ("tanh", "relu", "elu")
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -465,9 +600,9 @@ def apply_overrides(data: dict, overrides: list[str]) -> None:
 
 
 def config_from_dict(data: dict, saved: bool = False) -> Config:
-    config = resolved(_build(Config, upgrade_saved(data) if saved else data, ""))
-    validate(config)
-    return config
+    """`build_config(data, saved=saved)`: a mapping with no overrides (the same path, plug-in search
+    path included)."""
+    return build_config(data, saved=saved)
 
 
 def _check(ok: bool, key: str, problem: str, allowed: str) -> None:
@@ -475,16 +610,24 @@ def _check(ok: bool, key: str, problem: str, allowed: str) -> None:
         raise ConfigError(key, problem, allowed)
 
 
+def check_keys(section: Any, prefix: str = "") -> None:
+    """Every key's declared constraint (`key(..., check=...)`), section by section; a null value
+    is the type's to allow (an `int | None` key), not the constraint's."""
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, OptimizerConfig):
+            check_keys(value, f"{prefix}{f.name}.")
+            continue
+        check = f.metadata.get("check")
+        if check is not None and value is not None and not check.holds(value):
+            raise ConfigError(f"{prefix}{f.name}", check.problem.format(value), check.allowed)
+
+
 def validate(c: Config) -> None:
+    """The strategy's own checks, every key's declared constraint, then what relates keys."""
     c.optimizer.params.check()  # the strategy's own checks (also run when its section is read)
-    w = c.workers
-    _check(w.num is None or w.num >= 1, "workers.num", f"{w.num} workers", "an integer >= 1, or null for one per CPU")
-    _check(
-        w.chunk_size is None or w.chunk_size >= 1, "workers.chunk_size", f"{w.chunk_size}", "an integer >= 1, or null"
-    )
-    _check(w.timeout_s is None or w.timeout_s > 0, "workers.timeout_s", f"{w.timeout_s}", "a number > 0, or null")
-    _check(w.episode_retries >= 0, "workers.episode_retries", f"{w.episode_retries}", "an integer >= 0")
-    _check(w.lockstep >= 1, "workers.lockstep", f"{w.lockstep} is below 1", "an integer >= 1")
+    check_keys(c)
+    w, e, p, o = c.workers, c.env, c.policy, c.objective
     _check(
         w.lockstep == 1 or getattr(c.optimizer.params, "noise", "full") == "lowrank",
         "workers.lockstep",
@@ -492,31 +635,7 @@ def validate(c: Config) -> None:
         f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
         "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
     )
-    k = c.checkpoint
-    _check(k.every is None or k.every >= 1, "checkpoint.every", f"{k.every}", "an integer >= 1, or null")
-    _check(k.keep is None or k.keep >= 1, "checkpoint.keep", f"{k.keep}", "an integer >= 1, or null for all")
-    _check(
-        k.mark_frames is None or k.mark_frames > 0,
-        "checkpoint.mark_frames",
-        f"{k.mark_frames}",
-        "an integer > 0, or null",
-    )
-    _check(
-        k.mark_time_s is None or k.mark_time_s > 0,
-        "checkpoint.mark_time_s",
-        f"{k.mark_time_s}",
-        "a number > 0, or null",
-    )
-    _check(c.noise.size >= 1000, "noise.size", f"{c.noise.size} entries is too small", "an integer >= 1000")
-    _check(c.eval.episodes >= 0, "eval.episodes", f"{c.eval.episodes} is negative", "an integer >= 0")
-    _check(c.eval.every >= 1, "eval.every", f"{c.eval.every} is below 1", "an integer >= 1")
-    e = c.env
-    _check(e.max_episode_steps >= 1, "env.max_episode_steps", f"{e.max_episode_steps}", "an integer >= 1")
-    _check(e.frame_skip is None or e.frame_skip >= 1, "env.frame_skip", f"{e.frame_skip}", "an integer >= 1, or null")
     ATARI_PIPELINES.check(e.preprocessing)
-    _check(e.noop_max >= 0, "env.noop_max", f"{e.noop_max} is negative", "an integer >= 0")
-    _check(0 <= e.sticky_actions <= 1, "env.sticky_actions", f"{e.sticky_actions}", "a probability in [0, 1]")
-    _check(e.reset in ("snapshot", "reload"), "env.reset", f"{e.reset!r}", "snapshot | reload")
     _check(
         e.sticky_actions == 0 or e.reset == "reload" or not e.id.startswith("ALE/"),
         "env.sticky_actions",
@@ -524,7 +643,6 @@ def validate(c: Config) -> None:
         "(the sticky actions would repeat)",
         "0 with env.reset: snapshot, or env.reset: reload",
     )
-    p = c.policy
     wanted = getattr(c.optimizer.params, "obs_norm", None)
     _check(
         not isinstance(wanted, bool) or p.obs_norm is None or p.obs_norm == wanted,
@@ -536,19 +654,6 @@ def validate(c: Config) -> None:
     )
     if p.name != "auto":
         POLICIES.check(p.name)  # a registered name, an installed one, or a plug-in's import path
-    _check(
-        p.activation in ACTIVATIONS, "policy.activation", f"unknown activation {p.activation!r}", ", ".join(ACTIVATIONS)
-    )
-    _check(all(h >= 1 for h in p.hidden), "policy.hidden", f"{p.hidden}", "a list of positive integers")
-    _check(p.init_std > 0, "policy.init_std", f"{p.init_std} is not positive", "a number > 0")
-    _check(p.reference_size >= 2, "policy.reference_size", f"{p.reference_size}", "an integer >= 2")
-    _check(0 < p.reference_prob <= 1, "policy.reference_prob", f"{p.reference_prob}", "a probability in (0, 1]")
-    _check(0 < p.obs_norm_prob <= 1, "policy.obs_norm_prob", f"{p.obs_norm_prob}", "a probability in (0, 1]")
-    _check(p.box_action in ("clip", "tanh"), "policy.box_action", f"{p.box_action!r}", "clip | tanh")
-    _check(p.backend in ("numpy", "torch"), "policy.backend", f"{p.backend!r}", "numpy | torch")
-    _check(p.action_noise >= 0, "policy.action_noise", f"{p.action_noise} is negative", "a number >= 0")
-    _check(c.eval.num_cpus >= 0, "eval.num_cpus", f"{c.eval.num_cpus} is negative", "a number >= 0")
-    o = c.objective
     if o.function is not None:
         OBJECTIVES.check(o.function)
         _check(o.dim is None or o.dim >= 1, "objective.dim", f"{o.dim}", "an integer >= 1")
@@ -558,11 +663,7 @@ def validate(c: Config) -> None:
             )
         else:
             _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
-    _check(c.run.max_restarts >= 0, "run.max_restarts", f"{c.run.max_restarts} is negative", "an integer >= 0")
     s = c.stop
-    for key in ("generations", "frames", "time_s"):
-        v = getattr(s, key)
-        _check(v is None or v > 0, f"stop.{key}", f"{v} is not positive", "a positive number, or null for no limit")
     _check(
         any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),
         "stop",

@@ -82,10 +82,6 @@ def main(argv: list[str] | None = None) -> int:
         kept = "" if isinstance(exc, DiskWriteError) else f" (checkpoints in {out} are kept)"  # it says which
         print(f"error: {exc}{kept}", file=sys.stderr)
         return 1
-    except ray.exceptions.RayTaskError as exc:
-        cause = exc.as_instanceof_cause()
-        print(f"error: {cause.args[0] if cause.args else cause} (checkpoints in {out} are kept)", file=sys.stderr)
-        return 1
     except ray.exceptions.RayActorError as exc:  # the driver could not start (its constructor raised)
         print(f"error: the run could not start: {actor_error_reason(exc)}", file=sys.stderr)
         return 1

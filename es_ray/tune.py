@@ -26,6 +26,7 @@ lists, `sweep.samples` repeats the grid over seeds; other top-level keys overrid
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import shutil
@@ -108,24 +109,44 @@ def trial_config_of(params: dict) -> Config:
     return build_config(copy.deepcopy(params["base"]), overrides, saved=True)
 
 
+def with_worker_count(first: Config, sets: list[str], cpus: float | None = None) -> tuple[Config, list[str]]:
+    """The trials' training workers counted once, as a run counts them (resources.num_workers,
+    on the cluster or on `cpus`), and written into every trial's config: the trial's placement
+    group and its Training then hold the same number."""
+    if first.workers.num:
+        return first, sets
+    from es_ray.runtime import resources
+
+    n = resources.num_workers(first, cpus)
+    return dataclasses.replace(first, workers=dataclasses.replace(first.workers, num=n)), [*sets, f"workers.num={n}"]
+
+
+def trial_cpus(config: Config) -> tuple[float, str]:
+    """What one trial reserves: its training workers and evaluation worker, in words too."""
+    from es_ray.runtime import resources
+
+    needed, what = resources.training_cpus(config, config.workers.num)
+    return needed, f"{what}, per trial"
+
+
 def trial_resources(config: Config):
     from ray.tune import PlacementGroupFactory
 
-    bundles = [{}] + [{"CPU": 1}] * (config.workers.num or 1)
+    bundles = [{}] + [{"CPU": 1}] * config.workers.num
     if config.eval.episodes and config.eval.num_cpus > 0:
         bundles.append({"CPU": config.eval.num_cpus})
     return PlacementGroupFactory(bundles)
 
 
 def run_trial(params: dict) -> None:
-    """One Tune trial: a Driver (in the trial's placement group) stepped to its stop condition."""
-    import ray
+    """One Tune trial: a run (es_ray.runtime.launch.run_training) inside the trial's placement group,
+    to its stop condition; a driver that dies restarts from the newest checkpoint, as for `run`."""
     from ray import tune
 
     from es_ray.runs import checkpoint as ckpt
     from es_ray.runs.fork import fork
     from es_ray.runs.rundir import RunDir
-    from es_ray.runtime.driver import Driver, generations
+    from es_ray.runtime.launch import run_training
 
     config = trial_config_of(params)
     runs_root = Path(params["runs_root"])
@@ -144,30 +165,52 @@ def run_trial(params: dict) -> None:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copytree(d, target, dirs_exist_ok=True)
         resume = True
-    driver = Driver.remote(config, str(run_dir), resume)
-    reported, last_eval = None, None
-    keys = ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
-    for m in generations(driver):  # inside the trial's placement group: its CPUs are reserved
-        if m.get("nothing_to_do"):
-            # restored at its stop condition (PBT exploits at the last step too): report where it
-            # stands, so that the trial's result is not empty
-            rows = RunDir(run_dir).read_metrics()
-            if rows:
-                tune.report({k: rows[-1].get(k) for k in keys})
-            break
-        metrics = {k: m[k] for k in keys}
+    report = TrialReport(run_dir)
+    last = run_training(config, run_dir, echo=trial_echo, resume=resume, on_row=report, in_trial=True)
+    if "generation" not in last:
+        # restored at its stop condition (PBT exploits at the last step too): report where it
+        # stands, so that the trial's result is not empty
+        rows = RunDir(run_dir).read_metrics()
+        if rows:
+            tune.report({k: rows[-1].get(k) for k in TrialReport.KEYS})
+
+
+def trial_echo(line: str) -> None:
+    """A trial's lines: the notes (a driver restarted, a warning) go to its log, the rows do not."""
+    if line.startswith(("note:", "warning:")):
+        print(line, flush=True)
+
+
+class TrialReport:
+    """`on_row` of a trial's run (es_ray.runtime.launch.run_training): each generation's metrics to
+    Tune, with the run's newest checkpoint when there is a new one; a generation that a restarted
+    driver plays again is not reported twice, so Tune's iterations stay the generations."""
+
+    KEYS = ("generation", "frames", "eval_return", "train_mean", "train_max", "sigma", "time_s")
+
+    def __init__(self, run_dir: Path):
+        self.run_dir, self.reported, self.last_eval, self.generation = run_dir, None, None, -1
+
+    def __call__(self, row: dict) -> None:
+        from ray import tune
+
+        from es_ray.runs import checkpoint as ckpt
+
+        if row["generation"] <= self.generation:
+            return
+        self.generation = row["generation"]
+        metrics = {k: row[k] for k in self.KEYS}
         # With eval.every > 1 the generations between evaluations carry the last measured return,
         # so that Tune's schedulers never compare a trial by a NaN.
-        if math.isnan(metrics["eval_return"]) and last_eval is not None:
-            metrics["eval_return"] = last_eval
-        last_eval = metrics["eval_return"] if not math.isnan(metrics["eval_return"]) else last_eval
-        newest = ckpt.list_checkpoints(run_dir)
-        if newest and newest[-1] != reported:
-            reported = newest[-1]
-            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(reported)))
+        if math.isnan(metrics["eval_return"]) and self.last_eval is not None:
+            metrics["eval_return"] = self.last_eval
+        self.last_eval = metrics["eval_return"] if not math.isnan(metrics["eval_return"]) else self.last_eval
+        newest = ckpt.list_checkpoints(self.run_dir)
+        if newest and newest[-1] != self.reported:
+            self.reported = newest[-1]
+            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(self.reported)))
         else:
             tune.report(metrics)
-    ray.kill(driver)  # before the trial ends, so its end does not look like a driver crash
 
 
 def current_run_dir(runs_root: Path, trial: str) -> Path:
@@ -318,6 +361,59 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def fit_sweep(args, base, sets: list[str], grid: dict, mutations: dict, first: Config, out: Path):
+    """The Tuner (a new sweep, or the interrupted one in `out` resumed) run to its end, on the Ray
+    of this process; its ResultGrid."""
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
+
+    from es_ray.runtime import resources
+
+    needed, _ = trial_cpus(first)
+    watcher = resources.PendingWatch(needed, "each trial")
+    try:
+        trainable = tune.with_resources(run_trial, trial_resources(first))
+        experiment = out / "tune" / EXPERIMENT
+        if tune.Tuner.can_restore(str(experiment)):
+            print(f"resuming the sweep in {experiment}")
+            return tune.Tuner.restore(
+                str(experiment), trainable=trainable, resume_unfinished=True, resume_errored=True
+            ).fit()
+        scheduler = None
+        if args.scheduler == "pbt":
+            scheduler = PopulationBasedTraining(
+                time_attr="training_iteration",
+                perturbation_interval=args.interval,
+                quantile_fraction=args.quantile,
+                hyperparam_mutations={"overrides": mutations},
+                synch=True,  # all trials reach each step together: a small population is compared whole
+            )
+        if args.scheduler == "asha":
+            scheduler = ASHAScheduler(
+                time_attr="training_iteration",
+                max_t=first.stop.generations or 10**6,
+                grace_period=max(1, (first.stop.generations or 20) // 10),
+            )
+        overrides = {k: tune.grid_search(v) for k, v in grid.items()}
+        for key in mutations:  # a perturbed key not in the grid starts at the base config's value
+            overrides.setdefault(key, config_value(first, key))
+        param_space = {"base": resolved_base(base, sets), "runs_root": str(out / "runs"), "overrides": overrides}
+        return tune.Tuner(
+            trainable,
+            param_space=param_space,
+            tune_config=tune.TuneConfig(metric="eval_return", mode="max", scheduler=scheduler),
+            run_config=tune.RunConfig(
+                name=EXPERIMENT,
+                storage_path=str(out / "tune"),
+                verbose=0,
+                # PBT's exploit may read a checkpoint a little older than the newest
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=4 if mutations else 2),
+            ),
+        ).fit()
+    finally:
+        watcher.stop()
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -347,74 +443,22 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         return fail(exc)
 
-    import ray
-    from ray import tune
-    from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
-
     from es_ray.runtime import resources
 
     out = Path(args.out).resolve()
-    needed = sum(b.get("CPU", 0) for b in trial_resources(first).bundles)
-    what = f"{first.workers.num or 1} training workers + {resources.eval_cpus(first):g} for evaluation, per trial"
     try:
         if resources.starts_ray_here(args.address):  # refused before Ray starts
             cpus = resources.local_cpus()
+            first, sets = with_worker_count(first, sets, cpus)
+            needed, what = trial_cpus(first)
             resources.check_cpus(needed, what, joined=False, fixes=resources.run_fixes(first, cpus), have=cpus)
-        ray_connection = resources.connect_ray(args.address, first.ray.runtime_env)
-    except ConfigError as exc:  # too big for a Ray started here; a cluster that refuses this job (its token), …
-        return fail(exc)
-    watcher = None
-    try:
-        try:
+        with resources.ray_session(args.address, first.ray.runtime_env) as ray_connection:
+            first, sets = with_worker_count(first, sets)  # as Training counts them, once for every trial
+            needed, what = trial_cpus(first)
             resources.check_cpus(needed, what, joined=ray_connection.joined, fixes=resources.run_fixes(first))
-        except ConfigError as exc:
-            return fail(exc)
-        watcher = resources.PendingWatch(needed, "each trial")
-        trainable = tune.with_resources(run_trial, trial_resources(first))
-        experiment = out / "tune" / EXPERIMENT
-        if tune.Tuner.can_restore(str(experiment)):
-            print(f"resuming the sweep in {experiment}")
-            tuner = tune.Tuner.restore(
-                str(experiment), trainable=trainable, resume_unfinished=True, resume_errored=True
-            )
-        else:
-            scheduler = None
-            if args.scheduler == "pbt":
-                scheduler = PopulationBasedTraining(
-                    time_attr="training_iteration",
-                    perturbation_interval=args.interval,
-                    quantile_fraction=args.quantile,
-                    hyperparam_mutations={"overrides": mutations},
-                    synch=True,  # all trials reach each step together: a small population is compared whole
-                )
-            if args.scheduler == "asha":
-                scheduler = ASHAScheduler(
-                    time_attr="training_iteration",
-                    max_t=first.stop.generations or 10**6,
-                    grace_period=max(1, (first.stop.generations or 20) // 10),
-                )
-            overrides = {k: tune.grid_search(v) for k, v in grid.items()}
-            for key in mutations:  # a perturbed key not in the grid starts at the base config's value
-                overrides.setdefault(key, config_value(first, key))
-            param_space = {"base": resolved_base(base, sets), "runs_root": str(out / "runs"), "overrides": overrides}
-            tuner = tune.Tuner(
-                trainable,
-                param_space=param_space,
-                tune_config=tune.TuneConfig(metric="eval_return", mode="max", scheduler=scheduler),
-                run_config=tune.RunConfig(
-                    name=EXPERIMENT,
-                    storage_path=str(out / "tune"),
-                    verbose=0,
-                    # PBT's exploit may read a checkpoint a little older than the newest
-                    checkpoint_config=tune.CheckpointConfig(num_to_keep=4 if mutations else 2),
-                ),
-            )
-        results = tuner.fit()
-    finally:
-        if watcher is not None:
-            watcher.stop()
-        if ray_connection.connected:
-            ray.shutdown()
+            results = fit_sweep(args, base, sets, grid, mutations, first, out)
+    except ConfigError as exc:  # too big for this Ray; a cluster that refuses this job (its token), …
+        return fail(exc)
     keys = sorted({k for r in results for k in r.config["overrides"]})
     table = results_table(keys, results)
     print(table)

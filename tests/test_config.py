@@ -366,3 +366,41 @@ def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
     assert canonical.optimizer.name == "canonical" and canonical.optimizer.mu == 3
     old = tune.trial_config_of({"sets": ["stop.generations=2"], "overrides": {"seed": 4}})  # 0.2.0's sweeps
     assert old.seed == 4 and old.stop.generations == 2
+
+
+def _declared_checks(cls=None, prefix=""):
+    import dataclasses
+
+    from es_ray.config import Config, OptimizerConfig
+
+    for f in dataclasses.fields(cls or Config):
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and not isinstance(default, OptimizerConfig):
+            yield from _declared_checks(type(default), f"{prefix}{f.name}.")
+        elif f.metadata.get("check") is not None:
+            yield f"{prefix}{f.name}", f.metadata["check"]
+
+
+@pytest.mark.unit
+def test_each_declared_constraint_is_checked_with_its_keys_error_line():
+    """Constraints are declared with their keys (es_ray.config.key(..., check)) and checked for
+    every key alike: a value just outside each one is an error on that key, naming its allowed values."""
+    from es_ray.config import Each, OneOf
+
+    checks = dict(_declared_checks())
+    assert len(checks) >= 25 and {"env.reset", "policy.box_action", "workers.num", "stop.time_s"} <= set(checks)
+    for key, check in checks.items():
+        if isinstance(check, OneOf):
+            bad = "not-one-of-them"
+        elif isinstance(check, Each):
+            bad = [check.range.low - 1]
+        elif check.low is not None:
+            bad = check.low if check.open_low else check.low - 1
+        else:
+            bad = check.high + 1
+        with pytest.raises(ConfigError) as raised:
+            load_config(None, [f"{key}={bad}"])
+        assert raised.value.key == key and raised.value.allowed == check.allowed, (key, str(raised.value))
+        if isinstance(check, OneOf):
+            for choice in check.choices:  # and each allowed value passes its check
+                assert check.holds(choice)

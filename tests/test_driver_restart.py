@@ -105,3 +105,60 @@ def test_a_driver_that_dies_past_its_restarts_ends_the_command_in_one_line(tmp_p
     assert own_processes(marker) == []
     newest = sorted(p.name for p in (run_dir / "checkpoints").iterdir())[-1]
     assert newest in errors[0] and np.load(run_dir / "checkpoints" / newest / "theta.npy").size > 0
+
+
+def test_a_tune_trial_whose_driver_is_killed_restarts_and_ends_bit_identically(ray_local, tmp_path):
+    """A one-trial sweep on the test run's Ray: its driver SIGKILLed after generation 1 restarts
+    from the trial's newest checkpoint (the same path as `run`'s) and ends on the θ of the same
+    sweep left alone; Tune sees each generation once."""
+    import threading
+
+    sets = [
+        "env.id=es_ray/Slow-v0",  # 0.1 s episodes: a generation lasts long enough to be killed in
+        "policy.hidden=[4]",
+        "optimizer.lam=8",
+        "optimizer.mu=2",
+        "workers.num=1",
+        "eval.episodes=1",
+        "eval.num_cpus=0",
+        "noise.size=100000",
+        "stop.generations=8",
+        "stop.eval_return=null",
+        "checkpoint.every=1",
+    ]
+
+    def sweep(out: Path) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-m", "es_ray.tune", "--address", ray_local.get_runtime_context().gcs_address]
+        cmd += ["--grid", "optimizer.sigma=0.1", "--out", str(out)] + [a for s in sets for a in ("--set", s)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+
+    straight = sweep(tmp_path / "straight")
+    assert straight.returncode == 0, straight.stdout[-2000:] + straight.stderr[-3000:]
+    killed = []
+
+    def kill_after_generation_1():
+        deadline = time.time() + 300
+        while time.time() < deadline and not killed:
+            for metrics in (tmp_path / "killed" / "runs").glob("*/metrics.jsonl"):
+                if len(metrics.read_text().splitlines()) >= 2:
+                    pid = driver_pid(metrics.parent)
+                    os.kill(pid, signal.SIGKILL)  # the trial's driver actor, a process of this test's sweep
+                    killed.append((metrics.parent, pid))
+                    return
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_after_generation_1)
+    killer.start()
+    proc = sweep(tmp_path / "killed")
+    killer.join()
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert killed, "the driver was never killed"
+    run_dir, pid = killed[0]
+    assert driver_pid(run_dir) != pid  # a new driver finished the trial
+    (straight_run,) = (tmp_path / "straight" / "runs").iterdir()
+    theta = np.load(run_dir / "theta.npy", allow_pickle=False)
+    assert theta.tobytes() == np.load(straight_run / "theta.npy", allow_pickle=False).tobytes()
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["generation"] for r in rows] == list(range(8))
+    table = [line for line in proc.stdout.splitlines() if line.startswith("| ") and "optimizer.sigma" not in line]
+    assert len(table) == 1 and "| 8 |" in table[0] and table[0].rstrip().endswith("| done |"), proc.stdout[-2000:]

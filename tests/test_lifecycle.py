@@ -533,7 +533,8 @@ def test_evaluate_30_episodes(kept_actors, tmp_path, ray_tmpdir):
     result = json.loads((tmp_path / "a.json").read_text())
     assert len(result["returns"]) == 30 and len(result["lengths"]) == 30
     assert result["mean"] == pytest.approx(np.mean(result["returns"]))
-    assert result["source"].endswith("theta.npy") and result["max_episode_steps"] == 500
+    assert result["source"].endswith("theta.npy")
+    assert result["max_episode_steps"] == load_config(a / "config.yaml").env.max_episode_steps  # the run's cap
     assert len(set(result["returns"])) > 1  # different no-op / start states per episode
     newest = ckpt.list_checkpoints(b)[-1]
     assert evaluate.main([str(newest), "--episodes", "30"]) == 0

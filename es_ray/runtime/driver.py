@@ -11,9 +11,9 @@ import ray
 
 from es_ray.config import Config
 from es_ray.runtime.resources import REPORT_S
-from es_ray.runtime.training import Training, default_num_workers
+from es_ray.runtime.training import Training
 
-__all__ = ["Driver", "generations", "default_num_workers"]
+__all__ = ["Driver", "generations"]
 
 
 def generations(driver, on_pending=lambda pending: None, noise=None):

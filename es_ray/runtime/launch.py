@@ -67,6 +67,8 @@ def run_training(
     handle_signals: bool = False,
     callbacks=(),
     actors=None,
+    on_row=None,
+    in_trial: bool = False,
 ) -> dict:
     """Run the driver until a stop condition and return the last metrics row (its `stop` says
     why: a budget's name, or `callback` when one asked for it). Each callback is called here,
@@ -77,77 +79,87 @@ def run_training(
     last finished generation and raises `Interrupted` carrying the line that says how to
     resume; without, Ctrl-C (KeyboardInterrupt) does the same and re-raises. `actors`: an
     es_ray.runtime.kept.KeptActors to start on, and to keep this run's actors in when it ends
-    as planned (its stop condition, or a callback's), on a Ray that the caller started."""
+    as planned (its stop condition, or a callback's), on a Ray that the caller started.
+    `on_row(row)` sees every row, the last one too, and cannot stop the run (Tune's reports).
+    `in_trial`: the run is a Ray Tune trial, whose placement group already holds its CPUs: the
+    driver starts inside it (not pinned beside this process) and makes the noise table itself.
+    A driver actor that dies is restarted from the newest checkpoint, up to run.max_restarts
+    times, in every mode."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from es_ray.runtime.driver import Driver, default_num_workers
+    from es_ray.runtime.driver import Driver
     from es_ray.runtime.noise_table import NoiseTableMaker
     from es_ray.runtime.pool import Members
 
     launched = {"launched": time.time()}
     if resources.starts_ray_here(address):  # refused before Ray (and the noise table) start
         cpus = resources.local_cpus()
-        n = config.workers.num or default_num_workers(resources.eval_cpus(config), cpus)
-        Members.training(config, n).check(False, fixes=resources.run_fixes(config, cpus), echo=echo, have=cpus)
-    noise_table = NoiseTableMaker(config)  # made while Ray starts (es_ray.runtime.noise_table)
-    ray_connection = resources.connect_ray(address, config.ray.runtime_env)
-    launched["ray"] = time.time()
-    if handle_signals:
-        catch_signals()
-    actors = actors if actors is not None and not ray_connection.connected else None  # a Ray of the caller's
-    driver, finished = None, False
-    try:
-        n = config.workers.num or default_num_workers(resources.eval_cpus(config))
-        members = Members.training(config, n)  # what the driver's pool will hold
-        kept_cpus = actors.cpus() if actors is not None else 0.0
-        members.check(ray_connection.joined, fixes=resources.run_fixes(config), echo=echo, kept_cpus=kept_cpus)
-        # The driver runs beside this process, so the run directory is written on this machine.
-        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        restarts, noise, run_dir = 0, None, str(out.resolve())
-        while True:
-            # The driver starts (and starts its workers) while the table is still being made.
-            driver = actors.take() if actors is not None and not restarts else None
-            if driver is not None:  # kept from the last run: a new Training on it and its workers
-                driver = begin_on(driver, config, run_dir, resume, launched)
-            if driver is None:
-                keep = actors is not None
-                driver = Driver.options(scheduling_strategy=here).remote(config, run_dir, resume, True, launched, keep)
-            noise = noise or [noise_table.put()]  # once: a restarted driver maps the same table
-            try:
-                last = drive(driver, members, out, echo, callbacks, noise)
-                finished = True
-                return last
-            except ray.exceptions.RayActorError as exc:
-                if exc.actor_init_failed:  # its constructor raised: a restart would raise again
-                    raise
-                reason = actor_error_reason(exc)
-                if restarts >= config.run.max_restarts:
-                    raise DriverLost(lost_line(out, reason, restarts)) from None
-                restarts += 1
-                point = newest_checkpoint(out)
-                if point is None:  # the restart starts afresh: the lost attempt's rows go
-                    RunDir(out).truncate_metrics(0)
-                start = f"checkpoint {point}" if point else "the start (no checkpoint yet)"
-                limit = config.run.max_restarts
-                echo(f"note: the driver actor died ({reason}); restart {restarts} of {limit}, from {start}")
-                resume = point is not None
-    except ray.exceptions.RayTaskError as exc:  # the driver raised: its own kind of stop comes out as itself
-        if isinstance(exc.cause, RunError):
-            raise exc.cause from None
-        raise
-    except (Interrupted, KeyboardInterrupt) as stop:
-        line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})")
-        if isinstance(stop, Interrupted):
-            stop.resume_line = line
-        else:
-            echo(line)
-        raise
-    finally:
-        kept = driver is not None and finished and actors is not None and keep_actors(actors, driver)
-        if driver is not None and not kept:
-            ray.kill(driver)  # its workers go with it (it owns them)
-        if ray_connection.connected:
-            ray.shutdown()
+        members = Members.training(config, resources.num_workers(config, cpus))
+        members.check(False, fixes=resources.run_fixes(config, cpus), echo=echo, have=cpus)
+    noise_table = None if in_trial else NoiseTableMaker(config)  # made while Ray starts (es_ray.runtime.noise_table)
+    # a trial runs in Tune's Ray, which has the sweep's runtime_env already
+    with resources.ray_session(address, None if in_trial else config.ray.runtime_env) as ray_connection:
+        launched["ray"] = time.time()
+        if handle_signals:
+            catch_signals()
+        actors = actors if actors is not None and not ray_connection.connected else None  # a Ray of the caller's
+        driver, finished = None, False
+        try:
+            members = Members.training(config, resources.num_workers(config))  # what the driver's pool will hold
+            if not in_trial:  # a trial's CPUs are its placement group's
+                kept_cpus = actors.cpus() if actors is not None else 0.0
+                members.check(ray_connection.joined, fixes=resources.run_fixes(config), echo=echo, kept_cpus=kept_cpus)
+            # The driver runs beside this process, so the run directory is written on this machine.
+            here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+            restarts, noise, run_dir = 0, None, str(out.resolve())
+            while True:
+                # The driver starts (and starts its workers) while the table is still being made.
+                driver = actors.take() if actors is not None and not restarts else None
+                if driver is not None:  # kept from the last run: a new Training on it and its workers
+                    driver = begin_on(driver, config, run_dir, resume, launched)
+                if driver is None:
+                    keep = actors is not None
+                    if in_trial:  # inside the trial's placement group, as its workers will be
+                        driver = Driver.remote(config, run_dir, resume, False, launched, keep)
+                    else:
+                        driver = Driver.options(scheduling_strategy=here).remote(
+                            config, run_dir, resume, True, launched, keep
+                        )
+                if noise_table is not None:
+                    noise = noise or [noise_table.put()]  # once: a restarted driver maps the same table
+                try:
+                    last = drive(driver, members, out, echo, callbacks, noise, on_row)
+                    finished = True
+                    return last
+                except ray.exceptions.RayActorError as exc:
+                    if exc.actor_init_failed:  # its constructor raised: a restart would raise again
+                        raise
+                    reason = actor_error_reason(exc)
+                    if restarts >= config.run.max_restarts:
+                        raise DriverLost(lost_line(out, reason, restarts)) from None
+                    restarts += 1
+                    point = newest_checkpoint(out)
+                    if point is None:  # the restart starts afresh: the lost attempt's rows go
+                        RunDir(out).truncate_metrics(0)
+                    start = f"checkpoint {point}" if point else "the start (no checkpoint yet)"
+                    limit = config.run.max_restarts
+                    echo(f"note: the driver actor died ({reason}); restart {restarts} of {limit}, from {start}")
+                    resume = point is not None
+        except ray.exceptions.RayTaskError as exc:  # the driver raised: its own kind of stop comes out as itself
+            if isinstance(exc.cause, RunError):
+                raise exc.cause from None
+            raise
+        except (Interrupted, KeyboardInterrupt) as stop:
+            line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})")
+            if isinstance(stop, Interrupted):
+                stop.resume_line = line
+            else:
+                echo(line)
+            raise
+        finally:
+            kept = driver is not None and finished and actors is not None and keep_actors(actors, driver)
+            if driver is not None and not kept:
+                ray.kill(driver)  # its workers go with it (it owns them)
 
 
 def keep_actors(actors, driver) -> bool:
@@ -171,9 +183,10 @@ def begin_on(driver, config: Config, run_dir: str, resume: bool, launched: dict)
     return driver
 
 
-def drive(driver, members, out: Path, echo, callbacks, noise: list) -> dict:
-    """One driver actor's life: its generations, each echoed and shown to the callbacks, to the
-    stop; the last row. Raises RayActorError if the actor dies on the way."""
+def drive(driver, members, out: Path, echo, callbacks, noise: list | None, on_row=None) -> dict:
+    """One driver actor's life: its generations, each echoed, shown to `on_row` and (all but
+    the last) to the callbacks, to the stop; the last row. Raises RayActorError if the actor
+    dies on the way."""
     from es_ray.runtime.driver import generations
 
     for m in generations(driver, lambda pending: echo(members.pending_line(pending)), noise):
@@ -184,6 +197,8 @@ def drive(driver, members, out: Path, echo, callbacks, noise: list) -> dict:
         for event in m["events"]:
             echo(f"note: {event}")
         echo(format_row(m))
+        if on_row is not None:
+            on_row(m)
         if not m["stop"]:
             reason = ask_callbacks(callbacks, m, driver, out)
             if reason:

@@ -71,7 +71,7 @@ def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | No
     return mismatch_line(groups, numerics)
 
 
-class RunFailed(RuntimeError):
+class RunFailed(RunError):
     """The job cannot go on (an environment kept raising); the message says why."""
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import copy
 import os
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import ray
@@ -44,6 +46,16 @@ def local_cpus() -> int:
 
 def eval_cpus(config: Config) -> float:
     return config.eval.num_cpus if config.eval.episodes else 0.0
+
+
+def num_workers(config: Config, cpus: float | None = None) -> int:
+    """The run's training workers, the one place they are counted: `workers.num`, or one per CPU
+    of the cluster (or of `cpus`, a Ray about to start here) minus the evaluation worker's, as
+    the paper's one CPU."""
+    if config.workers.num:
+        return config.workers.num
+    cpus = ray.cluster_resources().get("CPU", 1) if cpus is None else cpus
+    return max(1, int(cpus - eval_cpus(config)))
 
 
 def training_cpus(config: Config, num_workers: int) -> tuple[float, str]:
@@ -116,6 +128,19 @@ class PendingWatch:
 class Connection:
     connected: bool  # this call connected (or started) Ray: the caller shuts it down afterwards
     joined: bool  # a Ray that this call did not start on this machine: an autoscaler may add CPUs
+
+
+@contextmanager
+def ray_session(address: str | None, runtime_env: dict | None = None) -> Iterator[Connection]:
+    """The one way `run`, `evaluate`, `tune` and the Python API reach Ray: connect (`connect_ray`:
+    join `address`, or start a new Ray here), hand over the Connection, and shut down on the way
+    out the Ray that this call started or joined (never one the caller had initialised)."""
+    connection = connect_ray(address, runtime_env)
+    try:
+        yield connection
+    finally:
+        if connection.connected:
+            ray.shutdown()
 
 
 def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connection:

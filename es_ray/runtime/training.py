@@ -36,7 +36,7 @@ from es_ray.runs.resume import Counters, resume_point
 from es_ray.runs.rundir import RunDir, disk_writes, versions
 from es_ray.runtime.noise_table import NoiseTableMaker, noise_seed
 from es_ray.runtime.pool import Members, WorkerPool
-from es_ray.runtime.resources import eval_cpus
+from es_ray.runtime.resources import num_workers
 from es_ray.seeding import (
     BEHAVIOUR_EPISODE,
     EVAL_EPISODE,
@@ -46,13 +46,6 @@ from es_ray.seeding import (
     episode_seed,
     stream,
 )
-
-
-def default_num_workers(eval_cpus: float, cpus: float | None = None) -> int:
-    """One per CPU in the cluster (or in `cpus`, those of a Ray about to start), minus those
-    reserved to evaluate θ_t (one, as in the paper)."""
-    cpus = ray.cluster_resources().get("CPU", 1) if cpus is None else cpus
-    return max(1, int(cpus - eval_cpus))
 
 
 class Training:
@@ -81,7 +74,7 @@ class Training:
         # here, or by the caller); the workers and the strategy get the table in `start`. One
         # pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
         self.noise_table = None if table_from_caller else NoiseTableMaker(config)
-        n = self.num_workers = config.workers.num or default_num_workers(eval_cpus(config))
+        n = self.num_workers = num_workers(config)
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, None, Members.training(config, n), self.events_append, spare_workers)
         self.chunk_size = chunk_size(config, n)
