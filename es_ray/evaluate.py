@@ -19,6 +19,7 @@ import numpy as np
 
 from es_ray.cli import ArgParser, fail
 from es_ray.config import ConfigError
+from es_ray.errors import RunError
 from es_ray.play.baselines import eval_config, evaluate_random, record_video  # noqa: F401 (the command's names)
 from es_ray.runs.checkpoint import MANIFEST
 from es_ray.runs.policy_source import load_source
@@ -84,6 +85,9 @@ def main(argv=None) -> int:
         )
     except ConfigError as exc:  # also more --workers than this Ray has CPUs
         return fail(exc)
+    except RunError as exc:  # the evaluation could not go on: an environment that kept raising, nodes that disagree
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     if args.video:
         config = eval_config(source.config, args.max_steps)
         Path(args.video).mkdir(parents=True, exist_ok=True)

@@ -190,3 +190,23 @@ def test_every_node_of_the_cluster_files_starts_ray_under_the_recipe():
         for commands in (config["head_start_ray_commands"], config["worker_start_ray_commands"]):
             starts = [c for c in commands if "ray start" in c]
             assert starts and all(". ~/es_ray/cluster/numerics.env" in c.split("ray start")[0] for c in starts)
+
+
+@pytest.mark.unit
+def test_evaluate_says_in_one_line_that_its_workers_disagree(monkeypatch, capsys, tmp_path):
+    """An evaluation pool checks its workers' fingerprints as a run's does (WorkerPool.start): the
+    command prints the stop as one error line and exits 1, no traceback."""
+    import es_ray.api
+    from es_ray import evaluate as command
+    from es_ray.runtime.pool import NumericsDiffer
+
+    line = "workers compute different numbers: node aaa (…) against node bbb (…) differ in policy"
+
+    def disagree(*args, **kwargs):
+        raise NumericsDiffer(line)
+
+    monkeypatch.setattr(command, "load_source", lambda *args, **kwargs: None)
+    monkeypatch.setattr(es_ray.api, "evaluate", disagree)
+    assert command.main([str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {line}"]
