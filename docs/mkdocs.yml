@@ -59,6 +59,7 @@ nav:
       - Evaluating and comparing: comparing.md
       - Writing plug-ins: plugins.md
       - Scaling out (cluster, Tune, PBT): scaling-out.md
+      - Scaling in workers: scaling.md
       - Low-rank lockstep: lockstep.md
       - Performance: performance.md
   - Results:

@@ -1,0 +1,56 @@
+"""The scale harness's own arithmetic (es_ray.bench.sleeping): candidates' durations drawn from
+their seeds alone, the zero-cost makespan of es_ray's dispatch against a schedule worked out by
+hand, and the bound no schedule beats. The harness itself (python -m es_ray.bench.scale) starts
+clusters for minutes and is not part of the suite."""
+
+import json
+
+import numpy as np
+import pytest
+
+from es_ray.bench.sleeping import episode_duration, oracle_bound, sleep_episode, zero_cost_makespan
+from es_ray.runtime.pool import IN_FLIGHT_PER_WORKER, chunk_sizes
+
+pytestmark = pytest.mark.unit
+
+
+def test_a_duration_is_its_seeds_alone_lognormal_or_recorded(tmp_path):
+    assert episode_duration(7) == episode_duration(7) != episode_duration(8)
+    draws = np.array([episode_duration(s, median=0.5, sigma=0.5) for s in range(4000)])
+    assert np.median(draws) == pytest.approx(0.5, rel=0.05)
+    assert np.std(np.log(draws)) == pytest.approx(0.5, rel=0.05)
+    recorded = tmp_path / "pong.json"
+    recorded.write_text(json.dumps({"seconds": [1.5, 2.5, 9.0]}))
+    seen = {episode_duration(s, recorded=str(recorded)) for s in range(200)}
+    assert seen == {1.5, 2.5, 9.0}
+
+
+def test_the_objective_sleeps_its_duration_and_scores_the_candidate(monkeypatch):
+    slept = []
+    monkeypatch.setattr("es_ray.bench.sleeping.time.sleep", slept.append)
+    x = np.array([1.0, 2.0], np.float32)
+    assert sleep_episode(x, 5, median=0.2, sigma=0.1) == -5.0
+    assert slept == [episode_duration(5, median=0.2, sigma=0.1)]
+
+
+def test_zero_cost_makespan_deals_chunks_as_the_pool_does():
+    # 2 workers, 2 chunks in flight each, chunks of one: worker 0 holds candidates 0 and 2 at
+    # first (to t = 4 + 1 = 5), worker 1 holds 1 and 3; worker 1 frees a place first (t = 1), takes
+    # the fifth behind its second (which ends at 2) and ends at 2 + 3 = 5, as worker 0 does.
+    durations = np.array([4.0, 1.0, 1.0, 1.0, 3.0])
+    assert zero_cost_makespan(durations, [1] * 5, 2, 2) == 5.0
+    # one chunk in flight each: the third goes to worker 1 when it frees at t = 1, and so on
+    assert zero_cost_makespan(durations, [1] * 5, 2, 1) == 6.0  # w1: 1, then 1 (to 2), 1 (to 3), 3 (to 6)
+    # chunks of two: (4, 1) and (1, 1) dealt first, (3) to worker 1 at t = 2: ends at 5
+    assert zero_cost_makespan(durations, [2, 2, 1], 2, 1) == 5.0
+    assert oracle_bound(durations, 2) == 5.0 and oracle_bound(durations, 10) == 4.0
+
+
+def test_zero_cost_makespan_never_beats_the_bound_for_the_pools_own_chunks():
+    rng = np.random.default_rng(0)
+    for workers in (3, 8, 32):
+        lam = 2 * workers + int(rng.integers(0, workers))
+        durations = rng.lognormal(0, 0.8, lam)
+        chunks = chunk_sizes(lam, workers, None)
+        made = zero_cost_makespan(durations, chunks, workers, IN_FLIGHT_PER_WORKER)
+        assert oracle_bound(durations, workers) <= made + 1e-12 <= float(np.sum(durations)) + 1e-12
