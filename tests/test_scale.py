@@ -54,3 +54,16 @@ def test_zero_cost_makespan_never_beats_the_bound_for_the_pools_own_chunks():
         chunks = chunk_sizes(lam, workers, None)
         made = zero_cost_makespan(durations, chunks, workers, IN_FLIGHT_PER_WORKER)
         assert oracle_bound(durations, workers) <= made + 1e-12 <= float(np.sum(durations)) + 1e-12
+
+
+@pytest.mark.parametrize("name", ["pong_early", "qbert_early", "halfcheetah_early"])
+def test_the_shipped_episode_times_are_recorded_runs_the_harness_can_draw_from(name):
+    from pathlib import Path
+
+    import es_ray.bench
+
+    path = Path(es_ray.bench.__file__).parent / "data" / f"{name}.json"
+    record = json.loads(path.read_text())
+    assert len(record["seconds"]) == len(record["steps"]) >= 30 and record["config"].startswith("configs/")
+    assert all(s > 0 for s in record["seconds"]) and record["date"]
+    assert {episode_duration(k, recorded=str(path)) for k in range(500)} <= set(record["seconds"])
