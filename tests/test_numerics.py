@@ -11,10 +11,9 @@ from pathlib import Path
 import pytest
 
 from es_ray.config import load_config
-from es_ray.envs.make import make_env
-from es_ray.play.numerics import Numerics, fingerprint, mismatch_line
+from es_ray.play.numerics import Numerics, mismatch_line
 from es_ray.play.protocol import WorkerInfo
-from es_ray.play.rollout import build_policy
+from es_ray.play.rollout import Evaluator
 from es_ray.runtime.pool import numerics_line
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,14 +21,12 @@ PONG = ["env.id=ALE/Pong-v5", "policy.name=nature"]
 
 
 def numerics_of(sets: list[str]) -> Numerics:
-    config = load_config(None, sets)
-    env = make_env(config.env)
+    """The fingerprint a worker of this config computes (its evaluator's, as Worker.attach asks)."""
+    evaluator = Evaluator(load_config(None, sets), None)
     try:
-        k = config.workers.lockstep
-        lockstep = (k, config.optimizer.rank) if k > 1 else None
-        return fingerprint(build_policy(config, env), env.observation_space, lockstep)
+        return evaluator.numerics()
     finally:
-        env.close()
+        evaluator.close()
 
 
 SCRIPT = """
@@ -111,7 +108,7 @@ def test_mismatch_line_names_the_nodes_the_workers_and_the_parts():
         f"workers compute different numbers: node {'a' * 12} (worker 0, worker 2; CPU A) against "
         f"node {'b' * 12} (worker 1; CPU B, ONEDNN_MAX_CPU_ISA=AVX2) differ in policy"
     )
-    assert mismatch_line({}, {}) is None
+    assert mismatch_line([]) is None
     assert "\n" not in line
     record = infos[1].record()
     assert record["numerics"] == {"digest": b.digest, "parts": dict(b.parts), "machine": b.machine}

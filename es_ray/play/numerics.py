@@ -178,9 +178,15 @@ def fingerprint(policy=None, observation_space=None, lockstep: tuple[int, int] |
     return Numerics(tuple(parts), machine())
 
 
-def mismatch_line(groups: dict[str, list[tuple[str, str]]], numerics: dict[str, Numerics]) -> str | None:
+def mismatch_line(workers: Sequence[tuple[str, str, Numerics | None]]) -> str | None:
     """One line naming the nodes whose workers disagree and what differs, or None when all agree.
-    `groups`: digest → [(node id, worker name), …]; `numerics`: digest → its Numerics."""
+    `workers`: (node id, worker name, its Numerics or None: not fingerprinted) of each."""
+    groups: dict[str, list[tuple[str, str]]] = {}
+    numerics: dict[str, Numerics] = {}
+    for node, name, n in workers:
+        if n is not None:
+            groups.setdefault(n.digest, []).append((node, name))
+            numerics[n.digest] = n
     if len(groups) < 2:
         return None
     digests = sorted(groups, key=lambda d: -len(groups[d]))  # the largest group first

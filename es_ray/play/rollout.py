@@ -107,8 +107,8 @@ class Evaluator:
         policy of the run's on fixed inputs and, with `workers.lockstep`, its K-slot network."""
         from es_ray.play.numerics import fingerprint
 
-        k, opt = self.config.workers.lockstep, self.config.optimizer
-        lockstep = (k, opt.rank) if k > 1 and opt.noise == "lowrank" else None
+        k = self.config.workers.lockstep  # K > 1 only with optimizer.noise: lowrank (es_ray.config)
+        lockstep = (k, self.config.optimizer.rank) if k > 1 else None
         return fingerprint(build_policy(self.config, self.env), self.env.observation_space, lockstep)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:

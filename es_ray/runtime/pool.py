@@ -62,13 +62,7 @@ NUMERICS_FIX = (
 
 def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | None:
     """One line naming the nodes whose workers' numeric fingerprints differ, or None."""
-    groups: dict[str, list[tuple[str, str]]] = {}
-    numerics = {}
-    for info, name in zip(infos, names, strict=True):
-        if info.numerics is not None:
-            groups.setdefault(info.numerics.digest, []).append((info.node_id, name))
-            numerics[info.numerics.digest] = info.numerics
-    return mismatch_line(groups, numerics)
+    return mismatch_line([(i.node_id, name, i.numerics) for i, name in zip(infos, names, strict=True)])
 
 
 class RunFailed(RunError):
