@@ -207,3 +207,12 @@ def test_evaluate_says_in_one_line_that_its_workers_disagree(monkeypatch, capsys
     assert command.main([str(tmp_path)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"error: {line}"]
+
+
+def test_a_torch_module_plugin_is_fingerprinted_by_its_own_outputs():
+    """A policy plug-in (a torch.nn.Module, as Writing plug-ins shows) has outputs and a probe
+    state without writing either: its fingerprint has a policy part, which a wider net changes."""
+    sets = ["env.id=CartPole-v1", "policy.name=tests.user_plugins:TinyNet"]
+    numerics = numerics_of(sets)
+    assert [name for name, _ in numerics.parts] == ["numpy", "policy"]
+    assert numerics_of([*sets, "policy.kwargs={hidden: 9}"]).differing(numerics) == ["policy"]
