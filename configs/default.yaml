@@ -60,6 +60,7 @@ workers:
   timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
   episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
   lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)
+  dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | auto (per_node from 32 workers)
   require_identical_numerics: true  # stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on
 noise:
   size: 250000000        # float32 entries in the shared noise table (250M = 1 GB)

@@ -93,6 +93,7 @@ def key(default: Any, doc: str, check: Range | OneOf | Each | None = None) -> An
 RESETS = ("snapshot", "reload")
 ACTIVATIONS = ("tanh", "relu", "elu")
 BACKENDS = ("numpy", "torch")
+DISPATCH = ("auto", "direct", "per_node")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
 BOX_ACTIONS = ("clip", "tanh")
 AT_LEAST_1_OR_NULL = Range(1, allowed="an integer >= 1, or null")
 PROBABILITY = Range(0, 1, open_low=True, allowed="a probability in (0, 1]")
@@ -264,6 +265,12 @@ class WorkersConfig:
         1,
         "K: each worker plays K training episodes at once (needs optimizer.noise: lowrank)",
         Range(1, allowed="an integer >= 1", problem="{} is below 1"),
+    )
+    dispatch: str = key(
+        "auto",
+        "who deals offspring to workers: direct (the driver, one request each chunk) | per_node "
+        "(a dispatcher on each node, the driver sends it batches) | auto (per_node from 32 workers)",
+        OneOf(DISPATCH),
     )
     require_identical_numerics: bool = key(
         True, "stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on"

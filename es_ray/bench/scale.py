@@ -1,18 +1,23 @@
 """`python -m es_ray.bench.scale`: what a generation costs es_ray and Ray on many workers.
 
     python -m es_ray.bench.scale --workers 8 16 32 64 128 [--generations 4] [--per-node 16]
-                                 [--median 0.5 --sigma 0.5 | --recorded FILE.json] [--lam N] [--json OUT]
+                                 [--median 0.5 --sigma 0.5 | --recorded FILE.json] [--lam N]
+                                 [--dispatch direct per_node] [--json OUT]
 
 For each W: a `ray.cluster_utils.Cluster` of ⌈W / per-node⌉ nodes with logical CPUs (and a head
 with none), then one ordinary es_ray run on it (`es_ray.train`: the real Worker, pool, chunking,
 noise table and failure handling) whose candidates sleep (es_ray.bench.sleeping), λ = 2W unless
---lam is given. Per measured generation (the first is the warm-up, not counted):
+--lam is given, once for each `workers.dispatch` of --dispatch, in turn. Per measured generation
+(the first is the warm-up, not counted):
 
 - wall: the generation as the caller sees it, row to row;
-- zero-cost makespan: the same durations dealt by the same policy with no framework cost;
+- zero-cost makespan: the same durations dealt by the same policy with no framework cost
+  (es_ray.bench.model with every cost zero);
 - bound: max(Σ durations / W, the longest);
 - framework efficiency = zero-cost makespan / wall; scheduling efficiency = bound / zero-cost;
-- the driver's CPU-seconds, the requests (chunks) it sent, the bytes of its messages;
+- the driver's CPU-seconds and the node dispatchers' (all of them), the requests the driver sent
+  and those that reached workers (the run's metrics rows count them), the bytes of its messages
+  (each request's offspring, times a real message's pickled size per offspring);
 - a worker's memory (USS), once.
 
 On one machine every node's raylet shares the same cores, which a real cluster would not:
@@ -23,8 +28,10 @@ noise table is small (its size does not change the dispatch). Reads no torch.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
+import os
 import statistics
 import tempfile
 import time
@@ -33,22 +40,132 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from es_ray.bench.sleeping import episode_duration, oracle_bound, zero_cost_makespan
-from es_ray.seeding import TRAIN_EPISODE, episode_seed
+from es_ray.bench import sleeping
+from es_ray.bench.sleeping import oracle_bound
 
 OBJECTIVE = "es_ray.bench.sleeping:sleep_episode"
 
 
-def measure(workers: int, lam: int, generations: int, per_node: int, spec: dict, dim: int, out: Path) -> dict:
-    """One run of `lam` sleeping candidates a generation on `workers` workers; its figures."""
+def generation_durations(result: dict, generation: int) -> np.ndarray:
+    """The episode durations of a measured run's generation, in offspring order."""
+    return sleeping.generation_durations(result["seed"], generation, result["lambda"], result["distribution"])
+
+
+def _dispatcher_cpu() -> float:
+    """CPU-seconds of every node dispatcher process on this machine (their titles name them)."""
+    total = 0.0
+    for proc in psutil.process_iter(["cmdline"]):
+        try:
+            if any("NodeDispatcher" in part for part in proc.info["cmdline"] or ()):
+                cpu = proc.cpu_times()
+                total += cpu.user + cpu.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def _round_trip_s(address: str) -> float:
+    """The median round trip of an empty actor call from this process to a worker-like actor."""
+    import ray
+
+    @ray.remote(num_cpus=1)
+    class Echo:
+        def echo(self, x):
+            return x
+
+    echo = Echo.remote()
+    ray.get(echo.echo.remote(0))
+    times = []
+    for _ in range(200):
+        t = time.perf_counter()
+        ray.get(echo.echo.remote(0))
+        times.append(time.perf_counter() - t)
+    ray.kill(echo)
+    return statistics.median(times)
+
+
+def message_sizes() -> dict:
+    """Pickled bytes per offspring of each message, as Ray sends them (cloudpickle), from real
+    messages of 100 offspring holding ObjectRefs: a task out, a node batch out, a result back."""
     import ray
     from ray import cloudpickle
+
+    from es_ray.optimizers.noise import Perturbation
+    from es_ray.play.protocol import NodeBatch, NodeReport, Offspring, Score, Task, TaskResult
+
+    ref = ray.put(0)
+    offspring = tuple(Offspring(k, Perturbation(10**8 + k, 1), 2**31 + k) for k in range(100))
+    scores = tuple(Score(k, -1.5 * k, 1000 + k, 4000 + k) for k in range(100))
+    return {
+        "task": len(cloudpickle.dumps(Task(1, ref, offspring, ref))) / 100,
+        "node_batch": len(cloudpickle.dumps(NodeBatch(1, ref, offspring, ref))) / 100,
+        "result": len(cloudpickle.dumps(TaskResult(1, 0, scores))) / 100,
+        "node_report": len(cloudpickle.dumps(NodeReport(scores))) / 100,
+    }
+
+
+def node_of_pid(pid: int, cluster) -> str | None:
+    """The id of the `cluster_utils` node whose raylet is an ancestor of process `pid`."""
+    raylets = {}
+    for node in [cluster.head_node, *cluster.worker_nodes]:
+        for p in node.all_processes.get("raylet", []):
+            raylets[p.process.pid] = node.node_id
+    proc = psutil.Process(pid)
+    while proc is not None:
+        if proc.pid in raylets:
+            return raylets[proc.pid]
+        proc = proc.parent()
+    return None
+
+
+FAULT_DELAY_S = 0.3  # into a generation, when a fault strikes
+
+
+def inject_faults(generation: int, info: dict, cluster, done: list[str]) -> None:
+    """In a thread, FAULT_DELAY_S into `generation`: in generation 2 kill a tenth of the
+    workers (SIGKILL, every tenth), in generation 4 remove one node that does not hold the
+    driver; `done` gets what was done."""
+    import signal
+    import threading
+
+    def strike():
+        time.sleep(FAULT_DELAY_S)
+        if generation == 2:
+            pids = [w["pid"] for w in info["workers"]][::10]
+            for pid in pids:
+                os.kill(pid, signal.SIGKILL)
+            done.append(f"generation 2: killed {len(pids)} of {len(info['workers'])} workers")
+        elif generation == 4:
+            driver_node = node_of_pid(info["driver_pid"], cluster)
+            doomed = next(n for n in cluster.worker_nodes if n.node_id != driver_node)
+            held = sum(w["node_id"] == doomed.node_id for w in info["workers"])
+            cluster.remove_node(doomed)
+            done.append(f"generation 4: removed a node holding {held} workers")
+
+    if generation in (2, 4):
+        threading.Thread(target=strike, daemon=True).start()
+
+
+def measure(
+    workers: int,
+    lam: int,
+    generations: int,
+    per_node: int,
+    spec: dict,
+    dim: int,
+    out: Path,
+    dispatch: str = "direct",
+    faults: bool = False,
+) -> dict:
+    """One run of `lam` sleeping candidates a generation on `workers` workers, dealt by
+    `dispatch` (workers.dispatch); its figures. With `faults`, workers and a node are lost
+    in the middle of generations (`inject_faults`)."""
+    import ray
     from ray.cluster_utils import Cluster
 
     from es_ray.api import train
-    from es_ray.optimizers.noise import Perturbation
-    from es_ray.play.protocol import Offspring, Score, Task, TaskResult
-    from es_ray.runtime.pool import IN_FLIGHT_PER_WORKER, chunk_sizes
+    from es_ray.bench.model import Costs, simulate
+    from es_ray.runtime.pool import dispatch_mode
 
     nodes = math.ceil(workers / per_node)
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
@@ -66,6 +183,7 @@ def measure(workers: int, lam: int, generations: int, per_node: int, spec: dict,
         "optimizer.mu": max(1, lam // 4),
         "optimizer.sigma": 0.1,
         "workers.num": workers,
+        "workers.dispatch": dispatch,
         "eval.episodes": 0,
         "noise.size": 1_000_000,
         "checkpoint.every": None,
@@ -74,12 +192,26 @@ def measure(workers: int, lam: int, generations: int, per_node: int, spec: dict,
     }
     marks: list[dict] = []
     memory: list[float] = []
+    events: list[str] = []
+    struck: list[str] = []
 
     def observe(row):
         info = json.loads((out / "run.json").read_text())
+        events.extend(row.get("events", ()))
+        if faults:
+            inject_faults(row["generation"] + 1, info, cluster, struck)
         driver = psutil.Process(info["driver_pid"])
         cpu = driver.cpu_times()
-        marks.append({"t": time.perf_counter(), "driver_cpu": cpu.user + cpu.system, "generation": row["generation"]})
+        marks.append(
+            {
+                "t": time.perf_counter(),
+                "driver_cpu": cpu.user + cpu.system,
+                "dispatcher_cpu": _dispatcher_cpu(),
+                "generation": row["generation"],
+                "requests": row["requests"],
+                "worker_requests": row["worker_requests"],
+            }
+        )
         if not memory:
             for w in info["workers"][:8]:
                 try:
@@ -89,23 +221,43 @@ def measure(workers: int, lam: int, generations: int, per_node: int, spec: dict,
 
     t0 = time.perf_counter()
     try:
-        train(overrides=overrides, out=out, address=cluster.address, callbacks=[observe], echo=lambda _: None)
+        ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
+        round_trip, sizes = _round_trip_s(cluster.address), message_sizes()
+        ray.shutdown()  # the run joins the cluster itself
+        run = train(overrides=overrides, out=out, address=cluster.address, callbacks=[observe], echo=lambda _: None)
+        rows, theta = run.metrics, run.theta
     finally:
         ray.shutdown()
         cluster.shutdown()
-    chunks = chunk_sizes(lam, workers, None)
-    # the messages' sizes, as pickled for Ray: one task per chunk out, one result per chunk back
-    task = Task(1, None, tuple(Offspring(k, Perturbation(10**8, 1), 2**31) for k in range(max(chunks))))
-    result = TaskResult(1, 0, tuple(Score(k, -1.0, 1, 1) for k in range(max(chunks))))
-    per_offspring_out = len(cloudpickle.dumps(task)) / max(chunks)
-    per_offspring_back = len(cloudpickle.dumps(result)) / max(chunks)
+    mode = dispatch_mode(dispatch, workers)
+    result = {
+        "workers": workers,
+        "lambda": lam,
+        "nodes": nodes,
+        "per_node": per_node,
+        "dispatch": dispatch,
+        "dispatch_mode": mode,
+        "chunk_size": None,
+        "seed": seed,
+        "distribution": spec,
+        "dim": dim,
+        "machine_cpus": os.cpu_count(),
+        "round_trip_s": round_trip,
+        "message_bytes_per_offspring": sizes,
+        "faults": struck,
+        "events": events,
+        "episodes_per_generation": [r["episodes"] for r in rows],
+        "theta_sha256": hashlib.sha256(np.ascontiguousarray(theta).tobytes()).hexdigest(),
+    }
     gens = []
     for before, after in zip(marks, marks[1:], strict=False):
         g = after["generation"]
-        durations = np.array([episode_duration(episode_seed(seed, TRAIN_EPISODE, g, k), **spec) for k in range(lam)])
+        durations = generation_durations(result, g)
         wall = after["t"] - before["t"]
-        zero = zero_cost_makespan(durations, chunks, workers, IN_FLIGHT_PER_WORKER)
+        zero = simulate(durations, workers, per_node, mode, None, Costs())
         bound = oracle_bound(durations, workers)
+        out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
+        back_bytes = sizes["node_report" if mode == "per_node" else "result"] * lam
         gens.append(
             {
                 "generation": g,
@@ -115,20 +267,18 @@ def measure(workers: int, lam: int, generations: int, per_node: int, spec: dict,
                 "framework_efficiency": zero / wall,
                 "scheduling_efficiency": bound / zero,
                 "driver_cpu_s": after["driver_cpu"] - before["driver_cpu"],
+                "dispatcher_cpu_s": after["dispatcher_cpu"] - before["dispatcher_cpu"],
+                "driver_requests": after["requests"],
+                "worker_requests": after["worker_requests"],
+                "driver_bytes_out": out_bytes,
+                "driver_bytes_back": back_bytes,
             }
         )
     med = {k: statistics.median(g[k] for g in gens) for k in gens[0] if k != "generation"} if gens else {}
     return {
-        "workers": workers,
-        "lambda": lam,
-        "nodes": nodes,
-        "per_node": per_node,
-        "distribution": spec,
+        **result,
         "generations": gens,
         "median": med,
-        "requests_per_generation": len(chunks),
-        "driver_bytes_out_per_generation": per_offspring_out * lam + dim * 4,  # the tasks, and θ put once
-        "driver_bytes_back_per_generation": per_offspring_back * lam,
         "worker_uss_mib": statistics.median(memory) if memory else None,
         "run_s": time.perf_counter() - t0,
     }
@@ -144,6 +294,18 @@ def main(argv=None) -> int:
     p.add_argument("--sigma", type=float, default=0.5, help="lognormal episode time: σ of its log")
     p.add_argument("--recorded", help='episode times recorded from real runs: a JSON file {"seconds": [...]}')
     p.add_argument("--dim", type=int, default=1000, help="parameters of θ (what is put each generation)")
+    p.add_argument(
+        "--dispatch",
+        nargs="+",
+        default=["auto"],
+        choices=["auto", "direct", "per_node"],
+        help="workers.dispatch of each run (several: each W once with each, in turn)",
+    )
+    p.add_argument(
+        "--faults",
+        action="store_true",
+        help="then the same run with a tenth of the workers killed (generation 2) and a node removed (4)",
+    )
     p.add_argument("--json", help="write every figure here")
     args = p.parse_args(argv)
     spec = (
@@ -154,22 +316,51 @@ def main(argv=None) -> int:
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for w in args.workers:
-            lam = args.lam or 2 * w
-            print(f"W = {w}, λ = {lam}: starting {math.ceil(w / args.per_node)} nodes …", flush=True)
-            r = measure(w, lam, args.generations, args.per_node, spec, args.dim, Path(tmp) / f"w{w}")
-            m = r["median"]
-            uss = r["worker_uss_mib"] or float("nan")
-            print(
-                f"W = {w:4d}, λ = {lam:4d}, {r['nodes']} nodes: wall {m['wall_s']:.2f} s, "
-                f"zero-cost {m['zero_cost_makespan_s']:.2f} s, bound {m['bound_s']:.2f} s; "
-                f"framework efficiency {m['framework_efficiency']:.2f}, scheduling {m['scheduling_efficiency']:.2f}; "
-                f"driver {m['driver_cpu_s']:.2f} CPU-s a generation, {r['requests_per_generation']} requests; "
-                f"worker USS {uss:.0f} MiB",
-                flush=True,
-            )
-            results.append(r)
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+            for dispatch in args.dispatch:  # the ways of dealing in turn, on the same W
+                lam = args.lam or 2 * w
+                print(
+                    f"W = {w}, λ = {lam}, dispatch {dispatch}: starting {math.ceil(w / args.per_node)} nodes …",
+                    flush=True,
+                )
+                r = measure(
+                    w, lam, args.generations, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}", dispatch
+                )
+                m = r["median"]
+                uss = r["worker_uss_mib"] or float("nan")
+                print(
+                    f"W = {w:4d}, λ = {lam:4d}, {r['nodes']} nodes, {r['dispatch_mode']}: wall {m['wall_s']:.2f} s, "
+                    f"zero-cost {m['zero_cost_makespan_s']:.2f} s, bound {m['bound_s']:.2f} s; "
+                    f"framework efficiency {m['framework_efficiency']:.2f}, "
+                    f"scheduling {m['scheduling_efficiency']:.2f}; "
+                    f"driver {m['driver_cpu_s']:.2f} CPU-s a generation, {m['driver_requests']:.0f} requests "
+                    f"({m['worker_requests']:.0f} to workers), dispatchers {m['dispatcher_cpu_s']:.2f} CPU-s; "
+                    f"worker USS {uss:.0f} MiB",
+                    flush=True,
+                )
+                results.append(r)
+                if args.faults:
+                    print(f"W = {w}, dispatch {dispatch}: the same run with faults …", flush=True)
+                    gens = max(args.generations, 4)  # generation 4 loses a node
+                    f = measure(
+                        w, lam, gens, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}-f", dispatch, True
+                    )
+                    clean = r if gens == args.generations else None
+                    if clean is None:
+                        clean = measure(
+                            w, lam, gens, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}-c", dispatch
+                        )
+                    f["theta_equals_fault_free"] = f["theta_sha256"] == clean["theta_sha256"]
+                    f["every_generation_in_full"] = all(n == lam for n in f["episodes_per_generation"])
+                    walls = ", ".join(f"{g['wall_s']:.2f}" for g in f["generations"])
+                    print(
+                        f"  faults: {'; '.join(f['faults'])}; "
+                        f"every generation in full: {f['every_generation_in_full']}; "
+                        f"θ equals the fault-free run's: {f['theta_equals_fault_free']}; walls {walls} s",
+                        flush=True,
+                    )
+                    results.append(f)
+                if args.json:  # after each run, so that a long sweep stopped midway keeps what it measured
+                    Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
     return 0
 
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from es_ray.seeding import TRAIN_EPISODE, episode_seed
+
 DURATION_STREAM = 0x51EE9  # mixed into a candidate's seed for its duration draw
 
 
@@ -39,6 +41,12 @@ def episode_duration(seed: int, median: float = 0.5, sigma: float = 0.5, recorde
         times = _recorded(recorded)
         return float(times[rng.integers(times.size)])
     return float(median * math.exp(sigma * rng.standard_normal()))
+
+
+def generation_durations(seed: int, generation: int, lam: int, spec: dict) -> np.ndarray:
+    """The durations of a run's training candidates in `generation` (run seed `seed`, λ = `lam`,
+    `spec` = episode_duration's keywords), in offspring order."""
+    return np.array([episode_duration(episode_seed(seed, TRAIN_EPISODE, generation, k), **spec) for k in range(lam)])
 
 
 def sleep_episode(

@@ -52,6 +52,37 @@ class TaskResult:
     scores: tuple[Score, ...]
 
 
+@dataclass(frozen=True)
+class NodeBatch:
+    """Offspring for a node dispatcher (es_ray.runtime.node_dispatch), with what its tasks
+    carry (as `Task`), the size of the chunks to cut them into (`chunk_size`), whether the
+    driver has more to hand out this generation (`more`), and the dispatcher's changes of
+    members: `joined` = (pool index, Worker handle) pairs, `left` = pool indices."""
+
+    generation: int
+    search: Any
+    offspring: tuple[Offspring, ...]
+    policy_state: Any = None
+    training: bool = True
+    behaviour: str | None = None
+    chunk_size: int | None = None
+    more: bool = False
+    joined: tuple[tuple[int, Any], ...] = ()
+    left: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class NodeReport:
+    """A node dispatcher's answer: the scores finished since its last one, offspring it hands
+    back (no worker left on the node to play them), its members lost meanwhile (pool index,
+    what happened) and the tasks it sent to workers meanwhile."""
+
+    scores: tuple[Score, ...]
+    returned: tuple[Offspring, ...] = ()
+    lost: tuple[tuple[int, str], ...] = ()
+    requests: int = 0
+
+
 @dataclass(frozen=True, eq=False)
 class PolicyFacts:
     """What the driver needs of a run's policy, made once per run: θ₀, the parameter shapes (the

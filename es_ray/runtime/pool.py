@@ -17,36 +17,27 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import ray
-from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
+from ray.exceptions import ActorUnschedulableError, GetTimeoutError, RayActorError, RayTaskError
 
 from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.play.numerics import mismatch_line
-from es_ray.play.protocol import EpisodeError, Offspring, Score, Task, WorkerInfo
+from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, Score, Task, WorkerInfo
 from es_ray.runtime import resources
+from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, batch_size, chunk_sizes, dispatch_groups
+from es_ray.runtime.node_dispatch import NodeDispatcher
 from es_ray.runtime.worker import NotAttached, Worker
 
-IN_FLIGHT_PER_WORKER = 2  # a second queued chunk hides the round trip between chunks
+PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
 
 
-def chunk_sizes(n: int, members: int, chunk_size: int | None) -> list[int]:
-    """How `n` offspring are cut into requests, in the order they are handed out: `chunk_size`
-    each, or (None) in decreasing sizes after the "factoring" schedule (Hummel, Schonberg and
-    Flynn 1992): `members` chunks at a time, each ⌈remaining / (4 · members)⌉. Large chunks
-    while much is left cost few requests (each one costs the driver about 2 ms of CPU); single
-    offspring at the end let the members finish nearly together. The divisor is 4, not the
-    paper's 2, because each member holds two chunks at once."""
-    if chunk_size is not None:
-        return [min(chunk_size, n - i) for i in range(0, n, chunk_size)]
-    sizes, left = [], n
-    while left:
-        size = -(-left // (4 * members))
-        for _ in range(members):
-            take = min(size, left)
-            if take:
-                sizes.append(take)
-                left -= take
-    return sizes
+def dispatch_mode(setting: str, members: int) -> str:
+    """Who deals a generation (`workers.dispatch`): "direct", the driver itself, one request a
+    chunk; or "per_node", a dispatcher on each node (es_ray.runtime.node_dispatch), the driver
+    sending it batches. "auto" is per_node from PER_NODE_FROM members (es_ray.bench.scale)."""
+    if setting == "auto":
+        return "per_node" if members >= PER_NODE_FROM else "direct"
+    return setting
 
 
 class NumericsDiffer(RunError):
@@ -170,6 +161,9 @@ class WorkerPool:
         self.available = [True] * len(self.members)
         self.pings: dict = {}  # ping ref -> member index
         self.refs, self.starting, self.infos = None, [], []
+        self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
+        self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
+        self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
         if refs is not None:
             self.attach(refs)
 
@@ -212,7 +206,11 @@ class WorkerPool:
     ) -> list[Score]:
         """Score `offspring` on `members` in chunks (`chunk_sizes`); see the module docstring.
         The tasks carry `policy_state_ref` (the policy state of this generation), `training` and
-        `behaviour`."""
+        `behaviour`. Dealt by the driver itself, or through node dispatchers (`dispatch_mode`)."""
+        if self.infos and dispatch_mode(self.config.workers.dispatch, len(members)) == "per_node":
+            return self._dispatch_by_node(
+                generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
+            )
         timeout = self.config.workers.timeout_s
         chunks, start = deque(), 0
         for size in chunk_sizes(len(offspring), len(members), chunk_size):
@@ -237,6 +235,8 @@ class WorkerPool:
                         time.time(),
                     )
                     load[w] += 1
+                    self.requests += 1
+                    self.worker_requests += 1
 
         def requeue(ref) -> None:
             w, chunk, _ = inflight.pop(ref)
@@ -287,6 +287,110 @@ class WorkerPool:
                     )
             fill()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def _dispatch_by_node(
+        self, generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
+    ) -> list[Score]:
+        """`dispatch` through node dispatchers, one for each group of at most
+        WORKERS_PER_DISPATCHER available members on a node (`dispatch_groups`): each group gets
+        batches (dealing.batch_size) and answers with their scores; a group whose dispatcher dies
+        (with its node) has its unscored offspring handed out again to the others."""
+        members = list(members)
+        pending = deque(offspring)  # not handed to any group yet
+        held: dict[tuple, dict[int, Offspring]] = {}  # group -> its unscored offspring
+        calls: dict = {}  # ref of a take -> group
+        results: dict[int, Score] = {}
+
+        def deal() -> None:
+            groups = dispatch_groups([(w, self.infos[w].node_id) for w in members if self.available[w]])
+            total, left, busy = sum(map(len, groups.values())), len(pending), set(calls.values())
+            # Chunks as the driver would cut them now (dealing.chunk_sizes' factoring), whichever
+            # group takes them; `more`: whether anything is left once this round is dealt.
+            chunk = chunk_size if chunk_size is not None else max(1, -(-left // (4 * max(total, 1))))
+            batches = []
+            for key, group in groups.items():
+                if key in busy or not (pending or held.get(key)):
+                    continue
+                n = batch_size(left, len(group), total, len(held.get(key, ()))) if pending else 0
+                batches.append((key, group, tuple(pending.popleft() for _ in range(min(n, len(pending))))))
+            for key, group, batch in batches:
+                dispatcher = self.dispatchers.get(key) or self._new_dispatcher(key)
+                have = self.node_members[key]
+                joined = tuple((w, self.members[w]) for w in group if w not in have)
+                gone = tuple(sorted(have - set(group)))
+                held.setdefault(key, {}).update((o.id, o) for o in batch)
+                self.node_members[key] = set(group)
+                request = NodeBatch(
+                    generation,
+                    search_ref,
+                    batch,
+                    policy_state_ref,
+                    training,
+                    behaviour,
+                    chunk,
+                    bool(pending),
+                    joined,
+                    gone,
+                )
+                calls[dispatcher.take.remote(request)] = key
+                self.requests += 1
+
+        deal()
+        while calls or pending:
+            waiting = list(calls) + list(self.pings)
+            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if self.pings else None)
+            for ref in ready:
+                if ref in self.pings:
+                    self._answer_ping(ref)
+                    continue
+                key = calls.pop(ref)
+                try:
+                    report = ray.get(ref)
+                except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
+                    back = sorted(held.pop(key, {}).values(), key=lambda o: o.id)
+                    pending.extendleft(reversed(back))
+                    self.dispatchers.pop(key, None)
+                    for w in sorted(self.node_members.pop(key, set())):
+                        if self.available[w]:
+                            self.lost(w)
+                    self.say(
+                        f"the dispatcher of node {key[0][:12]} died in generation {generation} "
+                        f"({type(exc).__name__}); its {len(back)} offspring are handed out again, its workers restart"
+                    )
+                    continue
+                except RayTaskError as exc:
+                    raise run_failed(exc, self.config.env.id) from None
+                group_held = held[key]
+                for s in report.scores:
+                    results[s.id] = s
+                    group_held.pop(s.id, None)
+                for o in report.returned:
+                    group_held.pop(o.id, None)
+                pending.extendleft(reversed(report.returned))
+                self.worker_requests += report.requests
+                for w, why in report.lost:
+                    self.node_members[key].discard(w)
+                    if self.available[w]:
+                        self.lost(w)
+                        self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
+            deal()
+        return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+
+    def _new_dispatcher(self, key: tuple[str, int]):
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
+        on_node = NodeAffinitySchedulingStrategy(key[0], soft=False)
+        self.dispatchers[key] = NodeDispatcher.options(scheduling_strategy=on_node).remote(
+            self.config.workers.timeout_s
+        )
+        self.node_members[key] = set()
+        return self.dispatchers[key]
+
+    def take_requests(self) -> tuple[int, int]:
+        """(the driver's requests, every request to a worker) since the last call."""
+        counts, self.requests, self.worker_requests = (self.requests, self.worker_requests), 0, 0
+        return counts
 
     def submit(self, w: int, task: Task):
         """One task for member `w` alone (the evaluation worker's θ_t); None when `w` is not
@@ -352,10 +456,17 @@ class WorkerPool:
     def kill(self) -> None:
         for m in self.members:
             ray.kill(m)
+        self._end_dispatchers()
+
+    def _end_dispatchers(self) -> None:
+        for d in self.dispatchers.values():
+            ray.kill(d)
+        self.dispatchers, self.node_members = {}, {}
 
     def release(self) -> list:
         """End the run keeping the members for another (es_ray.runtime.kept): (cpus, Worker)
         of each that is up and idle; one that is restarting or was lost ends."""
+        self._end_dispatchers()
         kept = []
         for w, (member, cpus) in enumerate(zip(self.members, self.cpus, strict=True)):
             if self.available[w] and not self.starting:

@@ -323,6 +323,7 @@ class Training:
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
             "failed": len(failed),
         }
+        row["requests"], row["worker_requests"] = self.pool.take_requests()  # the driver's, and all to workers
         self.behaviour_episodes = 0
         with disk_writes(self.run.path):  # a full disk stops the run; what was written stays valid
             self.metrics.add(row)

@@ -1,0 +1,544 @@
+"""A model of one generation: a discrete-event simulation of es_ray's dealing, fed with costs.
+
+    python -m es_ray.bench.model --fit scale.json [scale2.json …] [--predict 400 1440 8192]
+                                 [--recorded es_ray/bench/data/pong_early.json] [--dim 1700000]
+
+It replays a generation's episode durations through the same dealing as the pool
+(es_ray.runtime.dealing: `direct`, the driver sending every chunk, or `per_node`, node
+dispatchers taking batches), with what each step costs (`Costs`): the CPU its sender spends on
+each request and on each answer, a message's one-way latency, a worker's own cost per task, the
+fetch of θ_t by each node, and what the driver does once a generation (put θ_t, update, log).
+The driver and each dispatcher are serial: a request waits until its sender is free. With every
+cost zero it is the zero-cost makespan of `es_ray.bench.scale`.
+
+`--fit` takes the costs from the harness's own figures (es_ray.bench.scale --json): the driver's
+CPU-seconds a generation against the requests it sent, a least-squares line whose slope is the
+cost of a request and whose intercept is the driver's fixed work; it then replays each measured
+configuration and prints the model's wall time beside the measured one. `--predict` runs the
+fitted model at larger W (λ = 2W and λ = 798, Atari's θ of `--dim` parameters fetched once a
+node over `--gbit` Gbit/s, serially: every node asks the driver's node at once).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import itertools
+import json
+import os
+import statistics
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, batch_size, chunk_sizes, dispatch_groups, hungry
+
+NATURE_PARAMS = 1_700_000  # the paper's Nature network (es_ray.policies.nature: 1.69M)
+DATA = Path(__file__).parent / "data"
+OSDI_2018_PER_DOUBLING = 1.6  # Moritz et al. 2018 (Ray), §5.3.1: ES speed-up per doubling of cores
+
+
+@dataclass(frozen=True)
+class Costs:
+    send_s: float = 0.0  # CPU of a sender (driver or dispatcher) per request it sends
+    receive_s: float = 0.0  # CPU of a sender per answer it takes in
+    latency_s: float = 0.0  # one way, every message
+    task_s: float = 0.0  # a worker's own cost per task, besides its episodes
+    fetch_s: float = 0.0  # θ_t to one node; the nodes fetch one after the other
+    fixed_s: float = 0.0  # the driver's own work once a generation (put θ_t, update, log)
+    per_offspring_s: float = 0.0  # the driver's own work per offspring (its seed, its message, its score)
+    driver_background: float = 0.0  # CPU-s a second Ray's threads burn in the driver's process (not serial)
+    node_send_s: float | None = None  # a node dispatcher's, per request to a worker (None: send_s)
+    node_receive_s: float | None = None  # a node dispatcher's, per answer (None: receive_s)
+    sender_cpus: int | None = None  # CPUs the driver and the dispatchers share (None: each its own)
+    sender_slowdown: float = 1.0  # each sender step takes this much longer (CPUs that others use too)
+
+    @property
+    def node_costs(self) -> tuple[float, float]:
+        send = self.send_s if self.node_send_s is None else self.node_send_s
+        return send, self.receive_s if self.node_receive_s is None else self.node_receive_s
+
+
+def _nodes(workers: int, per_node: int) -> list[list[int]]:
+    return [list(range(k, min(k + per_node, workers))) for k in range(0, workers, per_node)]
+
+
+class _Generation:
+    """The state of one simulated generation; `run` returns its wall time."""
+
+    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs):
+        self.d, self.c, self.chunk_size = np.asarray(durations, dtype=np.float64), costs, chunk_size
+        self.nodes = _nodes(workers, per_node)
+        self.node_of = {w: k for k, ws in enumerate(self.nodes) for w in ws}
+        # the node dispatchers' groups, as the pool forms them
+        self.groups = list(dispatch_groups([(w, str(self.node_of[w])) for w in range(workers)]).values())
+        self.fetched = [(k + 1) * costs.fetch_s for k in range(len(self.nodes))]  # θ_t on node k from then
+        self.worker_free = [0.0] * workers
+        self.events: list = []
+        self.seq = itertools.count()
+        self.driver_requests = self.worker_requests = 0
+        self.fixed_s = costs.fixed_s + costs.per_offspring_s * len(self.d)
+        self.driver_busy_s = self.fixed_s
+        self.cpus = [0.0] * costs.sender_cpus if costs.sender_cpus else None
+
+    def cpu(self, ready: float, cost: float) -> float:
+        """A sender's step of `cost` CPU-seconds, ready at `ready`: when it is done. With shared
+        sender CPUs (one machine, as the harness's), it waits for one of them."""
+        cost *= self.c.sender_slowdown
+        if self.cpus is None:
+            return ready + cost
+        i = min(range(len(self.cpus)), key=self.cpus.__getitem__)
+        self.cpus[i] = max(ready, self.cpus[i]) + cost
+        return self.cpus[i]
+
+    def at(self, t: float, *event) -> None:
+        heapq.heappush(self.events, (t, next(self.seq), *event))
+
+    def play(self, w: int, chunk: Sequence[int], arrive: float) -> float:
+        """Worker `w` plays `chunk` after what it holds; when its answer is sent."""
+        start = max(arrive, self.worker_free[w], self.fetched[self.node_of[w]])
+        self.worker_free[w] = start + self.c.task_s + float(self.d[list(chunk)].sum())
+        return self.worker_free[w]
+
+
+@dataclass(frozen=True)
+class Simulated:
+    wall_s: float
+    driver_busy_s: float  # what the driver spent: its requests, their answers, its fixed work
+    driver_requests: int
+    worker_requests: int
+
+
+def simulate(
+    durations: Sequence[float],
+    workers: int,
+    per_node: int,
+    mode: str = "direct",
+    chunk_size: int | None = None,
+    costs: Costs = Costs(),
+) -> float:
+    """The wall time of one generation of these durations (in offspring order) on `workers`
+    workers, `per_node` a node, dealt `direct` or `per_node`."""
+    return simulate_detail(durations, workers, per_node, mode, chunk_size, costs).wall_s
+
+
+def simulate_detail(durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs()) -> Simulated:
+    """`simulate`, with what the driver did."""
+    g = _Generation(durations, workers, per_node, chunk_size, costs)
+    end = _direct(g) if mode == "direct" else _per_node(g)
+    return Simulated(end + g.fixed_s, g.driver_busy_s, g.driver_requests, g.worker_requests)
+
+
+def _direct(g: _Generation) -> float:
+    c, lam, workers = g.c, len(g.d), len(g.worker_free)
+    sizes = chunk_sizes(lam, workers, g.chunk_size)
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    queue = deque(range(starts[i], starts[i + 1]) for i in range(len(sizes)))
+    load = [0] * workers
+    driver = 0.0  # when the driver is free
+
+    def fill(now: float, members) -> float:
+        t = max(now, driver)
+        for depth in range(IN_FLIGHT_PER_WORKER):
+            for w in members:
+                if queue and load[w] <= depth:
+                    t = g.cpu(t, c.send_s)
+                    g.driver_busy_s += c.send_s
+                    g.driver_requests += 1
+                    g.worker_requests += 1
+                    load[w] += 1
+                    g.at(g.play(w, queue.popleft(), t + c.latency_s) + c.latency_s, w)
+        return t
+
+    driver = fill(0.0, range(workers))
+    end = 0.0
+    while g.events:
+        t, _, w = heapq.heappop(g.events)
+        driver = g.cpu(max(t, driver), c.receive_s)
+        g.driver_busy_s += c.receive_s
+        load[w] -= 1
+        end = driver
+        # the pool fills breadth first over every member; after the first round only the one
+        # that answered has a free place, so filling it alone is the same
+        driver = fill(driver, (w,))
+    return end
+
+
+def _per_node(g: _Generation) -> float:
+    c, lam = g.c, len(g.d)
+    node_send, node_receive = c.node_costs
+    total = sum(map(len, g.groups))
+    pending = deque(range(lam))
+    held = [0] * len(g.groups)  # offspring each node holds unscored
+    busy = [False] * len(g.groups)  # a take in flight
+    queue = [deque() for _ in g.groups]  # each dispatcher's chunks
+    load = [dict.fromkeys(ws, 0) for ws in g.groups]
+    more = [False] * len(g.groups)
+    finished = [0] * len(g.groups)  # scores since the node's last answer
+    dispatcher = [0.0] * len(g.groups)
+    driver = 0.0
+
+    def deal(now: float) -> float:
+        t, left, batches = max(now, driver), len(pending), []
+        chunk = g.chunk_size if g.chunk_size is not None else max(1, -(-left // (4 * total)))
+        for k, ws in enumerate(g.groups):
+            if busy[k] or not (pending or held[k]):
+                continue
+            n = min(batch_size(left, len(ws), total, held[k]), len(pending)) if pending else 0
+            batches.append((k, [pending.popleft() for _ in range(n)]))
+        for k, batch in batches:  # `more`: whether anything is left once this round is dealt
+            held[k] += len(batch)
+            busy[k] = True
+            t = g.cpu(t, c.send_s)
+            g.driver_busy_s += c.send_s
+            g.driver_requests += 1
+            g.at(t + c.latency_s, "batch", k, batch, bool(pending), chunk)
+        return t
+
+    def node_fill(k: int, t: float) -> float:
+        for depth in range(IN_FLIGHT_PER_WORKER):
+            for w in g.groups[k]:
+                if queue[k] and load[k][w] <= depth:
+                    t = g.cpu(t, node_send)
+                    g.worker_requests += 1
+                    load[k][w] += 1
+                    chunk = queue[k].popleft()
+                    g.at(g.play(w, chunk, t + c.latency_s) + c.latency_s, "done", k, w, len(chunk))
+        return t
+
+    def maybe_answer(k: int, t: float) -> None:
+        idle = not queue[k] and not any(load[k].values())
+        if (more[k] and hungry(len(queue[k]), list(load[k].values()))) or (not more[k] and idle):
+            busy[k] = "answering"
+            dispatcher[k] = g.cpu(t, node_send)
+            g.at(dispatcher[k] + c.latency_s, "report", k, finished[k])
+            finished[k] = 0
+
+    driver = deal(0.0)
+    end = 0.0
+    while g.events:
+        t, _, kind, k, *rest = heapq.heappop(g.events)
+        if kind == "batch":
+            batch, more[k], chunk = rest
+            t = g.cpu(max(t, dispatcher[k]), node_receive)
+            start = 0
+            for n in chunk_sizes(len(batch), len(g.groups[k]), chunk) if batch else ():
+                queue[k].append(batch[start : start + n])
+                start += n
+            dispatcher[k] = node_fill(k, t)
+            maybe_answer(k, dispatcher[k])
+        elif kind == "done":
+            w, n = rest
+            t = g.cpu(max(t, dispatcher[k]), node_receive)
+            load[k][w] -= 1
+            finished[k] += n
+            dispatcher[k] = node_fill(k, t)
+            if busy[k] is True:
+                maybe_answer(k, dispatcher[k])
+        else:  # "report": the driver takes a node's answer
+            (n,) = rest
+            driver = g.cpu(max(t, driver), c.receive_s)
+            g.driver_busy_s += c.receive_s
+            held[k] -= n
+            busy[k] = False
+            end = driver
+            driver = deal(driver)
+    return end
+
+
+# ---------------------------------------------------------------------------------- fitting
+def driver_work(dim: int, lam: int = 798, table: int = 20_000_000, repeats: int = 3) -> dict:
+    """What the driver does once a generation at θ of `dim` parameters, measured here: per
+    offspring, its seed, its message out and its score's back (pickled and unpickled); ray.put
+    of θ_t (a local Ray of one CPU); each strategy's ask + tell for `lam` offspring (the paper's
+    Canonical ES, μ = 50, and OpenAI ES); medians of `repeats`, seconds."""
+    import ray
+    from ray import cloudpickle
+
+    from es_ray.config import load_config
+    from es_ray.optimizers import make_optimizer
+    from es_ray.optimizers.lowrank import noise_of_run
+    from es_ray.optimizers.noise import Perturbation
+    from es_ray.play.protocol import NodeBatch, NodeReport, Offspring, Score
+    from es_ray.seeding import TRAIN_EPISODE, episode_seed
+
+    times = []
+    for _ in range(repeats):  # an offspring's seed and message, its score's message, as the driver makes them
+        t = time.perf_counter()
+        offspring = tuple(
+            Offspring(k, Perturbation(10**8 + k, 1), episode_seed(0, TRAIN_EPISODE, 1, k)) for k in range(lam)
+        )
+        cloudpickle.loads(cloudpickle.dumps(NodeBatch(1, None, offspring)))
+        scores = cloudpickle.loads(cloudpickle.dumps(NodeReport(tuple(Score(k, -1.0, 1, 1) for k in range(lam)))))
+        _ = {s.id: s for s in scores.scores}
+        times.append(time.perf_counter() - t)
+    per_offspring = statistics.median(times) / lam
+    noise_table = np.random.default_rng(0).standard_normal(table, dtype=np.float32)
+    theta = np.zeros(dim, np.float32)
+    out: dict = {"dim": dim, "lambda": lam, "per_offspring_s": per_offspring}
+    for name, sets in {"canonical": ["optimizer.mu=50"], "openai": []}.items():
+        cfg = load_config(None, [f"optimizer.name={name}", f"optimizer.lam={lam}", *sets]).optimizer
+        opt = make_optimizer(cfg, theta.copy(), noise_of_run(noise_table, [(dim,)], cfg.params))
+        rng, times = np.random.default_rng(1), []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            perturbations = opt.ask(rng)
+            opt.tell(perturbations, rng.standard_normal(len(perturbations)))
+            times.append(time.perf_counter() - t)
+        out[f"update_{name}_s"] = statistics.median(times)
+    ray.init(address="local", num_cpus=1, include_dashboard=False, logging_level="ERROR")  # a Ray of its own
+    try:
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            ref = ray.put(theta)
+            times.append(time.perf_counter() - t)
+            del ref
+        out["put_s"] = statistics.median(times)
+    finally:
+        ray.shutdown()
+    return out
+
+
+IDLE_PROCESS_CPU = 0.007  # CPU-s a second an idle Ray actor process burns (its own threads), measured here
+
+
+def on_harness_machine(costs: Costs, result: dict, cpus: int) -> Costs:
+    """`costs` on the harness's one machine: the driver and every dispatcher share its `cpus`,
+    and what is left of them after every Ray process's own idle threads (IDLE_PROCESS_CPU each:
+    the workers, the dispatchers, the driver) slows each step of theirs."""
+    processes = result["workers"] + 1 + _groups(result)
+    free = max(1.0 - processes * IDLE_PROCESS_CPU / cpus, 0.1)
+    return replace(costs, sender_cpus=cpus, sender_slowdown=1.0 / free)
+
+
+def _groups(result: dict) -> int:
+    """The node dispatchers a harness run had (none when the driver dealt)."""
+    if result["dispatch_mode"] != "per_node":
+        return 0
+    return len(dispatch_groups([(w, str(w // result["per_node"])) for w in range(result["workers"])]))
+
+
+def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
+    """Costs from harness results (es_ray.bench.scale --json), by least squares on the medians:
+    the driver's CPU-seconds a generation = fixed + a · its requests + b · the generation's wall
+    (each request's CPU split evenly between sending it and taking its answer; b is what Ray's
+    own threads in the driver's process burn a second, beside its main thread, so no step
+    waits for it); the dispatchers' CPU-seconds, less their idle CPU (IDLE_PROCESS_CPU each a
+    second), = a_node · the requests to workers. Half the harness's measured round trip is the
+    latency. What each offspring costs the driver comes from `driver_work`, not from here.
+    `sender_cpus`: as `Costs` (the harness's machine, when replaying it)."""
+    x = np.array([[1.0, r["median"]["driver_requests"], r["median"]["wall_s"]] for r in results])
+    y = np.array([r["median"]["driver_cpu_s"] for r in results])
+    fixed, per_request, background = np.linalg.lstsq(x, y, rcond=None)[0]
+    node = [r for r in results if r["dispatch_mode"] == "per_node"]
+    node_request = None
+    if node:
+        xs = np.array([r["median"]["worker_requests"] for r in node])
+        ys = np.array(
+            [r["median"]["dispatcher_cpu_s"] - IDLE_PROCESS_CPU * _groups(r) * r["median"]["wall_s"] for r in node]
+        )
+        node_request = float(xs @ ys / (xs @ xs))
+    latency = statistics.median(r.get("round_trip_s", 0.0) for r in results) / 2
+    return Costs(
+        send_s=float(per_request) / 2,
+        receive_s=float(per_request) / 2,
+        latency_s=latency,
+        fixed_s=max(float(fixed), 0.0),
+        driver_background=max(float(background), 0.0),
+        node_send_s=None if node_request is None else node_request / 2,
+        node_receive_s=None if node_request is None else node_request / 2,
+        sender_cpus=sender_cpus,
+    )
+
+
+def replay(result: dict, costs: Costs) -> float:
+    """The model's median wall time for one harness result, on its own durations."""
+    from es_ray.bench.sleeping import generation_durations
+
+    walls = [
+        simulate(
+            generation_durations(result["seed"], g["generation"], result["lambda"], result["distribution"]),
+            result["workers"],
+            result["per_node"],
+            result.get("dispatch_mode", "direct"),
+            result.get("chunk_size"),
+            costs,
+        )
+        for g in result["generations"]
+    ]
+    return statistics.median(walls)
+
+
+def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_node: int, generations: int = 5) -> dict:
+    """The fitted model at `workers`: wall, zero-cost makespan, bound, both efficiencies, the
+    driver's busy fraction; medians over `generations` draws of `spec`'s durations."""
+    from es_ray.bench.sleeping import episode_duration, oracle_bound
+
+    rows = []
+    for gen in range(generations):
+        d = np.array([episode_duration(10**6 * gen + k, **spec) for k in range(lam)])
+        run = simulate_detail(d, workers, per_node, mode, None, costs)
+        zero = simulate(d, workers, per_node, mode, None, Costs())
+        rows.append((run.wall_s, zero, oracle_bound(d, workers), run.driver_busy_s / run.wall_s, run.driver_requests))
+    wall, zero, bound, busy, requests = (statistics.median(r[i] for r in rows) for i in range(5))
+    return {
+        "workers": workers,
+        "lambda": lam,
+        "dispatch": mode,
+        "wall_s": wall,
+        "zero_cost_makespan_s": zero,
+        "bound_s": bound,
+        "framework_efficiency": zero / wall,
+        "scheduling_efficiency": bound / zero,
+        "driver_busy_fraction": busy,
+        "driver_requests": requests,
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m es_ray.bench.model", description=__doc__.split("\n\n")[0])
+    p.add_argument("--fit", nargs="+", required=True, help="harness results (es_ray.bench.scale --json)")
+    p.add_argument("--predict", type=int, nargs="*", default=[400, 1440, 8192], help="W to predict")
+    p.add_argument(
+        "--recorded",
+        nargs="+",
+        default=[str(DATA / "pong_early.json"), str(DATA / "qbert_early.json")],
+        help="episode times for the predictions",
+    )
+    p.add_argument("--dim", type=int, default=NATURE_PARAMS, help="θ's parameters in the predictions")
+    p.add_argument("--gbit", type=float, default=25.0, help="network bandwidth, Gbit/s, for θ's fetch")
+    p.add_argument("--per-node", type=int, default=72, help="workers a node in the predictions")
+    p.add_argument(
+        "--strategy", default="canonical", choices=["canonical", "openai"], help="whose update the driver makes"
+    )
+    p.add_argument("--json", help="write the fit, the replays and the predictions here")
+    p.add_argument("--plot", help="draw framework efficiency against W here (a .png)")
+    args = p.parse_args(argv)
+    results = [r for f in args.fit for r in json.loads(Path(f).read_text()) if not r.get("faults")]
+    cpus = results[0].get("machine_cpus") or os.cpu_count()
+    work = driver_work(args.dim)
+    print(f"the driver's own work, measured: {work}")
+    costs = replace(fit(results), per_offspring_s=work["per_offspring_s"])
+    print(f"fitted from {len(results)} runs: {costs}")
+    out = {"costs": asdict(costs), "replays": [], "predictions": [], "saturation": []}
+    for r in results:  # on the harness's machine: the driver and dispatchers share its CPUs
+        model, wall = replay(r, on_harness_machine(costs, r, cpus)), r["median"]["wall_s"]
+        row = {k: r[k] for k in ("workers", "lambda", "nodes", "dispatch_mode", "distribution")}
+        out["replays"].append({**row, "measured_s": wall, "model_s": model, "error": model / wall - 1})
+        print(
+            f"  W = {r['workers']:4d} λ = {r['lambda']:4d} {r['nodes']} nodes {r['dispatch_mode']:8s}: "
+            f"measured {wall:.2f} s, model {model:.2f} s ({100 * (model / wall - 1):+.0f} %)"
+        )
+    # At Atari's θ: each node fetches 4·d bytes, and the driver puts θ_t and updates it at d
+    out["driver_work"] = work
+    extra = work["put_s"] + work[f"update_{args.strategy}_s"]
+    atari = replace(costs, fetch_s=4 * args.dim / (args.gbit * 1e9 / 8), fixed_s=costs.fixed_s + extra)
+    out["prediction_costs"] = asdict(atari)
+    for recorded in args.recorded:
+        for w in args.predict:
+            for lam in (2 * w, 798):
+                for mode in ("direct", "per_node"):
+                    row = predict(w, lam, mode, atari, {"recorded": recorded}, args.per_node)
+                    out["predictions"].append(
+                        {**row, "recorded": Path(recorded).name, "per_node": args.per_node, "strategy": args.strategy}
+                    )
+                    print(
+                        f"  {Path(recorded).stem}: W = {w:5d} λ = {lam:5d} {mode:8s}: wall {row['wall_s']:.2f} s, "
+                        f"framework efficiency {row['framework_efficiency']:.3f}, "
+                        f"scheduling {row['scheduling_efficiency']:.2f}, "
+                        f"driver busy {100 * row['driver_busy_fraction']:.1f} %"
+                    )
+    for recorded in args.recorded:
+        for mode in ("direct", "per_node"):
+            w = saturation(mode, atari, {"recorded": recorded}, args.per_node)
+            out["saturation"].append({"recorded": Path(recorded).name, "dispatch": mode, "workers": w})
+            print(f"  {Path(recorded).stem} {mode:8s}: the driver saturates at W = {w} (λ = 2W)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    if args.plot:
+        plot(out, results, args.plot)
+    return 0
+
+
+def saturation(mode: str, costs: Costs, spec: dict, per_node: int, largest: int = 2**17) -> int | None:
+    """The smallest W (a power of two from 64, λ = 2W) at which the driver is busy for as long
+    as the episodes take (its busy time ≥ the zero-cost makespan): past it the driver, not the
+    workers, sets the pace. None: not up to `largest`."""
+    from es_ray.bench.sleeping import episode_duration
+
+    w = 64
+    while w <= largest:
+        d = np.array([episode_duration(k, **spec) for k in range(2 * w)])
+        run = simulate_detail(d, w, per_node, mode, None, costs)
+        if run.driver_busy_s >= simulate(d, w, per_node, mode, None, Costs()):
+            return w
+        w *= 2
+    return None
+
+
+def osdi_2018_efficiency(workers: float, base: int = 256) -> float:
+    """Ray's ES in Moritz et al. 2018 (§5.3.1) as an efficiency against the ideal: about 1.6×
+    per doubling of cores instead of 2×, counted from `base` cores (the smallest of its figure)."""
+    return (OSDI_2018_PER_DOUBLING / 2) ** max(np.log2(workers / base), 0.0)
+
+
+def plot(out: dict, results: Sequence[dict], path: str) -> None:
+    """Framework efficiency against W (log axis): the harness's points, the model's predictions
+    (λ = 2W, each recorded distribution), the ideal and the OSDI 2018 curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    span = [8, max([p["workers"] for p in out["predictions"]] + [r["workers"] for r in results])]
+    ax.plot(span, [1, 1], color="black", lw=1, label="ideal")
+    xs = np.geomspace(256, span[1], 20)
+    ax.plot(
+        xs, [osdi_2018_efficiency(x) for x in xs], color="grey", ls=":", label="Ray ES, OSDI 2018 (1.6× a doubling)"
+    )
+    style = {
+        "direct": ("tab:red", "o", "driver deals (before)"),
+        "per_node": ("tab:blue", "s", "node dispatchers (after)"),
+    }
+    for mode, (color, marker, name) in style.items():
+        measured = sorted(
+            (r["workers"], r["median"]["framework_efficiency"])
+            for r in results
+            if r["dispatch_mode"] == mode and r["lambda"] == 2 * r["workers"]
+        )
+        if measured:
+            ax.plot(
+                *zip(*measured, strict=True),
+                marker=marker,
+                color=color,
+                ls="none",
+                label=f"{name}: measured here (λ = 2W)",
+            )
+        for recorded, ls in zip(sorted({p["recorded"] for p in out["predictions"]}), ("-", "--"), strict=False):
+            pred = sorted(
+                (p["workers"], p["framework_efficiency"])
+                for p in out["predictions"]
+                if p["dispatch"] == mode and p["recorded"] == recorded and p["lambda"] == 2 * p["workers"]
+            )
+            if pred:
+                ax.plot(
+                    *zip(*pred, strict=True), color=color, ls=ls, label=f"{name}: model, {Path(recorded).stem} (λ = 2W)"
+                )
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("workers W")
+    ax.set_ylabel("framework efficiency (zero-cost makespan / wall)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

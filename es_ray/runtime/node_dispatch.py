@@ -1,0 +1,130 @@
+"""Per-node dispatch: `NodeDispatcher` actors on each node (one for each WORKERS_PER_DISPATCHER
+workers there) deal that node's share of a generation to the node's own workers, so that the
+driver's requests grow with the nodes, not with λ (`workers.dispatch: per_node`;
+es_ray.runtime.pool decides when).
+
+The driver hands a dispatcher batches of offspring (`NodeBatch`), each sized by
+es_ray.runtime.dealing.batch_size: at first enough to fill every slot of its workers, later a
+share of what is left in proportion to its workers, with the chunk size the driver's own
+factoring would give now. The dispatcher cuts a batch into chunks of that size, keeps up to
+IN_FLIGHT_PER_WORKER chunks on each worker, and answers (`NodeReport`, every score finished
+since its last answer) as soon as
+
+- its queue is empty while a worker has a free slot and the driver has more to hand out, or
+- the driver has nothing more and everything the node holds is scored, or
+- a worker was lost (it died, was restarted by Ray, or ran past workers.timeout_s): its chunk
+  goes back to the node's queue, and the driver brings the worker back (attach, ping) on
+  whichever node Ray restarts it. A node left with no workers hands its offspring back.
+
+A node that dies takes its dispatcher with it: the driver hands the node's unscored offspring
+out again elsewhere. Scores depend on the offspring alone, never on who played them, so θ does
+not depend on any of this.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import ray
+from ray.exceptions import RayActorError, RayTaskError
+
+from es_ray.play.protocol import NodeBatch, NodeReport, Offspring, Score, Task
+from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, chunk_sizes, hungry
+from es_ray.runtime.worker import NotAttached
+
+
+@ray.remote(num_cpus=0, max_restarts=0)
+class NodeDispatcher:
+    """Deals one node's batches to its workers; one `take` at a time (the driver waits for the
+    answer before it sends the next), so the actor needs no lock."""
+
+    def __init__(self, timeout_s: float | None):
+        self.timeout_s = timeout_s
+        self.members: dict[int, object] = {}  # pool index -> Worker handle
+        self.load: dict[int, int] = {}  # chunks each member holds
+        self.queue: deque[Task] = deque()
+        self.inflight: dict = {}  # ref -> (member, task, submit time)
+        self.finished: list[Score] = []
+        self.lost: list[tuple[int, str]] = []  # (member, what happened), since the last answer
+        self.requests = 0  # tasks sent to workers, since the last answer
+
+    def take(self, batch: NodeBatch) -> NodeReport:
+        for w in batch.left:
+            self.members.pop(w, None)
+            self.load.pop(w, None)
+        for w, handle in batch.joined:
+            self.members[w], self.load[w] = handle, 0
+        offspring = batch.offspring
+        start = 0
+        for size in chunk_sizes(len(offspring), max(len(self.members), 1), batch.chunk_size) if offspring else ():
+            chunk = offspring[start : start + size]
+            start += size
+            self.queue.append(
+                Task(batch.generation, batch.search, chunk, batch.policy_state, batch.training, batch.behaviour)
+            )
+        while True:
+            self._fill()
+            if self.lost or not self.members:
+                break
+            if batch.more and hungry(len(self.queue), list(self.load.values())):
+                break
+            if not batch.more and not self.queue and not self.inflight:
+                break
+            self._collect()
+        returned: tuple[Offspring, ...] = ()
+        if not self.members:  # nobody left here to play them: the driver deals them elsewhere
+            returned = tuple(o for task in self.queue for o in task.offspring)
+            self.queue.clear()
+        report = NodeReport(tuple(self.finished), returned, tuple(self.lost), self.requests)
+        self.finished, self.lost, self.requests = [], [], 0
+        return report
+
+    def _fill(self) -> None:
+        # Breadth first, as the pool deals: every free member gets a chunk before any its second.
+        for depth in range(IN_FLIGHT_PER_WORKER):
+            for w, handle in self.members.items():
+                if self.queue and self.load[w] <= depth:
+                    task = self.queue.popleft()
+                    self.inflight[handle.evaluate.remote(task)] = (w, task, time.time())
+                    self.load[w] += 1
+                    self.requests += 1
+
+    def _drop(self, w: int, why: str) -> None:
+        """Member `w` is out: its chunks go back to the front of the queue."""
+        for ref in [r for r, (x, _, _) in self.inflight.items() if x == w]:
+            self.queue.appendleft(self.inflight.pop(ref)[1])
+        self.members.pop(w, None)
+        self.load.pop(w, None)
+        self.lost.append((w, why))
+
+    def _collect(self) -> None:
+        """Wait for at least one answer (or a timeout), and take every one that is in."""
+        refs = list(self.inflight)
+        ready, _ = ray.wait(refs, num_returns=1, timeout=1.0 if self.timeout_s else None)
+        if ready:
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+        for ref in ready:
+            if ref not in self.inflight:  # its member was dropped by an earlier answer of this batch
+                continue
+            w, task, _ = self.inflight[ref]
+            try:
+                result = ray.get(ref)
+            except RayActorError as exc:
+                self._drop(w, f"died in generation {task.generation} ({type(exc).__name__})")
+                continue
+            except RayTaskError as exc:
+                cause = exc.as_instanceof_cause()
+                if not isinstance(cause, NotAttached):
+                    raise cause from None  # an environment that keeps raising: the run stops
+                self._drop(w, "was restarted by Ray")
+                continue
+            del self.inflight[ref]
+            if w in self.load:  # not moved to another group meanwhile (its scores count all the same)
+                self.load[w] -= 1
+            self.finished.extend(result.scores)
+        if self.timeout_s:
+            now = time.time()
+            for w in {w for w, _, t0 in self.inflight.values() if now - t0 > self.timeout_s}:
+                ray.kill(self.members[w], no_restart=False)
+                self._drop(w, f"exceeded workers.timeout_s = {self.timeout_s:g} s")

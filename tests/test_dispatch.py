@@ -1,0 +1,203 @@
+"""Dealing a generation: by the driver or through node dispatchers (`workers.dispatch`).
+
+The dealing's arithmetic (es_ray.runtime.dealing) and the model of a generation
+(es_ray.bench.model) run in the fast tier. On a 4-node `cluster_utils` cluster, θ dealt through
+node dispatchers equals θ of one worker dealt by the driver, for Canonical ES and OpenAI ES;
+and with a tenth of the workers killed and one whole node removed in the middle of generations,
+every generation completes and θ equals a run without faults.
+"""
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from es_ray.bench.model import Costs, simulate, simulate_detail
+from es_ray.bench.scale import node_of_pid
+from es_ray.bench.sleeping import oracle_bound, zero_cost_makespan
+from es_ray.config import load_config
+from es_ray.runtime.dealing import (
+    IN_FLIGHT_PER_WORKER,
+    WORKERS_PER_DISPATCHER,
+    batch_size,
+    chunk_sizes,
+    dispatch_groups,
+    hungry,
+)
+from es_ray.runtime.pool import PER_NODE_FROM, dispatch_mode
+from tests.helpers import quiet, small_cartpole_overrides
+
+
+@pytest.mark.unit
+def test_batch_size_fills_a_node_first_then_shares_what_is_left():
+    # a node of 16 of 400 workers holding nothing: its 32 slots, though its share of 798 is 16
+    assert batch_size(798, 16, 400, held=0) == 32
+    # of 64 workers on 4 nodes, λ = 798: half the node's share (798 · 16 / 64 / 2 = 99.75)
+    assert batch_size(798, 16, 64, held=0) == 100
+    assert batch_size(10, 16, 64, held=0) == 3  # its share of what is left: 10 · 16 / 64
+    assert batch_size(1, 16, 64, held=0) == 1
+    assert batch_size(3, 16, 64, held=40) == 1  # at least one
+    assert not hungry(1, [0, 0]) and hungry(0, [2, 1]) and not hungry(0, [2, 2])
+
+
+@pytest.mark.unit
+def test_dispatch_groups_split_a_node_into_groups_of_at_most_sixteen_in_index_order():
+    members = [(w, "a" if w < 40 else "b") for w in range(45)][::-1]  # any order in, index order out
+    groups = dispatch_groups(members)
+    assert list(groups) == [("a", 0), ("a", 1), ("a", 2), ("b", 0)]
+    assert groups[("a", 0)] == list(range(16)) and groups[("a", 2)] == list(range(32, 40))
+    assert groups[("b", 0)] == list(range(40, 45))
+    assert max(map(len, groups.values())) == WORKERS_PER_DISPATCHER
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("workers,lam,chunk", [(8, 16, None), (64, 128, None), (64, 798, None), (5, 37, 3)])
+def test_the_model_with_no_costs_is_the_harness_zero_cost_makespan(workers, lam, chunk):
+    d = np.random.default_rng(workers + lam).lognormal(np.log(0.5), 0.5, lam)
+    assert simulate(d, workers, 16, "direct", chunk) == zero_cost_makespan(
+        d, chunk_sizes(lam, workers, chunk), workers, IN_FLIGHT_PER_WORKER
+    )
+    per_node = simulate_detail(d, workers, 16, "per_node", chunk)
+    assert per_node.wall_s >= oracle_bound(d, workers) - 1e-12
+    # each batch is cut on its own, so a node sends at least the chunks the driver would
+    assert per_node.worker_requests >= len(chunk_sizes(lam, workers, chunk))
+    nodes = -(-workers // 16)
+    assert per_node.driver_requests <= nodes * (np.log2(lam) + 2)  # a few takes a node, growing as log λ
+
+
+@pytest.mark.unit
+def test_the_model_charges_the_driver_serially_per_request():
+    # 100 single-candidate chunks of 1 s on 100 workers: the driver sends one after the other, so
+    # the last one starts 100 sends in; each answer then costs it `receive_s`, serially too
+    d, c = np.ones(100), Costs(send_s=0.01, receive_s=0.002)
+    direct = simulate_detail(d, 100, 100, "direct", 1, c)
+    assert direct.driver_requests == 100 and direct.wall_s == pytest.approx(100 * 0.01 + 1 + 0.002, abs=1e-9)
+    assert direct.driver_busy_s == pytest.approx(100 * 0.012)
+    # through 10 node dispatchers of 10 workers each, the sends are spread over them: one batch
+    # of 10 to each node, and 10 sends on each node, the nodes in parallel
+    per_node = simulate_detail(d, 100, 10, "per_node", 1, c)
+    assert per_node.driver_requests == 10 and per_node.worker_requests == 100
+    assert per_node.wall_s < 1 + 10 * 0.01 + 10 * 0.01 + 0.1
+
+
+@pytest.mark.unit
+def test_dispatch_mode_auto_goes_per_node_from_a_number_of_workers():
+    assert dispatch_mode("auto", PER_NODE_FROM - 1) == "direct"
+    assert dispatch_mode("auto", PER_NODE_FROM) == "per_node"
+    assert dispatch_mode("direct", 1000) == "direct" and dispatch_mode("per_node", 1) == "per_node"
+    with pytest.raises(Exception, match="workers.dispatch"):
+        load_config(None, ["workers.dispatch=tree"])
+
+
+def _four_nodes(cpus: int = 2):
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    nodes = [cluster.add_node(num_cpus=cpus) for _ in range(4)]
+    cluster.wait_for_nodes()
+    return cluster, nodes
+
+
+def _run(overrides, out, address=None, callbacks=()):
+    import ray
+
+    from es_ray.api import train
+
+    try:
+        return train(
+            "configs/cartpole.yaml", overrides=overrides, out=out, address=address, callbacks=callbacks, echo=quiet
+        )
+    finally:
+        ray.shutdown()
+
+
+STRATEGIES = {
+    "canonical": {"optimizer.name": "canonical", "optimizer.lam": 24, "optimizer.mu": 6},
+    "openai": {"optimizer.name": "openai", "optimizer.lam": 24},
+}
+
+
+def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray, tmp_path):
+    base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None, "eval.episodes": 0}
+    alone = {
+        name: _run({**base, **sets, "workers.num": 1, "workers.dispatch": "direct"}, tmp_path / f"{name}-1")
+        for name, sets in STRATEGIES.items()
+    }
+    cluster, _ = _four_nodes()
+    try:
+        for name, sets in STRATEGIES.items():
+            run = _run(
+                {**base, **sets, "workers.num": 8, "workers.dispatch": "per_node"}, tmp_path / name, cluster.address
+            )
+            nodes = {w["node_id"] for w in json.loads((run.path / "run.json").read_text())["workers"]}
+            assert len(nodes) == 4, name  # two workers on each node, a dispatcher each
+            assert np.array_equal(run.theta, alone[name].theta), name
+            rows = run.metrics
+            assert all(r["worker_requests"] == 24 and r["requests"] < r["worker_requests"] for r in rows), rows
+    finally:
+        cluster.shutdown()
+
+
+def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(no_ray, tmp_path):
+    """10 workers on 4 nodes of 3 CPUs (2 spare), through node dispatchers: in generation 1
+    one worker is killed, in generation 3 one whole node is removed (its 3 workers restart on
+    the spare CPUs, or the others play without them); each generation is scored in full."""
+    import os
+    import signal
+
+    spec = {"median": 0.15, "sigma": 0.3}
+    sets = {
+        "seed": 3,
+        "objective.function": "es_ray.bench.sleeping:sleep_episode",
+        "objective.dim": 20,
+        "objective.kwargs": spec,
+        "optimizer.name": "canonical",
+        "optimizer.lam": 40,
+        "optimizer.mu": 10,
+        "optimizer.sigma": 0.1,
+        "workers.num": 10,
+        "workers.dispatch": "per_node",
+        "eval.episodes": 0,
+        "noise.size": 100_000,
+        "checkpoint.every": None,
+        "stop.generations": 6,
+        "stop.eval_return": None,
+    }
+    clean = _run({**sets, "workers.dispatch": "direct", "workers.num": 1}, tmp_path / "clean")
+    cluster, nodes = _four_nodes(cpus=3)
+    events: list[str] = []
+    faults: list[str] = []
+    out = tmp_path / "faulty"
+
+    def inject(row):
+        info = json.loads((out / "run.json").read_text())
+        gen = row["generation"] + 1  # the generation about to start
+        events.extend(row.get("events", ()))
+        if gen not in (1, 3):
+            return
+
+        def later():
+            time.sleep(0.2)  # into the generation
+            if gen == 1:
+                os.kill(info["workers"][0]["pid"], signal.SIGKILL)
+                faults.append("worker")
+            else:
+                driver_node = node_of_pid(info["driver_pid"], cluster)
+                doomed = next(n for n in nodes if n.node_id != driver_node and n in cluster.worker_nodes)
+                cluster.remove_node(doomed)
+                faults.append("node")
+
+        threading.Thread(target=later, daemon=True).start()
+
+    try:
+        run = _run(sets, out, cluster.address, callbacks=[inject])
+    finally:
+        cluster.shutdown()
+    assert faults == ["worker", "node"]
+    assert [r["generation"] for r in run.metrics] == list(range(6))
+    assert all(r["episodes"] == 40 for r in run.metrics)
+    assert any("worker" in e and "died" in e for e in events), events
+    assert any("dispatcher of node" in e for e in events), events
+    assert np.array_equal(run.theta, clean.theta)
