@@ -10,7 +10,8 @@ noise table and failure handling) whose candidates sleep (es_ray.bench.sleeping)
 --lam is given, once for each `workers.dispatch` of --dispatch, in turn. Per measured generation
 (the first is the warm-up, not counted):
 
-- wall: the generation as the caller sees it, row to row;
+- wall: the generation as the caller sees it, from the end of one row's callback (the harness's
+  own, `observe_s`) to the next row;
 - zero-cost makespan: the same durations dealt by the same policy with no framework cost
   (es_ray.bench.model with every cost zero);
 - bound: max(Σ durations / W, the longest);
@@ -196,6 +197,7 @@ def measure(
     struck: list[str] = []
 
     def observe(row):
+        now = time.perf_counter()  # the row is in: the generation ended
         info = json.loads((out / "run.json").read_text())
         events.extend(row.get("events", ()))
         if faults:
@@ -204,7 +206,7 @@ def measure(
         cpu = driver.cpu_times()
         marks.append(
             {
-                "t": time.perf_counter(),
+                "t": now,
                 "driver_cpu": cpu.user + cpu.system,
                 "dispatcher_cpu": _dispatcher_cpu(),
                 "generation": row["generation"],
@@ -218,6 +220,7 @@ def measure(
                     memory.append(psutil.Process(w["pid"]).memory_full_info().uss / 2**20)
                 except psutil.Error:
                     pass
+        marks[-1]["t_end"] = time.perf_counter()  # the next generation starts once this returns
 
     t0 = time.perf_counter()
     try:
@@ -253,7 +256,7 @@ def measure(
     for before, after in zip(marks, marks[1:], strict=False):
         g = after["generation"]
         durations = generation_durations(result, g)
-        wall = after["t"] - before["t"]
+        wall = after["t"] - before["t_end"]  # this callback's own time is no part of a generation
         zero = simulate(durations, workers, per_node, mode, None, Costs())
         bound = oracle_bound(durations, workers)
         out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
@@ -266,6 +269,7 @@ def measure(
                 "bound_s": bound,
                 "framework_efficiency": zero / wall,
                 "scheduling_efficiency": bound / zero,
+                "observe_s": before["t_end"] - before["t"],
                 "driver_cpu_s": after["driver_cpu"] - before["driver_cpu"],
                 "dispatcher_cpu_s": after["dispatcher_cpu"] - before["dispatcher_cpu"],
                 "driver_requests": after["requests"],
