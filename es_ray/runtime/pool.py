@@ -159,6 +159,7 @@ class WorkerPool:
         # A member whose process died is out until Ray has restarted it and it answers a ping:
         # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
         self.available = [True] * len(self.members)
+        self.membership = 0  # counts changes of `available`: the node groups are made again after one
         self.pings: dict = {}  # ping ref -> member index
         self.refs, self.starting, self.infos = None, [], []
         self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
@@ -300,9 +301,13 @@ class WorkerPool:
         held: dict[tuple, dict[int, Offspring]] = {}  # group -> its unscored offspring
         calls: dict = {}  # ref of a take -> group
         results: dict[int, Score] = {}
+        grouped: list = [None, {}]  # (the membership they were made for, the groups)
 
         def deal() -> None:
-            groups = dispatch_groups([(w, self.infos[w].node_id) for w in members if self.available[w]])
+            if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
+                available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
+                grouped[:] = [self.membership, dispatch_groups(available)]
+            groups = grouped[1]
             total, left, busy = sum(map(len, groups.values())), len(pending), set(calls.values())
             # Chunks as the driver would cut them now (dealing.chunk_sizes' factoring), whichever
             # group takes them; `more`: whether anything is left once this round is dealt.
@@ -426,6 +431,7 @@ class WorkerPool:
 
     def lost(self, w: int) -> None:
         self.available[w] = False
+        self.membership += 1
         self.pings[self.members[w].attach.remote(self.refs, self.config, w)] = w  # answers once restarted and attached
 
     def _answer_ping(self, ref) -> None:
@@ -445,6 +451,7 @@ class WorkerPool:
             if line is not None:
                 self.say(f"warning: {self.names[w]} rejoined where {line}; θ now depends on placement")
         self.available[w] = True
+        self.membership += 1
         self.say(f"{self.names[w]} rejoined (pid {info.pid}, node {info.node_id[:12]})")
 
     def collect_pings(self, timeout: float) -> None:
