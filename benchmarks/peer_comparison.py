@@ -11,7 +11,15 @@ Each run is a fresh process on a Ray of its own, with nothing else running (the 
 cores are the budget): es_ray ARS with configs/mujoco/<env>_ars.yaml (the ARS paper's
 hyperparameters), es_ray PGPE with configs/mujoco/<env>.yaml, EvoTorch's PGPE (ClipUp, the
 same hyperparameters as es_ray's PGPE config, a linear policy with observation normalisation,
-2 Ray actors). Runs are seeded 0 … seeds − 1; a finished run (its JSON exists) is not run again,
+2 Ray actors).
+
+Every system trains on the same reward: the survival-bonus shift that the environment's ARS
+config takes out of each step (`env.reward_shift`, 1 on Hopper) is given to es_ray's PGPE as
+`env.reward_shift` and to EvoTorch as `GymNE(decrease_rewards_by=…)`; `--raw-reward` trains every
+system on the environment's own reward instead. The report names the reward each run trained
+on; the curves and the evaluation are on the environment's own rewards for all.
+
+Runs are seeded 0 … seeds − 1; a finished run (its JSON exists) is not run again,
 so an interrupted comparison goes on where it stopped. Every final policy then plays the same
 10 evaluation episodes, reset with seeds 10,000 … 10,009, full 1,000-step cap, no exploration
 noise; uniform random actions on the same seeds are the 0 of the normalised score, the ARS
@@ -51,6 +59,17 @@ def config_path(env_id: str, system: str) -> Path:
     return ROOT / "configs" / "mujoco" / (f"{name}_ars.yaml" if system == "ars" else f"{name}.yaml")
 
 
+def training_shift(env_id: str) -> float:
+    """The reward shift the environment's ARS config trains on (its survival bonus per step)."""
+    from es_ray.config import load_config
+
+    return float(load_config(config_path(env_id, "ars")).env.reward_shift)
+
+
+def reward_name(shift: float) -> str:
+    return "the environment's own reward" if not shift else f"the reward less {shift:g} a step (ARS's shift)"
+
+
 def play(env_id: str, act, seeds) -> list[float]:
     """Returns of `act` (observation → action) on `env_id` reset with each seed."""
     import gymnasium as gym
@@ -74,13 +93,19 @@ def steps_to(curve: list[dict], threshold: float, key: str = "steps") -> int | N
 
 
 # ---------------------------------------------------------------------------- es_ray runs
-def run_es_ray(env_id: str, system: str, seed: int, budget: float, out: Path) -> dict:
+def es_ray_command(env_id: str, system: str, seed: int, budget: float, run_dir: Path, shift: float) -> list[str]:
+    """`python -m es_ray.run` for one run, training on the reward less `shift` a step."""
+    sets = [f"seed={seed}", f"stop.time_s={budget}", "stop.generations=null", f"env.id={env_id}"]
+    sets.append(f"env.reward_shift={shift:g}")
+    command = [sys.executable, "-m", "es_ray.run", "--config", str(config_path(env_id, system)), "--out", str(run_dir)]
+    return command + [a for s in sets for a in ("--set", s)]
+
+
+def run_es_ray(env_id: str, system: str, seed: int, budget: float, out: Path, shift: float) -> dict:
     import es_ray
 
     run_dir = out / f"{system}_s{seed}_run"
-    sets = [f"seed={seed}", f"stop.time_s={budget}", "stop.generations=null", f"env.id={env_id}"]
-    command = [sys.executable, "-m", "es_ray.run", "--config", str(config_path(env_id, system)), "--out", str(run_dir)]
-    command += [a for s in sets for a in ("--set", s)]
+    command = es_ray_command(env_id, system, seed, budget, run_dir, shift)
     print(" ".join(command), flush=True)
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
     policy = es_ray.load_policy(run_dir)  # greedy: no action noise outside training
@@ -107,7 +132,7 @@ def es_ray_curve(run_dir: Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------- EvoTorch runs
-def run_evotorch(env_id: str, seed: int, budget: float, out: Path) -> dict:
+def run_evotorch(env_id: str, seed: int, budget: float, out: Path, shift: float) -> dict:
     """In a process of its own (EvoTorch starts its own Ray)."""
     args = [
         sys.executable,
@@ -117,19 +142,33 @@ def run_evotorch(env_id: str, seed: int, budget: float, out: Path) -> dict:
         str(budget),
         str(seed),
         str(out / f"evotorch_s{seed}_run.json"),
+        repr(shift),
     ]
     print(" ".join(args), flush=True)
     subprocess.run(args, check=True, cwd=ROOT)
     return json.loads((out / f"evotorch_s{seed}_run.json").read_text())
 
 
-def evotorch_child(env_id: str, budget: float, seed: int, out: str) -> None:
+def evotorch_problem(env_id: str, shift: float, num_actors: int | None = 2):
+    """EvoTorch's problem for `env_id`: a linear policy with observation normalisation, trained
+    on the reward less `shift` a step (EvoTorch's `decrease_rewards_by`)."""
+    from evotorch.neuroevolution import GymNE
+
+    return GymNE(
+        env=env_id,
+        network="Linear(obs_length, act_length)",
+        observation_normalization=True,
+        num_actors=num_actors,
+        decrease_rewards_by=shift,
+    )
+
+
+def evotorch_child(env_id: str, budget: float, seed: int, out: str, shift: float) -> None:
     import logging
 
     import ray
     import torch
     from evotorch.algorithms import PGPE
-    from evotorch.neuroevolution import GymNE
 
     from es_ray.config import load_config
 
@@ -138,7 +177,7 @@ def evotorch_child(env_id: str, budget: float, seed: int, out: str) -> None:
     # /tmp/ray/ray_current_cluster names, which may be long gone (it then waits for it forever).
     ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
     torch.manual_seed(seed)
-    problem = GymNE(env=env_id, network="Linear(obs_length, act_length)", observation_normalization=True, num_actors=2)
+    problem = evotorch_problem(env_id, shift)
     searcher = PGPE(
         problem,
         popsize=p.lam,
@@ -149,11 +188,16 @@ def evotorch_child(env_id: str, budget: float, seed: int, out: str) -> None:
         optimizer_config={"max_speed": p.max_speed, "momentum": p.momentum},
         radius_init=p.radius_init,
     )
-    t0, curve = time.time(), []
+    t0, curve, steps_before, episodes_before = time.time(), [], 0, 0
     while time.time() - t0 < budget:
         searcher.step()
         steps = int(searcher.status.get("total_interaction_count", 0))
-        curve.append({"steps": steps, "time_s": time.time() - t0, "train_mean": float(searcher.status["mean_eval"])})
+        episodes = int(searcher.status.get("total_episode_count", 0))
+        # mean_eval is on the reward it trained on; the curve, as es_ray's, on the environment's own
+        length = (steps - steps_before) / max(episodes - episodes_before, 1)
+        mean = float(searcher.status["mean_eval"]) + shift * length
+        curve.append({"steps": steps, "episodes": episodes, "time_s": time.time() - t0, "train_mean": mean})
+        steps_before, episodes_before = steps, episodes
     policy = problem.to_policy(searcher.status["center"])  # with its observation normaliser
 
     def act(obs):
@@ -209,6 +253,10 @@ def report(env_id: str, out: Path, systems: list[str], reps: int) -> str:
         "",
         aggregate.report(suite, reps, max(1000, reps // 10), seed=0, reference=f"threshold {threshold}"),
         "",
+        "Training reward of each system's runs (evaluation: the environment's own reward, for all):",
+        "",
+        *[f"- {LABELS[s]}: {trained_on(out, p)}" for s, p in runs.items() if p],
+        "",
         f"Environment steps until the population's mean training return first reached {threshold}:",
         "",
     ]
@@ -223,6 +271,23 @@ def report(env_id: str, out: Path, systems: list[str], reps: int) -> str:
         lines.append(f"- {LABELS[system]}: " + ", ".join(reached))
     plot_curves(out, runs)
     return "\n".join(lines)
+
+
+def trained_on(out: Path, paths: list[Path]) -> str:
+    """The reward these runs trained on, from each run's own record (a run without one: the
+    comparison's older form, where only ARS's config took a shift)."""
+    names = []
+    for path in paths:
+        result = json.loads(path.read_text())
+        shift = result.get("train_reward_shift")
+        if shift is None:  # recorded before every system got the same shift: es_ray's config says
+            run_dir = out / f"{path.stem}_run"
+            if (run_dir / "config.yaml").exists():
+                import yaml
+
+                shift = float(yaml.safe_load((run_dir / "config.yaml").read_text())["env"].get("reward_shift") or 0.0)
+        names.append("unknown (not recorded)" if shift is None else reward_name(shift))
+    return ", ".join(sorted(set(names)))
 
 
 def plot_curves(out: Path, runs: dict) -> None:
@@ -254,8 +319,8 @@ def plot_curves(out: Path, runs: dict) -> None:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--evotorch-run"]:
-        env_id, budget, seed, out = argv[1:5]
-        evotorch_child(env_id, float(budget), int(seed), out)
+        env_id, budget, seed, out, shift = argv[1:6]
+        evotorch_child(env_id, float(budget), int(seed), out, float(shift))
         return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", required=True, choices=[f"{t}-v5" for t in THRESHOLDS])
@@ -265,6 +330,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--reps", type=int, default=50_000, help="bootstrap replications")
     p.add_argument("--report-only", action="store_true", help="report the runs already under --out")
+    p.add_argument(
+        "--raw-reward",
+        action="store_true",
+        help="train every system on the environment's own reward (default: on the ARS config's shift, all alike)",
+    )
     args = p.parse_args(argv)
     systems = [s for s in args.systems.split(",") if s]
     unknown = [s for s in systems if s not in SYSTEMS]
@@ -273,6 +343,7 @@ def main(argv=None) -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     threshold = THRESHOLDS[task(args.env)]
+    shift = 0.0 if args.raw_reward else training_shift(args.env)
     if not args.report_only:
         random_file = args.out / "random.json"
         if not random_file.exists():
@@ -288,10 +359,11 @@ def main(argv=None) -> int:
                     continue
                 t0 = time.time()
                 if system == "evotorch":
-                    result = run_evotorch(args.env, seed, args.budget, args.out)
+                    result = run_evotorch(args.env, seed, args.budget, args.out, shift)
                 else:
-                    result = run_es_ray(args.env, system, seed, args.budget, args.out)
+                    result = run_es_ray(args.env, system, seed, args.budget, args.out, shift)
                 result.update(system=system, seed=seed, env=args.env, budget_s=args.budget, wall_s=time.time() - t0)
+                result["train_reward_shift"] = shift
                 result["steps_to_threshold"] = steps_to(result["curve"], threshold)
                 path.write_text(json.dumps(result, indent=1))
                 mean = np.mean(result["eval_returns"])

@@ -10,12 +10,13 @@ every generation completes and θ equals a run without faults.
 import json
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from es_ray.bench.model import Costs, simulate, simulate_detail
-from es_ray.bench.scale import node_of_pid
+from es_ray.bench.model import IDLE_PROCESS_CPU, Costs, fit, simulate, simulate_detail
+from es_ray.bench.scale import node_of_pid, socket_bytes
 from es_ray.bench.sleeping import oracle_bound, zero_cost_makespan
 from es_ray.config import load_config
 from es_ray.runtime.dealing import (
@@ -83,6 +84,65 @@ def test_the_model_charges_the_driver_serially_per_request():
 
 
 @pytest.mark.unit
+def test_the_fit_recovers_the_costs_the_harness_figures_were_made_with():
+    # harness medians made from known costs: the driver's CPU line, its serial work against λ,
+    # the workers' CPU against their requests (beside their idle threads' CPU)
+    truth = {"fixed": 0.012, "per_offspring": 2e-5, "request": 0.0015, "background": 0.008, "task": 0.0009}
+    results = []
+    for w, lam, mode in [(16, 32, "direct"), (64, 128, "per_node"), (128, 798, "direct"), (128, 256, "per_node")]:
+        wall, requests, worker_requests = 2.0 + w / 100, lam // 2 + 3 * w % 7, lam // 2 + w
+        results.append(
+            {
+                "workers": w,
+                "lambda": lam,
+                "per_node": 16,
+                "dispatch_mode": mode,
+                "round_trip_s": 0.001,
+                "median": {
+                    "wall_s": wall,
+                    "driver_requests": requests,
+                    "worker_requests": worker_requests,
+                    "driver_cpu_s": 0.03 + truth["request"] * requests + truth["background"] * wall,
+                    "dispatcher_cpu_s": 0.0,
+                    "serial_s": truth["fixed"] + truth["per_offspring"] * lam,
+                    "workers_cpu_s": IDLE_PROCESS_CPU * w * wall + truth["task"] * worker_requests,
+                },
+            }
+        )
+    c = fit(results)
+    assert c.fixed_s == pytest.approx(truth["fixed"]) and c.per_offspring_s == pytest.approx(truth["per_offspring"])
+    assert c.send_s + c.receive_s == pytest.approx(truth["request"]) and c.task_s == pytest.approx(truth["task"])
+    assert c.driver_background == pytest.approx(truth["background"]) and c.latency_s == pytest.approx(0.0005)
+    # the workers' own CPU, on one machine, is taken from the CPUs the senders use: slower
+    d = np.full(64, 0.1)
+    alone = simulate(d, 64, 16, "direct", 1, replace(c, task_s=0.0, sender_cpus=2))
+    assert simulate(d, 64, 16, "direct", 1, replace(c, sender_cpus=2)) > alone
+
+
+def test_socket_bytes_are_read_from_the_kernels_counters_of_a_processs_connections():
+    import os
+    import socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    client = socket.create_connection(server.getsockname())
+    peer, _ = server.accept()
+    try:
+        before = socket_bytes(os.getpid())
+        assert before is not None, "`ss` (Debian's iproute2) is not installed: .ci/run installs it"
+        client.sendall(b"x" * 100_000)
+        got = 0
+        while got < 100_000:
+            got += len(peer.recv(1 << 16))
+        peer.sendall(b"y" * 5_000)
+        client.recv(1 << 16)
+        sent, received = (a - b for a, b in zip(socket_bytes(os.getpid()), before, strict=True))
+        # this process holds both ends: each byte counts once sent and once received
+        assert sent == received == 105_000
+    finally:
+        client.close(), peer.close(), server.close()
+
+
+@pytest.mark.unit
 def test_dispatch_mode_auto_goes_per_node_from_a_number_of_workers():
     assert dispatch_mode("auto", PER_NODE_FROM - 1) == "direct"
     assert dispatch_mode("auto", PER_NODE_FROM) == "per_node"
@@ -100,15 +160,16 @@ def _four_nodes(cpus: int = 2):
     return cluster, nodes
 
 
-def _run(overrides, out, address=None, callbacks=()):
+def _run(overrides, out, address=None, callbacks=(), resume=False):
+    """A run of configs/cartpole.yaml with `overrides` in `out`; `resume`: go on with the run in
+    `out` (its own config, `overrides` on it)."""
     import ray
 
     from es_ray.api import train
 
+    where = {"resume": out} if resume else {"config": "configs/cartpole.yaml", "out": out}
     try:
-        return train(
-            "configs/cartpole.yaml", overrides=overrides, out=out, address=address, callbacks=callbacks, echo=quiet
-        )
+        return train(**where, overrides=overrides, address=address, callbacks=callbacks, echo=quiet)
     finally:
         ray.shutdown()
 
@@ -136,6 +197,14 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
             assert np.array_equal(run.theta, alone[name].theta), name
             rows = run.metrics
             assert all(r["worker_requests"] == 24 and r["requests"] < r["worker_requests"] for r in rows), rows
+        # stopped after one generation, then resumed, dealt through the dispatchers both times
+        # (OpenAI ES: its Adam moments come back from the checkpoint too): the same θ
+        sets = {**base, **STRATEGIES["openai"], "workers.num": 8, "workers.dispatch": "per_node"}
+        part = tmp_path / "openai-resumed"
+        _run({**sets, "stop.generations": 1}, part, cluster.address)
+        resumed = _run({"stop.generations": 3}, part, cluster.address, resume=True)
+        assert [r["generation"] for r in resumed.metrics] == [0, 1, 2]
+        assert np.array_equal(resumed.theta, alone["openai"].theta)
     finally:
         cluster.shutdown()
 

@@ -62,3 +62,46 @@ def test_suite_cpu_charges_a_child_to_the_running_test_and_skips_strangers(monke
     assert 0.5 <= sampler.cpu["A"]["python"] <= 1.5  # its 1 CPU-s, less what came after the last sample
     sampler.write(tmp_path / "t.jsonl")
     assert "| A |" in suite_cpu.report(tmp_path)
+
+
+def test_every_system_of_the_peer_comparison_trains_on_the_ars_configs_reward_shift(tmp_path):
+    """The survival-bonus shift of the environment's ARS config (1 on Hopper) reaches es_ray's
+    config, for ARS and PGPE alike, and EvoTorch's problem: an episode of EvoTorch's rollout
+    scores its return less 1 a step, against the same episode with no shift."""
+    import torch
+
+    from es_ray.config import load_config
+
+    peers = load_benchmark("peer_comparison")
+    shift = peers.training_shift("Hopper-v5")
+    assert shift == 1.0 and peers.training_shift("HalfCheetah-v5") == 0.0
+    for system in ("ars", "pgpe"):
+        command = peers.es_ray_command("Hopper-v5", system, 0, 60.0, tmp_path / system, shift)
+        sets = [command[k + 1] for k, a in enumerate(command) if a == "--set"]
+        config = load_config(command[command.index("--config") + 1], sets)
+        assert config.env.reward_shift == 1.0 and config.env.id == "Hopper-v5", system
+    assert load_config(peers.config_path("Hopper-v5", "pgpe")).env.reward_shift == 0.0  # its own config has none
+
+    episodes = {}
+    for s in (shift, 0.0):
+        problem = peers.evotorch_problem("Hopper-v5", s, num_actors=None)
+        problem._get_env().reset(seed=0)  # the rollout's own resets then follow this seed
+        episodes[s] = problem.run(torch.zeros(problem.solution_length))
+    shifted, raw = episodes[shift], episodes[0.0]
+    assert shifted["interaction_count"] == raw["interaction_count"] > 0
+    expected = raw["cumulative_reward"] - shift * raw["interaction_count"]
+    assert abs(shifted["cumulative_reward"] - expected) < 1e-6 * abs(expected)
+
+
+def test_the_peer_comparison_report_names_the_reward_each_run_trained_on(tmp_path):
+    import json
+
+    peers = load_benchmark("peer_comparison")
+    (tmp_path / "ars_s0.json").write_text(json.dumps({"train_reward_shift": 1.0}))
+    (tmp_path / "evotorch_s0.json").write_text(json.dumps({"train_reward_shift": 0.0}))
+    (tmp_path / "pgpe_s0.json").write_text(json.dumps({}))  # the older form: its run's config says
+    (tmp_path / "pgpe_s0_run").mkdir()
+    (tmp_path / "pgpe_s0_run" / "config.yaml").write_text("env:\n  reward_shift: 0.0\n")
+    assert peers.trained_on(tmp_path, [tmp_path / "ars_s0.json"]) == "the reward less 1 a step (ARS's shift)"
+    assert peers.trained_on(tmp_path, [tmp_path / "evotorch_s0.json"]) == "the environment's own reward"
+    assert peers.trained_on(tmp_path, [tmp_path / "pgpe_s0.json"]) == "the environment's own reward"

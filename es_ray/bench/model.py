@@ -47,7 +47,7 @@ class Costs:
     send_s: float = 0.0  # CPU of a sender (driver or dispatcher) per request it sends
     receive_s: float = 0.0  # CPU of a sender per answer it takes in
     latency_s: float = 0.0  # one way, every message
-    task_s: float = 0.0  # a worker's own cost per task, besides its episodes
+    task_s: float = 0.0  # a worker's own CPU per task, besides its episodes
     fetch_s: float = 0.0  # θ_t to one node; the nodes fetch one after the other
     fixed_s: float = 0.0  # the driver's own work once a generation (put θ_t, update, log)
     per_offspring_s: float = 0.0  # the driver's own work per offspring (its seed, its message, its score)
@@ -101,7 +101,10 @@ class _Generation:
     def play(self, w: int, chunk: Sequence[int], arrive: float) -> float:
         """Worker `w` plays `chunk` after what it holds; when its answer is sent."""
         start = max(arrive, self.worker_free[w], self.fetched[self.node_of[w]])
-        self.worker_free[w] = start + self.c.task_s + float(self.d[list(chunk)].sum())
+        # the worker's own work on a task (taking it in, its answer) needs a CPU: on one machine
+        # (shared sender CPUs) the same ones the driver and the dispatchers use
+        start = self.cpu(start, self.c.task_s) if self.cpus is not None else start + self.c.task_s
+        self.worker_free[w] = start + float(self.d[list(chunk)].sum())
         return self.worker_free[w]
 
 
@@ -330,8 +333,12 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
     own threads in the driver's process burn a second, beside its main thread, so no step
     waits for it); the dispatchers' CPU-seconds, less their idle CPU (IDLE_PROCESS_CPU each a
     second), = a_node · the requests to workers. Half the harness's measured round trip is the
-    latency. What each offspring costs the driver comes from `driver_work`, not from here.
-    `sender_cpus`: as `Costs` (the harness's machine, when replaying it)."""
+    latency. The driver's serial work (what a generation takes besides its dealing, the
+    harness's `serial_s`) = fixed + per offspring · λ, by least squares too; the workers'
+    CPU-seconds, less their idle CPU, = task · the requests to workers. Results without
+    `serial_s` (older harness files) leave the fixed work at the CPU line's intercept and the
+    per-offspring cost at 0 (`driver_work` measures it). `sender_cpus`: as `Costs` (the
+    harness's machine, when replaying it)."""
     x = np.array([[1.0, r["median"]["driver_requests"], r["median"]["wall_s"]] for r in results])
     y = np.array([r["median"]["driver_cpu_s"] for r in results])
     fixed, per_request, background = np.linalg.lstsq(x, y, rcond=None)[0]
@@ -344,7 +351,20 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
         )
         node_request = float(xs @ ys / (xs @ xs))
     latency = statistics.median(r.get("round_trip_s", 0.0) for r in results) / 2
+    per_offspring, task = 0.0, 0.0
+    if all("serial_s" in r["median"] for r in results):
+        x = np.array([[1.0, r["lambda"]] for r in results])
+        y = np.array([r["median"]["serial_s"] for r in results])
+        fixed, per_offspring = np.linalg.lstsq(x, y, rcond=None)[0]
+    if all("workers_cpu_s" in r["median"] for r in results):
+        xs = np.array([r["median"]["worker_requests"] for r in results])
+        ys = np.array(
+            [r["median"]["workers_cpu_s"] - IDLE_PROCESS_CPU * r["workers"] * r["median"]["wall_s"] for r in results]
+        )
+        task = max(float(xs @ ys / (xs @ xs)), 0.0)
     return Costs(
+        task_s=task,
+        per_offspring_s=max(float(per_offspring), 0.0),
         send_s=float(per_request) / 2,
         receive_s=float(per_request) / 2,
         latency_s=latency,
@@ -423,7 +443,9 @@ def main(argv=None) -> int:
     cpus = results[0].get("machine_cpus") or os.cpu_count()
     work = driver_work(args.dim)
     print(f"the driver's own work, measured: {work}")
-    costs = replace(fit(results), per_offspring_s=work["per_offspring_s"])
+    costs = fit(results)
+    if not costs.per_offspring_s:  # results without the driver's serial time: the measured one
+        costs = replace(costs, per_offspring_s=work["per_offspring_s"])
     print(f"fitted from {len(results)} runs: {costs}")
     out = {"costs": asdict(costs), "replays": [], "predictions": [], "saturation": []}
     for r in results:  # on the harness's machine: the driver and dispatchers share its CPUs

@@ -16,9 +16,13 @@ noise table and failure handling) whose candidates sleep (es_ray.bench.sleeping)
   (es_ray.bench.model with every cost zero);
 - bound: max(Σ durations / W, the longest);
 - framework efficiency = zero-cost makespan / wall; scheduling efficiency = bound / zero-cost;
-- the driver's CPU-seconds and the node dispatchers' (all of them), the requests the driver sent
-  and those that reached workers (the run's metrics rows count them), the bytes of its messages
-  (each request's offspring, times a real message's pickled size per offspring);
+- serial: the wall less the run's own `deal_s` (first offspring sent to last score in), that is
+  the driver's work between two dealings (θ_t's put, the update, logging) and the caller's;
+- the CPU-seconds of the driver, of the node dispatchers and of the workers (all of them), the
+  requests the driver sent and those that reached workers (the run's metrics rows count them);
+- the bytes the driver's process sent and received over TCP, from the kernel's counters of its
+  connections (`ss`), and beside them the bytes its messages should take (each request's
+  offspring, times a real message's pickled size per offspring, and θ_t put once);
 - a worker's memory (USS), once.
 
 On one machine every node's raylet shares the same cores, which a real cluster would not:
@@ -63,6 +67,44 @@ def _dispatcher_cpu() -> float:
         except psutil.Error:
             pass
     return total
+
+
+def _workers_cpu(pids: list[int]) -> float:
+    """CPU-seconds of these worker processes (those still alive)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            cpu = psutil.Process(pid).cpu_times()
+            total += cpu.user + cpu.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def socket_bytes(pid: int) -> tuple[int, int] | None:
+    """(bytes sent, bytes received) over the TCP connections process `pid` holds now, from the
+    kernel's own counters (`ss -tinp`: tcp_info's bytes_sent and bytes_received): every Ray RPC
+    of that process, counted on the wire. None where `ss` cannot be run."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["ss", "-tinpH"], capture_output=True, text=True, timeout=30, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    sent = received = 0
+    owner = f"pid={pid},"
+    mine = False
+    for line in out.splitlines():
+        if not line[:1].isspace():  # a connection's line; its tcp_info follows, indented
+            mine = owner in line
+            continue
+        if mine:
+            for field in line.split():
+                if field.startswith("bytes_sent:"):
+                    sent += int(field.split(":")[1])
+                elif field.startswith("bytes_received:"):
+                    received += int(field.split(":")[1])
+    return sent, received
 
 
 def _round_trip_s(address: str) -> float:
@@ -204,14 +246,18 @@ def measure(
             inject_faults(row["generation"] + 1, info, cluster, struck)
         driver = psutil.Process(info["driver_pid"])
         cpu = driver.cpu_times()
+        wire = socket_bytes(info["driver_pid"])
         marks.append(
             {
                 "t": now,
                 "driver_cpu": cpu.user + cpu.system,
                 "dispatcher_cpu": _dispatcher_cpu(),
+                "workers_cpu": _workers_cpu([w["pid"] for w in info["workers"]]),
+                "wire": wire,
                 "generation": row["generation"],
                 "requests": row["requests"],
                 "worker_requests": row["worker_requests"],
+                "deal_s": row.get("deal_s"),
             }
         )
         if not memory:
@@ -261,6 +307,12 @@ def measure(
         bound = oracle_bound(durations, workers)
         out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
         back_bytes = sizes["node_report" if mode == "per_node" else "result"] * lam
+        wire = {}
+        if before["wire"] and after["wire"]:  # connections opened or closed between the two are not counted
+            wire = {
+                "driver_wire_sent": after["wire"][0] - before["wire"][0],
+                "driver_wire_received": after["wire"][1] - before["wire"][1],
+            }
         gens.append(
             {
                 "generation": g,
@@ -274,8 +326,11 @@ def measure(
                 "dispatcher_cpu_s": after["dispatcher_cpu"] - before["dispatcher_cpu"],
                 "driver_requests": after["requests"],
                 "worker_requests": after["worker_requests"],
+                "workers_cpu_s": after["workers_cpu"] - before["workers_cpu"],
+                "serial_s": wall - after["deal_s"],  # the driver's own work and the caller's, between dealings
                 "driver_bytes_out": out_bytes,
                 "driver_bytes_back": back_bytes,
+                **wire,
             }
         )
     med = {k: statistics.median(g[k] for g in gens) for k in gens[0] if k != "generation"} if gens else {}
@@ -337,8 +392,10 @@ def main(argv=None) -> int:
                     f"framework efficiency {m['framework_efficiency']:.2f}, "
                     f"scheduling {m['scheduling_efficiency']:.2f}; "
                     f"driver {m['driver_cpu_s']:.2f} CPU-s a generation, {m['driver_requests']:.0f} requests "
-                    f"({m['worker_requests']:.0f} to workers), dispatchers {m['dispatcher_cpu_s']:.2f} CPU-s; "
-                    f"worker USS {uss:.0f} MiB",
+                    f"({m['worker_requests']:.0f} to workers), dispatchers {m['dispatcher_cpu_s']:.2f} CPU-s, "
+                    f"workers {m['workers_cpu_s']:.2f} CPU-s; serial {1000 * m['serial_s']:.0f} ms; "
+                    f"driver's TCP {m.get('driver_wire_sent', float('nan')) / 1e3:.0f} kB out, "
+                    f"{m.get('driver_wire_received', float('nan')) / 1e3:.0f} kB in; worker USS {uss:.0f} MiB",
                     flush=True,
                 )
                 results.append(r)

@@ -95,6 +95,7 @@ class Training:
         self.noise_ref = self.opt = None  # the strategy comes with the noise table and the facts, in `start`
         self.behaviour = None
         self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
+        self.deal_s = 0.0  # this generation's time from its first offspring sent to its last score in
         self.rng = stream(config.seed, NOISE_INDICES)
         self.generation, self.frames, self.episodes = counters.generation, counters.frames, counters.episodes
         self.t_start = time.time() - counters.time_s
@@ -216,7 +217,9 @@ class Training:
             task = Task(gen, search_ref, theta_t, self.policy_state_ref, training=False)
             eval_ref = self.pool.submit(self.eval_member, task)
 
+        t_deal = time.perf_counter()
         scores = self._play(gen, search_ref, offspring, training=True)
+        self.deal_s = time.perf_counter() - t_deal  # the rest of the generation is the driver's own, serial
         validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
         if evaluates and evaluation is None:
@@ -322,6 +325,7 @@ class Training:
             "step_norm": step_norm,
             "gen_fps": gen_frames / max(time.time() - t_gen, 1e-9),
             "failed": len(failed),
+            "deal_s": round(self.deal_s, 6),
         }
         row["requests"], row["worker_requests"] = self.pool.take_requests()  # the driver's, and all to workers
         self.behaviour_episodes = 0
