@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from es_ray.bench.model import IDLE_PROCESS_CPU, Costs, fit, simulate, simulate_detail
+from es_ray.bench.model import IDLE_PROCESS_CPU, Costs, fit, harness_slowdown, simulate, simulate_detail
 from es_ray.bench.scale import node_of_pid, socket_bytes
 from es_ray.bench.sleeping import oracle_bound, zero_cost_makespan
 from es_ray.config import load_config
@@ -98,17 +98,20 @@ def test_the_fit_recovers_the_costs_the_harness_figures_were_made_with():
                 "per_node": 16,
                 "dispatch_mode": mode,
                 "round_trip_s": 0.001,
+                "machine_cpus": 2,
                 "median": {
                     "wall_s": wall,
                     "driver_requests": requests,
                     "worker_requests": worker_requests,
                     "driver_cpu_s": 0.03 + truth["request"] * requests + truth["background"] * wall,
                     "dispatcher_cpu_s": 0.0,
-                    "serial_s": truth["fixed"] + truth["per_offspring"] * lam,
+                    "serial_s": 0.0,  # below: slowed as the harness's machine slows it
                     "workers_cpu_s": IDLE_PROCESS_CPU * w * wall + truth["task"] * worker_requests,
                 },
             }
         )
+    for r in results:  # the serial work as measured, slowed by the machine's other processes
+        r["median"]["serial_s"] = (truth["fixed"] + truth["per_offspring"] * r["lambda"]) * harness_slowdown(r, 2)
     c = fit(results)
     assert c.fixed_s == pytest.approx(truth["fixed"]) and c.per_offspring_s == pytest.approx(truth["per_offspring"])
     assert c.send_s + c.receive_s == pytest.approx(truth["request"]) and c.task_s == pytest.approx(truth["task"])
@@ -197,6 +200,9 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
             assert np.array_equal(run.theta, alone[name].theta), name
             rows = run.metrics
             assert all(r["worker_requests"] == 24 and r["requests"] < r["worker_requests"] for r in rows), rows
+            # each row's dealing time is part of its generation's time (time_s counts from the start)
+            spans = np.diff([0.0] + [r["time_s"] for r in rows])
+            assert all(0 < r["deal_s"] < span for r, span in zip(rows, spans, strict=True)), rows
         # stopped after one generation, then resumed, dealt through the dispatchers both times
         # (OpenAI ES: its Adam moments come back from the checkpoint too): the same θ
         sets = {**base, **STRATEGIES["openai"], "workers.num": 8, "workers.dispatch": "per_node"}

@@ -56,7 +56,7 @@ def test_zero_cost_makespan_never_beats_the_bound_for_the_pools_own_chunks():
         assert oracle_bound(durations, workers) <= made + 1e-12 <= float(np.sum(durations)) + 1e-12
 
 
-@pytest.mark.parametrize("name", ["pong_early", "qbert_early", "halfcheetah_early"])
+@pytest.mark.parametrize("name", ["pong_early", "qbert_early", "halfcheetah_early", "pong_late_scripted"])
 def test_the_shipped_episode_times_are_recorded_runs_the_harness_can_draw_from(name):
     from pathlib import Path
 
@@ -67,3 +67,17 @@ def test_the_shipped_episode_times_are_recorded_runs_the_harness_can_draw_from(n
     assert len(record["seconds"]) == len(record["steps"]) >= 30 and record["config"].startswith("configs/")
     assert all(s > 0 for s in record["seconds"]) and record["date"]
     assert {episode_duration(k, recorded=str(path)) for k in range(500)} <= set(record["seconds"])
+
+
+def test_the_late_pong_stand_in_is_its_scripted_games_lengths_at_the_networks_cost_a_step():
+    from pathlib import Path
+
+    import es_ray.bench
+
+    data = Path(es_ray.bench.__file__).parent / "data"
+    late = json.loads((data / "pong_late_scripted.json").read_text())
+    early = json.loads((data / "pong_early.json").read_text())
+    per_step = float(np.median(np.array(early["seconds"]) / np.array(early["steps"])))
+    assert late["seconds_per_step"] == per_step and late["per_step_from"].endswith("pong_early.json")
+    assert late["seconds"] == [round(n * per_step, 4) for n in late["steps"]]
+    assert max(late["steps"]) <= 25_000 and np.median(late["steps"]) > np.median(early["steps"])

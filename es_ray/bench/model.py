@@ -55,7 +55,7 @@ class Costs:
     node_send_s: float | None = None  # a node dispatcher's, per request to a worker (None: send_s)
     node_receive_s: float | None = None  # a node dispatcher's, per answer (None: receive_s)
     sender_cpus: int | None = None  # CPUs the driver and the dispatchers share (None: each its own)
-    sender_slowdown: float = 1.0  # each sender step takes this much longer (CPUs that others use too)
+    sender_slowdown: float = 1.0  # each CPU step (a sender's, a worker's own) takes this much longer (shared CPUs)
 
     @property
     def node_costs(self) -> tuple[float, float]:
@@ -101,9 +101,9 @@ class _Generation:
     def play(self, w: int, chunk: Sequence[int], arrive: float) -> float:
         """Worker `w` plays `chunk` after what it holds; when its answer is sent."""
         start = max(arrive, self.worker_free[w], self.fetched[self.node_of[w]])
-        # the worker's own work on a task (taking it in, its answer) needs a CPU: on one machine
-        # (shared sender CPUs) the same ones the driver and the dispatchers use
-        start = self.cpu(start, self.c.task_s) if self.cpus is not None else start + self.c.task_s
+        # the worker's own work on a task (taking it in, its answer), slowed as every CPU step is
+        # on one machine (a worker's CPU is its own: it is not one of the senders' CPUs)
+        start += self.c.task_s * self.c.sender_slowdown
         self.worker_free[w] = start + float(self.d[list(chunk)].sum())
         return self.worker_free[w]
 
@@ -133,7 +133,8 @@ def simulate_detail(durations, workers, per_node, mode="direct", chunk_size=None
     """`simulate`, with what the driver did."""
     g = _Generation(durations, workers, per_node, chunk_size, costs)
     end = _direct(g) if mode == "direct" else _per_node(g)
-    return Simulated(end + g.fixed_s, g.driver_busy_s, g.driver_requests, g.worker_requests)
+    serial = g.fixed_s * costs.sender_slowdown  # on one machine it is slowed as every step of the driver's
+    return Simulated(end + serial, g.driver_busy_s, g.driver_requests, g.worker_requests)
 
 
 def _direct(g: _Generation) -> float:
@@ -293,7 +294,7 @@ def driver_work(dim: int, lam: int = 798, table: int = 20_000_000, repeats: int 
             opt.tell(perturbations, rng.standard_normal(len(perturbations)))
             times.append(time.perf_counter() - t)
         out[f"update_{name}_s"] = statistics.median(times)
-    ray.init(address="local", num_cpus=1, include_dashboard=False, logging_level="ERROR")  # a Ray of its own
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")  # a Ray of its own
     try:
         times = []
         for _ in range(repeats):
@@ -302,9 +303,56 @@ def driver_work(dim: int, lam: int = 798, table: int = 20_000_000, repeats: int 
             times.append(time.perf_counter() - t)
             del ref
         out["put_s"] = statistics.median(times)
+        # A whole generation's serial part, as a run's driver does it (es_ray.runtime.training:
+        # a step less its dealing, `deal_s`): at `dim` for each strategy, and its growth with λ
+        # at a small θ (offspring, seeds, ranking; Canonical ES's update reads μ slices whatever λ)
+        for name in ("canonical", "openai"):
+            out[f"serial_{name}_s"] = serial_step_s(dim, lam, name, table)
+        small = [serial_step_s(1000, n, "canonical", table) for n in (lam, 4 * lam)]
+        out["serial_per_offspring_s"] = max((small[1] - small[0]) / (3 * lam), 0.0)
     finally:
         ray.shutdown()
     return out
+
+
+def serial_step_s(dim: int, lam: int, strategy: str, table: int, generations: int = 4) -> float:
+    """The median serial part of a generation (its wall less `deal_s`) of a run on this
+    process's Ray: 2 workers, candidates that sleep 0.1 ms, θ of `dim`, λ = `lam`."""
+    import tempfile
+
+    from es_ray.config import load_config
+    from es_ray.runtime.training import Training
+
+    sets = {
+        "objective.function": "es_ray.bench.sleeping:sleep_episode",
+        "objective.dim": dim,
+        "objective.kwargs": {"median": 0.0001, "sigma": 0.1},
+        "optimizer.name": strategy,
+        "optimizer.lam": lam,
+        "optimizer.sigma": 0.01,
+        **({"optimizer.mu": 50} if strategy == "canonical" else {}),
+        "workers.num": 2,
+        "workers.dispatch": "direct",
+        "eval.episodes": 0,
+        "noise.size": table,
+        "checkpoint.every": None,
+        "stop.generations": generations + 10,
+        "stop.eval_return": None,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        config = load_config(None, [f"{key}={json.dumps(value)}" for key, value in sets.items()])  # as --set takes them
+        run = Training(config, str(Path(tmp) / "run"))
+        try:
+            run.start(None)
+            run.step()  # the warm-up
+            serial = []
+            for _ in range(generations):
+                t = time.perf_counter()
+                row = run.step()
+                serial.append(time.perf_counter() - t - row["deal_s"])
+        finally:
+            run.close()
+    return statistics.median(serial)
 
 
 IDLE_PROCESS_CPU = 0.007  # CPU-s a second an idle Ray actor process burns (its own threads), measured here
@@ -312,11 +360,22 @@ IDLE_PROCESS_CPU = 0.007  # CPU-s a second an idle Ray actor process burns (its 
 
 def on_harness_machine(costs: Costs, result: dict, cpus: int) -> Costs:
     """`costs` on the harness's one machine: the driver and every dispatcher share its `cpus`,
-    and what is left of them after every Ray process's own idle threads (IDLE_PROCESS_CPU each:
-    the workers, the dispatchers, the driver) slows each step of theirs."""
-    processes = result["workers"] + 1 + _groups(result)
-    free = max(1.0 - processes * IDLE_PROCESS_CPU / cpus, 0.1)
-    return replace(costs, sender_cpus=cpus, sender_slowdown=1.0 / free)
+    and what the workers leave of them slows each CPU step (`harness_slowdown`)."""
+    return replace(costs, sender_cpus=cpus, sender_slowdown=harness_slowdown(result, cpus))
+
+
+def harness_slowdown(result: dict, cpus: int) -> float:
+    """How much longer a CPU step takes on the harness's machine during `result`'s run: 1 over
+    the share of its `cpus` that the workers leave (their CPU a second, as the harness measured
+    it, or IDLE_PROCESS_CPU each where it did not), less the idle threads of the driver and
+    the dispatchers."""
+    median = result.get("median", {})
+    if "workers_cpu_s" in median:
+        workers = median["workers_cpu_s"] / median["wall_s"]
+    else:
+        workers = result["workers"] * IDLE_PROCESS_CPU
+    load = workers + (1 + _groups(result)) * IDLE_PROCESS_CPU
+    return 1.0 / max(1.0 - load / cpus, 0.1)
 
 
 def _groups(result: dict) -> int:
@@ -334,8 +393,9 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
     waits for it); the dispatchers' CPU-seconds, less their idle CPU (IDLE_PROCESS_CPU each a
     second), = a_node · the requests to workers. Half the harness's measured round trip is the
     latency. The driver's serial work (what a generation takes besides its dealing, the
-    harness's `serial_s`) = fixed + per offspring · λ, by least squares too; the workers'
-    CPU-seconds, less their idle CPU, = task · the requests to workers. Results without
+    harness's `serial_s`, less this machine's slowdown: `harness_slowdown`) = fixed + per
+    offspring · λ, by least squares too; the workers' CPU-seconds, less their idle CPU, = task ·
+    the requests to workers + idle · W · wall (both fitted; task at least 0). Results without
     `serial_s` (older harness files) leave the fixed work at the CPU line's intercept and the
     per-offspring cost at 0 (`driver_work` measures it). `sender_cpus`: as `Costs` (the
     harness's machine, when replaying it)."""
@@ -353,15 +413,15 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
     latency = statistics.median(r.get("round_trip_s", 0.0) for r in results) / 2
     per_offspring, task = 0.0, 0.0
     if all("serial_s" in r["median"] for r in results):
+        # as measured, slowed by the machine's other processes; the fit is of the work itself
         x = np.array([[1.0, r["lambda"]] for r in results])
-        y = np.array([r["median"]["serial_s"] for r in results])
+        y = np.array([r["median"]["serial_s"] / harness_slowdown(r, r.get("machine_cpus") or 2) for r in results])
         fixed, per_offspring = np.linalg.lstsq(x, y, rcond=None)[0]
     if all("workers_cpu_s" in r["median"] for r in results):
-        xs = np.array([r["median"]["worker_requests"] for r in results])
-        ys = np.array(
-            [r["median"]["workers_cpu_s"] - IDLE_PROCESS_CPU * r["workers"] * r["median"]["wall_s"] for r in results]
-        )
-        task = max(float(xs @ ys / (xs @ xs)), 0.0)
+        # the workers' CPU = their own threads' (idle · W · wall) + task · their requests
+        x = np.array([[r["workers"] * r["median"]["wall_s"], r["median"]["worker_requests"]] for r in results])
+        y = np.array([r["median"]["workers_cpu_s"] for r in results])
+        task = max(float(np.linalg.lstsq(x, y, rcond=None)[0][1]), 0.0)
     return Costs(
         task_s=task,
         per_offspring_s=max(float(per_offspring), 0.0),
@@ -427,7 +487,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--recorded",
         nargs="+",
-        default=[str(DATA / "pong_early.json"), str(DATA / "qbert_early.json")],
+        default=[str(DATA / "pong_early.json"), str(DATA / "qbert_early.json"), str(DATA / "pong_late_scripted.json")],
         help="episode times for the predictions",
     )
     p.add_argument("--dim", type=int, default=NATURE_PARAMS, help="θ's parameters in the predictions")
@@ -436,13 +496,23 @@ def main(argv=None) -> int:
     p.add_argument(
         "--strategy", default="canonical", choices=["canonical", "openai"], help="whose update the driver makes"
     )
+    p.add_argument(
+        "--driver-work",
+        help="the driver's own work as an earlier --json recorded it (its driver_work), instead of measuring it now",
+    )
     p.add_argument("--json", help="write the fit, the replays and the predictions here")
     p.add_argument("--plot", help="draw framework efficiency against W here (a .png)")
     args = p.parse_args(argv)
     results = [r for f in args.fit for r in json.loads(Path(f).read_text()) if not r.get("faults")]
     cpus = results[0].get("machine_cpus") or os.cpu_count()
-    work = driver_work(args.dim)
-    print(f"the driver's own work, measured: {work}")
+    if args.driver_work:
+        work = json.loads(Path(args.driver_work).read_text())["driver_work"]
+        if work["dim"] != args.dim:
+            p.error(f"--driver-work: {args.driver_work} measured d = {work['dim']}, not --dim {args.dim}")
+        print(f"the driver's own work, as {args.driver_work} recorded it: {work}")
+    else:
+        work = driver_work(args.dim)
+        print(f"the driver's own work, measured: {work}")
     costs = fit(results)
     if not costs.per_offspring_s:  # results without the driver's serial time: the measured one
         costs = replace(costs, per_offspring_s=work["per_offspring_s"])
@@ -458,8 +528,11 @@ def main(argv=None) -> int:
         )
     # At Atari's θ: each node fetches 4·d bytes, and the driver puts θ_t and updates it at d
     out["driver_work"] = work
-    extra = work["put_s"] + work[f"update_{args.strategy}_s"]
-    atari = replace(costs, fetch_s=4 * args.dim / (args.gbit * 1e9 / 8), fixed_s=costs.fixed_s + extra)
+    # the driver's serial work as measured alone at d (a cluster's driver has its CPU to itself),
+    # and its return of the row to the caller
+    per_offspring = work["serial_per_offspring_s"]
+    serial = work[f"serial_{args.strategy}_s"] - per_offspring * work["lambda"] + 2 * costs.latency_s
+    atari = replace(costs, fetch_s=4 * args.dim / (args.gbit * 1e9 / 8), fixed_s=serial, per_offspring_s=per_offspring)
     out["prediction_costs"] = asdict(atari)
     for recorded in args.recorded:
         for w in args.predict:
@@ -517,7 +590,7 @@ def plot(out: dict, results: Sequence[dict], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig, ax = plt.subplots(figsize=(10.5, 4.5))
     span = [8, max([p["workers"] for p in out["predictions"]] + [r["workers"] for r in results])]
     ax.plot(span, [1, 1], color="black", lw=1, label="ideal")
     xs = np.geomspace(256, span[1], 20)
@@ -542,7 +615,7 @@ def plot(out: dict, results: Sequence[dict], path: str) -> None:
                 ls="none",
                 label=f"{name}: measured here (λ = 2W)",
             )
-        for recorded, ls in zip(sorted({p["recorded"] for p in out["predictions"]}), ("-", "--"), strict=False):
+        for recorded, ls in zip(sorted({p["recorded"] for p in out["predictions"]}), ("-", "--", "-."), strict=False):
             pred = sorted(
                 (p["workers"], p["framework_efficiency"])
                 for p in out["predictions"]
@@ -556,7 +629,7 @@ def plot(out: dict, results: Sequence[dict], path: str) -> None:
     ax.set_xlabel("workers W")
     ax.set_ylabel("framework efficiency (zero-cost makespan / wall)")
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside: the points reach every corner
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
