@@ -63,7 +63,8 @@ workers:
   dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | auto (per_node from 32 workers)
   require_identical_numerics: true  # stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on
 noise:
-  size: 250000000        # float32 entries in the shared noise table (250M = 1 GB)
+  source: table          # table (slices of one shared table) | counter (ε made from (seed, index), no table)
+  size: 250000000        # float32 entries in the shared noise table (250M = 1 GB; with source: table)
   seed: null             # null = derived from the run seed
 eval:
   episodes: 2            # episodes of θ_t played by the evaluation worker each generation

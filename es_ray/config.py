@@ -94,6 +94,7 @@ RESETS = ("snapshot", "reload")
 ACTIVATIONS = ("tanh", "relu", "elu")
 BACKENDS = ("numpy", "torch")
 DISPATCH = ("auto", "direct", "per_node")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
+NOISE_SOURCES = ("table", "counter")  # noise.source (es_ray.optimizers.noise, es_ray.optimizers.counter_noise)
 BOX_ACTIONS = ("clip", "tanh")
 AT_LEAST_1_OR_NULL = Range(1, allowed="an integer >= 1, or null")
 PROBABILITY = Range(0, 1, open_low=True, allowed="a probability in (0, 1]")
@@ -279,9 +280,15 @@ class WorkersConfig:
 
 @dataclass(frozen=True)
 class NoiseConfig:
+    source: str = key(
+        "table",
+        "where ε comes from: table (slices of one shared table, the paper's) | counter (made on demand "
+        "from (seed, offspring index), layer by layer: no table, θ of any size)",
+        OneOf(NOISE_SOURCES),
+    )
     size: int = key(
         250_000_000,
-        "float32 entries in the shared noise table (1 GB)",
+        "float32 entries in the shared noise table (1 GB; with source: table)",
         Range(1000, allowed="an integer >= 1000", problem="{} entries is too small"),
     )
     seed: int | None = key(None, "None = derived from the run seed")
@@ -630,6 +637,11 @@ def check_keys(section: Any, prefix: str = "") -> None:
             raise ConfigError(f"{prefix}{f.name}", check.problem.format(value), check.allowed)
 
 
+def noise_seed(config: Config) -> int:
+    """The seed of a run's noise: its table's, or its counters' key."""
+    return config.seed if config.noise.seed is None else config.noise.seed
+
+
 def validate(c: Config) -> None:
     """The strategy's own checks, every key's declared constraint, then what relates keys."""
     c.optimizer.params.check()  # the strategy's own checks (also run when its section is read)
@@ -641,6 +653,13 @@ def validate(c: Config) -> None:
         f"K = {w.lockstep} slots share θ_t's weights, which needs optimizer.noise: lowrank "
         f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
         "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
+    )
+    _check(
+        c.noise.source == "table" or getattr(c.optimizer.params, "noise", "full") == "full",
+        "noise.source",
+        f"counter with optimizer.noise: {getattr(c.optimizer.params, 'noise', 'full')}: low-rank factors are read "
+        "from the table only, so far",
+        "table with optimizer.noise: lowrank, or counter with optimizer.noise: full",
     )
     ATARI_PIPELINES.check(e.preprocessing)
     _check(

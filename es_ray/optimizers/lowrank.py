@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from es_ray.config import Config, noise_seed
+from es_ray.optimizers.counter_noise import CounterNoise
 from es_ray.optimizers.noise import NoiseTable
 
 NOISE_KINDS = ("full", "lowrank")
@@ -146,3 +148,11 @@ def noise_of_run(table: np.ndarray, shapes: Sequence[tuple[int, ...]], optimizer
     """The noise a run's `optimizer:` section asks for (`noise`, `rank`; strategies without
     them read the table full rank), for the driver and every worker alike."""
     return make_noise(table, shapes, getattr(optimizer, "noise", "full"), getattr(optimizer, "rank", 1))
+
+
+def noise_of_config(config: Config, shapes: Sequence[tuple[int, ...]], table: np.ndarray | None):
+    """A run's noise, for the driver and every worker alike: ε from counters keyed by the run's
+    noise seed (`noise.source: counter`: no table), or read from `table` (None: not yet there)."""
+    if config.noise.source == "counter":
+        return CounterNoise(noise_seed(config), shapes)
+    return None if table is None else noise_of_run(table, shapes, config.optimizer)

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from es_ray.config import Config, ObjectiveConfig
-from es_ray.optimizers.lowrank import noise_of_run
+from es_ray.optimizers.lowrank import noise_of_config, noise_of_run
 from es_ray.play.protocol import Offspring, Score
 from es_ray.play.timings import Timings
 from es_ray.registry import OBJECTIVES
@@ -67,9 +67,7 @@ class ObjectiveEvaluator:
         self.buffer = np.zeros(self.params.num_params, dtype=np.float32)
         self.view = self.buffer.view()
         self.view.flags.writeable = False  # the function sees the candidate, and cannot change the buffer
-        self.noise = None
-        if table is not None:
-            self.use_noise_table(table)
+        self.noise = noise_of_config(config, self.params.param_shapes(), table)  # counters need no table
         self.timings = Timings()
         self.lockstep = None
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from es_ray.config import Config
 from es_ray.envs.make import episode_frames, make_env, make_fast_env
-from es_ray.optimizers.lowrank import LowRankNoise, noise_of_run
+from es_ray.optimizers.lowrank import LowRankNoise, noise_of_config, noise_of_run
 from es_ray.optimizers.noise import Perturbation
 from es_ray.optimizers.search import IsotropicSearch
 from es_ray.play.protocol import EpisodeError, Offspring, Score
@@ -78,9 +78,7 @@ class Evaluator:
         one_torch_thread()
         if policy_state is not None:
             self.set_state(policy_state)
-        self.noise = None
-        if table is not None:
-            self.use_noise_table(table)
+        self.noise = noise_of_config(config, self.policy.param_shapes(), table)  # counters need no table
         self.timings = Timings()
         self.lockstep = None  # an es_ray.play.lockstep.LockstepPlayer, made on the first lockstep chunk
 

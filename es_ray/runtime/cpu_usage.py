@@ -33,8 +33,9 @@ def role(comm: str, cmdline: str, training: bool) -> str | None:
 
 @dataclass(frozen=True)
 class CpuSnapshot:
-    machine: dict[str, int]  # /proc/stat's CPU totals, in clock ticks
+    machine: dict[str, int]  # /proc/stat's CPU totals, in clock ticks, read before the processes
     processes: dict[int, tuple[str, int]]  # pid -> (role, user + system ticks), run processes only
+    machine_after: dict[str, int] | None = None  # the same totals read after the processes (None: `machine`)
 
 
 def _process(pid: str, training: bool) -> tuple[str, int] | None:
@@ -56,6 +57,21 @@ def _process(pid: str, training: bool) -> tuple[str, int] | None:
 def snapshot(training_pids: set[int] | None = None) -> CpuSnapshot | None:
     """The machine's and the run's processes' CPU times now; every Worker process counts as a
     training worker unless `training_pids` names the training workers."""
+    # The machine's totals both before and after the walk over the processes (which takes a while
+    # on a loaded machine): a window of `shares` then runs from one snapshot's first reading to
+    # the next one's last, and holds every process tick counted in it (so the shares sum to 1).
+    before = _machine()
+    if before is None:
+        return None
+    processes = {}
+    for pid in os.listdir("/proc"):
+        training = training_pids is None or (pid.isdigit() and int(pid) in training_pids)
+        if pid.isdigit() and (p := _process(pid, training)) is not None:
+            processes[int(pid)] = p
+    return CpuSnapshot(before, processes, _machine() or before)
+
+
+def _machine() -> dict[str, int] | None:
     try:
         with open("/proc/stat") as f:
             totals = [int(x) for x in f.readline().split()[1:9]]
@@ -63,12 +79,7 @@ def snapshot(training_pids: set[int] | None = None) -> CpuSnapshot | None:
         return None
     if len(totals) < len(MACHINE_FIELDS):  # a kernel before 2.6.11 has no steal column
         return None
-    processes = {}
-    for pid in os.listdir("/proc"):
-        training = training_pids is None or (pid.isdigit() and int(pid) in training_pids)
-        if pid.isdigit() and (p := _process(pid, training)) is not None:
-            processes[int(pid)] = p
-    return CpuSnapshot(dict(zip(MACHINE_FIELDS, totals, strict=True)), processes)
+    return dict(zip(MACHINE_FIELDS, totals, strict=True))
 
 
 def shares(before: CpuSnapshot, after: CpuSnapshot) -> dict[str, float]:
@@ -76,7 +87,8 @@ def shares(before: CpuSnapshot, after: CpuSnapshot) -> dict[str, float]:
     time of processes outside the run, the kernel's included), "idle" and "steal". A process
     started in between counts from its start; one that ended in between is left out of its
     role (its time falls to "other")."""
-    machine = {k: after.machine[k] - before.machine[k] for k in MACHINE_FIELDS}
+    end = after.machine_after or after.machine
+    machine = {k: end[k] - before.machine[k] for k in MACHINE_FIELDS}
     total = max(sum(machine.values()), 1)
     used = dict.fromkeys(ROLES, 0)
     for pid, (r, ticks) in after.processes.items():

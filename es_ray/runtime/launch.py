@@ -96,7 +96,8 @@ def run_training(
         cpus = resources.local_cpus()
         members = Members.training(config, resources.num_workers(config, cpus))
         members.check(False, fixes=resources.run_fixes(config, cpus), echo=echo, have=cpus)
-    noise_table = None if in_trial else NoiseTableMaker(config)  # made while Ray starts (es_ray.runtime.noise_table)
+    # made while Ray starts (es_ray.runtime.noise_table); counter noise has none
+    noise_table = None if in_trial or config.noise.source == "counter" else NoiseTableMaker(config)
     # a trial runs in Tune's Ray, which has the sweep's runtime_env already
     with resources.ray_session(address, None if in_trial else config.ray.runtime_env) as ray_connection:
         launched["ray"] = time.time()

@@ -15,12 +15,10 @@ import threading
 import numpy as np
 import ray
 
-from es_ray.config import Config
+from es_ray.config import Config, noise_seed
 from es_ray.optimizers.noise import make_table
 
-
-def noise_seed(config: Config) -> int:
-    return config.seed if config.noise.seed is None else config.noise.seed
+__all__ = ["NoiseTableMaker", "noise_seed"]
 
 
 class NoiseTableMaker:

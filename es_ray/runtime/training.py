@@ -23,7 +23,7 @@ from es_ray.config import Config, to_dict
 from es_ray.envs.behaviour import resolve as behaviour_name
 from es_ray.errors import RunError
 from es_ray.optimizers import make_optimizer
-from es_ray.optimizers.lowrank import noise_of_run
+from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.noise import Perturbation
 from es_ray.play.players import policy_facts
 from es_ray.play.protocol import Offspring, PolicyFacts, Score, Task
@@ -73,7 +73,9 @@ class Training:
         # (importing its libraries, making its environment), while the noise table is made (in a thread
         # here, or by the caller); the workers and the strategy get the table in `start`. One
         # pool: members 0 … n−1 train, member n (if any) plays θ_t, as the paper's one CPU does.
-        self.noise_table = None if table_from_caller else NoiseTableMaker(config)
+        self.counter_noise = config.noise.source == "counter"  # ε from counters: no table at all
+        self.noise_table = None if table_from_caller or self.counter_noise else NoiseTableMaker(config)
+        self.attached = False  # the workers have their noise (the table's ref, or their counters)
         n = self.num_workers = num_workers(config)
         self.eval_member = n if config.eval.episodes else None
         self.pool = WorkerPool(config, None, Members.training(config, n), self.events_append, spare_workers)
@@ -116,7 +118,12 @@ class Training:
 
     def _attach(self, noise: list | None) -> None:
         """Hand the workers the one noise table (`noise` = [its ref] from the caller, or the
-        table made here)."""
+        table made here); with counter noise, no table: each worker makes its own ε."""
+        self.attached = True
+        if self.counter_noise:
+            self.startup["noise_table"] = time.time()
+            self.pool.attach([None])
+            return
         if noise is None and self.noise_table is None:
             raise ValueError("this run's noise table comes from its caller: start(timeout, [ref])")
         self.noise_ref = noise[0] if noise is not None else self.noise_table.put()
@@ -142,7 +149,9 @@ class Training:
         facts = self.facts
         self._take_facts(facts)
         config = self.cfg
-        table = noise_of_run(ray.get(self.noise_ref), list(facts.param_shapes), config.optimizer)
+        table = noise_of_config(
+            config, list(facts.param_shapes), None if self.counter_noise else ray.get(self.noise_ref)
+        )
         self.opt = make_optimizer(config.optimizer, facts.theta0, table)
         named = self.opt.behaviour  # novelty search names how behaviours are characterised
         self.behaviour = behaviour_name(named, config.env.id) if named else None
@@ -156,7 +165,7 @@ class Training:
         noise table's ref] when the caller makes it (given on the first call at least)."""
         if self.started:
             return 0
-        if self.noise_ref is None:
+        if not self.attached:
             self._attach(noise)
         pending = self.pool.start(timeout)
         if pending:
@@ -176,7 +185,16 @@ class Training:
             "driver_host": socket.gethostname(),
             "driver_pid": os.getpid(),  # the Driver actor's process (what an operator, or a test, may kill)
             "ray_nodes": len([nd for nd in ray.nodes() if nd["Alive"]]),
-            "noise_table": {"size": config.noise.size, "seed": noise_seed(config), "bytes": config.noise.size * 4},
+            "noise_table": (
+                {"source": "counter", "seed": noise_seed(config), "bytes": 0}
+                if self.counter_noise
+                else {
+                    "source": "table",
+                    "size": config.noise.size,
+                    "seed": noise_seed(config),
+                    "bytes": config.noise.size * 4,
+                }
+            ),
             "policy_state": policy_state.describe(self.policy_state),
             "chunk_size": self.chunk_size or "decreasing",
             "workers": [i.record() for i in infos],

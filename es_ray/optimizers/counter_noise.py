@@ -1,0 +1,97 @@
+"""Noise from counters: ε made on demand from (noise seed, offspring index), no table.
+
+    ε(i)[layer l] = standard_normal(n_l) of Generator(Philox(key = (seed, i), counter = (0, l, 0, 0)))
+
+A counter-based generator (Salmon et al. 2011, Philox-4×64) is a pure function of its key and
+counter: ε of offspring i, layer l, is the same bits wherever and whenever it is made (for the
+pinned NumPy: `Generator.standard_normal` is NumPy's ziggurat, as the shared table's is). Each
+layer is a stream of its own (its own counter block), so a layer's noise is made alone, straight
+into that layer's parameters, with scratch of one layer and never the whole ε: a network of any
+size needs no table as large as itself. Offspring indices range over [0, 2⁶³), so no two
+offspring of a run share their noise by accident, as slices of a table may overlap.
+
+`CounterNoise` serves what the strategies and the workers ask of `NoiseTable`
+(es_ray.optimizers.noise): `sample_indices`, `get`, `perturb`, `weighted_sum`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from es_ray.optimizers.noise import Perturbation
+
+INDEX_RANGE = 1 << 63  # offspring indices are drawn from [0, INDEX_RANGE)
+
+
+def layer_sizes(shapes: Sequence[tuple[int, ...]]) -> list[int]:
+    """The flat size of each parameter array, in θ's order (a scalar is one entry)."""
+    return [int(np.prod(s, dtype=np.int64)) for s in shapes]
+
+
+class CounterNoise:
+    """ε(index) for θ made of parameter arrays of `shapes`, keyed by `seed`."""
+
+    table = None  # no table: workers and tools that ask for one see there is none
+
+    def __init__(self, seed: int, shapes: Sequence[tuple[int, ...]]):
+        self.seed = int(seed) % (1 << 64)
+        sizes = layer_sizes(shapes)
+        self.dim = int(sum(sizes))
+        bounds = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
+        self.layers = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+    def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.integers(0, INDEX_RANGE, size=n, dtype=np.int64)
+
+    def layer(self, index: int, layer: int, out: np.ndarray) -> np.ndarray:
+        """Write ε(index)'s layer `layer` (its flat entries) into `out` (float32, that size)."""
+        key = np.array([self.seed, int(index) % (1 << 64)], dtype=np.uint64)
+        counter = np.array([0, layer, 0, 0], dtype=np.uint64)
+        rng = np.random.Generator(np.random.Philox(key=key, counter=counter))
+        return rng.standard_normal(out.size, dtype=np.float32, out=out)
+
+    def get(self, index: int) -> np.ndarray:
+        """ε(index), all of it (a new array: for the strategies' few whole vectors)."""
+        out = np.empty(self.dim, dtype=np.float32)
+        for k, (a, b) in enumerate(self.layers):
+            self.layer(index, k, out[a:b])
+        return out
+
+    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray) -> np.ndarray:
+        """Write θ + sign·σ·ε into `out`, one layer at a time: the same arithmetic per entry as
+        the table's (ε·(sign·σ), then + θ), so a layer's scratch is `out`'s own slice."""
+        if p.sign == 0:
+            np.copyto(out, theta)
+            return out
+        scale = np.float32(p.sign * sigma)
+        for k, (a, b) in enumerate(self.layers):
+            part = self.layer(p.index, k, out[a:b])
+            part *= scale
+            part += theta[a:b]
+        return out
+
+    def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
+        """Σ_k coeffs_k · ε(indices_k), layer by layer with one layer's scratch: one term after
+        the other (batch_size None), or at most `batch_size` rows of a layer stacked per matrix
+        product (OpenAI ES's λ/2)."""
+        total = np.zeros(self.dim, dtype=np.float32)
+        widest = max((b - a for a, b in self.layers), default=0)
+        if batch_size is None:
+            scratch = np.empty(widest, dtype=np.float32)
+            for k, (a, b) in enumerate(self.layers):
+                eps, part = scratch[: b - a], total[a:b]
+                for i, c in zip(indices, coeffs, strict=True):
+                    part += np.float32(c) * self.layer(int(i), k, eps)
+            return total
+        rows = np.empty((min(batch_size, len(indices)), widest), dtype=np.float32)
+        for k, (a, b) in enumerate(self.layers):
+            for start in range(0, len(indices), batch_size):
+                idx = indices[start : start + batch_size]
+                c = np.asarray(coeffs[start : start + batch_size]).astype(np.float32)
+                block = rows[: len(idx), : b - a]
+                for row, i in enumerate(idx):
+                    self.layer(int(i), k, block[row])
+                total[a:b] += c @ block
+        return total
