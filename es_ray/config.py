@@ -654,13 +654,6 @@ def validate(c: Config) -> None:
         f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
         "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
     )
-    _check(
-        c.noise.source == "table" or getattr(c.optimizer.params, "noise", "full") == "full",
-        "noise.source",
-        f"counter with optimizer.noise: {getattr(c.optimizer.params, 'noise', 'full')}: low-rank factors are read "
-        "from the table only, so far",
-        "table with optimizer.noise: lowrank, or counter with optimizer.noise: full",
-    )
     ATARI_PIPELINES.check(e.preprocessing)
     _check(
         e.sticky_actions == 0 or e.reset == "reload" or not e.id.startswith("ALE/"),

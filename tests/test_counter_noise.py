@@ -65,7 +65,16 @@ def test_perturb_and_weighted_sums_do_the_tables_arithmetic_on_the_same_noise():
     assert np.array_equal(stacked, noise.weighted_sum(indices, coeffs, batch_size=3))  # the same bits again
 
 
-@pytest.mark.parametrize("strategy", ["canonical", "openai"])
+@pytest.mark.parametrize(
+    "strategy",
+    [
+        "canonical",
+        "openai",
+        ["optimizer.name=canonical", "optimizer.lam=12", "optimizer.mu=4", "optimizer.noise=lowrank"],
+        ["optimizer.name=openai", "optimizer.lam=12", "optimizer.noise=lowrank", "workers.lockstep=2"],
+    ],
+    ids=["canonical", "openai", "canonical-lowrank", "openai-lowrank-lockstep"],
+)
 def test_a_run_on_counter_noise_is_bit_identical_on_1_and_2_workers_and_after_resume(kept_actors, tmp_path, strategy):
     """noise.source: counter end to end: no table is made or put, every worker makes its own ε,
     and θ is the same whatever the workers and after a resume; not the table's θ."""
@@ -92,21 +101,40 @@ def test_a_run_on_counter_noise_is_bit_identical_on_1_and_2_workers_and_after_re
     assert info["noise_table"] == {"source": "counter", "seed": info["config"]["seed"], "bytes": 0}
 
 
-@pytest.mark.parametrize(
-    "sets, fragment",
-    [
-        (["noise.source=tape"], "table | counter"),
-        (["noise.source=counter", "optimizer.name=canonical", "optimizer.noise=lowrank"], "optimizer.noise: full"),
-    ],
-)
 @pytest.mark.unit
-def test_noise_source_is_checked_with_one_error_naming_what_is_allowed(sets, fragment):
+def test_noise_source_is_checked_with_one_error_naming_what_is_allowed():
     from es_ray.config import load_config
     from es_ray.errors import ConfigError
 
     with pytest.raises(ConfigError, match="noise.source") as err:
-        load_config(None, sets)
-    assert fragment in str(err.value)
+        load_config(None, ["noise.source=tape"])
+    assert "table | counter" in str(err.value)
+
+
+@pytest.mark.unit
+def test_low_rank_factors_from_counters_are_the_keys_stream_read_as_the_tables_slice():
+    """optimizer.noise: lowrank with noise.source: counter: an offspring's noise slice (its
+    factors) is stream 0 of (seed, index), noise_dim numbers; read as a table's slice would be,
+    bit for bit (ε, θ + σε, Σ c ε)."""
+    from es_ray.optimizers.counter_noise import keyed_normal
+    from es_ray.optimizers.lowrank import CounterLowRankNoise, LowRankLayout, LowRankNoise
+
+    layout = LowRankLayout([(16, 4, 3, 3), (16,), (7, 33), (7,)], rank=2)
+    noise = CounterLowRankNoise(9, layout)
+    indices = [3, 2**61 + 1, 77]
+    slices = [keyed_normal(9, i, 0, np.empty(layout.noise_dim, np.float32)) for i in indices]
+    assert all(np.array_equal(noise.slice(i), z) for i, z in zip(indices, slices, strict=True))
+    as_table = LowRankNoise(np.concatenate(slices), layout)
+    at = {i: k * layout.noise_dim for k, i in enumerate(indices)}
+    assert np.array_equal(noise.get(77), as_table.get(at[77])) and noise.get(77).size == layout.dim
+    theta = np.random.default_rng(2).standard_normal(layout.dim).astype(np.float32)
+    out, expected = np.empty_like(theta), np.empty_like(theta)
+    noise.perturb(theta, Perturbation(3, -1), 0.1, out)
+    as_table.perturb(theta, Perturbation(at[3], -1), 0.1, expected)
+    assert np.array_equal(out, expected)
+    coeffs = [0.5, -1.0, 0.25]
+    assert np.array_equal(noise.weighted_sum(indices, coeffs), as_table.weighted_sum([at[i] for i in indices], coeffs))
+    assert noise.table is None and noise.sample_indices(np.random.default_rng(0), 5).max() > 2**40
 
 
 @pytest.mark.unit

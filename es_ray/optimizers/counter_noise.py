@@ -25,6 +25,15 @@ from es_ray.optimizers.noise import Perturbation
 INDEX_RANGE = 1 << 63  # offspring indices are drawn from [0, INDEX_RANGE)
 
 
+def keyed_normal(seed: int, index: int, stream: int, out: np.ndarray) -> np.ndarray:
+    """Fill `out` (float32) with N(0, 1) draws of stream `stream` of the key (seed, index):
+    Philox-4×64 keyed by both, its counter starting at (0, stream, 0, 0)."""
+    key = np.array([int(seed) % (1 << 64), int(index) % (1 << 64)], dtype=np.uint64)
+    counter = np.array([0, stream, 0, 0], dtype=np.uint64)
+    rng = np.random.Generator(np.random.Philox(key=key, counter=counter))
+    return rng.standard_normal(out.size, dtype=np.float32, out=out)
+
+
 def layer_sizes(shapes: Sequence[tuple[int, ...]]) -> list[int]:
     """The flat size of each parameter array, in θ's order (a scalar is one entry)."""
     return [int(np.prod(s, dtype=np.int64)) for s in shapes]
@@ -47,10 +56,7 @@ class CounterNoise:
 
     def layer(self, index: int, layer: int, out: np.ndarray) -> np.ndarray:
         """Write ε(index)'s layer `layer` (its flat entries) into `out` (float32, that size)."""
-        key = np.array([self.seed, int(index) % (1 << 64)], dtype=np.uint64)
-        counter = np.array([0, layer, 0, 0], dtype=np.uint64)
-        rng = np.random.Generator(np.random.Philox(key=key, counter=counter))
-        return rng.standard_normal(out.size, dtype=np.float32, out=out)
+        return keyed_normal(self.seed, index, layer, out)
 
     def get(self, index: int) -> np.ndarray:
         """ε(index), all of it (a new array: for the strategies' few whole vectors)."""

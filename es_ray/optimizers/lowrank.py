@@ -15,6 +15,7 @@ entries of A Bᵀ/√r have mean 0 and variance 1, as those of full-rank ε.
 (for strategies and workers that need the vector), and an update Σ_k c_k ε_k computed from the
 factors, matrix by matrix, as (A_1 … A_n)·diag(c)·(B_1 … B_n)ᵀ / √r: n × noise_dim numbers are
 read, nothing n × d exists. A worker in lockstep (es_ray.play.lockstep) never builds ε at all.
+With `noise.source: counter` the slice is made from counters instead (`CounterLowRankNoise`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.config import Config, noise_seed
-from es_ray.optimizers.counter_noise import CounterNoise
+from es_ray.optimizers.counter_noise import INDEX_RANGE, CounterNoise, keyed_normal
 from es_ray.optimizers.noise import NoiseTable
 
 NOISE_KINDS = ("full", "lowrank")
@@ -137,6 +138,24 @@ class LowRankNoise(NoiseTable):
         return total
 
 
+class CounterLowRankNoise(LowRankNoise):
+    """Low-rank perturbations whose factors come from counters (`noise.source: counter`): an
+    offspring's noise slice z, its factors and vector noise, is stream 0 of the key (seed,
+    index) (es_ray.optimizers.counter_noise), made when asked for: `noise_dim` numbers, about
+    6,300 for the Nature network at r = 1, and no table."""
+
+    table = None
+
+    def __init__(self, seed: int, layout: LowRankLayout):
+        self.seed, self.layout, self.dim = int(seed) % (1 << 64), layout, layout.dim
+
+    def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.integers(0, INDEX_RANGE, size=n, dtype=np.int64)
+
+    def slice(self, index: int) -> np.ndarray:
+        return keyed_normal(self.seed, index, 0, np.empty(self.layout.noise_dim, dtype=np.float32))
+
+
 def make_noise(table: np.ndarray, shapes: Sequence[tuple[int, ...]], kind: str = "full", rank: int = 1) -> NoiseTable:
     """The noise of a run: the full-rank table (the paper's), or its low-rank reading."""
     if kind == "lowrank":
@@ -154,5 +173,7 @@ def noise_of_config(config: Config, shapes: Sequence[tuple[int, ...]], table: np
     """A run's noise, for the driver and every worker alike: ε from counters keyed by the run's
     noise seed (`noise.source: counter`: no table), or read from `table` (None: not yet there)."""
     if config.noise.source == "counter":
+        if getattr(config.optimizer, "noise", "full") == "lowrank":
+            return CounterLowRankNoise(noise_seed(config), LowRankLayout(shapes, getattr(config.optimizer, "rank", 1)))
         return CounterNoise(noise_seed(config), shapes)
     return None if table is None else noise_of_run(table, shapes, config.optimizer)
