@@ -34,6 +34,11 @@ def keyed_normal(seed: int, index: int, stream: int, out: np.ndarray) -> np.ndar
     return rng.standard_normal(out.size, dtype=np.float32, out=out)
 
 
+def counter_indices(rng: np.random.Generator, n: int) -> np.ndarray:
+    """`n` offspring indices for noise from counters, from [0, INDEX_RANGE)."""
+    return rng.integers(0, INDEX_RANGE, size=n, dtype=np.int64)
+
+
 def layer_sizes(shapes: Sequence[tuple[int, ...]]) -> list[int]:
     """The flat size of each parameter array, in θ's order (a scalar is one entry)."""
     return [int(np.prod(s, dtype=np.int64)) for s in shapes]
@@ -52,7 +57,7 @@ class CounterNoise:
         self.layers = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
     def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        return rng.integers(0, INDEX_RANGE, size=n, dtype=np.int64)
+        return counter_indices(rng, n)
 
     def layer(self, index: int, layer: int, out: np.ndarray) -> np.ndarray:
         """Write ε(index)'s layer `layer` (its flat entries) into `out` (float32, that size)."""

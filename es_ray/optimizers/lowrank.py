@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.config import Config, noise_seed
-from es_ray.optimizers.counter_noise import INDEX_RANGE, CounterNoise, keyed_normal
+from es_ray.optimizers.counter_noise import CounterNoise, counter_indices, keyed_normal
 from es_ray.optimizers.noise import NoiseTable
 
 NOISE_KINDS = ("full", "lowrank")
@@ -150,7 +150,7 @@ class CounterLowRankNoise(LowRankNoise):
         self.seed, self.layout, self.dim = int(seed) % (1 << 64), layout, layout.dim
 
     def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        return rng.integers(0, INDEX_RANGE, size=n, dtype=np.int64)
+        return counter_indices(rng, n)
 
     def slice(self, index: int) -> np.ndarray:
         return keyed_normal(self.seed, index, 0, np.empty(self.layout.noise_dim, dtype=np.float32))

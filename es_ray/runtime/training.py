@@ -119,17 +119,14 @@ class Training:
     def _attach(self, noise: list | None) -> None:
         """Hand the workers the one noise table (`noise` = [its ref] from the caller, or the
         table made here); with counter noise, no table: each worker makes its own ε."""
-        self.attached = True
-        if self.counter_noise:
-            self.startup["noise_table"] = time.time()
-            self.pool.attach([None])
-            return
-        if noise is None and self.noise_table is None:
-            raise ValueError("this run's noise table comes from its caller: start(timeout, [ref])")
-        self.noise_ref = noise[0] if noise is not None else self.noise_table.put()
-        self.noise_table = None
+        if not self.counter_noise:
+            if noise is None and self.noise_table is None:
+                raise ValueError("this run's noise table comes from its caller: start(timeout, [ref])")
+            self.noise_ref = noise[0] if noise is not None else self.noise_table.put()
+            self.noise_table = None
         self.startup["noise_table"] = time.time()
-        self.pool.attach([self.noise_ref])
+        self.pool.attach([self.noise_ref])  # None with counter noise
+        self.attached = True
 
     def _take_facts(self, facts: PolicyFacts) -> None:
         """The policy state the run starts from: a new run's, saved beside its metrics, or the
