@@ -62,6 +62,7 @@ workers:
   lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)
   dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | auto (per_node from 32 workers)
   require_identical_numerics: true  # stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on
+  theta: driver          # driver (it puts θ_t each generation) | node (each node's dispatcher holds θ, moved by the driver's step plan; canonical, openai, ars)
 noise:
   source: table          # table (slices of one shared table) | counter (ε made from (seed, index), no table)
   size: 250000000        # float32 entries in the shared noise table (250M = 1 GB; with source: table)
@@ -85,6 +86,12 @@ objective:               # a black-box function to maximise instead of an enviro
   dim: null              # length of the parameter vector (null: the length of theta0's .npy file)
   theta0: 0.0            # where the search starts: one number for every coordinate, or a .npy file
   kwargs: {}             # keyword arguments passed to the function on every call
+llm:                     # a language model to fine-tune on a text task instead of an environment
+  model: null            # a Hugging Face causal LM: a save_pretrained directory or a hub id (needs the [llm] extra)
+  task: countdown        # the text task (es_ray.registry.TASKS: countdown), or package.module:Class
+  task_kwargs: {}        # keyword arguments of the task's class
+  problems: 8            # problems a candidate's episode completes: its return is their mean reward
+  max_new_tokens: 32     # greedy decoding stops after this many tokens or at the end-of-text token
 run:
   max_restarts: 2        # the driver actor's process dies (SIGKILL, OOM, its node lost): restart it from the newest checkpoint this often
 ray:

@@ -35,8 +35,7 @@ def config_reference() -> str:
         summary = (inspect.getmodule(strategy).__doc__ or "").strip()
         lines += [f"### `{name}`", "", summary.split("\n")[0], ""] + _table(describe_strategy(name)) + [""]
     lines += ["## Registered names", ""]
-    kinds = (registry.STRATEGIES, registry.STEP_RULES, registry.POLICIES, registry.BEHAVIOURS, registry.ATARI_PIPELINES)
-    for reg in kinds:
+    for reg in registry.KINDS:
         entries = ", ".join(f"`{n}` (`{target}`)" for n, target in reg.entries.items())
         lines += [f"- **{reg.kind}** (`{reg.key}`): {entries}"]
     return "\n".join(lines) + "\n"

@@ -280,7 +280,9 @@ def evaluate(
     returns = [s.ret for s in scores]
     return {
         "source": label,
-        "env": config.env.id if config.objective.function is None else config.objective.function,
+        "env": config.objective.function
+        or (config.llm.model and f"{config.llm.task} ({config.llm.model})")
+        or config.env.id,
         "episodes": episodes,
         "seed": seed,
         "max_episode_steps": config.env.max_episode_steps,
@@ -318,10 +320,11 @@ class TrainedPolicy:
         from es_ray.play.rollout import build_policy
 
         self.config, self.theta, self.source = source.config, source.theta, source.label
-        if self.config.objective.function is not None:
+        if self.config.objective.function is not None or self.config.llm.model is not None:
+            what = self.config.objective.function or f"language model {self.config.llm.model}"
             raise ConfigError(
                 "load_policy",
-                f"{self.source} is a run of objective {self.config.objective.function}",
+                f"{self.source} is a run of {'objective ' if self.config.objective.function else ''}{what}",
                 "a run with a policy (its θ is Run.theta)",
             )
         probe = make_env(self.config.env)

@@ -19,7 +19,15 @@ from typing import Any
 import yaml
 
 from es_ray.errors import ConfigError
-from es_ray.registry import ATARI_PIPELINES, OBJECTIVES, POLICIES, STRATEGIES, plugin_search_path, runtime_env_paths
+from es_ray.registry import (
+    ATARI_PIPELINES,
+    OBJECTIVES,
+    POLICIES,
+    STRATEGIES,
+    TASKS,
+    plugin_search_path,
+    runtime_env_paths,
+)
 from es_ray.seeding import POWER_ON, episode_seed
 
 __all__ = [
@@ -95,6 +103,7 @@ ACTIVATIONS = ("tanh", "relu", "elu")
 BACKENDS = ("numpy", "torch")
 DISPATCH = ("auto", "direct", "per_node")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
 NOISE_SOURCES = ("table", "counter")  # noise.source (es_ray.optimizers.noise, es_ray.optimizers.counter_noise)
+THETA_HOMES = ("driver", "node")  # workers.theta (es_ray.optimizers.replica, es_ray.runtime.node_dispatch)
 BOX_ACTIONS = ("clip", "tanh")
 AT_LEAST_1_OR_NULL = Range(1, allowed="an integer >= 1, or null")
 PROBABILITY = Range(0, 1, open_low=True, allowed="a probability in (0, 1]")
@@ -209,6 +218,27 @@ class ObjectiveConfig:
 
 
 @dataclass(frozen=True)
+class LLMConfig:
+    model: str | None = key(
+        None,
+        "a Hugging Face causal language model (a local save_pretrained directory, or a hub id) to fine-tune "
+        "on llm.task; set, the run has no environment (needs the [llm] extra)",
+    )
+    task: str = key("countdown", "the text task: an es_ray.registry.TASKS name or package.module:Class")
+    task_kwargs: dict[str, Any] = key_dict({}, "keyword arguments of the task's class (countdown: count, low, high, …)")
+    problems: int = key(
+        8,
+        "problems a candidate's episode completes: its return is their mean reward",
+        Range(1, allowed="an integer >= 1"),
+    )
+    max_new_tokens: int = key(
+        32,
+        "greedy decoding stops after this many tokens or at the end-of-text token",
+        Range(1, allowed="an integer >= 1"),
+    )
+
+
+@dataclass(frozen=True)
 class RunConfig:
     max_restarts: int = key(
         2,
@@ -275,6 +305,13 @@ class WorkersConfig:
     )
     require_identical_numerics: bool = key(
         True, "stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on"
+    )
+    theta: str = key(
+        "driver",
+        "where θ_t comes from: driver (it puts θ_t each generation, each node fetches it) | node (each node "
+        "dispatcher holds θ and the strategy's state and applies the driver's step plan, a few numbers per "
+        "offspring: θ is never sent; canonical, openai, ars; dealt per_node)",
+        OneOf(THETA_HOMES),
     )
 
 
@@ -360,6 +397,7 @@ class Config:
     objective: ObjectiveConfig = section(
         ObjectiveConfig, "a black-box function to maximise instead of an environment and a policy"
     )
+    llm: LLMConfig = section(LLMConfig, "a language model to fine-tune on a text task instead of an environment")
     run: RunConfig = section(RunConfig, "how a run outlives its own driver")
     ray: RayConfig = section(RayConfig, "what es_ray hands to Ray when it starts or joins it")
 
@@ -654,6 +692,27 @@ def validate(c: Config) -> None:
         f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
         "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
     )
+    if w.theta == "node":
+        replicable = STRATEGIES.get(c.optimizer.name).replicable()
+        _check(
+            replicable,
+            "workers.theta",
+            f"node with strategy {c.optimizer.name}, whose step is not one weighted sum of perturbations",
+            "driver, or node with a strategy that has plan and apply: "
+            + ", ".join(n for n in STRATEGIES.names() if STRATEGIES.get(n).replicable()),
+        )
+        _check(
+            w.dispatch != "direct",
+            "workers.theta",
+            "node with workers.dispatch: direct (θ_t is held by the node dispatchers)",
+            "node with workers.dispatch: per_node or auto, or workers.theta: driver",
+        )
+        _check(
+            w.lockstep == 1,
+            "workers.theta",
+            f"node with workers.lockstep: {w.lockstep} (not supported together)",
+            "node with workers.lockstep: 1, or workers.theta: driver",
+        )
     ATARI_PIPELINES.check(e.preprocessing)
     _check(
         e.sticky_actions == 0 or e.reset == "reload" or not e.id.startswith("ALE/"),
@@ -671,6 +730,14 @@ def validate(c: Config) -> None:
         + " observations",
         f"{str(wanted).lower()} or null with that version",
     )
+    if c.llm.model is not None:
+        _check(
+            o.function is None,
+            "llm.model",
+            f"set together with objective.function {o.function!r}",
+            "one of them: a language model on a text task, or an objective",
+        )
+        TASKS.check(c.llm.task)
     if p.name != "auto":
         POLICIES.check(p.name)  # a registered name, an installed one, or a plug-in's import path
     if o.function is not None:

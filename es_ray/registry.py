@@ -1,5 +1,5 @@
 """Every kind of plug-in, found by name: the one place where a strategy, a step rule, a policy,
-a behaviour or an Atari pipeline is listed (as evosax's `algorithms/__init__.py` or the paper
+a behaviour, a text task or an Atari pipeline is listed (as evosax's `algorithms/__init__.py` or the paper
 code's `optimizer_dict` / `network_dict`). Adding one to es_ray is its module plus one line here.
 
 A plug-in from outside es_ray needs no line here. Wherever a config takes a registered name it
@@ -7,7 +7,8 @@ also takes
 - an import path, `"package.module:Attribute"`;
 - a name that an installed distribution declares under the kind's entry-point group
   (`es_ray.strategies`, `es_ray.step_rules`, `es_ray.policies`, `es_ray.behaviours`,
-  `es_ray.objectives`, `es_ray.atari_pipelines`), so that `pip install` of a plug-in makes its name valid.
+  `es_ray.objectives`, `es_ray.tasks`, `es_ray.atari_pipelines`), so that `pip install` of a
+  plug-in makes its name valid.
 
 An entry is a "module:attribute" string, imported on first use: validating a config lists the
 allowed names without importing torch or an emulator. A plug-in that cannot be imported, lacks
@@ -185,6 +186,15 @@ OBJECTIVES = Registry(
     group="es_ray.objectives",
     validator="es_ray.objectives:check_objective",
 )
+TASKS = Registry(
+    "llm.task",
+    "text task",
+    {
+        "countdown": "es_ray.envs.text_tasks:Countdown",  # Qiu et al. 2025 (after TinyZero): numbers to a target
+    },
+    group="es_ray.tasks",
+    validator="es_ray.envs.text_tasks:check_task",
+)
 ATARI_PIPELINES = Registry(
     "env.preprocessing",
     "Atari pipeline",
@@ -195,6 +205,8 @@ ATARI_PIPELINES = Registry(
     group="es_ray.atari_pipelines",
 )
 
+KINDS = (STRATEGIES, STEP_RULES, POLICIES, OBJECTIVES, TASKS, BEHAVIOURS, ATARI_PIPELINES)  # every kind, once
+
 
 def names_help() -> str:
     """The registered names, for a command's --help."""
@@ -202,6 +214,7 @@ def names_help() -> str:
         f"optimizer.name: {', '.join(STRATEGIES.names())}; "
         f"optimizer.step (openai, pgpe): {', '.join(STEP_RULES.names())}; "
         f"policy.name: auto, {', '.join(POLICIES.names())}; objective.function: {', '.join(OBJECTIVES.names())}; "
+        f"llm.task: {', '.join(TASKS.names())}; "
         f"env.preprocessing (ALE ids): "
         f"{', '.join(ATARI_PIPELINES.names())}; each also takes a plug-in, package.module:Attribute"
     )

@@ -217,12 +217,12 @@ def test_out_dir_with_files_is_refused_and_kept(tmp_path):
 
 
 def test_help_lists_the_registered_names():
-    from es_ray.registry import ATARI_PIPELINES, POLICIES, STEP_RULES, STRATEGIES
+    from es_ray.registry import ATARI_PIPELINES, OBJECTIVES, POLICIES, STEP_RULES, STRATEGIES, TASKS
 
     out = subprocess.run(
         [sys.executable, "-m", "es_ray.run", "--help"], capture_output=True, text=True, timeout=60, cwd=ROOT
     ).stdout
-    for registry in (STRATEGIES, STEP_RULES, POLICIES, ATARI_PIPELINES):
+    for registry in (STRATEGIES, STEP_RULES, POLICIES, OBJECTIVES, TASKS, ATARI_PIPELINES):
         assert f"{registry.key}" in " ".join(out.split()) and all(n in out for n in registry.names())
 
 

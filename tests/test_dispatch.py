@@ -215,10 +215,13 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
         cluster.shutdown()
 
 
-def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(no_ray, tmp_path):
+@pytest.mark.parametrize("theta", ["driver", "node"])
+def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(no_ray, tmp_path, theta):
     """10 workers on 4 nodes of 3 CPUs (2 spare), through node dispatchers: in generation 1
     one worker is killed, in generation 3 one whole node is removed (its 3 workers restart on
-    the spare CPUs, or the others play without them); each generation is scored in full."""
+    the spare CPUs, or the others play without them); each generation is scored in full. With
+    `workers.theta: node` the lost node's θ goes with it, and a new dispatcher starts from the
+    driver's."""
     import os
     import signal
 
@@ -234,13 +237,16 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
         "optimizer.sigma": 0.1,
         "workers.num": 10,
         "workers.dispatch": "per_node",
+        "workers.theta": theta,
         "eval.episodes": 0,
         "noise.size": 100_000,
         "checkpoint.every": None,
         "stop.generations": 6,
         "stop.eval_return": None,
     }
-    clean = _run({**sets, "workers.dispatch": "direct", "workers.num": 1}, tmp_path / "clean")
+    clean = _run(
+        {**sets, "workers.dispatch": "direct", "workers.num": 1, "workers.theta": "driver"}, tmp_path / "clean"
+    )
     cluster, nodes = _four_nodes(cpus=3)
     events: list[str] = []
     faults: list[str] = []
@@ -276,3 +282,28 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
     assert any("worker" in e and "died" in e for e in events), events
     assert any("dispatcher of node" in e for e in events), events
     assert np.array_equal(run.theta, clean.theta)
+
+
+@pytest.mark.unit
+def test_the_first_tasks_of_a_generation_queue_on_the_harness_machines_cpus_as_a_wave():
+    # 64 workers, one 1 s candidate each: each first task maps θ_t for 10 ms of CPU. On the
+    # harness's 2 shared CPUs the last worker starts 64 · 10 ms / 2 in; on a cluster at once
+    d = np.ones(64)
+    shared = simulate_detail(d, 64, 64, "direct", 1, Costs(first_task_s=0.01, sender_cpus=2))
+    assert shared.timeline["first_start_max_s"] == pytest.approx(0.32, abs=1e-9)
+    assert shared.timeline["first_start_median_s"] == pytest.approx(0.165, abs=0.006)
+    own = simulate_detail(d, 64, 64, "direct", 1, Costs(first_task_s=0.01))
+    assert own.timeline["first_start_max_s"] == pytest.approx(0.01) and own.wall_s == pytest.approx(1.01)
+    assert own.timeline["idle_between_s"] == 0.0 and own.timeline["tail_s"] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.unit
+def test_jittered_latencies_reorder_who_gets_the_next_chunk_and_are_seeded():
+    # two workers finishing together: with equal latencies the tie goes by index; jittered, the
+    # generation depends on the draws, the same for the same seed
+    d = np.random.default_rng(0).choice([1.0, 2.0, 20.0], size=60, p=[0.6, 0.35, 0.05])
+    c = Costs(latency_s=0.001)
+    walls = {simulate_detail(d, 8, 8, "direct", 1, c, np.random.default_rng(k)).wall_s for k in range(12)}
+    assert len(walls) > 1
+    again = simulate_detail(d, 8, 8, "direct", 1, c, np.random.default_rng(3)).wall_s
+    assert again == simulate_detail(d, 8, 8, "direct", 1, c, np.random.default_rng(3)).wall_s

@@ -215,8 +215,7 @@ def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
     """A page that names `es_ray/….py` or `es_ray.x.y` names something that exists (the layout moved)."""
     from es_ray import registry
 
-    kinds = (registry.STRATEGIES, registry.STEP_RULES, registry.POLICIES, registry.BEHAVIOURS, registry.ATARI_PIPELINES)
-    groups = {kind.group for kind in kinds}  # entry-point groups look like module names
+    groups = {kind.group for kind in registry.KINDS}  # entry-point groups look like module names
     text = doc_page.read_text()
     for path in re.findall(r"es_ray/[\w/]+\.py", text):
         if "your_" in path:  # a how-to's placeholder

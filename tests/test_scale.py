@@ -81,3 +81,23 @@ def test_the_late_pong_stand_in_is_its_scripted_games_lengths_at_the_networks_co
     assert late["seconds_per_step"] == per_step and late["per_step_from"].endswith("pong_early.json")
     assert late["seconds"] == [round(n * per_step, 4) for n in late["steps"]]
     assert max(late["steps"]) <= 25_000 and np.median(late["steps"]) > np.median(early["steps"])
+
+
+def test_the_timeline_says_where_a_generations_time_went(tmp_path):
+    from es_ray.bench.sleeping import read_timeline, timeline_summary
+
+    x = np.zeros(2, np.float32)
+    for seed in (1, 2):
+        sleep_episode(x, seed, median=0.001, sigma=0.1, timeline=str(tmp_path))
+    episodes = read_timeline(tmp_path)
+    assert set(episodes) == {1, 2} and all(p == next(iter(episodes.values()))[0] for p, _, _ in episodes.values())
+    # by hand: worker 7 plays 0.2-1.0 and 1.5-2.0, worker 8 plays 0.4-3.0; the row comes at 3.5
+    made = {10: (7, 0.2, 1.0), 11: (8, 0.4, 3.0), 12: (7, 1.5, 2.0)}
+    t = timeline_summary(made, [10, 11, 12], start=0.0, end=3.5)
+    assert t == {
+        "first_start_median_s": pytest.approx(0.3),
+        "first_start_max_s": 0.4,
+        "idle_between_s": 0.5,
+        "tail_s": 0.5,
+    }
+    assert timeline_summary(made, [10, 13], 0.0, 3.5) is None

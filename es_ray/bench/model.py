@@ -13,8 +13,9 @@ cost zero it is the zero-cost makespan of `es_ray.bench.scale`.
 
 `--fit` takes the costs from the harness's own figures (es_ray.bench.scale --json): the driver's
 CPU-seconds a generation against the requests it sent, a least-squares line whose slope is the
-cost of a request and whose intercept is the driver's fixed work; it then replays each measured
-configuration and prints the model's wall time beside the measured one. `--predict` runs the
+cost of a request and whose intercept is the driver's fixed work; from runs with timelines
+(--timeline) a worker's first task of a generation, by when its first episode began; it then
+replays each measured configuration and prints the model's wall time beside the measured one. `--predict` runs the
 fitted model at larger W (λ = 2W and λ = 798, Atari's θ of `--dim` parameters fetched once a
 node over `--gbit` Gbit/s, serially: every node asks the driver's node at once).
 """
@@ -48,6 +49,7 @@ class Costs:
     receive_s: float = 0.0  # CPU of a sender per answer it takes in
     latency_s: float = 0.0  # one way, every message
     task_s: float = 0.0  # a worker's own CPU per task, besides its episodes
+    first_task_s: float = 0.0  # a worker's CPU on its first task of a generation (θ_t fetched and mapped)
     fetch_s: float = 0.0  # θ_t to one node; the nodes fetch one after the other
     fixed_s: float = 0.0  # the driver's own work once a generation (put θ_t, update, log)
     per_offspring_s: float = 0.0  # the driver's own work per offspring (its seed, its message, its score)
@@ -70,8 +72,10 @@ def _nodes(workers: int, per_node: int) -> list[list[int]]:
 class _Generation:
     """The state of one simulated generation; `run` returns its wall time."""
 
-    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs):
+    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs, jitter=None):
         self.d, self.c, self.chunk_size = np.asarray(durations, dtype=np.float64), costs, chunk_size
+        self.jitter = jitter  # a np.random.Generator: each message's latency is exponential about latency_s
+        self.spans: list[list[tuple[float, float]]] = [[] for _ in range(workers)]  # each worker's chunks played
         self.nodes = _nodes(workers, per_node)
         self.node_of = {w: k for k, ws in enumerate(self.nodes) for w in ws}
         # the node dispatchers' groups, as the pool forms them
@@ -95,17 +99,40 @@ class _Generation:
         self.cpus[i] = max(ready, self.cpus[i]) + cost
         return self.cpus[i]
 
+    def latency(self) -> float:
+        """A message's one-way latency: latency_s, or with `jitter` an exponential draw of that
+        mean (timing noise decides which of two workers that finish together gets the next chunk)."""
+        return self.c.latency_s if self.jitter is None else self.c.latency_s * self.jitter.exponential()
+
     def at(self, t: float, *event) -> None:
         heapq.heappush(self.events, (t, next(self.seq), *event))
 
     def play(self, w: int, chunk: Sequence[int], arrive: float) -> float:
         """Worker `w` plays `chunk` after what it holds; when its answer is sent."""
         start = max(arrive, self.worker_free[w], self.fetched[self.node_of[w]])
+        if not self.spans[w] and self.c.first_task_s:
+            # its first task of the generation maps θ_t: on the harness's one machine every
+            # worker does it at once on the same CPUs (a wave), elsewhere on its own CPU
+            start = self.cpu(start, self.c.first_task_s) if self.cpus is not None else start + self.c.first_task_s
         # the worker's own work on a task (taking it in, its answer), slowed as every CPU step is
         # on one machine (a worker's CPU is its own: it is not one of the senders' CPUs)
         start += self.c.task_s * self.c.sender_slowdown
         self.worker_free[w] = start + float(self.d[list(chunk)].sum())
+        self.spans[w].append((start, self.worker_free[w]))
         return self.worker_free[w]
+
+    def timeline(self, wall: float) -> dict:
+        """As es_ray.bench.sleeping.timeline_summary, of the simulated generation."""
+        played = [sorted(spans) for spans in self.spans if spans]
+        first = [spans[0][0] for spans in played]
+        gaps = sum(max(b[0] - a[1], 0.0) for spans in played for a, b in zip(spans, spans[1:], strict=False))
+        last = max(spans[-1][1] for spans in played)
+        return {
+            "first_start_median_s": float(np.median(first)),
+            "first_start_max_s": float(max(first)),
+            "idle_between_s": gaps,
+            "tail_s": wall - last,
+        }
 
 
 @dataclass(frozen=True)
@@ -114,6 +141,7 @@ class Simulated:
     driver_busy_s: float  # what the driver spent: its requests, their answers, its fixed work
     driver_requests: int
     worker_requests: int
+    timeline: dict  # where the time went (es_ray.bench.sleeping.timeline_summary)
 
 
 def simulate(
@@ -129,12 +157,16 @@ def simulate(
     return simulate_detail(durations, workers, per_node, mode, chunk_size, costs).wall_s
 
 
-def simulate_detail(durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs()) -> Simulated:
-    """`simulate`, with what the driver did."""
-    g = _Generation(durations, workers, per_node, chunk_size, costs)
+def simulate_detail(
+    durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs(), jitter=None
+) -> Simulated:
+    """`simulate`, with what the driver did; `jitter`: a np.random.Generator for the messages'
+    latencies (`_Generation.latency`), None: every message takes latency_s."""
+    g = _Generation(durations, workers, per_node, chunk_size, costs, jitter)
     end = _direct(g) if mode == "direct" else _per_node(g)
     serial = g.fixed_s * costs.sender_slowdown  # on one machine it is slowed as every step of the driver's
-    return Simulated(end + serial, g.driver_busy_s, g.driver_requests, g.worker_requests)
+    wall = end + serial
+    return Simulated(wall, g.driver_busy_s, g.driver_requests, g.worker_requests, g.timeline(wall))
 
 
 def _direct(g: _Generation) -> float:
@@ -155,7 +187,7 @@ def _direct(g: _Generation) -> float:
                     g.driver_requests += 1
                     g.worker_requests += 1
                     load[w] += 1
-                    g.at(g.play(w, queue.popleft(), t + c.latency_s) + c.latency_s, w)
+                    g.at(g.play(w, queue.popleft(), t + g.latency()) + g.latency(), w)
         return t
 
     driver = fill(0.0, range(workers))
@@ -200,7 +232,7 @@ def _per_node(g: _Generation) -> float:
             t = g.cpu(t, c.send_s)
             g.driver_busy_s += c.send_s
             g.driver_requests += 1
-            g.at(t + c.latency_s, "batch", k, batch, bool(pending), chunk)
+            g.at(t + g.latency(), "batch", k, batch, bool(pending), chunk)
         return t
 
     def node_fill(k: int, t: float) -> float:
@@ -211,7 +243,7 @@ def _per_node(g: _Generation) -> float:
                     g.worker_requests += 1
                     load[k][w] += 1
                     chunk = queue[k].popleft()
-                    g.at(g.play(w, chunk, t + c.latency_s) + c.latency_s, "done", k, w, len(chunk))
+                    g.at(g.play(w, chunk, t + g.latency()) + g.latency(), "done", k, w, len(chunk))
         return t
 
     def maybe_answer(k: int, t: float) -> None:
@@ -219,7 +251,7 @@ def _per_node(g: _Generation) -> float:
         if (more[k] and hungry(len(queue[k]), list(load[k].values()))) or (not more[k] and idle):
             busy[k] = "answering"
             dispatcher[k] = g.cpu(t, node_send)
-            g.at(dispatcher[k] + c.latency_s, "report", k, finished[k])
+            g.at(dispatcher[k] + g.latency(), "report", k, finished[k])
             finished[k] = 0
 
     driver = deal(0.0)
@@ -436,22 +468,58 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
     )
 
 
-def replay(result: dict, costs: Costs) -> float:
-    """The model's median wall time for one harness result, on its own durations."""
+REPLICAS = 8  # jittered replays of each generation (`replay`)
+
+
+def replay(result: dict, costs: Costs, replicas: int = REPLICAS) -> dict:
+    """The model of one harness result, on its own durations: each measured generation replayed
+    `replicas` times with jittered latencies (`_Generation.latency`; seeded by generation and
+    replica), since which worker gets the next chunk when two finish together changes a
+    generation with long episodes by a third. The median wall time (`wall_s`) and the median of
+    each `timeline` figure over all replays."""
     from es_ray.bench.sleeping import generation_durations
 
-    walls = [
-        simulate(
-            generation_durations(result["seed"], g["generation"], result["lambda"], result["distribution"]),
-            result["workers"],
-            result["per_node"],
-            result.get("dispatch_mode", "direct"),
-            result.get("chunk_size"),
-            costs,
-        )
-        for g in result["generations"]
-    ]
-    return statistics.median(walls)
+    runs = []
+    for g in result["generations"]:
+        durations = generation_durations(result["seed"], g["generation"], result["lambda"], result["distribution"])
+        for k in range(replicas):
+            runs.append(
+                simulate_detail(
+                    durations,
+                    result["workers"],
+                    result["per_node"],
+                    result.get("dispatch_mode", "direct"),
+                    result.get("chunk_size"),
+                    costs,
+                    np.random.default_rng([g["generation"], k]),
+                )
+            )
+    timeline = {key: statistics.median(r.timeline[key] for r in runs) for key in runs[0].timeline}
+    return {"wall_s": statistics.median(r.wall_s for r in runs), "timeline": timeline}
+
+
+def fit_first_task(results: Sequence[dict], costs: Costs, cpus: int, largest: float = 0.02) -> float:
+    """A worker's CPU on its first task of a generation (`Costs.first_task_s`), from harness
+    results with timelines (`es_ray.bench.scale --timeline`): the value, in steps of 0.25 ms up
+    to `largest`, at which the model's median wait of a worker for its first episode is closest
+    to the measured one (least squares over the results, replayed on the harness's machine)."""
+    measured = np.array([measured_timeline(r)["first_start_median_s"] for r in results])
+
+    def error(first: float) -> float:
+        c = replace(costs, first_task_s=first)
+        model = [
+            replay(r, on_harness_machine(c, r, cpus), replicas=2)["timeline"]["first_start_median_s"] for r in results
+        ]
+        return float(np.sum((np.array(model) - measured) ** 2))
+
+    grid = np.arange(0.0, largest + 1e-12, 0.00025)
+    return float(min(grid, key=error))
+
+
+def measured_timeline(result: dict) -> dict | None:
+    """The median of each timeline figure over a harness result's generations (with --timeline)."""
+    rows = [g["timeline"] for g in result["generations"] if g.get("timeline")]
+    return {key: statistics.median(r[key] for r in rows) for key in rows[0]} if rows else None
 
 
 def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_node: int, generations: int = 5) -> dict:
@@ -462,7 +530,7 @@ def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_nod
     rows = []
     for gen in range(generations):
         d = np.array([episode_duration(10**6 * gen + k, **spec) for k in range(lam)])
-        run = simulate_detail(d, workers, per_node, mode, None, costs)
+        run = simulate_detail(d, workers, per_node, mode, None, costs, np.random.default_rng(gen))
         zero = simulate(d, workers, per_node, mode, None, Costs())
         rows.append((run.wall_s, zero, oracle_bound(d, workers), run.driver_busy_s / run.wall_s, run.driver_requests))
     wall, zero, bound, busy, requests = (statistics.median(r[i] for r in rows) for i in range(5))
@@ -516,16 +584,37 @@ def main(argv=None) -> int:
     costs = fit(results)
     if not costs.per_offspring_s:  # results without the driver's serial time: the measured one
         costs = replace(costs, per_offspring_s=work["per_offspring_s"])
-    print(f"fitted from {len(results)} runs: {costs}")
+    timed = [r for r in results if measured_timeline(r)]
+    if timed:  # the workers' first task of a generation, from when their first episodes began
+        costs = replace(costs, first_task_s=fit_first_task(timed, costs, cpus))
+    print(f"fitted from {len(results)} runs ({len(timed)} with timelines): {costs}")
     out = {"costs": asdict(costs), "replays": [], "predictions": [], "saturation": []}
     for r in results:  # on the harness's machine: the driver and dispatchers share its CPUs
-        model, wall = replay(r, on_harness_machine(costs, r, cpus)), r["median"]["wall_s"]
+        modelled, wall = replay(r, on_harness_machine(costs, r, cpus)), r["median"]["wall_s"]
+        model = modelled["wall_s"]
         row = {k: r[k] for k in ("workers", "lambda", "nodes", "dispatch_mode", "distribution")}
-        out["replays"].append({**row, "measured_s": wall, "model_s": model, "error": model / wall - 1})
+        seen = measured_timeline(r)
+        out["replays"].append(
+            {
+                **row,
+                "generations": len(r["generations"]),
+                "measured_s": wall,
+                "model_s": model,
+                "error": model / wall - 1,
+                "model_timeline": modelled["timeline"],
+                "measured_timeline": seen,
+            }
+        )
         print(
             f"  W = {r['workers']:4d} λ = {r['lambda']:4d} {r['nodes']} nodes {r['dispatch_mode']:8s}: "
             f"measured {wall:.2f} s, model {model:.2f} s ({100 * (model / wall - 1):+.0f} %)"
         )
+        for name, t in (("measured", seen), ("model", modelled["timeline"])) if seen else ():
+            print(
+                f"      {name:8s}: first episode after {t['first_start_median_s']:.3f} s (median worker), "
+                f"{t['first_start_max_s']:.3f} s (last); idle between {t['idle_between_s']:.2f} worker-s; "
+                f"tail {t['tail_s']:.3f} s"
+            )
     # At Atari's θ: each node fetches 4·d bytes, and the driver puts θ_t and updates it at d
     out["driver_work"] = work
     # the driver's serial work as measured alone at d (a cluster's driver has its CPU to itself),

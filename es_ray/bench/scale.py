@@ -2,7 +2,7 @@
 
     python -m es_ray.bench.scale --workers 8 16 32 64 128 [--generations 4] [--per-node 16]
                                  [--median 0.5 --sigma 0.5 | --recorded FILE.json] [--lam N]
-                                 [--dispatch direct per_node] [--json OUT]
+                                 [--dispatch direct per_node] [--timeline] [--json OUT]
 
 For each W: a `ray.cluster_utils.Cluster` of ⌈W / per-node⌉ nodes with logical CPUs (and a head
 with none), then one ordinary es_ray run on it (`es_ray.train`: the real Worker, pool, chunking,
@@ -47,6 +47,7 @@ import psutil
 
 from es_ray.bench import sleeping
 from es_ray.bench.sleeping import oracle_bound
+from es_ray.seeding import TRAIN_EPISODE, episode_seed
 
 OBJECTIVE = "es_ray.bench.sleeping:sleep_episode"
 
@@ -81,22 +82,24 @@ def _workers_cpu(pids: list[int]) -> float:
     return total
 
 
-def socket_bytes(pid: int) -> tuple[int, int] | None:
-    """(bytes sent, bytes received) over the TCP connections process `pid` holds now, from the
-    kernel's own counters (`ss -tinp`: tcp_info's bytes_sent and bytes_received): every Ray RPC
-    of that process, counted on the wire. None where `ss` cannot be run."""
+def socket_bytes(pid: int | set[int]) -> tuple[int, int] | None:
+    """(bytes sent, bytes received) over the TCP connections process `pid` (or any of a set of
+    pids) holds now, from the kernel's own counters (`ss -tinp`: tcp_info's bytes_sent and
+    bytes_received): every Ray RPC of that process, counted on the wire. None where `ss` cannot
+    be run."""
+    import re
     import subprocess
 
     try:
         out = subprocess.run(["ss", "-tinpH"], capture_output=True, text=True, timeout=30, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None
+    pids = {pid} if isinstance(pid, int) else set(pid)
     sent = received = 0
-    owner = f"pid={pid},"
     mine = False
     for line in out.splitlines():
         if not line[:1].isspace():  # a connection's line; its tcp_info follows, indented
-            mine = owner in line
+            mine = any(int(p) in pids for p in re.findall(r"pid=(\d+),", line))
             continue
         if mine:
             for field in line.split():
@@ -199,10 +202,12 @@ def measure(
     out: Path,
     dispatch: str = "direct",
     faults: bool = False,
+    timeline: bool = False,
 ) -> dict:
     """One run of `lam` sleeping candidates a generation on `workers` workers, dealt by
     `dispatch` (workers.dispatch); its figures. With `faults`, workers and a node are lost
-    in the middle of generations (`inject_faults`)."""
+    in the middle of generations (`inject_faults`). With `timeline`, every episode's start and
+    end are recorded (sleeping.sleep_episode) and each generation gets their `timeline_summary`."""
     import ray
     from ray.cluster_utils import Cluster
 
@@ -220,7 +225,7 @@ def measure(
         "seed": seed,
         "objective.function": OBJECTIVE,
         "objective.dim": dim,
-        "objective.kwargs": spec,
+        "objective.kwargs": {**spec, "timeline": str(out.parent / f"{out.name}-timeline")} if timeline else spec,
         "optimizer.name": "canonical",
         "optimizer.lam": lam,
         "optimizer.mu": max(1, lam // 4),
@@ -239,7 +244,7 @@ def measure(
     struck: list[str] = []
 
     def observe(row):
-        now = time.perf_counter()  # the row is in: the generation ended
+        now, clock = time.perf_counter(), time.time()  # the row is in: the generation ended
         info = json.loads((out / "run.json").read_text())
         events.extend(row.get("events", ()))
         if faults:
@@ -250,6 +255,7 @@ def measure(
         marks.append(
             {
                 "t": now,
+                "clock": clock,
                 "driver_cpu": cpu.user + cpu.system,
                 "dispatcher_cpu": _dispatcher_cpu(),
                 "workers_cpu": _workers_cpu([w["pid"] for w in info["workers"]]),
@@ -267,7 +273,10 @@ def measure(
                 except psutil.Error:
                     pass
         marks[-1]["t_end"] = time.perf_counter()  # the next generation starts once this returns
+        marks[-1]["clock_end"] = time.time()
 
+    if timeline:
+        (out.parent / f"{out.name}-timeline").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
         ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
@@ -299,6 +308,7 @@ def measure(
         "theta_sha256": hashlib.sha256(np.ascontiguousarray(theta).tobytes()).hexdigest(),
     }
     gens = []
+    episodes = sleeping.read_timeline(out.parent / f"{out.name}-timeline") if timeline else {}
     for before, after in zip(marks, marks[1:], strict=False):
         g = after["generation"]
         durations = generation_durations(result, g)
@@ -333,6 +343,9 @@ def measure(
                 **wire,
             }
         )
+        if timeline:
+            seeds = [episode_seed(seed, TRAIN_EPISODE, g, k) for k in range(lam)]
+            gens[-1]["timeline"] = sleeping.timeline_summary(episodes, seeds, before["clock_end"], after["clock"])
     med = {k: statistics.median(g[k] for g in gens) for k in gens[0] if k != "generation"} if gens else {}
     return {
         **result,
@@ -365,6 +378,11 @@ def main(argv=None) -> int:
         action="store_true",
         help="then the same run with a tenth of the workers killed (generation 2) and a node removed (4)",
     )
+    p.add_argument(
+        "--timeline",
+        action="store_true",
+        help="record every episode's start and end, and say per generation where the time went",
+    )
     p.add_argument("--json", help="write every figure here")
     args = p.parse_args(argv)
     spec = (
@@ -382,7 +400,15 @@ def main(argv=None) -> int:
                     flush=True,
                 )
                 r = measure(
-                    w, lam, args.generations, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}", dispatch
+                    w,
+                    lam,
+                    args.generations,
+                    args.per_node,
+                    spec,
+                    args.dim,
+                    Path(tmp) / f"w{w}-{dispatch}",
+                    dispatch,
+                    timeline=args.timeline,
                 )
                 m = r["median"]
                 uss = r["worker_uss_mib"] or float("nan")
@@ -398,6 +424,16 @@ def main(argv=None) -> int:
                     f"{m.get('driver_wire_received', float('nan')) / 1e3:.0f} kB in; worker USS {uss:.0f} MiB",
                     flush=True,
                 )
+                for g in r["generations"] if args.timeline else ():
+                    t = g["timeline"]
+                    if t:
+                        print(
+                            f"  generation {g['generation']}: wall {g['wall_s']:.2f} s; first episode after "
+                            f"{t['first_start_median_s']:.3f} s (median worker), "
+                            f"{t['first_start_max_s']:.3f} s (last); "
+                            f"idle between episodes {t['idle_between_s']:.2f} worker-s; tail {t['tail_s']:.3f} s",
+                            flush=True,
+                        )
                 results.append(r)
                 if args.faults:
                     print(f"W = {w}, dispatch {dispatch}: the same run with faults …", flush=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from functools import cache
@@ -50,13 +51,59 @@ def generation_durations(seed: int, generation: int, lam: int, spec: dict) -> np
 
 
 def sleep_episode(
-    params: np.ndarray, seed: int, median: float = 0.5, sigma: float = 0.5, recorded: str | None = None
+    params: np.ndarray,
+    seed: int,
+    median: float = 0.5,
+    sigma: float = 0.5,
+    recorded: str | None = None,
+    timeline: str | None = None,
 ) -> float:
     """The objective (`objective.function: es_ray.bench.sleeping:sleep_episode`): sleep for the
-    candidate's duration, then return −Σ x² so that the strategy has something to climb."""
+    candidate's duration, then return −Σ x² so that the strategy has something to climb. With
+    `timeline` (a directory), each episode's seed, start and end (time.time()) are appended to
+    <timeline>/<pid>.tsv, for `read_timeline`."""
+    start = time.time()
     time.sleep(episode_duration(seed, median, sigma, recorded))
+    if timeline is not None:
+        with open(os.path.join(timeline, f"{os.getpid()}.tsv"), "a") as f:
+            f.write(f"{seed}\t{start!r}\t{time.time()!r}\n")
     x = params.astype(np.float64)
     return -float(x @ x)
+
+
+def read_timeline(directory: str | Path) -> dict[int, tuple[int, float, float]]:
+    """The episodes `sleep_episode` recorded under `directory`: seed → (pid, start, end)."""
+    episodes = {}
+    for path in Path(directory).glob("*.tsv"):
+        for line in path.read_text().splitlines():
+            seed, start, end = line.split("\t")
+            episodes[int(seed)] = (int(path.stem), float(start), float(end))
+    return episodes
+
+
+def timeline_summary(episodes: dict[int, tuple[int, float, float]], seeds: Sequence[int], start: float, end: float):
+    """Where a generation's time went, from the episodes of `seeds` played between `start` and
+    `end` (time.time()): each worker's wait for its first episode (median and largest), the
+    time its episodes left it idle in between (summed over workers), and the tail from the last
+    episode's end to `end`. None unless every seed is there."""
+    if not all(s in episodes for s in seeds):
+        return None
+    by_worker: dict[int, list[tuple[float, float]]] = {}
+    for s in seeds:
+        pid, t0, t1 = episodes[s]
+        by_worker.setdefault(pid, []).append((t0, t1))
+    first, gaps = [], 0.0
+    for spans in by_worker.values():
+        spans.sort()
+        first.append(spans[0][0] - start)
+        gaps += sum(max(b[0] - a[1], 0.0) for a, b in zip(spans, spans[1:], strict=False))
+    last = max(t1 for spans in by_worker.values() for _, t1 in spans)
+    return {
+        "first_start_median_s": float(np.median(first)),
+        "first_start_max_s": float(max(first)),
+        "idle_between_s": gaps,
+        "tail_s": end - last,
+    }
 
 
 def zero_cost_makespan(durations: Sequence[float], chunks: Sequence[int], workers: int, in_flight: int) -> float:

@@ -49,6 +49,7 @@ import numpy as np
 from es_ray.optimizers.base import ESOptimizer, param, require
 from es_ray.optimizers.estimators import weighted_sums
 from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.plan import StepPlan, make_plan
 
 VERSIONS = ("v1", "v2")
 
@@ -109,17 +110,24 @@ class ARS(ESOptimizer):
         return [Perturbation(int(i), s) for i in indices for s in (+1, -1)]  # θ + νδ_k, θ − νδ_k side by side
 
     def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        return self.apply(self.plan(offspring, scores))
+
+    def plan(self, offspring: Sequence[Perturbation], scores: Sequence[float], generation: int = 0) -> StepPlan:
+        """The b best directions, best first, each with r⁺ − r⁻; scale α / (b σ_R). No
+        direction (no finite pair, or all 2b returns equal): an empty plan, no step."""
         r = self._check_told(offspring, scores)  # NaN / ±inf → −inf
         plus, minus = r[0::2], r[1::2]
         used = top_directions(plus, minus, self.top)
-        step = np.zeros_like(self.theta)
-        if used.size == 0:
-            return step
-        sigma_r = float(np.std(np.concatenate([plus[used], minus[used]])))
+        sigma_r = float(np.std(np.concatenate([plus[used], minus[used]]))) if used.size else 0.0
         if sigma_r == 0.0:  # all 2b returns equal: no direction is better than another
-            return step
+            return make_plan(generation, [], [], 0.0)
         indices = [offspring[2 * k].index for k in used]
-        total, _ = weighted_sums(self.noise, indices, plus[used] - minus[used], self.batch_size, squares=False)
-        step = (self.lr / (used.size * sigma_r) * total).astype(np.float32)
+        return make_plan(generation, indices, plus[used] - minus[used], self.lr / (used.size * sigma_r))
+
+    def apply(self, plan: StepPlan) -> np.ndarray:
+        if plan.indices.size == 0:
+            return np.zeros_like(self.theta)
+        total, _ = weighted_sums(self.noise, plan.indices, plan.coeffs, self.batch_size, squares=False)
+        step = (plan.scale * total).astype(np.float32)
         self.theta += step
         return step

@@ -21,6 +21,7 @@ import numpy as np
 
 from es_ray.errors import ConfigError
 from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.search import IsotropicSearch
 
 
@@ -129,6 +130,24 @@ class ESOptimizer:
         (with `validation_episodes`: each validation candidate's mean return, in their order)
         and `behaviours` (with a `behaviour`: each offspring's, in offspring order)."""
         raise NotImplementedError
+
+    def plan(self, offspring: Sequence[Perturbation], scores: Sequence[float], generation: int = 0) -> StepPlan:
+        """For a strategy whose step is one weighted sum of perturbations (`replicable`): what
+        `tell` would do with these scores of `generation`, as a `StepPlan` (noise indices,
+        their coefficients, one scalar), leaving θ as it is. `tell` is then
+        `apply(plan(offspring, scores))`."""
+        raise NotImplementedError(f"{type(self).__name__}'s step is not one weighted sum of perturbations")
+
+    def apply(self, plan: StepPlan) -> np.ndarray:
+        """Move θ and the strategy's own state by `plan` (from this strategy's `plan`, here or in
+        another process holding the same state); return the step."""
+        raise NotImplementedError(f"{type(self).__name__}'s step is not one weighted sum of perturbations")
+
+    @classmethod
+    def replicable(cls) -> bool:
+        """Whether the strategy has `plan` and `apply`: its update can be made wherever a copy
+        of its state is, from a few numbers per offspring (`workers.theta: node`)."""
+        return cls.plan is not ESOptimizer.plan and cls.apply is not ESOptimizer.apply
 
     def behaviour_candidates(self) -> list[Perturbation]:
         """With a `behaviour`: the parents whose behaviour must be played before `ask` (one

@@ -22,6 +22,7 @@ import numpy as np
 from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
 from es_ray.optimizers.estimators import log_weights
 from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.plan import StepPlan, make_plan
 
 
 @dataclass(frozen=True)
@@ -69,13 +70,20 @@ class CanonicalES(ESOptimizer):
         return [Perturbation(int(i), +1) for i in self.noise.sample_indices(rng, self.lam)]
 
     def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        return self.apply(self.plan(offspring, scores))
+
+    def plan(self, offspring: Sequence[Perturbation], scores: Sequence[float], generation: int = 0) -> StepPlan:
+        """The top μ by score, best first, each with w_j · sign; scale lr · σ."""
         s = self._check_told(offspring, scores)
         best_first = np.argsort(-s, kind="stable")[: self.mu]
-        # Σ_j w_j ε_j over the top μ only: μ slices read, never λ (low-rank: from the factors)
         indices = [offspring[k].index for k in best_first]
         coeffs = [w * offspring[k].sign for w, k in zip(self.weights, best_first, strict=True)]
-        z = self.noise.weighted_sum(indices, coeffs)
-        step = np.float32(self.lr * self.sigma) * z
+        return make_plan(generation, indices, coeffs, self.lr * self.sigma)
+
+    def apply(self, plan: StepPlan) -> np.ndarray:
+        # Σ_j w_j ε_j over the top μ only: μ slices read, never λ (low-rank: from the factors)
+        z = self.noise.weighted_sum(plan.indices, plan.coeffs)
+        step = np.float32(plan.scale) * z
         self.theta += step
         if self.csa:
             self._adapt_sigma(z)
@@ -92,4 +100,5 @@ class CanonicalES(ESOptimizer):
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
-        self.path[:] = state["path"]
+        if self.csa or np.any(state["path"]):  # without CSA the path stays zero: its pages are never touched
+            self.path[:] = state["path"]

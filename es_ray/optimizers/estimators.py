@@ -27,14 +27,20 @@ def centered_ranks(x: np.ndarray) -> np.ndarray:
     return ranks / (x.size - 1) - 0.5
 
 
+def mirrored_coefficients(offspring: Sequence[Perturbation], weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the distinct noise indices, sorted; each one's coefficient Σ weights_i · sign_i over the
+    offspring that share it): a mirrored pair's slice is read once, with w⁺ − w⁻."""
+    unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
+    signs = np.array([p.sign for p in offspring], dtype=np.float64)
+    return unique, np.bincount(inverse, weights=signs * weights, minlength=unique.size)
+
+
 def mirrored_sum(
     noise: NoiseTable, offspring: Sequence[Perturbation], weights: np.ndarray, batch_size: int
 ) -> np.ndarray:
-    """Σ_i weights_i · sign_i · ε_i. A mirrored pair shares one slice, so its coefficient is
-    w⁺ − w⁻ and each slice is read once (also NS-ES's and NSR-ES's update)."""
-    unique, inverse = np.unique([p.index for p in offspring], return_inverse=True)
-    signs = np.array([p.sign for p in offspring], dtype=np.float64)
-    coeffs = np.bincount(inverse, weights=signs * weights, minlength=unique.size)
+    """Σ_i weights_i · sign_i · ε_i, each slice read once (`mirrored_coefficients`; also NS-ES's
+    and NSR-ES's update)."""
+    unique, coeffs = mirrored_coefficients(offspring, weights)
     return noise.weighted_sum(unique, coeffs, batch_size)
 
 

@@ -4,7 +4,7 @@
         for i = 1 ... λ/2: ε_i ~ N(0, I)                                          ask (mirrored)
             s⁺_i ← F(θ_t + σ ε_i);  s⁻_i ← F(θ_t − σ ε_i)                          the runtime
         r ← centered ranks of s, r_i ∈ [−0.5, 0.5]                                centered_ranks
-        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            mirrored_sum
+        g ← 1/(σ λ) Σ_i r_i ε_i           (in batches of noise slices)            plan, apply
         θ_{t+1} ← θ_t + optimizer(−g + c·θ_t)   (Adam or SGD+momentum; c = weight_decay)    tell
 
 The step minimises −g + c·θ, as in the OpenAI ES starter code (es.py: `optimizer.update(-g +
@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from es_ray.optimizers.base import ESOptimizer, check_noise, noise_param, param, rank_param, require
-from es_ray.optimizers.estimators import centered_ranks, mirrored_sum
+from es_ray.optimizers.estimators import centered_ranks, mirrored_coefficients, mirrored_sum  # noqa: F401 (0.2's path)
 from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.plan import StepPlan, make_plan
 from es_ray.registry import STEP_RULES
 
 
@@ -85,9 +86,17 @@ class OpenAIES(ESOptimizer):
         return [Perturbation(int(i), sign) for i in indices for sign in (+1, -1)]
 
     def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+        return self.apply(self.plan(offspring, scores))
+
+    def plan(self, offspring: Sequence[Perturbation], scores: Sequence[float], generation: int = 0) -> StepPlan:
+        """Each distinct noise index with r⁺ − r⁻ of its pair (centered ranks); scale: what Σ is
+        divided by, σλ (λ with divide_by_sigma false)."""
         r = centered_ranks(self._check_told(offspring, scores))
-        scale = self.sigma * self.lam if self.divide_by_sigma else self.lam
-        g = mirrored_sum(self.noise, offspring, r, self.batch_size) / np.float32(scale)
+        unique, coeffs = mirrored_coefficients(offspring, r)
+        return make_plan(generation, unique, coeffs, self.sigma * self.lam if self.divide_by_sigma else self.lam)
+
+    def apply(self, plan: StepPlan) -> np.ndarray:
+        g = self.noise.weighted_sum(plan.indices, plan.coeffs, self.batch_size) / np.float32(plan.scale)
         step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
         self.theta += step
         return step

@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from es_ray.config import Config, ConfigError
 from es_ray.envs.make import check_env, make_env
 from es_ray.play.objective import ObjectiveEvaluator, ObjectiveParams, theta0_of
 from es_ray.play.protocol import PolicyFacts
-from es_ray.registry import POLICIES
+from es_ray.registry import POLICIES, TASKS
 from es_ray.seeding import INIT, REFERENCE, stream
 
 # es_ray.play.rollout (episodes, networks) imports gymnasium, cv2 and the environments, and a
@@ -18,9 +20,14 @@ from es_ray.seeding import INIT, REFERENCE, stream
 
 
 def make_evaluator(config: Config, table: np.ndarray | None, policy_state: dict | None = None):
-    """A worker's player: an `Evaluator` (env and policy) or an `ObjectiveEvaluator`."""
+    """A worker's player: an `Evaluator` (env and policy), an `ObjectiveEvaluator` or a
+    `LanguageModelEvaluator` (es_ray.play.language)."""
     if config.objective.function is not None:
         return ObjectiveEvaluator(config, table)
+    if config.llm.model is not None:
+        from es_ray.play.language import LanguageModelEvaluator
+
+        return LanguageModelEvaluator(config, table)
     from es_ray.play.rollout import Evaluator
 
     return Evaluator(config, table, policy_state)
@@ -32,6 +39,10 @@ def run_policy(config: Config, reference_rng: np.random.Generator | None):
     made by playing a probe environment; an objective has neither environment nor state."""
     if config.objective.function is not None:
         return ObjectiveParams(config.objective), {}
+    if config.llm.model is not None:
+        from es_ray.policies.causal_lm import LanguageModelParams
+
+        return LanguageModelParams(config.llm), {}
     from es_ray.play.rollout import build_policy
 
     probe = make_env(config.env)
@@ -55,6 +66,9 @@ def policy_facts(config: Config, fresh: bool) -> PolicyFacts:
 def check_playable(config: Config) -> None:
     """Before Ray starts: the environment can be made (es_ray.envs.make.check_env), or the
     objective's θ₀ can be read and has objective.dim numbers. A ConfigError otherwise."""
+    if config.llm.model is not None:
+        check_language_model(config)
+        return
     if config.objective.function is None:
         check_env(config.env)
         if config.policy.name not in POLICIES.entries and config.policy.name != "auto":
@@ -66,6 +80,25 @@ def check_playable(config: Config) -> None:
         raise ConfigError(
             "objective.theta0", str(exc).removeprefix("objective.theta0 "), "a .npy file of objective.dim numbers"
         ) from None
+
+
+def check_language_model(config: Config) -> None:
+    """`llm.model` can be loaded where the run starts: transformers is installed, and a local
+    directory holds a saved model (a hub id is resolved by the workers, from their cache or the
+    hub); the task's class takes `llm.task_kwargs`."""
+    from es_ray.policies.causal_lm import transformers_missing
+
+    missing = transformers_missing()
+    if missing:
+        raise ConfigError("llm.model", missing, "es_ray installed with its [llm] extra")
+    model = config.llm.model
+    looks_local = model.startswith((".", "/", "~")) or Path(model).exists()
+    if looks_local and not (Path(model).expanduser() / "config.json").is_file():
+        raise ConfigError("llm.model", f"{model!r} holds no config.json", "a directory written by save_pretrained")
+    try:
+        TASKS.get(config.llm.task)(**config.llm.task_kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("llm.task_kwargs", f"{config.llm.task}: {exc}", "the keywords of the task's class") from None
 
 
 def check_policy_plugin(config: Config) -> None:

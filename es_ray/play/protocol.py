@@ -2,8 +2,10 @@
 
 Only noise indices, signs, seeds and scores travel; θ goes once per generation as an
 ObjectRef held in `Task.search` (never a parameter vector per offspring, never one back), the
-policy state once per change as an ObjectRef held in `Task.policy_state`. A training episode
-returns its policy statistic (O(observation size), never O(d)) with its score.
+policy state once per change as an ObjectRef held in `Task.policy_state`. With `workers.theta:
+node` θ does not travel at all: the driver's batches name `NodeTheta`, and each node's
+dispatcher puts its own θ_t, moved by the driver's step plan (es_ray.optimizers.plan). A
+training episode returns its policy statistic (O(observation size), never O(d)) with its score.
 """
 
 from __future__ import annotations
@@ -32,6 +34,26 @@ class Task:
     policy_state: Any = None  # ray.ObjectRef to the policy state (es_ray.policies.state), or None: none
     training: bool = True  # training episodes record the policy's statistic; evaluation ones never
     behaviour: str | None = None  # es_ray.registry.BEHAVIOURS name: each episode returns its behaviour
+
+
+@dataclass(frozen=True)
+class NodeTheta:
+    """In a `NodeBatch`'s `search`: the search state of `generation` that the node's dispatcher
+    holds itself (`workers.theta: node`), put on its own node, in place of the driver's."""
+
+    generation: int
+
+
+@dataclass(frozen=True)
+class NodeHeld:
+    """A node dispatcher's answer to `hold` and `advance`: the generation its θ is at, θ's
+    checksum (es_ray.optimizers.replica.theta_checksum) and, inside a list so that Ray hands it
+    over unresolved, the ref of the search state it put for its workers."""
+
+    generation: int
+    checksum: int
+    search: list
+    apply_s: float = 0.0  # what applying the plan took there (0 for `hold`)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,11 @@ since its last answer) as soon as
 A node that dies takes its dispatcher with it: the driver hands the node's unscored offspring
 out again elsewhere. Scores depend on the offspring alone, never on who played them, so θ does
 not depend on any of this.
+
+With `workers.theta: node` the dispatcher also holds the node's copy of the search
+(es_ray.optimizers.replica): made once from the driver's state (`hold`), moved each generation
+by the driver's step plan (`advance`), its θ_t put on this node for the node's workers, so
+that θ never crosses the network; each answer carries θ's checksum for the driver to compare.
 """
 
 from __future__ import annotations
@@ -29,7 +34,11 @@ from collections import deque
 import ray
 from ray.exceptions import RayActorError, RayTaskError
 
-from es_ray.play.protocol import NodeBatch, NodeReport, Offspring, Score, Task
+from es_ray.optimizers import make_optimizer
+from es_ray.optimizers.lowrank import noise_of_config
+from es_ray.optimizers.plan import StepPlan
+from es_ray.optimizers.replica import Replica, ReplicaState
+from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, Score, Task
 from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, chunk_sizes, hungry
 from es_ray.runtime.worker import NotAttached
 
@@ -48,6 +57,28 @@ class NodeDispatcher:
         self.finished: list[Score] = []
         self.lost: list[tuple[int, str]] = []  # (member, what happened), since the last answer
         self.requests = 0  # tasks sent to workers, since the last answer
+        self.replica: Replica | None = None  # the node's copy of the search (workers.theta: node)
+        self.search_ref = None  # its search state, put on this node
+
+    def hold(self, config, state: ReplicaState, noise: list) -> NodeHeld:
+        """Become the node's copy of the search at `state` (the driver's), reading the run's
+        noise (`noise` = [the table's ref, or None with counters])."""
+        (noise_ref,) = noise
+        table = None if noise_ref is None else ray.get(noise_ref)
+        run_noise = noise_of_config(config, list(state.param_shapes), table)
+        self.replica = Replica(make_optimizer(config.optimizer, state.theta, run_noise), state)
+        return self._put_search(self.replica.checksum)
+
+    def advance(self, plan: StepPlan) -> NodeHeld:
+        """θ_{g+1} from the driver's plan of generation g, put for the node's workers."""
+        t0 = time.perf_counter()
+        checksum = self.replica.apply(plan)
+        return self._put_search(checksum, time.perf_counter() - t0)
+
+    def _put_search(self, checksum: int, apply_s: float = 0.0) -> NodeHeld:
+        self.search_ref = None  # the last generation's goes first: a node holds one θ_t in its store
+        self.search_ref = ray.put(self.replica.search_state())
+        return NodeHeld(self.replica.generation, checksum, [self.search_ref], apply_s)
 
     def take(self, batch: NodeBatch) -> NodeReport:
         for w in batch.left:
@@ -55,13 +86,19 @@ class NodeDispatcher:
             self.load.pop(w, None)
         for w, handle in batch.joined:
             self.members[w], self.load[w] = handle, 0
+        search = batch.search
+        if isinstance(search, NodeTheta):  # this node's own θ_t
+            if self.replica is None or self.replica.generation != search.generation:
+                at = None if self.replica is None else self.replica.generation
+                raise RuntimeError(f"a batch of generation {search.generation} for a node dispatcher at θ_{at}")
+            search = self.search_ref
         offspring = batch.offspring
         start = 0
         for size in chunk_sizes(len(offspring), max(len(self.members), 1), batch.chunk_size) if offspring else ():
             chunk = offspring[start : start + size]
             start += size
             self.queue.append(
-                Task(batch.generation, batch.search, chunk, batch.policy_state, batch.training, batch.behaviour)
+                Task(batch.generation, search, chunk, batch.policy_state, batch.training, batch.behaviour)
             )
         while True:
             self._fill()

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import ray
-from ray.exceptions import ActorUnschedulableError, GetTimeoutError, RayActorError, RayTaskError
+from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostError, RayActorError, RayTaskError
 
 from es_ray.config import Config
 from es_ray.errors import RunError
@@ -31,13 +31,18 @@ from es_ray.runtime.worker import NotAttached, Worker
 PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
 
 
-def dispatch_mode(setting: str, members: int) -> str:
+def dispatch_mode(setting: str, members: int, theta: str = "driver") -> str:
     """Who deals a generation (`workers.dispatch`): "direct", the driver itself, one request a
     chunk; or "per_node", a dispatcher on each node (es_ray.runtime.node_dispatch), the driver
-    sending it batches. "auto" is per_node from PER_NODE_FROM members (es_ray.bench.scale)."""
+    sending it batches. "auto" is per_node from PER_NODE_FROM members (es_ray.bench.scale), and
+    always with `workers.theta: node` (`theta`), whose θ_t the dispatchers hold."""
     if setting == "auto":
-        return "per_node" if members >= PER_NODE_FROM else "direct"
+        return "per_node" if members >= PER_NODE_FROM or theta == "node" else "direct"
     return setting
+
+
+class ReplicaDiverged(RunError):
+    """A node's copy of θ (`workers.theta: node`) is not the driver's to the bit."""
 
 
 class NumericsDiffer(RunError):
@@ -136,11 +141,14 @@ class WorkerPool:
         members: Members,
         say: Callable[[str], None],
         spare: list | None = None,
+        theta: str = "driver",
     ):
         """One Worker actor per member, called by its name in the lines the pool passes to
         `say`; `refs` = [noise table or None], or None to `attach` them later (the actors start
         meanwhile). `spare`: (cpus, Worker) pairs kept from another run (es_ray.runtime.kept):
-        a member takes one that reserves its CPUs and resets it to this run; those left over end."""
+        a member takes one that reserves its CPUs and resets it to this run; those left over end.
+        `theta`: where the search state comes from, "driver" (in each task) or "node" (the node
+        dispatchers hold it: a training pool with `workers.theta: node`, `hold_theta`)."""
         self.config, self.names, self.say = config, list(members.names), say
         self.cpus = members.cpus
         spare, taken = answering(spare or ()), []
@@ -165,6 +173,11 @@ class WorkerPool:
         self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
         self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
         self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
+        # workers.theta: node: the dispatchers hold θ; `replica_state` (from the caller, `hold_theta`)
+        # puts the driver's for a new one, `held` has each dispatcher's last answer (a NodeHeld ref)
+        self.theta = theta
+        self.replica_state: Callable[[], object] | None = None
+        self.held: dict[tuple, object] = {}
         if refs is not None:
             self.attach(refs)
 
@@ -208,7 +221,7 @@ class WorkerPool:
         """Score `offspring` on `members` in chunks (`chunk_sizes`); see the module docstring.
         The tasks carry `policy_state_ref` (the policy state of this generation), `training` and
         `behaviour`. Dealt by the driver itself, or through node dispatchers (`dispatch_mode`)."""
-        if self.infos and dispatch_mode(self.config.workers.dispatch, len(members)) == "per_node":
+        if self.infos and dispatch_mode(self.config.workers.dispatch, len(members), self.theta) == "per_node":
             return self._dispatch_by_node(
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
@@ -355,6 +368,7 @@ class WorkerPool:
                     back = sorted(held.pop(key, {}).values(), key=lambda o: o.id)
                     pending.extendleft(reversed(back))
                     self.dispatchers.pop(key, None)
+                    self.held.pop(key, None)
                     for w in sorted(self.node_members.pop(key, set())):
                         if self.available[w]:
                             self.lost(w)
@@ -386,11 +400,62 @@ class WorkerPool:
 
         # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
         on_node = NodeAffinitySchedulingStrategy(key[0], soft=False)
-        self.dispatchers[key] = NodeDispatcher.options(scheduling_strategy=on_node).remote(
-            self.config.workers.timeout_s
-        )
+        dispatcher = NodeDispatcher.options(scheduling_strategy=on_node).remote(self.config.workers.timeout_s)
+        self.dispatchers[key] = dispatcher
         self.node_members[key] = set()
-        return self.dispatchers[key]
+        if self.theta == "node":  # before its first batch: an actor runs one caller's calls in order
+            self.held[key] = dispatcher.hold.remote(self.config, self.replica_state(), self.refs)
+        return dispatcher
+
+    # ------------------------------------------------ workers.theta: node (the dispatchers hold θ)
+    def hold_theta(self, replica_state: Callable[[], object]) -> None:
+        """θ lives on the nodes: `replica_state()` gives the ref of the driver's ReplicaState at
+        its current generation, for each dispatcher made from now on."""
+        self.replica_state = replica_state
+
+    def advance_theta(self, plan) -> None:
+        """Every dispatcher applies the driver's StepPlan (put once), while the driver applies it
+        too; `sync_theta` collects their answers."""
+        plan_ref = ray.put(plan)
+        for key, dispatcher in self.dispatchers.items():
+            self.held[key] = dispatcher.advance.remote(plan_ref)
+
+    def sync_theta(self, generation: int, checksum: int, members: Sequence[int]) -> None:
+        """Before a generation's dealing: a dispatcher for every node group of `members`, each at
+        θ_generation with the driver's `checksum`; else ReplicaDiverged. A dispatcher that died
+        meanwhile goes (with its node, its workers are brought back elsewhere)."""
+        if not self.infos:
+            return
+        available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
+        for key in dispatch_groups(available):
+            if key not in self.dispatchers:
+                self._new_dispatcher(key)
+        for key in list(self.held):
+            try:
+                held = ray.get(self.held[key])
+            except (RayActorError, ActorUnschedulableError):
+                self.held.pop(key)
+                self.dispatchers.pop(key, None)
+                for w in sorted(self.node_members.pop(key, set())):
+                    if self.available[w]:
+                        self.lost(w)
+                continue
+            if held.generation != generation or held.checksum != checksum:
+                raise ReplicaDiverged(
+                    f"the dispatcher of node {key[0][:12]} holds θ_{held.generation} with checksum "
+                    f"{held.checksum:#x}, the driver θ_{generation} with {checksum:#x}: the node computes "
+                    "the update differently: give every node the same numeric settings (cluster/README.md, "
+                    "'The same numbers on every node') or set workers.theta: driver"
+                )
+
+    def theta_ref(self, w: int):
+        """The ref of θ_t as held on member `w`'s node (another node's if none holds it there):
+        for the evaluation worker, with `workers.theta: node`, after `sync_theta`."""
+        node = self.infos[w].node_id if self.infos else None
+        keys = sorted(self.held, key=lambda k: k[0] != node)
+        if not keys:
+            raise RuntimeError("no node dispatcher holds θ: sync_theta first")
+        return ray.get(self.held[keys[0]]).search[0]
 
     def take_requests(self) -> tuple[int, int]:
         """(the driver's requests, every request to a worker) since the last call."""
@@ -418,6 +483,8 @@ class WorkerPool:
         except RayActorError:
             self.lost(w)
             self.say(f"{self.names[w]} died; its result is dropped")
+        except ObjectLostError:  # θ_t held by a node (workers.theta: node) that was lost meanwhile
+            self.say(f"{self.names[w]}'s θ_t was lost with its node; its result is dropped")
         except RayTaskError as exc:
             if not isinstance(exc.as_instanceof_cause(), NotAttached):
                 raise run_failed(exc, self.config.env.id) from None
@@ -468,7 +535,7 @@ class WorkerPool:
     def _end_dispatchers(self) -> None:
         for d in self.dispatchers.values():
             ray.kill(d)
-        self.dispatchers, self.node_members = {}, {}
+        self.dispatchers, self.node_members, self.held = {}, {}, {}
 
     def release(self) -> list:
         """End the run keeping the members for another (es_ray.runtime.kept): (cpus, Worker)

@@ -1,8 +1,10 @@
 """A training run, one generation at a time: the object the `Driver` actor holds.
 
-Each generation: ask the strategy for λ perturbations, put its search state (θ_t) once, hand
-the offspring out through the worker pool (es_ray.runtime.pool: whichever worker is free, a
-dead or hung one's chunk handed out again, so every generation is scored in full), let the
+Each generation: ask the strategy for λ perturbations, put its search state (θ_t) once (with
+`workers.theta: node`, instead, check that each node's dispatcher holds the same θ_t, which
+it moved itself by the last generation's step plan), hand the offspring out through the
+worker pool (es_ray.runtime.pool: whichever worker is free, a dead or hung one's chunk
+handed out again, so every generation is scored in full), let the
 evaluation worker play θ_t meanwhile, tell the strategy the scores in offspring order, fold
 what the episodes recorded into the policy state (es_ray.policies.state), log, checkpoint,
 check the budgets (es_ray.runs.budget).
@@ -25,8 +27,9 @@ from es_ray.errors import RunError
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.noise import Perturbation
+from es_ray.optimizers.replica import ReplicaState, theta_checksum
 from es_ray.play.players import policy_facts
-from es_ray.play.protocol import Offspring, PolicyFacts, Score, Task
+from es_ray.play.protocol import NodeTheta, Offspring, PolicyFacts, Score, Task
 from es_ray.policies import state as policy_state
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.budget import Budget, Progress
@@ -78,7 +81,9 @@ class Training:
         self.attached = False  # the workers have their noise (the table's ref, or their counters)
         n = self.num_workers = num_workers(config)
         self.eval_member = n if config.eval.episodes else None
-        self.pool = WorkerPool(config, None, Members.training(config, n), self.events_append, spare_workers)
+        self.pool = WorkerPool(
+            config, None, Members.training(config, n), self.events_append, spare_workers, config.workers.theta
+        )
         self.chunk_size = chunk_size(config, n)
 
         # The policy's facts (PolicyFacts: θ_0, parameter shapes, the statistic it declares and a
@@ -95,6 +100,10 @@ class Training:
         self.policy_state = self.policy_state_ref = None
 
         self.noise_ref = self.opt = None  # the strategy comes with the noise table and the facts, in `start`
+        # workers.theta: node: the node dispatchers hold θ and move it by each generation's step
+        # plan; the driver's state is put only when a dispatcher is made (`_replica_state`)
+        self.theta_at_node = config.workers.theta == "node"
+        self._replica_put: tuple[int, object] | None = None  # (generation, ref) of the last put
         self.behaviour = None
         self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
         self.deal_s = 0.0  # this generation's time from its first offspring sent to its last score in
@@ -155,6 +164,16 @@ class Training:
         if self.start_point is not None:
             self.start_point.restore(self.opt, self.rng)
         self.committed_rng_state = self.rng.bit_generator.state
+        if self.theta_at_node:
+            self.pool.hold_theta(self._replica_state)
+
+    def _replica_state(self):
+        """The ref of the driver's ReplicaState at this generation, put once however many
+        dispatchers are made in it."""
+        if self._replica_put is None or self._replica_put[0] != self.generation:
+            state = ReplicaState.of(self.opt, self.generation, self.facts.param_shapes)
+            self._replica_put = (self.generation, ray.put(state))
+        return self._replica_put[1]
 
     def start(self, timeout: float | None, noise: list | None = None) -> int:
         """Wait up to `timeout` s for the workers to start; return how many are still pending.
@@ -214,7 +233,11 @@ class Training:
             self.start(None)
         gen, seed, t_gen = self.generation, self.cfg.seed, time.time()
         search = self.opt.search_state()
-        search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
+        if self.theta_at_node:  # θ_t is on every node already: check it is the driver's
+            self.pool.sync_theta(gen, theta_checksum(self.opt.theta), range(self.num_workers))
+            search_ref = NodeTheta(gen)
+        else:
+            search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
         if not self._play_behaviours(gen, search_ref):
             return {"stop": "interrupted", "events": []}
         perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign, parent)
@@ -229,7 +252,8 @@ class Training:
                 Offspring(k, Perturbation(0, 0, theta_parent), episode_seed(seed, EVAL_EPISODE, gen, k))
                 for k in range(self.cfg.eval.episodes)
             )
-            task = Task(gen, search_ref, theta_t, self.policy_state_ref, training=False)
+            held = self.pool.theta_ref(self.eval_member) if self.theta_at_node else search_ref
+            task = Task(gen, held, theta_t, self.policy_state_ref, training=False)
             eval_ref = self.pool.submit(self.eval_member, task)
 
         t_deal = time.perf_counter()
@@ -319,7 +343,13 @@ class Training:
             told = {} if validation is None else {"validation": self._validation_means(validation)}
             if self.behaviour:
                 told["behaviours"] = [s.behaviour for s in scores]
-            step_norm = float(np.linalg.norm(self.opt.tell(perturbations, returns, **told)))
+            if self.theta_at_node:  # the dispatchers apply the same plan while the driver does
+                plan = self.opt.plan(perturbations, returns, gen)
+                self.pool.advance_theta(plan)
+                step = self.opt.apply(plan)
+            else:
+                step = self.opt.tell(perturbations, returns, **told)
+            step_norm = float(np.linalg.norm(step))
         state = policy_state.advance(self.facts.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)

@@ -1,0 +1,224 @@
+"""A GPT-2-small-sized language model (124M parameters, random weights, made here) trained by ES
+on 2 workers with noise from counters: memory per worker, where a generation's time goes, bytes
+on the wire, and θ bit-identical on 1 and 2 workers and after a resume.
+
+    python benchmarks/large_model.py [--generations 3] [--json OUT]
+
+The model: GPT-2 small's shape (es_ray.policies.causal_lm.make_random_model: n_embd 768, 12
+layers, 12 heads, 1,024 positions, 50,257 tokens of which a character tokenizer uses 96), on
+Countdown (3 numbers, the default prompt of 170 characters, 1 problem an episode, 8 new tokens).
+Canonical ES, λ = 4, μ = 2, σ = 0.001, `noise.source: counter` (no table). A
+`ray.cluster_utils.Cluster` of a head (no CPUs) and two nodes of one worker each; the driver
+(es_ray.runtime.training.Training) runs in this process. Runs, in turn:
+
+1. `workers.theta: node` (the node dispatchers hold θ and apply the driver's step plan), a
+   warm-up and --generations measured: per generation the wall, each worker's time making
+   θ + σε (noise) and playing (forward passes), the driver's update and the dispatchers', the
+   bytes every process of the cluster sent (`ss`), and at the end each worker's memory (USS,
+   PSS, RSS) and the dispatchers';
+2. the same with `workers.theta: driver` (θ_t put by the driver, fetched by each node);
+3. θ after 2 generations on 1 worker (driver), against run 1's after 2, and against 2 workers
+   (node) stopped after 1 generation and resumed for the second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+MIB = 2**20
+
+
+def sha(theta: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(theta).tobytes()).hexdigest()[:16]
+
+
+def memory(pid: int) -> dict:
+    info = psutil.Process(pid).memory_full_info()
+    return {"uss_mib": info.uss / MIB, "pss_mib": info.pss / MIB, "rss_mib": info.rss / MIB}
+
+
+def dispatcher_pids() -> list[int]:
+    pids = []
+    for proc in psutil.process_iter(["cmdline"]):
+        if any("NodeDispatcher" in part for part in proc.info["cmdline"] or ()):
+            pids.append(proc.pid)
+    return pids
+
+
+def config(model: Path, theta: str, workers: int, generations: int, checkpoints: bool = False):
+    from es_ray.config import load_config
+
+    sets = {
+        "seed": 0,
+        "llm.model": str(model),
+        "llm.problems": 1,
+        "llm.max_new_tokens": 8,
+        "optimizer.name": "canonical",
+        "optimizer.lam": 4,
+        "optimizer.mu": 2,
+        "optimizer.sigma": 0.001,
+        "noise.source": "counter",
+        "workers.num": workers,
+        "workers.theta": theta,
+        "workers.dispatch": "per_node",
+        "eval.episodes": 0,
+        "checkpoint.every": 1 if checkpoints else None,
+        "stop.generations": generations,
+        "stop.eval_return": None,
+    }
+    return load_config(None, [f"{k}={json.dumps(v)}" for k, v in sets.items()])
+
+
+def cluster_of(nodes: int):
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    for _ in range(nodes):
+        cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    return cluster
+
+
+def measured_run(model: Path, theta: str, generations: int, out: Path) -> dict:
+    import ray
+
+    from es_ray.bench.scale import socket_bytes
+    from es_ray.runtime.training import Training
+
+    cluster = cluster_of(2)
+    ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
+    try:
+        run = Training(config(model, theta, 2, generations + 1), str(out))
+        run.start(None)
+        driver_update = []
+        apply = run.opt.apply
+
+        def timed_apply(plan):  # the driver's own update, timed
+            t0 = time.perf_counter()
+            step = apply(plan)
+            driver_update.append(time.perf_counter() - t0)
+            return step
+
+        run.opt.apply = timed_apply
+        pids = {p.pid for p in psutil.Process(os.getpid()).children(recursive=True)} | {os.getpid()}
+        gens, hashes = [], []
+        for g in range(generations + 1):
+            before = socket_bytes(pids)
+            t0 = time.perf_counter()
+            row = run.step()
+            wall = time.perf_counter() - t0
+            after = socket_bytes(pids)
+            timings = ray.get([m.take_timings.remote() for m in run.pool.members])
+            node_update = [ray.get(ref).apply_s for ref in run.pool.held.values()]
+            hashes.append(sha(run.opt.theta))
+            gens.append(
+                {
+                    "generation": row["generation"],
+                    "wall_s": wall,
+                    "noise_s": [t["perturb"] for t in timings],  # θ + σε into the model, counters
+                    "forward_s": [t["play"] for t in timings],  # the greedy completions
+                    "driver_update_s": driver_update[-1] if driver_update else None,
+                    "node_update_s": node_update,  # the dispatchers' (theta: node), from the next sync
+                    "cluster_sent_bytes": after[0] - before[0] if before and after else None,
+                }
+            )
+            print(f"  generation {g}: {json.dumps(gens[-1])}", flush=True)
+        workers = [memory(i.pid) for i in run.pool.infos]
+        dispatchers = [memory(pid) for pid in dispatcher_pids()]
+        driver = memory(os.getpid())
+        run.close()
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    return {
+        "theta": theta,
+        "num_params": run.facts.num_params,
+        "generations": gens,
+        "theta_sha256": hashes,
+        "workers_memory": workers,
+        "dispatchers_memory": dispatchers,
+        "driver_memory": driver,
+    }
+
+
+def identity_runs(model: Path, out: Path) -> dict:
+    """θ after 2 generations: 1 worker whose driver puts θ_t; 2 workers whose node holds θ,
+    stopped after 1 and resumed."""
+    import ray
+
+    from es_ray.runtime.training import Training
+
+    hashes = {}
+    cluster = cluster_of(2)
+    ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
+    try:
+        for name, theta, workers in (("one_worker_driver", "driver", 1), ("two_workers_node_resumed", "node", 2)):
+            path = out / name
+            first = Training(config(model, theta, workers, 2 if workers == 1 else 1, checkpoints=True), str(path))
+            first.start(None)
+            while not first.step()["stop"]:
+                pass
+            first.close()
+            if workers == 2:  # the second generation from the checkpoint
+                resumed = Training(config(model, theta, workers, 2, checkpoints=True), str(path), resume=True)
+                resumed.start(None)
+                resumed.step()
+                hashes[name] = sha(resumed.opt.theta)
+                resumed.close()
+            else:
+                hashes[name] = sha(first.opt.theta)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    return hashes
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--generations", type=int, default=3, help="measured generations (besides a warm-up)")
+    p.add_argument("--json", help="write the figures here")
+    args = p.parse_args(argv)
+    from es_ray.policies.causal_lm import make_random_model
+
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        model = make_random_model(
+            Path(tmp) / "gpt2-small", seed=0, n_embd=768, n_layer=12, n_head=12, n_positions=1024, vocab_size=50257
+        )
+        for theta in ("node", "driver"):
+            print(f"workers.theta: {theta} …", flush=True)
+            out[theta] = measured_run(model, theta, args.generations, Path(tmp) / f"run-{theta}")
+            r = out[theta]
+            gens = r["generations"][1:]
+            print(
+                f"  {r['num_params']:,} parameters ({4 * r['num_params'] / MIB:.0f} MiB); a generation "
+                f"{statistics.median(g['wall_s'] for g in gens):.1f} s; cluster sent "
+                f"{statistics.median(g['cluster_sent_bytes'] for g in gens) / 1e6:.2f} MB a generation; "
+                f"workers' USS {[round(m['uss_mib']) for m in r['workers_memory']]} MiB, "
+                f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
+                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB",
+                flush=True,
+            )
+        print("θ on 1 and 2 workers and after a resume …", flush=True)
+        out["identity"] = {**identity_runs(model, Path(tmp)), "two_workers_node": out["node"]["theta_sha256"][1]}
+        print(f"  θ after 2 generations: {out['identity']}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,78 @@
+"""A copy of the search held away from the driver (`workers.theta: node`): the strategy at θ_t
+and its own state, moved each generation by the driver's `StepPlan` instead of receiving θ.
+
+    replica = Replica(make_optimizer(cfg, state.theta, noise), state)   # once, from the driver's state
+    replica.apply(plan)                                                 # each generation: θ_{t+1}
+    replica.checksum == theta_checksum(driver.theta)                    # the same bits, or the run stops
+
+The driver's strategy and every replica run the same `apply` on the same numbers, so they hold
+the same θ to the bit; `theta_checksum` lets the driver check that each generation for the
+price of one pass over θ. The state crosses the network only when a replica is made (a run's
+start, a new node, a resume). No Ray here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from es_ray.optimizers.base import ESOptimizer
+from es_ray.optimizers.plan import StepPlan
+
+
+def theta_checksum(theta: np.ndarray) -> int:
+    """θ's float32 words summed as integers modulo 2⁶⁴: exact and in no particular order, so the
+    same bits give the same number on any machine, and one flipped bit changes it."""
+    words = np.ascontiguousarray(theta, dtype=np.float32).view(np.uint32)
+    return int(np.add.reduce(words, dtype=np.uint64))
+
+
+@dataclass(frozen=True)
+class ReplicaState:
+    """What a replica starts from: the generation θ is at (θ_generation), the strategy's
+    `state_dict` (θ, σ, moments, paths) and the shapes of the policy's parameter arrays (for
+    the noise)."""
+
+    generation: int
+    optimizer: dict
+    param_shapes: tuple[tuple[int, ...], ...]
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.optimizer["theta"]
+
+    @staticmethod
+    def of(opt: ESOptimizer, generation: int, param_shapes) -> ReplicaState:
+        shapes = tuple(tuple(int(n) for n in shape) for shape in param_shapes)
+        return ReplicaState(int(generation), opt.state_dict(), shapes)
+
+
+class PlanOutOfOrder(RuntimeError):
+    """A plan for another generation than the one the replica is at."""
+
+
+class Replica:
+    """A strategy (built by the caller at `state.theta`, on the run's noise) brought to `state`,
+    then moved one `StepPlan` at a time."""
+
+    def __init__(self, opt: ESOptimizer, state: ReplicaState):
+        if not opt.replicable():
+            raise ValueError(f"{type(opt).__name__} has no plan and apply: it cannot be replicated")
+        opt.load_state_dict(state.optimizer)
+        self.opt, self.generation = opt, state.generation
+
+    def apply(self, plan: StepPlan) -> int:
+        """θ_{g+1} from the plan of generation g (the generation the replica is at); its checksum."""
+        if plan.generation != self.generation:
+            raise PlanOutOfOrder(f"a plan of generation {plan.generation} for a replica at θ_{self.generation}")
+        self.opt.apply(plan)
+        self.generation += 1
+        return self.checksum
+
+    @property
+    def checksum(self) -> int:
+        return theta_checksum(self.opt.theta)
+
+    def search_state(self):
+        return self.opt.search_state()

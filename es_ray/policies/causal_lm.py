@@ -1,0 +1,150 @@
+"""A Hugging Face causal language model as the policy (`llm.model`): θ is its parameters, one
+float32 vector, and the model's tensors are views of that vector, so writing a candidate
+θ + σε into it (layer by layer, with counter noise) is all a perturbation takes: the model's
+weights exist once in a worker. Completions are greedy (`generate` with do_sample=False).
+
+    lm = CausalLM(LLMConfig(model="path/to/model"))     # from_pretrained: a local directory or a hub id
+    search.write(noise, perturbation, out=lm.buffer)    # the candidate, in place
+    lm.complete("Using the numbers [3, 5], …", 16)       # its greedy completion
+
+`make_random_model` writes a GPT-2 of random weights and a character tokenizer with
+`save_pretrained`, made here from a seed: nothing is downloaded (the tests,
+examples/llm_countdown.py and benchmarks/large_model.py use it).
+Needs the `[llm]` extra (transformers).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _quiet_transformers() -> None:
+    """No progress bars or advice on stderr: a worker loads the model once, every run alike."""
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.set_verbosity_error()
+    hf_logging.disable_progress_bar()
+
+
+def transformers_missing() -> str | None:
+    """Why `llm.model` cannot be used here (transformers not installed), or None."""
+    import importlib.util
+
+    if importlib.util.find_spec("transformers") is None:
+        return "transformers is not installed: pip install 'es_ray[llm]'"
+    return None
+
+
+class CausalLM:
+    """The model and its tokenizer, loaded once; `buffer` (float32, d) holds θ of the
+    parameters in `model.parameters()` order (tied weights once), `param_shapes` their shapes."""
+
+    def __init__(self, cfg):
+        import torch
+        from transformers import AutoModelForCausalLM, AutoTokenizer
+
+        torch.set_num_threads(1)  # one CPU per worker, as Ray gives it
+        _quiet_transformers()
+        self.tokenizer = AutoTokenizer.from_pretrained(cfg.model)
+        model = AutoModelForCausalLM.from_pretrained(cfg.model, dtype=torch.float32)
+        model.eval()
+        params = list(model.parameters())
+        self.param_shapes = [tuple(int(n) for n in p.shape) for p in params]
+        self.buffer = np.empty(sum(p.numel() for p in params), dtype=np.float32)
+        flat = torch.from_numpy(self.buffer)  # the same memory: θ written here is the model's weights
+        offset = 0
+        for p in params:
+            n = p.numel()
+            flat[offset : offset + n] = p.detach().reshape(-1)
+            p.data = flat[offset : offset + n].view(p.shape)
+            offset += n
+        self.model = model
+        self.eos = self.tokenizer.eos_token_id
+
+    @property
+    def theta0(self) -> np.ndarray:
+        return self.buffer.copy()
+
+    def complete(self, prompt: str, max_new_tokens: int) -> tuple[str, int]:
+        """The greedy completion of `prompt` (up to `max_new_tokens` tokens or the end-of-text
+        token) as text, and the tokens generated."""
+        import torch
+
+        ids = self.tokenizer(prompt, return_tensors="pt")
+        with torch.inference_mode():
+            out = self.model.generate(
+                **ids,
+                max_new_tokens=max_new_tokens,
+                do_sample=False,
+                eos_token_id=self.eos,
+                pad_token_id=self.eos if self.tokenizer.pad_token_id is None else self.tokenizer.pad_token_id,
+            )
+        new = out[0, ids["input_ids"].shape[1] :]
+        return self.tokenizer.decode(new, skip_special_tokens=True), int(new.numel())
+
+
+class LanguageModelParams:
+    """What the driver asks of a policy, for a language model: θ₀ (the model's weights), the
+    parameter shapes; no policy state. Made by training worker 0, so the driver needs no torch."""
+
+    statistic = None
+    state_names: tuple[str, ...] = ()
+
+    def __init__(self, cfg):
+        lm = CausalLM(cfg)
+        self.theta0, self.shapes = lm.theta0, lm.param_shapes
+
+    def param_shapes(self) -> list[tuple[int, ...]]:
+        return list(self.shapes)
+
+    def init_theta(self, rng: np.random.Generator) -> np.ndarray:
+        return self.theta0.copy()  # fine-tuning starts from the model as loaded
+
+    def initial_state(self, env, rng: np.random.Generator) -> dict:
+        return {}
+
+
+EOS = "<|endoftext|>"
+
+
+def make_random_model(
+    path: str | Path,
+    seed: int = 0,
+    n_embd: int = 32,
+    n_layer: int = 2,
+    n_head: int = 2,
+    n_positions: int = 512,
+    vocab_size: int | None = None,
+) -> Path:
+    """A GPT-2 of random weights (from `seed`) and a character tokenizer over printable ASCII
+    (and end-of-text), saved in `path` with save_pretrained, for `llm.model: <path>`; returns the
+    path. The defaults make a tiny model (45k parameters) that can learn the easiest Countdown;
+    GPT-2 small's shape (n_embd 768, 12 layers and heads, 1,024 positions, vocab_size 50,257,
+    the tokens past the characters unused) makes its 124M parameters."""
+    import torch
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers
+    from transformers import GPT2Config, GPT2LMHeadModel, PreTrainedTokenizerFast
+
+    _quiet_transformers()
+    path = Path(path)
+    vocab = {EOS: 0, **{chr(c): i + 1 for i, c in enumerate(range(32, 127))}}
+    vocab.update({f"<unused{k}>": k for k in range(len(vocab), vocab_size or len(vocab))})
+    chars = Tokenizer(models.WordLevel(vocab, unk_token=EOS))
+    chars.pre_tokenizer = pre_tokenizers.Split(Regex("."), behavior="isolated")
+    chars.decoder = decoders.Fuse()
+    tokenizer = PreTrainedTokenizerFast(tokenizer_object=chars, eos_token=EOS, unk_token=EOS, pad_token=EOS)
+    config = GPT2Config(
+        vocab_size=len(vocab),
+        n_positions=n_positions,
+        n_embd=n_embd,
+        n_layer=n_layer,
+        n_head=n_head,
+        bos_token_id=0,
+        eos_token_id=0,
+    )
+    torch.manual_seed(seed)
+    GPT2LMHeadModel(config).save_pretrained(path)
+    tokenizer.save_pretrained(path)
+    return path

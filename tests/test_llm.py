@@ -1,0 +1,126 @@
+"""A language model as the policy (`llm:`), on a text task made locally (es_ray.envs.text_tasks).
+
+In the fast tier: Countdown's problems can be solved and its reward tells a solution, a
+well-formed attempt and anything else apart; a tiny GPT-2 made here (random weights,
+save_pretrained) loads with its weights as views of θ's buffer, so that writing a candidate
+there is the model; its greedy completion is `generate`'s; bad `llm` keys are one error. With
+Ray: the pipeline end to end, its reward rising from zero on a task the tiny model can learn,
+and θ bit-identical on 1 worker and on 2 whose node holds θ (`workers.theta: node`), resumed.
+"""
+
+import numpy as np
+import pytest
+
+from es_ray.config import load_config
+from es_ray.envs.text_tasks import Countdown, Problem, check_task
+from es_ray.errors import ConfigError
+from es_ray.registry import TASKS
+
+
+@pytest.mark.unit
+def test_countdown_problems_are_reachable_and_seeded():
+    task = Countdown(count=3, low=1, high=12)
+    a = [task.problem(np.random.default_rng(5)) for _ in range(3)]
+    assert a[0] == Countdown(count=3, low=1, high=12).problem(np.random.default_rng(5))
+    for seed in range(200):
+        p = task.problem(np.random.default_rng(seed))
+        assert len(p.numbers) == 3 and all(1 <= n <= 12 for n in p.numbers) and 1 <= p.target <= 100
+        assert f"[{', '.join(map(str, p.numbers))}]" in p.prompt and str(p.target) in p.prompt
+
+
+@pytest.mark.unit
+def test_countdown_reward_tells_a_solution_from_an_attempt_and_from_anything_else():
+    task = Countdown()
+    p = Problem("…", (3, 5, 7), 22)
+    assert task.reward(p, "3*5+7") == 1.0
+    assert task.reward(p, " (7+3)*5-28 = 22\nmore") == 0.0  # 28 is not given
+    assert task.reward(p, "7*3+5 = 26") == 0.1  # well formed, each number once, wrong value
+    assert task.reward(p, "3+5") == 0.1  # some numbers: well formed, not the answer
+    assert task.reward(p, "3+5+7+3") == 0.0  # 3 twice
+    assert task.reward(p, "3*5+7 is it") == 1.0  # the expression ends where text begins
+    assert task.reward(p, "the answer") == 0.0
+    assert task.reward(p, "3*(5+") == 0.0
+    assert task.reward(p, "5/(7-7)") == 0.0
+    assert task.reward(Problem("…", (2,), 2), "2") == 1.0
+    with pytest.raises(TypeError, match="problem"):
+        check_task(object)
+    assert TASKS.get("countdown") is Countdown
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    from es_ray.policies.causal_lm import make_random_model
+
+    return make_random_model(tmp_path_factory.mktemp("llm") / "tiny", seed=0)
+
+
+@pytest.mark.unit
+def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generate(tiny_model):
+    import torch
+    from transformers import AutoModelForCausalLM
+
+    from es_ray.policies.causal_lm import CausalLM, LanguageModelParams
+
+    cfg = load_config(None, [f"llm.model={tiny_model}"]).llm
+    lm = CausalLM(cfg)
+    reference = AutoModelForCausalLM.from_pretrained(tiny_model)
+    assert lm.buffer.size == reference.num_parameters()
+    assert np.array_equal(LanguageModelParams(cfg).theta0, lm.buffer)
+    prompt = "[3, 5]->8:"
+    ids = lm.tokenizer(prompt, return_tensors="pt")
+    with torch.inference_mode():
+        expected = reference.generate(**ids, max_new_tokens=6, do_sample=False, pad_token_id=0, eos_token_id=0)
+    text, tokens = lm.complete(prompt, 6)
+    assert text == lm.tokenizer.decode(expected[0, ids["input_ids"].shape[1] :], skip_special_tokens=True)
+    assert tokens == expected.shape[1] - ids["input_ids"].shape[1]
+    # a candidate written into the buffer is the model: another θ, another completion, and back
+    theta0 = lm.buffer.copy()
+    lm.buffer[:] = np.random.default_rng(1).standard_normal(lm.buffer.size).astype(np.float32)
+    assert lm.complete(prompt, 6)[0] != text
+    lm.buffer[:] = theta0
+    assert lm.complete(prompt, 6) == (text, tokens)
+
+
+@pytest.mark.unit
+def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
+    from es_ray.play.players import check_playable
+
+    with pytest.raises(ConfigError, match="llm.model.*objective.function"):
+        load_config(None, [f"llm.model={tiny_model}", "objective.function=sphere", "objective.dim=3"])
+    with pytest.raises(ConfigError, match="llm.task: unknown text task 'chess'"):
+        load_config(None, [f"llm.model={tiny_model}", "llm.task=chess"])
+    with pytest.raises(ConfigError, match="holds no config.json"):
+        check_playable(load_config(None, [f"llm.model={tmp_path}"]))
+    with pytest.raises(ConfigError, match="llm.task_kwargs: countdown"):
+        check_playable(load_config(None, [f"llm.model={tiny_model}", 'llm.task_kwargs={"colour": 1}']))
+    check_playable(load_config(None, [f"llm.model={tiny_model}"]))
+
+
+def _sets(model, generations: int, workers: int) -> dict:
+    """examples/llm_countdown.py's run, θ from the driver, a checkpoint every generation."""
+    from examples.llm_countdown import overrides
+
+    return {**overrides(model, generations, workers, theta="driver"), "checkpoint.every": 1}
+
+
+def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and_two_workers(
+    ray_local, tiny_model, tmp_path
+):
+    from es_ray.api import train
+    from tests.helpers import quiet
+
+    learnt = train(overrides=_sets(tiny_model, 30, 2), out=tmp_path / "learn", echo=quiet)
+    rows = learnt.metrics
+    assert all(r["train_max"] == 0.0 for r in rows[:3])  # the random model says nothing of use
+    assert np.mean([r["train_mean"] for r in rows[-5:]]) >= 0.1, [r["train_mean"] for r in rows]
+    assert max(r["eval_return"] for r in rows[-5:]) >= 0.5, [r["eval_return"] for r in rows]
+    assert rows[0]["frames"] > 0  # the tokens generated
+
+    one = train(overrides=_sets(tiny_model, 4, 1), out=tmp_path / "one", echo=quiet)
+    # two workers whose node dispatcher holds θ (workers.theta: node), stopped and resumed
+    part = train(overrides={**_sets(tiny_model, 2, 2), "workers.theta": "node"}, out=tmp_path / "part", echo=quiet)
+    resumed = train(resume=part.path, overrides={"stop.generations": 4}, echo=quiet)
+    assert np.array_equal(one.theta, resumed.theta)
+    four = [r for r in learnt.metrics if r["generation"] == 3][0]
+    assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in learnt.metrics[:4]]
+    assert four["theta_norm"] == one.metrics[-1]["theta_norm"]

@@ -1,0 +1,195 @@
+"""θ never broadcast (`workers.theta: node`): the node dispatchers hold θ and move it by the
+driver's step plan.
+
+In the fast tier: for every strategy that has `plan` and `apply`, a copy made from the driver's
+state and moved by its plans holds the same θ and state, to the bit, as the strategy told
+the scores, for the noise table, counters and low-rank noise; a plan is a few numbers per
+offspring; a plan of another generation is refused; the config says which strategies qualify.
+With Ray: on 4 `cluster_utils` nodes θ equals one worker's whose driver puts θ_t (Canonical ES
+and OpenAI ES, and after a resume), and a node whose θ differs from the driver's stops the run.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from es_ray.config import load_config
+from es_ray.errors import ConfigError
+from es_ray.optimizers import make_optimizer
+from es_ray.optimizers.counter_noise import CounterNoise
+from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise
+from es_ray.optimizers.noise import NoiseTable, make_table
+from es_ray.optimizers.replica import PlanOutOfOrder, Replica, ReplicaState, theta_checksum
+from es_ray.registry import STRATEGIES
+from tests.helpers import quiet, small_cartpole_overrides
+from tests.test_dispatch import _four_nodes, _run
+
+SHAPES = [(6, 5), (5,), (5, 3), (3,)]  # a small network's parameter arrays
+DIM = sum(int(np.prod(s)) for s in SHAPES)
+TABLE = make_table(20_000, seed=3)
+
+CASES = {
+    "canonical, CSA": ["optimizer.name=canonical", "optimizer.lam=12", "optimizer.mu=4", "optimizer.csa=true"],
+    "openai, adam": ["optimizer.name=openai", "optimizer.lam=12", "optimizer.weight_decay=0.01"],
+    "openai, sgd": ["optimizer.name=openai", "optimizer.lam=12", "optimizer.step=sgd"],
+    "ars": ["optimizer.name=ars", "optimizer.lam=12", "optimizer.top=3", "policy.obs_norm=true"],
+}
+NOISES = {
+    "table": lambda cfg: NoiseTable(TABLE, DIM),
+    "counter": lambda cfg: CounterNoise(11, SHAPES),
+    "lowrank": lambda cfg: LowRankNoise(TABLE, LowRankLayout(SHAPES, 2)),
+}
+
+
+def _strategy(sets, noise):
+    cfg = load_config(None, sets).optimizer
+    theta0 = np.random.default_rng(0).standard_normal(DIM).astype(np.float32)
+    return make_optimizer(cfg, theta0, NOISES[noise](cfg))
+
+
+def _equal_states(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("noise", list(NOISES))
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_copy_moved_by_the_plans_holds_the_strategys_theta_and_state_to_the_bit(case, noise):
+    told, planner = _strategy(CASES[case], noise), _strategy(CASES[case], noise)
+    replica = None
+    rng_a, rng_b, scores_rng = np.random.default_rng(1), np.random.default_rng(1), np.random.default_rng(2)
+    for gen in range(6):
+        if gen == 2:  # made mid-run from the planner's state, as a dispatcher of a new node is
+            copy = _strategy(CASES[case], noise)
+            replica = Replica(copy, ReplicaState.of(planner, gen, SHAPES))
+            assert replica.checksum == theta_checksum(planner.theta)
+        offspring = told.ask(rng_a)
+        assert offspring == planner.ask(rng_b)
+        scores = scores_rng.standard_normal(len(offspring))
+        if gen == 3:
+            scores[:] = 1.0  # every return ties (ARS: no step)
+        told.tell(offspring, scores)
+        before = planner.theta.copy()
+        plan = planner.plan(offspring, scores, gen)
+        assert np.array_equal(planner.theta, before)  # a plan moves nothing
+        planner.apply(plan)
+        if replica is not None:
+            checksum = replica.apply(plan)
+            assert checksum == theta_checksum(told.theta)
+            assert np.array_equal(replica.opt.theta, told.theta)
+            assert _equal_states(replica.opt.state_dict(), told.state_dict())
+        assert np.array_equal(planner.theta, told.theta)
+        assert _equal_states(planner.state_dict(), told.state_dict())
+    with pytest.raises(PlanOutOfOrder, match="generation 0"):
+        replica.apply(planner.plan(offspring, scores, 0))
+
+
+@pytest.mark.unit
+def test_a_plan_is_a_few_numbers_per_offspring_whatever_the_size_of_theta():
+    big = [(1000, 1000)]
+    for sets in CASES.values():
+        cfg = load_config(None, sets).optimizer
+        opt = make_optimizer(cfg, np.zeros(10**6, np.float32), CounterNoise(0, big))
+        offspring = opt.ask(np.random.default_rng(0))
+        plan = opt.plan(offspring, np.arange(len(offspring), dtype=float), 0)
+        assert plan.indices.size <= len(offspring) and plan.nbytes <= 16 * len(offspring) + 16
+
+
+@pytest.mark.unit
+def test_theta_checksum_is_of_the_bits():
+    theta = np.random.default_rng(0).standard_normal(1000).astype(np.float32)
+    other = theta.copy()
+    assert theta_checksum(theta) == theta_checksum(other)
+    other.view(np.uint32)[500] ^= 1  # the last bit of one entry
+    assert theta_checksum(theta) != theta_checksum(other)
+    assert theta_checksum(np.float32([0.0])) != theta_checksum(np.float32([-0.0]))
+
+
+@pytest.mark.unit
+def test_the_config_names_the_strategies_that_can_hold_theta_on_the_nodes():
+    assert {n for n in STRATEGIES.names() if STRATEGIES.get(n).replicable()} >= {"canonical", "openai", "ars"}
+    assert not STRATEGIES.get("sep_cma_es").replicable() and not STRATEGIES.get("ga").replicable()
+    assert load_config(None, ["workers.theta=node", "optimizer.name=openai"]).workers.theta == "node"
+    with pytest.raises(ConfigError, match=r"workers.theta: node with strategy sep_cma_es.*canonical, openai"):
+        load_config(None, ["workers.theta=node", "optimizer.name=sep_cma_es"])
+    with pytest.raises(ConfigError, match="workers.dispatch: direct"):
+        load_config(None, ["workers.theta=node", "workers.dispatch=direct"])
+    with pytest.raises(ConfigError, match="workers.theta"):
+        load_config(None, ["workers.theta=everywhere"])
+
+
+STRATEGY_SETS = {
+    "canonical": {"optimizer.name": "canonical", "optimizer.lam": 24, "optimizer.mu": 6},
+    "openai": {"optimizer.name": "openai", "optimizer.lam": 24},
+}
+
+
+def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray, tmp_path):
+    import ray
+
+    base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None}
+    alone = {
+        name: _run({**base, **sets, "workers.num": 1, "workers.dispatch": "direct"}, tmp_path / f"{name}-1")
+        for name, sets in STRATEGY_SETS.items()
+    }
+    cluster, _ = _four_nodes()
+    try:
+        for name, sets in STRATEGY_SETS.items():
+            run = _run({**base, **sets, "workers.num": 7, "workers.theta": "node"}, tmp_path / name, cluster.address)
+            info = json.loads((run.path / "run.json").read_text())
+            assert len({w["node_id"] for w in info["workers"]}) == 4, name
+            assert np.array_equal(run.theta, alone[name].theta), name
+            # the evaluation worker played θ_t as a node held it: the same returns
+            assert [r["eval_return"] for r in run.metrics] == [r["eval_return"] for r in alone[name].metrics]
+        # stopped after one generation and resumed: the dispatchers start from the checkpoint's θ
+        # and Adam moments
+        sets = {**base, **STRATEGY_SETS["openai"], "workers.num": 7, "workers.theta": "node"}
+        part = tmp_path / "openai-resumed"
+        _run({**sets, "stop.generations": 1}, part, cluster.address)
+        resumed = _run({"stop.generations": 3}, part, cluster.address, resume=True)
+        assert np.array_equal(resumed.theta, alone["openai"].theta)
+        # the run evaluates as any other (its evaluation workers get θ from the caller)
+        from es_ray.api import evaluate
+
+        try:
+            scores = evaluate(part, episodes=2, workers=2, address=cluster.address, echo=quiet)
+        finally:
+            ray.shutdown()
+        assert len(scores["returns"]) == 2
+    finally:
+        cluster.shutdown()
+
+
+def test_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
+    import ray
+
+    from es_ray.runtime.pool import ReplicaDiverged
+    from es_ray.runtime.training import Training
+
+    sets = [
+        "objective.function=es_ray.objectives:sphere",
+        "objective.dim=30",
+        "optimizer.name=openai",
+        "optimizer.lam=8",
+        "workers.num=2",
+        "workers.theta=node",
+        "eval.episodes=0",
+        "noise.size=10000",
+        "checkpoint.every=null",
+        "stop.generations=5",
+    ]
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        run = Training(load_config(None, sets), str(tmp_path / "run"))
+        try:
+            run.start(None)
+            run.step()
+            run.step()  # the nodes' θ_1 was checked against the driver's
+            run.opt.theta.view(np.uint32)[7] ^= 1  # one bit of the driver's θ_2
+            with pytest.raises(ReplicaDiverged, match=r"holds θ_2 with checksum"):
+                run.step()
+        finally:
+            run.close()
+    finally:
+        ray.shutdown()
