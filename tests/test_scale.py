@@ -101,3 +101,14 @@ def test_the_timeline_says_where_a_generations_time_went(tmp_path):
         "tail_s": 0.5,
     }
     assert timeline_summary(made, [10, 13], 0.0, 3.5) is None
+
+
+def test_a_runs_medians_are_of_its_numbers_only():
+    from es_ray.bench.scale import medians
+
+    gens = [
+        {"generation": g, "wall_s": w, "timeline": {"tail_s": 0.1}, "driver_wire_sent": 10 * g}
+        for g, w in ((1, 3.0), (2, 1.0), (3, 2.0))
+    ]
+    assert medians(gens) == {"wall_s": 2.0, "driver_wire_sent": 20}
+    assert medians([]) == {}

@@ -346,7 +346,7 @@ def measure(
         if timeline:
             seeds = [episode_seed(seed, TRAIN_EPISODE, g, k) for k in range(lam)]
             gens[-1]["timeline"] = sleeping.timeline_summary(episodes, seeds, before["clock_end"], after["clock"])
-    med = {k: statistics.median(g[k] for g in gens) for k in gens[0] if k != "generation"} if gens else {}
+    med = medians(gens)
     return {
         **result,
         "generations": gens,
@@ -354,6 +354,13 @@ def measure(
         "worker_uss_mib": statistics.median(memory) if memory else None,
         "run_s": time.perf_counter() - t0,
     }
+
+
+def medians(gens: list[dict]) -> dict:
+    """The median over generations of each number a generation's row holds (not its index, not
+    its timeline, a mapping of its own)."""
+    numbers = [k for k in gens[0] if k != "generation" and not isinstance(gens[0][k], dict | None)] if gens else []
+    return {k: statistics.median(g[k] for g in gens) for k in numbers}
 
 
 def main(argv=None) -> int:
