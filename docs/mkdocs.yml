@@ -60,6 +60,7 @@ nav:
       - Writing plug-ins: plugins.md
       - Scaling out (cluster, Tune, PBT): scaling-out.md
       - Scaling in workers: scaling.md
+      - Large models: large-models.md
       - Low-rank lockstep: lockstep.md
       - Performance: performance.md
   - Results:
