@@ -50,6 +50,26 @@ def memory(pid: int) -> dict:
     return {"uss_mib": info.uss / MIB, "pss_mib": info.pss / MIB, "rss_mib": info.rss / MIB}
 
 
+def node_memory() -> list[dict]:
+    """Each node's memory: PSS summed over its raylet and every process under it (its workers,
+    its dispatcher, Ray's idle workers). PSS counts a page that n processes map as 1/n in each,
+    so the node's θ_t in its object store, mapped by its workers, counts once."""
+    nodes = []
+    for proc in psutil.process_iter(["cmdline"]):
+        cmd = proc.info["cmdline"] or []
+        if not cmd or os.path.basename(cmd[0]) != "raylet":
+            continue
+        total, count = 0, 0
+        for member in [proc, *proc.children(recursive=True)]:
+            try:
+                total += member.memory_full_info().pss
+                count += 1
+            except psutil.NoSuchProcess:
+                pass
+        nodes.append({"raylet": proc.pid, "processes": count, "pss_mib": total / MIB})
+    return sorted(nodes, key=lambda n: -n["pss_mib"])
+
+
 def dispatcher_pids() -> list[int]:
     pids = []
     for proc in psutil.process_iter(["cmdline"]):
@@ -82,23 +102,24 @@ def config(model: Path, theta: str, workers: int, generations: int, checkpoints:
     return load_config(None, [f"{k}={json.dumps(v)}" for k, v in sets.items()])
 
 
-def cluster_of(nodes: int):
+def cluster_of(nodes: int, workers_per_node: int = 1):
     from ray.cluster_utils import Cluster
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
     for _ in range(nodes):
-        cluster.add_node(num_cpus=1)
+        cluster.add_node(num_cpus=workers_per_node)
     cluster.wait_for_nodes()
     return cluster
 
 
-def measured_run(model: Path, theta: str, generations: int, out: Path) -> dict:
+def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: int = 2) -> dict:
+    """2 workers on `nodes` nodes (2: one each; 1: both on one)."""
     import ray
 
     from es_ray.bench.scale import socket_bytes
     from es_ray.runtime.training import Training
 
-    cluster = cluster_of(2)
+    cluster = cluster_of(nodes, 2 // nodes)
     ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
     try:
         run = Training(config(model, theta, 2, generations + 1), str(out))
@@ -139,18 +160,21 @@ def measured_run(model: Path, theta: str, generations: int, out: Path) -> dict:
         workers = [memory(i.pid) for i in run.pool.infos]
         dispatchers = [memory(pid) for pid in dispatcher_pids()]
         driver = memory(os.getpid())
+        per_node = node_memory()
         run.close()
     finally:
         ray.shutdown()
         cluster.shutdown()
     return {
         "theta": theta,
+        "nodes": nodes,
         "num_params": run.facts.num_params,
         "generations": gens,
         "theta_sha256": hashes,
         "workers_memory": workers,
         "dispatchers_memory": dispatchers,
         "driver_memory": driver,
+        "nodes_memory": per_node,  # the head's raylet (the driver is not under it) comes last
     }
 
 
@@ -198,10 +222,18 @@ def main(argv=None) -> int:
         model = make_random_model(
             Path(tmp) / "gpt2-small", seed=0, n_embd=768, n_layer=12, n_head=12, n_positions=1024, vocab_size=50257
         )
-        for theta in ("node", "driver"):
-            print(f"workers.theta: {theta} …", flush=True)
-            out[theta] = measured_run(model, theta, args.generations, Path(tmp) / f"run-{theta}")
-            r = out[theta]
+        tiny = make_random_model(Path(tmp) / "tiny", seed=0)
+        runs = {  # name: (workers.theta, nodes for the 2 workers, model)
+            "node": ("node", 2, model),
+            "driver": ("driver", 2, model),
+            "node_one_node": ("node", 1, model),
+            "tiny_node": ("node", 2, tiny),  # the same processes with a 45k-parameter model: the fixed part
+            "tiny_node_one_node": ("node", 1, tiny),
+        }
+        for name, (theta, nodes, path) in runs.items():
+            print(f"{name}: workers.theta {theta}, 2 workers on {nodes} node(s), {path.name} …", flush=True)
+            out[name] = measured_run(path, theta, args.generations, Path(tmp) / f"run-{name}", nodes)
+            r = out[name]
             gens = r["generations"][1:]
             print(
                 f"  {r['num_params']:,} parameters ({4 * r['num_params'] / MIB:.0f} MiB); a generation "
@@ -209,9 +241,20 @@ def main(argv=None) -> int:
                 f"{statistics.median(g['cluster_sent_bytes'] for g in gens) / 1e6:.2f} MB a generation; "
                 f"workers' USS {[round(m['uss_mib']) for m in r['workers_memory']]} MiB, "
                 f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
-                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB",
+                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB; nodes' PSS "
+                f"{[round(n['pss_mib']) for n in r['nodes_memory']]} MiB",
                 flush=True,
             )
+        for name in ("node", "node_one_node"):  # what the model adds to a worker's node, in models
+            big, small = out[name], out[f"tiny_{name}"]
+            model_mib = 4 * (big["num_params"] - small["num_params"]) / MIB
+            per_worker_node = 2 // big["nodes"]
+            added = [
+                (b["pss_mib"] - s["pss_mib"]) / model_mib / per_worker_node
+                for b, s in zip(big["nodes_memory"], small["nodes_memory"], strict=True)
+            ][: big["nodes"]]  # the worker nodes (the head, with no workers, comes last)
+            out[f"models_per_worker_{name}"] = added
+            print(f"  {name}: the model adds {[round(a, 2) for a in added]} models per worker to its node", flush=True)
         print("θ on 1 and 2 workers and after a resume …", flush=True)
         out["identity"] = {**identity_runs(model, Path(tmp)), "two_workers_node": out["node"]["theta_sha256"][1]}
         print(f"  θ after 2 generations: {out['identity']}", flush=True)

@@ -82,6 +82,34 @@ def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generat
 
 
 @pytest.mark.unit
+def test_a_candidate_is_written_from_theta_so_nothing_is_left_to_restore(tiny_model):
+    """A worker writes θ_t + σε into the model's buffer from θ_t, which it only reads (the node's
+    copy in the object store, read-only): after any candidates the buffer is θ_t again to the
+    bit on the unperturbed offspring, and a candidate played again is the same bits and text."""
+    from es_ray.optimizers.counter_noise import CounterNoise
+    from es_ray.optimizers.noise import Perturbation
+    from es_ray.optimizers.search import IsotropicSearch
+    from es_ray.policies.causal_lm import CausalLM
+
+    lm = CausalLM(load_config(None, [f"llm.model={tiny_model}"]).llm)
+    theta = lm.theta0.copy()
+    theta.flags.writeable = False
+    search, noise = IsotropicSearch(theta, 0.5), CounterNoise(7, lm.param_shapes)
+    prompt = "[3, 5]->8:"
+    first = search.write(noise, Perturbation(11, +1), out=lm.buffer).copy()
+    text = lm.complete(prompt, 6)
+    assert all(not np.array_equal(first[a:b], theta[a:b]) for a, b in noise.layers)  # every layer moved
+    for index, sign in ((12, -1), (11, -1), (2**62, +1)):
+        search.write(noise, Perturbation(index, sign), out=lm.buffer)
+        lm.complete(prompt, 6)
+    search.write(noise, Perturbation(0, 0), out=lm.buffer)
+    assert np.array_equal(lm.buffer.view(np.uint32), theta.view(np.uint32))
+    search.write(noise, Perturbation(11, +1), out=lm.buffer)
+    assert np.array_equal(lm.buffer.view(np.uint32), first.view(np.uint32))
+    assert lm.complete(prompt, 6) == text
+
+
+@pytest.mark.unit
 def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
     from es_ray.play.players import check_playable
 
@@ -96,31 +124,32 @@ def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
     check_playable(load_config(None, [f"llm.model={tiny_model}"]))
 
 
-def _sets(model, generations: int, workers: int) -> dict:
-    """examples/llm_countdown.py's run, θ from the driver, a checkpoint every generation."""
+def _sets(model, generations: int, workers: int, theta: str) -> dict:
+    """examples/llm_countdown.py's run, a checkpoint every generation, every one kept."""
     from examples.llm_countdown import overrides
 
-    return {**overrides(model, generations, workers, theta="driver"), "checkpoint.every": 1}
+    return {**overrides(model, generations, workers, theta=theta), "checkpoint.every": 1, "checkpoint.keep": None}
 
 
 def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and_two_workers(
     ray_local, tiny_model, tmp_path
 ):
     from es_ray.api import train
+    from es_ray.runs import checkpoint
     from tests.helpers import quiet
 
-    learnt = train(overrides=_sets(tiny_model, 30, 2), out=tmp_path / "learn", echo=quiet)
+    # two workers whose node dispatcher holds θ (workers.theta: node), stopped after 2 generations and resumed
+    part = train(overrides=_sets(tiny_model, 2, 2, "node"), out=tmp_path / "learn", echo=quiet)
+    learnt = train(resume=part.path, overrides={"stop.generations": 30}, echo=quiet)
     rows = learnt.metrics
+    assert [r["generation"] for r in rows] == list(range(30))
     assert all(r["train_max"] == 0.0 for r in rows[:3])  # the random model says nothing of use
     assert np.mean([r["train_mean"] for r in rows[-5:]]) >= 0.1, [r["train_mean"] for r in rows]
     assert max(r["eval_return"] for r in rows[-5:]) >= 0.5, [r["eval_return"] for r in rows]
     assert rows[0]["frames"] > 0  # the tokens generated
 
-    one = train(overrides=_sets(tiny_model, 4, 1), out=tmp_path / "one", echo=quiet)
-    # two workers whose node dispatcher holds θ (workers.theta: node), stopped and resumed
-    part = train(overrides={**_sets(tiny_model, 2, 2), "workers.theta": "node"}, out=tmp_path / "part", echo=quiet)
-    resumed = train(resume=part.path, overrides={"stop.generations": 4}, echo=quiet)
-    assert np.array_equal(one.theta, resumed.theta)
-    four = [r for r in learnt.metrics if r["generation"] == 3][0]
-    assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in learnt.metrics[:4]]
-    assert four["theta_norm"] == one.metrics[-1]["theta_norm"]
+    # one worker whose driver puts θ: the same θ after 4 generations as the resumed run's checkpoint
+    one = train(overrides=_sets(tiny_model, 4, 1, "driver"), out=tmp_path / "one", echo=quiet)
+    at_four = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 4]
+    assert len(at_four) == 1 and np.array_equal(one.theta, at_four[0].theta)
+    assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in rows[:4]]

@@ -9,6 +9,7 @@ With Ray: on 4 `cluster_utils` nodes θ equals one worker's whose driver puts θ
 and OpenAI ES, and after a resume), and a node whose θ differs from the driver's stops the run.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -79,10 +80,41 @@ def test_a_copy_moved_by_the_plans_holds_the_strategys_theta_and_state_to_the_bi
             assert checksum == theta_checksum(told.theta)
             assert np.array_equal(replica.opt.theta, told.theta)
             assert _equal_states(replica.opt.state_dict(), told.state_dict())
+            if gen % 2:  # θ held as a dispatcher holds it: the read-only copy read back from its store
+                stored = _stored(replica.search_state())
+                replica.keep(stored)
+                assert replica.opt.theta is stored.mean and replica.checksum == checksum
         assert np.array_equal(planner.theta, told.theta)
         assert _equal_states(planner.state_dict(), told.state_dict())
     with pytest.raises(PlanOutOfOrder, match="generation 0"):
         replica.apply(planner.plan(offspring, scores, 0))
+
+
+def _stored(search):
+    """`search` as ray.get gives it back from the object store: its θ a read-only array."""
+    mean = search.mean.copy()
+    mean.flags.writeable = False
+    return dataclasses.replace(search, mean=mean)
+
+
+@pytest.mark.unit
+def test_a_replica_keeps_only_its_own_theta_from_the_store():
+    replica = Replica(
+        _strategy(CASES["canonical, CSA"], "table"),
+        ReplicaState.of(_strategy(CASES["canonical, CSA"], "table"), 0, SHAPES),
+    )
+    other = _stored(replica.search_state())
+    other.mean.flags.writeable = True
+    other.mean[3] += np.float32(1e-3)
+    other.mean.flags.writeable = False
+    with pytest.raises(ValueError, match="not this replica"):
+        replica.keep(other)
+    stored = _stored(replica.search_state())
+    replica.keep(stored)
+    before = stored.mean.copy()
+    offspring = replica.opt.ask(np.random.default_rng(0))
+    replica.apply(replica.opt.plan(offspring, np.arange(len(offspring), dtype=float), 0))
+    assert np.array_equal(stored.mean, before) and not np.array_equal(replica.opt.theta, before)
 
 
 @pytest.mark.unit

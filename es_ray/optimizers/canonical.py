@@ -83,11 +83,11 @@ class CanonicalES(ESOptimizer):
     def apply(self, plan: StepPlan) -> np.ndarray:
         # Σ_j w_j ε_j over the top μ only: μ slices read, never λ (low-rank: from the factors)
         z = self.noise.weighted_sum(plan.indices, plan.coeffs)
-        step = np.float32(plan.scale) * z
-        self.theta += step
-        if self.csa:
+        if self.csa:  # the path reads z before it becomes the step
             self._adapt_sigma(z)
-        return step
+        z *= np.float32(plan.scale)  # in place: one array of size d for the update, not two
+        self.theta += z
+        return z
 
     def _adapt_sigma(self, z: np.ndarray) -> None:
         self.path *= np.float32(1 - self.c_sigma)

@@ -4,6 +4,7 @@ and its own state, moved each generation by the driver's `StepPlan` instead of r
     replica = Replica(make_optimizer(cfg, state.theta, noise), state)   # once, from the driver's state
     replica.apply(plan)                                                 # each generation: θ_{t+1}
     replica.checksum == theta_checksum(driver.theta)                    # the same bits, or the run stops
+    replica.keep(stored)                   # θ_t held once per node: the search state read back from its store
 
 The driver's strategy and every replica run the same `apply` on the same numbers, so they hold
 the same θ to the bit; `theta_checksum` lets the driver check that each generation for the
@@ -66,9 +67,20 @@ class Replica:
         """θ_{g+1} from the plan of generation g (the generation the replica is at); its checksum."""
         if plan.generation != self.generation:
             raise PlanOutOfOrder(f"a plan of generation {plan.generation} for a replica at θ_{self.generation}")
+        if not self.opt.theta.flags.writeable:  # θ_t is the node's stored copy (`keep`)
+            self.opt.theta = self.opt.theta.copy()
         self.opt.apply(plan)
         self.generation += 1
         return self.checksum
+
+    def keep(self, stored) -> None:
+        """Hold θ as `stored`'s mean (the search state just put, read back from this node's object
+        store: a read-only view of the same bits) instead of an own copy, so that between
+        generations the node holds θ once, where its workers map it. The next `apply` copies it
+        out to move it."""
+        if stored.mean.shape != self.opt.theta.shape or theta_checksum(stored.mean) != self.checksum:
+            raise ValueError("the stored search state is not this replica's θ")
+        self.opt.theta = stored.mean
 
     @property
     def checksum(self) -> int:

@@ -78,6 +78,7 @@ class NodeDispatcher:
     def _put_search(self, checksum: int, apply_s: float = 0.0) -> NodeHeld:
         self.search_ref = None  # the last generation's goes first: a node holds one θ_t in its store
         self.search_ref = ray.put(self.replica.search_state())
+        self.replica.keep(ray.get(self.search_ref))  # the node's one θ_t is the stored one
         return NodeHeld(self.replica.generation, checksum, [self.search_ref], apply_s)
 
     def take(self, batch: NodeBatch) -> NodeReport:
