@@ -8,7 +8,8 @@ The model: GPT-2 small's shape (es_ray.policies.causal_lm.make_random_model: n_e
 layers, 12 heads, 1,024 positions, 50,257 tokens of which a character tokenizer uses 96), on
 Countdown (3 numbers, the default prompt of 170 characters, 1 problem an episode, 8 new tokens).
 Canonical ES, λ = 4, μ = 2, σ = 0.001, `noise.source: counter` (no table). A
-`ray.cluster_utils.Cluster` of a head (no CPUs) and two nodes of one worker each; the driver
+`ray.cluster_utils.Cluster` of a head (no CPUs) and two nodes of one worker each, each node's
+object store 2 GiB; the driver
 (es_ray.runtime.training.Training) runs in this process. Runs, in turn:
 
 1. `workers.theta: node` (the node dispatchers hold θ and apply the driver's step plan), a
@@ -102,12 +103,18 @@ def config(model: Path, theta: str, workers: int, generations: int, checkpoints:
     return load_config(None, [f"{k}={json.dumps(v)}" for k, v in sets.items()])
 
 
+STORE_BYTES = 2 * 2**30  # each node's object store: room for θ_t three times
+
+
 def cluster_of(nodes: int, workers_per_node: int = 1):
+    """cluster_utils' nodes default to 150 MiB object stores, which cannot hold a 475 MiB θ_t (Ray
+    then writes it to a file outside the store and spills): each node here has STORE_BYTES."""
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    head = {"num_cpus": 0, "include_dashboard": False, "object_store_memory": STORE_BYTES}
+    cluster = Cluster(initialize_head=True, head_node_args=head)
     for _ in range(nodes):
-        cluster.add_node(num_cpus=workers_per_node)
+        cluster.add_node(num_cpus=workers_per_node, object_store_memory=STORE_BYTES)
     cluster.wait_for_nodes()
     return cluster
 

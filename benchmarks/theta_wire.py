@@ -4,13 +4,14 @@
     python benchmarks/theta_wire.py --dims 1700000 124000000 [--generations 3] [--json OUT]
 
 A `ray.cluster_utils.Cluster` of a head (no CPUs: the driver's) and two nodes of one worker
-each; one es_ray run per (d, workers.theta), in turn, of Canonical ES (λ = 4, μ = 2, counter
-noise: no table at any d) on candidates that sleep 10 ms (es_ray.bench.sleeping), so that only
-what es_ray and Ray send counts. Per generation (after a warm-up) it reads the kernel's TCP
-counters (`ss`) of every process of the cluster (raylets, GCS, the driver, dispatchers,
-workers: this process's children) and of the driver's process alone, and reports the bytes
-sent: with `driver` each node fetches θ_t (4·d bytes) from the driver's node every
-generation; with `node` what crosses is the step plan and the batches, whatever d.
+each, each node's object store room for θ three times; one es_ray run per (d, workers.theta), in
+turn, of Canonical ES (λ = 4, μ = 2, counter noise: no table at any d) on candidates that sleep
+10 ms (es_ray.bench.sleeping), so that only what es_ray and Ray send counts. Per generation
+(after a warm-up) it reads the kernel's TCP counters (`ss`) of every process of the cluster
+(raylets, GCS, the driver, dispatchers, workers: this process's children) and of the driver's
+process alone, and reports the bytes sent: with `driver` each node fetches θ_t (4·d bytes) from
+the driver's node every generation; with `node` what crosses is the step plan and the batches,
+whatever d.
 """
 
 from __future__ import annotations
@@ -40,9 +41,12 @@ def measure(dim: int, theta: str, generations: int, out: Path) -> dict:
     from es_ray.api import train
     from es_ray.bench.scale import socket_bytes
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    # cluster_utils' nodes default to 150 MiB object stores, too small for θ_t at d = 124M
+    store = max(2**28, 3 * 4 * dim)
+    head = {"num_cpus": 0, "include_dashboard": False, "object_store_memory": store}
+    cluster = Cluster(initialize_head=True, head_node_args=head)
     for _ in range(2):
-        cluster.add_node(num_cpus=1)
+        cluster.add_node(num_cpus=1, object_store_memory=store)
     cluster.wait_for_nodes()
     overrides = {
         "seed": 0,
