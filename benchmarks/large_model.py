@@ -16,9 +16,14 @@ object store 2 GiB; the driver
    warm-up and --generations measured: per generation the wall, each worker's time making
    θ + σε (noise) and playing (forward passes), the driver's update and the dispatchers', the
    bytes every process of the cluster sent (`ss`), and at the end each worker's memory (USS,
-   PSS, RSS) and the dispatchers';
+   PSS, RSS), the dispatchers' and each node's (`node_memory`: the private memory of its
+   raylet and the processes under it, plus the objects alive in its object store);
 2. the same with `workers.theta: driver` (θ_t put by the driver, fetched by each node);
-3. θ after 2 generations on 1 worker (driver), against run 1's after 2, and against 2 workers
+3. `workers.theta: node` with both workers on one node;
+4. runs 1 and 3 with a 45k-parameter model: what a node holds besides the model, so that
+   (node's memory in use − the same with the tiny model) / the model's bytes / its workers is
+   what the model costs a worker's node, in models;
+5. θ after 2 generations on 1 worker (driver), against run 1's after 2, and against 2 workers
    (node) stopped after 1 generation and resumed for the second.
 """
 
@@ -51,24 +56,65 @@ def memory(pid: int) -> dict:
     return {"uss_mib": info.uss / MIB, "pss_mib": info.pss / MIB, "rss_mib": info.rss / MIB}
 
 
+def smaps(pid: int) -> dict[str, int]:
+    """/proc/PID/smaps_rollup in bytes: Anonymous (the process's own heap and arrays), Pss_Shmem
+    (its share of the shared memory it maps: the object store's pages), …"""
+    out = {}
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
+        key, value, *_ = line.split()
+        out[key.rstrip(":")] = int(value) * 1024
+    return out
+
+
 def node_memory() -> list[dict]:
-    """Each node's memory: PSS summed over its raylet and every process under it (its workers,
-    its dispatcher, Ray's idle workers). PSS counts a page that n processes map as 1/n in each,
-    so the node's θ_t in its object store, mapped by its workers, counts once."""
+    """Each node's memory, from its raylet (which runs the node's object store) and every process
+    under it (its workers, its dispatcher, Ray's agents and idle workers):
+
+    - private: their anonymous memory (heaps and arrays, no shared pages);
+    - store_used: the bytes of the objects alive in the node's object store (Ray's own count);
+    - in_use: the two together, what es_ray and Ray hold on the node;
+    - store_touched: the store's pages mapped by these processes (PSS of shared memory): the
+      store keeps pages it once used for the next objects, so this is its high-water mark;
+    - pss: their PSS."""
+    import ray
+    from ray._private.internal_api import node_stats
+
+    by_port = {n["NodeManagerPort"]: n for n in ray.nodes() if n["Alive"]}
     nodes = []
     for proc in psutil.process_iter(["cmdline"]):
         cmd = proc.info["cmdline"] or []
         if not cmd or os.path.basename(cmd[0]) != "raylet":
             continue
-        total, count = 0, 0
+        listening = {c.laddr.port for c in proc.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+        node = next((by_port[port] for port in listening if port in by_port), None)
+        if node is None:  # a raylet of another Ray on this machine
+            continue
+        store = node_stats(node["NodeManagerAddress"], node["NodeManagerPort"], include_memory_info=False).store_stats
+        private = touched = pss = count = 0
         for member in [proc, *proc.children(recursive=True)]:
             try:
-                total += member.memory_full_info().pss
-                count += 1
-            except psutil.NoSuchProcess:
-                pass
-        nodes.append({"raylet": proc.pid, "processes": count, "pss_mib": total / MIB})
-    return sorted(nodes, key=lambda n: -n["pss_mib"])
+                rollup = smaps(member.pid)
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            private, touched, pss, count = (
+                private + rollup["Anonymous"],
+                touched + rollup["Pss_Shmem"],
+                pss + rollup["Pss"],
+                count + 1,
+            )
+        used = store.object_store_bytes_used + store.object_store_bytes_fallback
+        nodes.append(
+            {
+                "raylet": proc.pid,
+                "processes": count,
+                "private_mib": private / MIB,
+                "store_used_mib": used / MIB,
+                "in_use_mib": (private + used) / MIB,
+                "store_touched_mib": touched / MIB,
+                "pss_mib": pss / MIB,
+            }
+        )
+    return sorted(nodes, key=lambda n: -n["in_use_mib"])
 
 
 def dispatcher_pids() -> list[int]:
@@ -248,8 +294,9 @@ def main(argv=None) -> int:
                 f"{statistics.median(g['cluster_sent_bytes'] for g in gens) / 1e6:.2f} MB a generation; "
                 f"workers' USS {[round(m['uss_mib']) for m in r['workers_memory']]} MiB, "
                 f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
-                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB; nodes' PSS "
-                f"{[round(n['pss_mib']) for n in r['nodes_memory']]} MiB",
+                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB; nodes in use "
+                f"{[round(n['in_use_mib']) for n in r['nodes_memory']]} MiB (the store "
+                f"{[round(n['store_used_mib']) for n in r['nodes_memory']]})",
                 flush=True,
             )
         for name in ("node", "node_one_node"):  # what the model adds to a worker's node, in models
@@ -257,7 +304,7 @@ def main(argv=None) -> int:
             model_mib = 4 * (big["num_params"] - small["num_params"]) / MIB
             per_worker_node = 2 // big["nodes"]
             added = [
-                (b["pss_mib"] - s["pss_mib"]) / model_mib / per_worker_node
+                (b["in_use_mib"] - s["in_use_mib"]) / model_mib / per_worker_node
                 for b, s in zip(big["nodes_memory"], small["nodes_memory"], strict=True)
             ][: big["nodes"]]  # the worker nodes (the head, with no workers, comes last)
             out[f"models_per_worker_{name}"] = added
