@@ -210,6 +210,7 @@ def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: in
                 }
             )
             print(f"  generation {g}: {json.dumps(gens[-1])}", flush=True)
+        time.sleep(3.0)  # Ray deletes the objects no one holds a little after their last reference goes
         workers = [memory(i.pid) for i in run.pool.infos]
         dispatchers = [memory(pid) for pid in dispatcher_pids()]
         driver = memory(os.getpid())

@@ -6,11 +6,13 @@ state and moved by its plans holds the same θ and state, to the bit, as the str
 the scores, for the noise table, counters and low-rank noise; a plan is a few numbers per
 offspring; a plan of another generation is refused; the config says which strategies qualify.
 With Ray: on 4 `cluster_utils` nodes θ equals one worker's whose driver puts θ_t (Canonical ES
-and OpenAI ES, and after a resume), and a node whose θ differs from the driver's stops the run.
+and OpenAI ES, and after a resume); a node's object store holds θ_t once (the state its copy was
+made from gone), and a node whose θ differs from the driver's stops the run.
 """
 
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -193,21 +195,39 @@ def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray
         cluster.shutdown()
 
 
-def test_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
+def _store_bytes_used(at_most: int, wait_s: float = 10.0) -> int:
+    """The bytes of the objects alive in this (one-node) Ray's object store, as Ray counts them,
+    once they are `at_most` or after `wait_s` (Ray deletes the objects no one holds a little
+    after their last reference goes)."""
+    import ray
+    from ray._private.internal_api import node_stats
+
+    (node,) = ray.nodes()
+    deadline = time.monotonic() + wait_s
+    while True:
+        stats = node_stats(node["NodeManagerAddress"], node["NodeManagerPort"], include_memory_info=False)
+        used = stats.store_stats.object_store_bytes_used
+        if used <= at_most or time.monotonic() > deadline:
+            return used
+        time.sleep(0.2)
+
+
+def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
     import ray
 
     from es_ray.runtime.pool import ReplicaDiverged
     from es_ray.runtime.training import Training
 
+    dim = 2_000_000  # 8 MB of θ: far above every other object of the run
     sets = [
         "objective.function=es_ray.objectives:sphere",
-        "objective.dim=30",
-        "optimizer.name=openai",
+        f"objective.dim={dim}",
+        "optimizer.name=openai",  # its state is θ and Adam's two moments
         "optimizer.lam=8",
         "workers.num=2",
         "workers.theta=node",
         "eval.episodes=0",
-        "noise.size=10000",
+        "noise.source=counter",
         "checkpoint.every=null",
         "stop.generations=5",
     ]
@@ -216,8 +236,9 @@ def test_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
         run = Training(load_config(None, sets), str(tmp_path / "run"))
         try:
             run.start(None)
-            run.step()
-            run.step()  # the nodes' θ_1 was checked against the driver's
+            for _ in range(2):  # after each, the node holds θ_t, and the state it was made from is gone
+                run.step()
+                assert 4 * dim <= _store_bytes_used(at_most=int(1.25 * 4 * dim)) <= 1.25 * 4 * dim
             run.opt.theta.view(np.uint32)[7] ^= 1  # one bit of the driver's θ_2
             with pytest.raises(ReplicaDiverged, match=r"holds θ_2 with checksum"):
                 run.step()

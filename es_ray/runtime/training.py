@@ -235,6 +235,7 @@ class Training:
         search = self.opt.search_state()
         if self.theta_at_node:  # θ_t is on every node already: check it is the driver's
             self.pool.sync_theta(gen, theta_checksum(self.opt.theta), range(self.num_workers))
+            self._replica_put = None  # every dispatcher has made its copy from it: θ and state leave the store
             search_ref = NodeTheta(gen)
         else:
             search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
