@@ -222,7 +222,7 @@ def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: in
     return {
         "theta": theta,
         "nodes": nodes,
-        "num_params": run.facts.num_params,
+        "num_params": int(run.opt.theta.size),
         "generations": gens,
         "theta_sha256": hashes,
         "workers_memory": workers,

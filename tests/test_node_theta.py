@@ -246,3 +246,41 @@ def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_st
             run.close()
     finally:
         ray.shutdown()
+
+
+def test_the_node_stores_theta_once_when_worker_0_made_the_policy(no_ray, tmp_path):
+    """A policy's θ₀ comes from training worker 0 (PolicyFacts): once the driver's strategy holds
+    it, neither worker 0's copy nor the driver's stays in the store."""
+    import ray
+
+    from es_ray.policies.causal_lm import make_random_model
+    from es_ray.runtime.training import Training
+
+    model = make_random_model(tmp_path / "model", seed=0, n_embd=64, n_layer=2)
+    sets = {
+        "llm.model": str(model),
+        "llm.problems": 1,
+        "llm.max_new_tokens": 2,
+        "optimizer.name": "canonical",
+        "optimizer.lam": 4,
+        "optimizer.mu": 2,
+        "noise.source": "counter",
+        "workers.num": 2,
+        "workers.theta": "node",
+        "eval.episodes": 0,
+        "checkpoint.every": None,
+        "stop.generations": 3,
+    }
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        run = Training(load_config(None, [f"{k}={json.dumps(v)}" for k, v in sets.items()]), str(tmp_path / "run"))
+        try:
+            run.start(None)
+            theta_bytes = 4 * run.opt.theta.size
+            for _ in range(2):
+                run.step()
+                assert theta_bytes <= _store_bytes_used(at_most=int(1.25 * theta_bytes)) <= 1.25 * theta_bytes
+        finally:
+            run.close()
+    finally:
+        ray.shutdown()

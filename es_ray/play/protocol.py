@@ -113,7 +113,7 @@ class PolicyFacts:
     Training worker 0 makes them (es_ray.play.players.policy_facts), so that the driver needs
     no torch; θ₀ crosses the wire this once."""
 
-    theta0: np.ndarray
+    theta0: np.ndarray | None  # None once the driver's strategy holds it
     param_shapes: tuple[tuple[int, ...], ...]
     statistic: Any = None  # an es_ray.policies.state.EpisodeStatistic, or None
     fresh_state: dict | None = None

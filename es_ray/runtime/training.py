@@ -12,6 +12,7 @@ check the budgets (es_ray.runs.budget).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -159,6 +160,8 @@ class Training:
             config, list(facts.param_shapes), None if self.counter_noise else ray.get(self.noise_ref)
         )
         self.opt = make_optimizer(config.optimizer, facts.theta0, table)
+        # θ₀'s numbers are the strategy's θ now; with a large θ the copy mapped from the store matters
+        self.facts = dataclasses.replace(facts, theta0=None)
         named = self.opt.behaviour  # novelty search names how behaviours are characterised
         self.behaviour = behaviour_name(named, config.env.id) if named else None
         if self.start_point is not None:
@@ -188,7 +191,7 @@ class Training:
             return pending
         if self.opt is None:
             if self.facts is None:  # worker 0 is up and has made them, or is finishing them
-                self.facts = ray.get(self.facts_ref)
+                self.facts, self.facts_ref = ray.get(self.facts_ref), None  # worker 0's copy goes
             self._make_strategy()
         self.started = True
         self.startup["workers"] = time.time()
@@ -196,7 +199,7 @@ class Training:
         eval_info = infos.pop() if self.eval_member is not None else None
         config = self.cfg
         run_info = {
-            "num_params": self.facts.num_params,
+            "num_params": int(self.opt.theta.size),
             "versions": versions(),
             "driver_host": socket.gethostname(),
             "driver_pid": os.getpid(),  # the Driver actor's process (what an operator, or a test, may kill)
