@@ -2,7 +2,7 @@
 on 2 workers with noise from counters: memory per worker, where a generation's time goes, bytes
 on the wire, and θ bit-identical on 1 and 2 workers and after a resume.
 
-    python benchmarks/large_model.py [--generations 3] [--json OUT]
+    python benchmarks/large_model.py [--generations 3] [--json OUT] [--runs NAME ...] [--no-identity]
 
 The model: GPT-2 small's shape (es_ray.policies.causal_lm.make_random_model: n_embd 768, 12
 layers, 12 heads, 1,024 positions, 50,257 tokens of which a character tokenizer uses 96), on
@@ -52,8 +52,12 @@ def sha(theta: np.ndarray) -> str:
 
 
 def memory(pid: int) -> dict:
+    """USS, PSS and RSS now, and the peak RSS over the process's life (VmHWM: the shared pages it
+    mapped, the node's θ_t among them, count in full)."""
     info = psutil.Process(pid).memory_full_info()
-    return {"uss_mib": info.uss / MIB, "pss_mib": info.pss / MIB, "rss_mib": info.rss / MIB}
+    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line)
+    peak = int(status["VmHWM"].split()[0]) * 1024
+    return {"uss_mib": info.uss / MIB, "pss_mib": info.pss / MIB, "rss_mib": info.rss / MIB, "peak_rss_mib": peak / MIB}
 
 
 def smaps(pid: int) -> dict[str, int]:
@@ -264,10 +268,21 @@ def identity_runs(model: Path, out: Path) -> dict:
     return hashes
 
 
+RUNS = {  # name: (workers.theta, nodes for the 2 workers, model)
+    "node": ("node", 2, "gpt2-small"),
+    "driver": ("driver", 2, "gpt2-small"),
+    "node_one_node": ("node", 1, "gpt2-small"),
+    "tiny_node": ("node", 2, "tiny"),  # the same processes with a 45k-parameter model: the fixed part
+    "tiny_node_one_node": ("node", 1, "tiny"),
+}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--generations", type=int, default=3, help="measured generations (besides a warm-up)")
     p.add_argument("--json", help="write the figures here")
+    p.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS), help="which runs (default: all)")
+    p.add_argument("--no-identity", action="store_true", help="skip the θ comparison runs")
     args = p.parse_args(argv)
     from es_ray.policies.causal_lm import make_random_model
 
@@ -276,15 +291,10 @@ def main(argv=None) -> int:
         model = make_random_model(
             Path(tmp) / "gpt2-small", seed=0, n_embd=768, n_layer=12, n_head=12, n_positions=1024, vocab_size=50257
         )
-        tiny = make_random_model(Path(tmp) / "tiny", seed=0)
-        runs = {  # name: (workers.theta, nodes for the 2 workers, model)
-            "node": ("node", 2, model),
-            "driver": ("driver", 2, model),
-            "node_one_node": ("node", 1, model),
-            "tiny_node": ("node", 2, tiny),  # the same processes with a 45k-parameter model: the fixed part
-            "tiny_node_one_node": ("node", 1, tiny),
-        }
-        for name, (theta, nodes, path) in runs.items():
+        models = {"gpt2-small": model, "tiny": make_random_model(Path(tmp) / "tiny", seed=0)}
+        for name in args.runs:
+            theta, nodes, model_name = RUNS[name]
+            path = models[model_name]
             print(f"{name}: workers.theta {theta}, 2 workers on {nodes} node(s), {path.name} …", flush=True)
             out[name] = measured_run(path, theta, args.generations, Path(tmp) / f"run-{name}", nodes)
             r = out[name]
@@ -294,13 +304,17 @@ def main(argv=None) -> int:
                 f"{statistics.median(g['wall_s'] for g in gens):.1f} s; cluster sent "
                 f"{statistics.median(g['cluster_sent_bytes'] for g in gens) / 1e6:.2f} MB a generation; "
                 f"workers' USS {[round(m['uss_mib']) for m in r['workers_memory']]} MiB, "
-                f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
-                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB; nodes in use "
+                f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB, peak RSS "
+                f"{[round(m['peak_rss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
+                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB, peak RSS "
+                f"{[round(m['peak_rss_mib']) for m in r['dispatchers_memory']]} MiB; nodes in use "
                 f"{[round(n['in_use_mib']) for n in r['nodes_memory']]} MiB (the store "
                 f"{[round(n['store_used_mib']) for n in r['nodes_memory']]})",
                 flush=True,
             )
         for name in ("node", "node_one_node"):  # what the model adds to a worker's node, in models
+            if name not in out or f"tiny_{name}" not in out:
+                continue
             big, small = out[name], out[f"tiny_{name}"]
             model_mib = 4 * (big["num_params"] - small["num_params"]) / MIB
             per_worker_node = 2 // big["nodes"]
@@ -310,9 +324,12 @@ def main(argv=None) -> int:
             ][: big["nodes"]]  # the worker nodes (the head, with no workers, comes last)
             out[f"models_per_worker_{name}"] = added
             print(f"  {name}: the model adds {[round(a, 2) for a in added]} models per worker to its node", flush=True)
-        print("θ on 1 and 2 workers and after a resume …", flush=True)
-        out["identity"] = {**identity_runs(model, Path(tmp)), "two_workers_node": out["node"]["theta_sha256"][1]}
-        print(f"  θ after 2 generations: {out['identity']}", flush=True)
+        if not args.no_identity:
+            print("θ on 1 and 2 workers and after a resume …", flush=True)
+            out["identity"] = identity_runs(model, Path(tmp))
+            if "node" in out:
+                out["identity"]["two_workers_node"] = out["node"]["theta_sha256"][1]
+            print(f"  θ after 2 generations: {out['identity']}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
     return 0
