@@ -13,11 +13,12 @@ object store 2 GiB; the driver
 (es_ray.runtime.training.Training) runs in this process. Runs, in turn:
 
 1. `workers.theta: node` (the node dispatchers hold θ and apply the driver's step plan), a
-   warm-up and --generations measured: per generation the wall, each worker's time making
-   θ + σε (noise) and playing (forward passes), the driver's update and the dispatchers', the
-   bytes every process of the cluster sent (`ss`), and at the end each worker's memory (USS,
-   PSS, RSS), the dispatchers' and each node's (`node_memory`: the private memory of its
-   raylet and the processes under it, plus the objects alive in its object store);
+   warm-up and --generations measured: per generation the wall, each worker's time making θ + σε
+   (noise) and playing (forward passes), the driver's update and the dispatchers', the bytes
+   every process of the cluster sent (`ss`), and at the end each worker's memory (USS, PSS, RSS,
+   peak RSS, and the most anonymous memory it held at any of the samples taken every 0.1 s from
+   its start: `PeakSampler`), the dispatchers' and each node's (`node_memory`: the private
+   memory of its raylet and the processes under it, plus the objects alive in its object store);
 2. the same with `workers.theta: driver` (θ_t put by the driver, fetched by each node);
 3. `workers.theta: node` with both workers on one node;
 4. runs 1 and 3 with a 45k-parameter model: what a node holds besides the model, so that
@@ -36,6 +37,7 @@ import os
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -169,6 +171,37 @@ def cluster_of(nodes: int, workers_per_node: int = 1):
     return cluster
 
 
+class PeakSampler:
+    """Every `every_s`, each process under this one (the cluster's raylets and their workers): the
+    most anonymous memory (smaps' `Anonymous`: its own heap and arrays, no shared or file pages)
+    each pid held at any sample, from the workers' start (loading the model) to the end."""
+
+    def __init__(self, every_s: float = 0.1):
+        self.every_s, self.peaks, self.stop = every_s, {}, threading.Event()
+        self.thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        me = psutil.Process(os.getpid())
+        while not self.stop.wait(self.every_s):
+            for proc in me.children(recursive=True):
+                try:
+                    anonymous = smaps(proc.pid)["Anonymous"]
+                except (FileNotFoundError, ProcessLookupError, KeyError):
+                    continue
+                self.peaks[proc.pid] = max(self.peaks.get(proc.pid, 0), anonymous)
+
+    def start(self) -> PeakSampler:
+        self.thread.start()
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join()
+
+    def peak_mib(self, pid: int) -> float:
+        return self.peaks.get(pid, 0) / MIB
+
+
 def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: int = 2) -> dict:
     """2 workers on `nodes` nodes (2: one each; 1: both on one)."""
     import ray
@@ -178,6 +211,7 @@ def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: in
 
     cluster = cluster_of(nodes, 2 // nodes)
     ray.init(address=cluster.address, include_dashboard=False, logging_level="ERROR")
+    sampler = PeakSampler().start()
     try:
         run = Training(config(model, theta, 2, generations + 1), str(out))
         run.start(None)
@@ -215,12 +249,13 @@ def measured_run(model: Path, theta: str, generations: int, out: Path, nodes: in
             )
             print(f"  generation {g}: {json.dumps(gens[-1])}", flush=True)
         time.sleep(3.0)  # Ray deletes the objects no one holds a little after their last reference goes
-        workers = [memory(i.pid) for i in run.pool.infos]
-        dispatchers = [memory(pid) for pid in dispatcher_pids()]
+        workers = [{**memory(i.pid), "peak_anonymous_mib": sampler.peak_mib(i.pid)} for i in run.pool.infos]
+        dispatchers = [{**memory(pid), "peak_anonymous_mib": sampler.peak_mib(pid)} for pid in dispatcher_pids()]
         driver = memory(os.getpid())
         per_node = node_memory()
         run.close()
     finally:
+        sampler.close()
         ray.shutdown()
         cluster.shutdown()
     return {
@@ -304,10 +339,10 @@ def main(argv=None) -> int:
                 f"{statistics.median(g['wall_s'] for g in gens):.1f} s; cluster sent "
                 f"{statistics.median(g['cluster_sent_bytes'] for g in gens) / 1e6:.2f} MB a generation; "
                 f"workers' USS {[round(m['uss_mib']) for m in r['workers_memory']]} MiB, "
-                f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB, peak RSS "
-                f"{[round(m['peak_rss_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
-                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB, peak RSS "
-                f"{[round(m['peak_rss_mib']) for m in r['dispatchers_memory']]} MiB; nodes in use "
+                f"PSS {[round(m['pss_mib']) for m in r['workers_memory']]} MiB, peak anonymous "
+                f"{[round(m['peak_anonymous_mib']) for m in r['workers_memory']]} MiB; dispatchers' USS "
+                f"{[round(m['uss_mib']) for m in r['dispatchers_memory']]} MiB, peak anonymous "
+                f"{[round(m['peak_anonymous_mib']) for m in r['dispatchers_memory']]} MiB; nodes in use "
                 f"{[round(n['in_use_mib']) for n in r['nodes_memory']]} MiB (the store "
                 f"{[round(n['store_used_mib']) for n in r['nodes_memory']]})",
                 flush=True,

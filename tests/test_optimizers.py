@@ -115,6 +115,40 @@ def test_openai_batched_sum_equals_plain_sum():
         np.testing.assert_allclose(step, plain, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("step", ["adam", "sgd"])
+def test_openai_steps_theta_in_slices_with_the_whole_arrays_bits(step):
+    """θ is stepped one slice at a time (es_ray.optimizers.openai.SLICE entries) to keep the
+    update's temporaries small: over 3 steps it equals, to the bit, the rule written on whole
+    arrays (here by hand), with weight decay, across 3 slices and a partial one."""
+    from es_ray.optimizers.counter_noise import CounterNoise
+    from es_ray.optimizers.openai import SLICE
+
+    shapes = [(SLICE + 1000,), (SLICE, 2), (7,)]
+    dim = sum(int(np.prod(s)) for s in shapes)
+    theta0 = np.random.default_rng(0).standard_normal(dim).astype(np.float32)
+    noise = CounterNoise(5, shapes)
+    opt = OpenAIES(theta0, noise, lam=6, sigma=0.05, lr=0.01, step=step, weight_decay=0.005, momentum=0.8)
+    theta, m, v = theta0.copy(), np.zeros(dim, np.float32), np.zeros(dim, np.float32)
+    rng, scores_rng = np.random.default_rng(1), np.random.default_rng(2)
+    for t in range(1, 4):
+        offspring = opt.ask(rng)
+        plan = opt.plan(offspring, scores_rng.standard_normal(len(offspring)), t)
+        g = noise.weighted_sum(plan.indices, plan.coeffs, 32) / np.float32(plan.scale)
+        grad = -g + np.float32(0.005) * theta
+        if step == "adam":
+            a = 0.01 * np.sqrt(1 - 0.999**t) / (1 - 0.9**t)
+            m = m * np.float32(0.9) + (1 - 0.9) * grad
+            v = v * np.float32(0.999) + (1 - 0.999) * (grad * grad)
+            change = (-a * m / (np.sqrt(v) + 1e-8)).astype(np.float32)
+        else:
+            v = v * np.float32(0.8) + (1 - 0.8) * grad
+            change = (-0.01 * v).astype(np.float32)
+        theta = theta + change
+        returned = opt.apply(plan)
+        assert np.array_equal(returned.view(np.uint32), change.view(np.uint32))
+        assert np.array_equal(opt.theta.view(np.uint32), theta.view(np.uint32))
+
+
 def starter_update_by_hand(theta0, eps, returns, sigma, stepsize, l2coeff, generations):
     """The OpenAI ES starter's update written out (es_distributed/es.py and optimizers.py):
     centered ranks over all 2n returns, g = Σ (r⁺ − r⁻) ε / (2n) with no 1/σ, then its Adam

@@ -30,6 +30,8 @@ optimizer:
   momentum: 0.0        # the paper's plain step
   weight_decay: 0.0
   divide_by_sigma: false
+  batch_size: 1        # the update sums one perturbation at a time: scratch of one layer (the 136M-entry
+                       # embedding, 545 MB), where stacking the 15 pairs would hold 15 of them (8.2 GB)
 noise:
   source: counter      # no table: θ has 494M parameters
 workers:

@@ -58,6 +58,9 @@ class OpenAIParams:
         check_noise(self)
 
 
+SLICE = 1 << 20  # entries of θ stepped at a time (4 MiB of float32)
+
+
 class OpenAIES(ESOptimizer):
     Params = OpenAIParams
 
@@ -96,10 +99,22 @@ class OpenAIES(ESOptimizer):
         return make_plan(generation, unique, coeffs, self.sigma * self.lam if self.divide_by_sigma else self.lam)
 
     def apply(self, plan: StepPlan) -> np.ndarray:
-        g = self.noise.weighted_sum(plan.indices, plan.coeffs, self.batch_size) / np.float32(plan.scale)
-        step = self.stepper.step(-g + np.float32(self.weight_decay) * self.theta)
-        self.theta += step
-        return step
+        g = self.noise.weighted_sum(plan.indices, plan.coeffs, self.batch_size)
+        g /= np.float32(plan.scale)
+        decay, rule = np.float32(self.weight_decay), self.stepper
+        if not hasattr(rule, "step_slice"):  # a rule that needs the whole gradient (ClipUp's norms)
+            step = rule.step(-g + decay * self.theta)
+            self.theta += step
+            return step
+        # An elementwise rule, one slice of θ at a time: the same arithmetic per entry as on whole
+        # arrays, with a slice's temporaries instead of four arrays of size d; g's buffer ends as the step.
+        rule.begin()
+        for start in range(0, g.size, SLICE):
+            part = slice(start, start + SLICE)
+            step = rule.step_slice(-g[part] + decay * self.theta[part], part)
+            self.theta[part] += step
+            g[part] = step
+        return g
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), **{f"step_{k}": v for k, v in self.stepper.state_dict().items()}}

@@ -1,10 +1,12 @@
 """First-order step rules: Adam and SGD with momentum (the OpenAI ES starter's), and ClipUp
 (Toklu et al. 2020, PGPE's in EvoTorch).
 
-Each `step(grad)` takes the gradient of a loss to *minimise* and returns the change
-to add to θ. All state is float32 numpy arrays plus a step count, so it fits in a
-checkpoint as `.npz`. `build(dim, lr, momentum, max_speed)` makes one from a strategy's
-parameters; a rule ignores those it has no use for.
+Each `step(grad)` takes the gradient of a loss to *minimise* and returns the change to add to θ.
+An elementwise rule (Adam, SGD) also has `begin()` and `step_slice(grad, part)`, so that a
+strategy can step θ one slice at a time with a slice's temporaries, the same bits. All state is
+float32 numpy arrays plus a step count, so it fits in a checkpoint as `.npz`. `build(dim, lr,
+momentum, max_speed)` makes one from a strategy's parameters; a rule ignores those it has no use
+for.
 """
 
 from __future__ import annotations
@@ -24,14 +26,24 @@ class Adam:
         self.t = 0
 
     def step(self, grad: np.ndarray) -> np.ndarray:
+        self.begin()
+        return self.step_slice(grad, slice(None))
+
+    def begin(self) -> None:
+        """A new step; then `step_slice` for each slice of θ (an elementwise rule)."""
         self.t += 1
         # Bias correction folded into the step size, as in Kingma & Ba, Algorithm 1 (end of Sec. 2).
-        a = self.lr * np.sqrt(1 - self.beta2**self.t) / (1 - self.beta1**self.t)
-        self.m *= self.beta1
-        self.m += (1 - self.beta1) * grad
-        self.v *= self.beta2
-        self.v += (1 - self.beta2) * (grad * grad)
-        return (-a * self.m / (np.sqrt(self.v) + self.eps)).astype(np.float32)
+        self._a = self.lr * np.sqrt(1 - self.beta2**self.t) / (1 - self.beta1**self.t)
+
+    def step_slice(self, grad: np.ndarray, part: slice) -> np.ndarray:
+        """The step of the entries `part` of θ, given their gradient: per entry the same arithmetic
+        as a whole-array step."""
+        m, v = self.m[part], self.v[part]
+        m *= self.beta1
+        m += (1 - self.beta1) * grad
+        v *= self.beta2
+        v += (1 - self.beta2) * (grad * grad)
+        return (-self._a * m / (np.sqrt(v) + self.eps)).astype(np.float32)
 
     def state_dict(self) -> dict:
         return {"m": self.m.copy(), "v": self.v.copy(), "t": self.t}
@@ -52,9 +64,16 @@ class SGDMomentum:
         self.v = np.zeros(dim, dtype=np.float32)
 
     def step(self, grad: np.ndarray) -> np.ndarray:
-        self.v *= self.momentum
-        self.v += (1 - self.momentum) * grad
-        return (-self.lr * self.v).astype(np.float32)
+        return self.step_slice(grad, slice(None))
+
+    def begin(self) -> None:
+        """A new step; then `step_slice` for each slice of θ (an elementwise rule)."""
+
+    def step_slice(self, grad: np.ndarray, part: slice) -> np.ndarray:
+        v = self.v[part]
+        v *= self.momentum
+        v += (1 - self.momentum) * grad
+        return (-self.lr * v).astype(np.float32)
 
     def state_dict(self) -> dict:
         return {"v": self.v.copy()}
