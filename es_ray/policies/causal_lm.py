@@ -94,7 +94,8 @@ class LanguageModelParams:
 
     def __init__(self, cfg):
         lm = CausalLM(cfg)
-        self.theta0, self.shapes = lm.theta0, lm.param_shapes
+        # the loaded model's own buffer, not a copy: the model goes with `lm`, the buffer stays as θ₀
+        self.theta0, self.shapes = lm.buffer, lm.param_shapes
 
     def param_shapes(self) -> list[tuple[int, ...]]:
         return list(self.shapes)
