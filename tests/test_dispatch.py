@@ -183,12 +183,17 @@ STRATEGIES = {
 }
 
 
-def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray, tmp_path):
-    base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None, "eval.episodes": 0}
-    alone = {
+def _one_worker_runs(base: dict, tmp_path) -> dict:
+    """Each of STRATEGIES on `base` with one worker dealt directly: the runs many-node runs must equal."""
+    return {
         name: _run({**base, **sets, "workers.num": 1, "workers.dispatch": "direct"}, tmp_path / f"{name}-1")
         for name, sets in STRATEGIES.items()
     }
+
+
+def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray, tmp_path):
+    base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None, "eval.episodes": 0}
+    alone = _one_worker_runs(base, tmp_path)
     cluster, _ = _four_nodes()
     try:
         for name, sets in STRATEGIES.items():

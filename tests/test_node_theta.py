@@ -26,7 +26,8 @@ from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.replica import PlanOutOfOrder, Replica, ReplicaState, theta_checksum
 from es_ray.registry import STRATEGIES
 from tests.helpers import quiet, small_cartpole_overrides
-from tests.test_dispatch import _four_nodes, _run
+from tests.test_dispatch import STRATEGIES as STRATEGY_SETS
+from tests.test_dispatch import _four_nodes, _one_worker_runs, _run
 
 SHAPES = [(6, 5), (5,), (5, 3), (3,)]  # a small network's parameter arrays
 DIM = sum(int(np.prod(s)) for s in SHAPES)
@@ -153,20 +154,11 @@ def test_the_config_names_the_strategies_that_can_hold_theta_on_the_nodes():
         load_config(None, ["workers.theta=everywhere"])
 
 
-STRATEGY_SETS = {
-    "canonical": {"optimizer.name": "canonical", "optimizer.lam": 24, "optimizer.mu": 6},
-    "openai": {"optimizer.name": "openai", "optimizer.lam": 24},
-}
-
-
 def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray, tmp_path):
     import ray
 
     base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None}
-    alone = {
-        name: _run({**base, **sets, "workers.num": 1, "workers.dispatch": "direct"}, tmp_path / f"{name}-1")
-        for name, sets in STRATEGY_SETS.items()
-    }
+    alone = _one_worker_runs(base, tmp_path)
     cluster, _ = _four_nodes()
     try:
         for name, sets in STRATEGY_SETS.items():

@@ -62,6 +62,7 @@ class Replica:
             raise ValueError(f"{type(opt).__name__} has no plan and apply: it cannot be replicated")
         opt.load_state_dict(state.optimizer)
         self.opt, self.generation = opt, state.generation
+        self.checksum = theta_checksum(opt.theta)  # of θ as it stands: apply and keep are all that move it
 
     def apply(self, plan: StepPlan) -> int:
         """θ_{g+1} from the plan of generation g (the generation the replica is at); its checksum."""
@@ -71,6 +72,7 @@ class Replica:
             self.opt.theta = self.opt.theta.copy()
         self.opt.apply(plan)
         self.generation += 1
+        self.checksum = theta_checksum(self.opt.theta)
         return self.checksum
 
     def keep(self, stored) -> None:
@@ -81,10 +83,6 @@ class Replica:
         if stored.mean.shape != self.opt.theta.shape or theta_checksum(stored.mean) != self.checksum:
             raise ValueError("the stored search state is not this replica's θ")
         self.opt.theta = stored.mean
-
-    @property
-    def checksum(self) -> int:
-        return theta_checksum(self.opt.theta)
 
     def search_state(self):
         return self.opt.search_state()
