@@ -122,27 +122,46 @@ def test_the_fit_recovers_the_costs_the_harness_figures_were_made_with():
     assert simulate(d, 64, 16, "direct", 1, replace(c, sender_cpus=2)) > alone
 
 
-def test_socket_bytes_are_read_from_the_kernels_counters_of_a_processs_connections():
-    import os
-    import socket
+EXCHANGE = """
+import socket, sys
+server = socket.create_server(("127.0.0.1", 0))
+client = socket.create_connection(server.getsockname())
+peer, _ = server.accept()
+print("ready", flush=True)
+sys.stdin.readline()
+client.sendall(b"x" * 100_000)
+got = 0
+while got < 100_000:
+    got += len(peer.recv(1 << 16))
+peer.sendall(b"y" * 5_000)
+got = 0
+while got < 5_000:
+    got += len(client.recv(1 << 16))
+print("done", flush=True)
+sys.stdin.readline()
+"""
 
-    server = socket.create_server(("127.0.0.1", 0))
-    client = socket.create_connection(server.getsockname())
-    peer, _ = server.accept()
+
+def test_socket_bytes_are_read_from_the_kernels_counters_of_a_processs_connections():
+    import subprocess
+    import sys
+
+    # a process of its own, holding both ends of one connection and nothing else (this test's
+    # process also holds its Ray's connections, whose traffic would count)
+    child = subprocess.Popen([sys.executable, "-c", EXCHANGE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
-        before = socket_bytes(os.getpid())
+        assert child.stdout.readline().strip() == "ready"
+        before = socket_bytes(child.pid)
         assert before is not None, "`ss` (Debian's iproute2) is not installed: .ci/run installs it"
-        client.sendall(b"x" * 100_000)
-        got = 0
-        while got < 100_000:
-            got += len(peer.recv(1 << 16))
-        peer.sendall(b"y" * 5_000)
-        client.recv(1 << 16)
-        sent, received = (a - b for a, b in zip(socket_bytes(os.getpid()), before, strict=True))
-        # this process holds both ends: each byte counts once sent and once received
+        child.stdin.write("go\n")
+        child.stdin.flush()
+        assert child.stdout.readline().strip() == "done"
+        sent, received = (a - b for a, b in zip(socket_bytes(child.pid), before, strict=True))
+        # the process holds both ends: each byte counts once sent and once received
         assert sent == received == 105_000
     finally:
-        client.close(), peer.close(), server.close()
+        child.kill()
+        child.wait()
 
 
 @pytest.mark.unit

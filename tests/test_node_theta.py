@@ -223,7 +223,7 @@ def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_st
         "checkpoint.every=null",
         "stop.generations=5",
     ]
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
     try:
         run = Training(load_config(None, sets), str(tmp_path / "run"))
         try:
@@ -263,7 +263,7 @@ def test_the_node_stores_theta_once_when_worker_0_made_the_policy(no_ray, tmp_pa
         "checkpoint.every": None,
         "stop.generations": 3,
     }
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
     try:
         run = Training(load_config(None, [f"{k}={json.dumps(v)}" for k, v in sets.items()]), str(tmp_path / "run"))
         try:
