@@ -149,6 +149,33 @@ def test_openai_steps_theta_in_slices_with_the_whole_arrays_bits(step):
         assert np.array_equal(opt.theta.view(np.uint32), theta.view(np.uint32))
 
 
+def test_openai_steps_theta_whole_with_a_rule_that_has_only_step():
+    """A step rule with only `step(grad)` (a plug-in's, or ClipUp, which needs the whole gradient's
+    norm) gets the whole gradient −g + c·θ at once, and θ moves by what it returns."""
+    from es_ray.optimizers.openai import SLICE
+
+    seen = []
+
+    class WholeRule:
+        def step(self, grad):
+            seen.append(grad.copy())
+            return np.float32(-0.5) * grad
+
+    dim = SLICE + 10
+    noise = table(dim, size=dim + 1000)
+    theta0 = np.random.default_rng(0).standard_normal(dim).astype(np.float32)
+    opt = OpenAIES(theta0, noise, lam=4, sigma=0.1, weight_decay=0.01)
+    opt.stepper = WholeRule()
+    offspring = opt.ask(np.random.default_rng(1))
+    plan = opt.plan(offspring, [3.0, 1.0, 0.0, 2.0], 0)
+    g = noise.weighted_sum(plan.indices, plan.coeffs, 32) / np.float32(plan.scale)
+    expected_grad = -g + np.float32(0.01) * theta0
+    step = opt.apply(plan)
+    assert len(seen) == 1 and np.array_equal(seen[0], expected_grad)
+    assert np.array_equal(step, np.float32(-0.5) * expected_grad)
+    assert np.array_equal(opt.theta, theta0 + step)
+
+
 def starter_update_by_hand(theta0, eps, returns, sigma, stepsize, l2coeff, generations):
     """The OpenAI ES starter's update written out (es_distributed/es.py and optimizers.py):
     centered ranks over all 2n returns, g = Σ (r⁺ − r⁻) ε / (2n) with no 1/σ, then its Adam
