@@ -6,9 +6,12 @@ an older es_ray wrote them (`edit_saved_configs`)."""
 from __future__ import annotations
 
 import hashlib
+import heapq
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from es_ray.config import load_config
@@ -73,3 +76,35 @@ def edit_saved_configs(run: Path, edit) -> None:
                 "bytes": path.stat().st_size,
             }
             manifest.write_text(json.dumps(listed, indent=2))
+
+
+def list_schedule_makespan(durations: Sequence[float], chunks: Sequence[int], workers: int, in_flight: int) -> float:
+    """An independent, step-by-step reference for es_ray.bench.model with every cost zero: how
+    long a generation takes when the chunks (sizes, in the order they are handed out) are dealt
+    breadth first, each worker holding up to `in_flight` chunks, a freed place refilled at once,
+    each worker playing its chunks one candidate after the other (with chunks of one and
+    `in_flight` = 1: greedy list scheduling in offspring order)."""
+    starts = np.concatenate([[0], np.cumsum(chunks)])
+    work = [float(np.sum(durations[starts[i] : starts[i + 1]])) for i in range(len(chunks))]
+    queue = list(range(len(chunks)))
+    busy_until = [0.0] * workers  # when each worker finishes what it holds
+    load = [0] * workers
+    done: list[tuple[float, int]] = []  # (finish time, worker) of each chunk handed out
+
+    def fill(now: float) -> None:
+        for depth in range(in_flight):
+            for w in range(workers):
+                if queue and load[w] <= depth:
+                    c = queue.pop(0)
+                    busy_until[w] = max(busy_until[w], now) + work[c]
+                    load[w] += 1
+                    heapq.heappush(done, (busy_until[w], w))
+
+    fill(0.0)
+    end = 0.0
+    while done:
+        t, w = heapq.heappop(done)
+        load[w] -= 1
+        end = max(end, t)
+        fill(t)
+    return end

@@ -17,30 +17,46 @@ import pytest
 
 from es_ray.bench.model import IDLE_PROCESS_CPU, Costs, fit, harness_slowdown, simulate, simulate_detail
 from es_ray.bench.scale import node_of_pid, socket_bytes
-from es_ray.bench.sleeping import oracle_bound, zero_cost_makespan
+from es_ray.bench.sleeping import oracle_bound
 from es_ray.config import load_config
 from es_ray.runtime.dealing import (
     IN_FLIGHT_PER_WORKER,
     WORKERS_PER_DISPATCHER,
+    Dealer,
     batch_size,
     chunk_sizes,
     dispatch_groups,
-    hungry,
 )
 from es_ray.runtime.pool import PER_NODE_FROM, dispatch_mode
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import list_schedule_makespan, quiet, small_cartpole_overrides
 
 
 @pytest.mark.unit
 def test_batch_size_fills_a_node_first_then_shares_what_is_left():
-    # a node of 16 of 400 workers holding nothing: its 32 slots, though its share of 798 is 16
-    assert batch_size(798, 16, 400, held=0) == 32
+    # a node of 16 of 400 workers holding nothing, two chunks a worker: its 32 slots, though its
+    # share of 798 is 16; one chunk a worker: its 16
+    assert batch_size(798, 16, 400, held=0, in_flight=2) == 32
+    assert batch_size(798, 16, 400, held=0, in_flight=1) == 16
     # of 64 workers on 4 nodes, λ = 798: half the node's share (798 · 16 / 64 / 2 = 99.75)
     assert batch_size(798, 16, 64, held=0) == 100
     assert batch_size(10, 16, 64, held=0) == 3  # its share of what is left: 10 · 16 / 64
     assert batch_size(1, 16, 64, held=0) == 1
     assert batch_size(3, 16, 64, held=40) == 1  # at least one
-    assert not hungry(1, [0, 0]) and hungry(0, [2, 1]) and not hungry(0, [2, 2])
+    dealer = Dealer([0, 1], in_flight=2)
+    dealer.add([10, 11, 12, 13, 14], 1)
+    assert [(s.member, s.chunk, s.behind) for s in dealer.deal()] == [
+        (0, (10,), 0),
+        (1, (11,), 0),
+        (0, (12,), 1),
+        (1, (13,), 1),
+    ]
+    assert not dealer.hungry()  # one queued
+    dealer.done(1, (11,))
+    assert [(s.member, s.chunk) for s in dealer.deal()] == [(1, (14,))] and not dealer.hungry()
+    dealer.done(0, (10,))
+    assert dealer.hungry() and not dealer.idle()  # nothing queued, worker 0 has a free place
+    assert dealer.lose(1) == [(13,), (14,)]  # back to the front, in order, to whoever is free
+    assert [(s.member, s.chunk) for s in dealer.deal()] == [(0, (13,))]
 
 
 @pytest.mark.unit
@@ -57,8 +73,13 @@ def test_dispatch_groups_split_a_node_into_groups_of_at_most_sixteen_in_index_or
 @pytest.mark.parametrize("workers,lam,chunk", [(8, 16, None), (64, 128, None), (64, 798, None), (5, 37, 3)])
 def test_the_model_with_no_costs_is_the_harness_zero_cost_makespan(workers, lam, chunk):
     d = np.random.default_rng(workers + lam).lognormal(np.log(0.5), 0.5, lam)
-    assert simulate(d, workers, 16, "direct", chunk) == zero_cost_makespan(
-        d, chunk_sizes(lam, workers, chunk), workers, IN_FLIGHT_PER_WORKER
+    for depth in (1, IN_FLIGHT_PER_WORKER):
+        assert simulate(d, workers, 16, "direct", chunk, Costs(), depth) == list_schedule_makespan(
+            d, chunk_sizes(lam, workers, chunk), workers, depth
+        )
+    # with no costs a round trip is free, so the pool's rule holds one chunk a worker: greedy
+    assert simulate(d, workers, 16, "direct", chunk) == list_schedule_makespan(
+        d, chunk_sizes(lam, workers, chunk), workers, 1
     )
     per_node = simulate_detail(d, workers, 16, "per_node", chunk)
     assert per_node.wall_s >= oracle_bound(d, workers) - 1e-12

@@ -48,7 +48,7 @@ def test_theta_identical_whatever_the_chunking(kept_actors, tmp_path):
 
 @pytest.mark.unit
 def test_decreasing_chunks_cover_the_offspring_with_few_requests_and_single_ones_last():
-    from es_ray.runtime.pool import chunk_sizes
+    from es_ray.runtime.dealing import chunk_sizes
 
     for n, members in ((40, 2), (20, 2), (798, 2), (798, 400), (10, 3), (1, 2), (0, 2), (41, 1)):
         sizes = chunk_sizes(n, members, None)

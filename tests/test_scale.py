@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from es_ray.bench.sleeping import episode_duration, oracle_bound, sleep_episode, zero_cost_makespan
-from es_ray.runtime.pool import IN_FLIGHT_PER_WORKER, chunk_sizes
+from es_ray.bench.sleeping import episode_duration, oracle_bound, sleep_episode
+from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, chunk_sizes
+from tests.helpers import list_schedule_makespan
 
 pytestmark = pytest.mark.unit
 
@@ -38,11 +39,11 @@ def test_zero_cost_makespan_deals_chunks_as_the_pool_does():
     # first (to t = 4 + 1 = 5), worker 1 holds 1 and 3; worker 1 frees a place first (t = 1), takes
     # the fifth behind its second (which ends at 2) and ends at 2 + 3 = 5, as worker 0 does.
     durations = np.array([4.0, 1.0, 1.0, 1.0, 3.0])
-    assert zero_cost_makespan(durations, [1] * 5, 2, 2) == 5.0
+    assert list_schedule_makespan(durations, [1] * 5, 2, 2) == 5.0
     # one chunk in flight each: the third goes to worker 1 when it frees at t = 1, and so on
-    assert zero_cost_makespan(durations, [1] * 5, 2, 1) == 6.0  # w1: 1, then 1 (to 2), 1 (to 3), 3 (to 6)
+    assert list_schedule_makespan(durations, [1] * 5, 2, 1) == 6.0  # w1: 1, then 1 (to 2), 1 (to 3), 3 (to 6)
     # chunks of two: (4, 1) and (1, 1) dealt first, (3) to worker 1 at t = 2: ends at 5
-    assert zero_cost_makespan(durations, [2, 2, 1], 2, 1) == 5.0
+    assert list_schedule_makespan(durations, [2, 2, 1], 2, 1) == 5.0
     assert oracle_bound(durations, 2) == 5.0 and oracle_bound(durations, 10) == 4.0
 
 
@@ -52,7 +53,7 @@ def test_zero_cost_makespan_never_beats_the_bound_for_the_pools_own_chunks():
         lam = 2 * workers + int(rng.integers(0, workers))
         durations = rng.lognormal(0, 0.8, lam)
         chunks = chunk_sizes(lam, workers, None)
-        made = zero_cost_makespan(durations, chunks, workers, IN_FLIGHT_PER_WORKER)
+        made = list_schedule_makespan(durations, chunks, workers, IN_FLIGHT_PER_WORKER)
         assert oracle_bound(durations, workers) <= made + 1e-12 <= float(np.sum(durations)) + 1e-12
 
 

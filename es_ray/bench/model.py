@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, batch_size, chunk_sizes, dispatch_groups, hungry
+from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, Dealer, NodeDealer, dispatch_groups, in_flight
 
 NATURE_PARAMS = 1_700_000  # the paper's Nature network (es_ray.policies.nature: 1.69M)
 DATA = Path(__file__).parent / "data"
@@ -72,8 +72,11 @@ def _nodes(workers: int, per_node: int) -> list[list[int]]:
 class _Generation:
     """The state of one simulated generation; `run` returns its wall time."""
 
-    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs, jitter=None):
+    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs, jitter=None, in_flight=1):
         self.d, self.c, self.chunk_size = np.asarray(durations, dtype=np.float64), costs, chunk_size
+        self.in_flight = in_flight  # chunks a worker holds at once (es_ray.runtime.dealing.Pace)
+        self.sent: list[tuple[int, tuple]] = []  # (worker, chunk) in the order sent
+        self.answered: list[tuple[int, tuple]] = []  # (worker, chunk) in the order the answers came
         self.jitter = jitter  # a np.random.Generator: each message's latency is exponential about latency_s
         self.spans: list[list[tuple[float, float]]] = [[] for _ in range(workers)]  # each worker's chunks played
         self.nodes = _nodes(workers, per_node)
@@ -142,6 +145,22 @@ class Simulated:
     driver_requests: int
     worker_requests: int
     timeline: dict  # where the time went (es_ray.bench.sleeping.timeline_summary)
+    in_flight: int = 1  # chunks a worker held at once
+    sent: tuple = ()  # (worker, chunk) in the order sent
+    answered: tuple = ()  # (worker, chunk) in the order the answers came
+
+
+def round_trip_s(costs: Costs, mode: str = "direct") -> float:
+    """What a chunk sent to an idle worker waits besides its play: the message there and back,
+    its sender's CPU on both (a node dispatcher's with `per_node`) and the worker's own."""
+    send, receive = (costs.send_s, costs.receive_s) if mode == "direct" else costs.node_costs
+    return 2 * costs.latency_s + send + receive + costs.task_s
+
+
+def steady_in_flight(durations, costs: Costs, mode: str = "direct") -> int:
+    """The chunks a worker holds at once once the pool's `Pace` has seen such episodes: from
+    their mean and the round trip of `costs` (es_ray.runtime.dealing.in_flight)."""
+    return in_flight(float(np.mean(durations)), round_trip_s(costs, mode))
 
 
 def simulate(
@@ -151,136 +170,129 @@ def simulate(
     mode: str = "direct",
     chunk_size: int | None = None,
     costs: Costs = Costs(),
+    in_flight: int | None = None,
 ) -> float:
     """The wall time of one generation of these durations (in offspring order) on `workers`
-    workers, `per_node` a node, dealt `direct` or `per_node`."""
-    return simulate_detail(durations, workers, per_node, mode, chunk_size, costs).wall_s
+    workers, `per_node` a node, dealt `direct` or `per_node`, each worker holding `in_flight`
+    chunks at once (None: as the pool would, `steady_in_flight`)."""
+    return simulate_detail(durations, workers, per_node, mode, chunk_size, costs, in_flight=in_flight).wall_s
 
 
 def simulate_detail(
-    durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs(), jitter=None
+    durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs(), jitter=None, in_flight=None
 ) -> Simulated:
     """`simulate`, with what the driver did; `jitter`: a np.random.Generator for the messages'
     latencies (`_Generation.latency`), None: every message takes latency_s."""
-    g = _Generation(durations, workers, per_node, chunk_size, costs, jitter)
+    depth = steady_in_flight(durations, costs, mode) if in_flight is None else in_flight
+    g = _Generation(durations, workers, per_node, chunk_size, costs, jitter, depth)
     end = _direct(g) if mode == "direct" else _per_node(g)
     serial = g.fixed_s * costs.sender_slowdown  # on one machine it is slowed as every step of the driver's
     wall = end + serial
-    return Simulated(wall, g.driver_busy_s, g.driver_requests, g.worker_requests, g.timeline(wall))
+    return Simulated(
+        wall,
+        g.driver_busy_s,
+        g.driver_requests,
+        g.worker_requests,
+        g.timeline(wall),
+        depth,
+        tuple(g.sent),
+        tuple(g.answered),
+    )
 
 
 def _direct(g: _Generation) -> float:
-    c, lam, workers = g.c, len(g.d), len(g.worker_free)
-    sizes = chunk_sizes(lam, workers, g.chunk_size)
-    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-    queue = deque(range(starts[i], starts[i + 1]) for i in range(len(sizes)))
-    load = [0] * workers
+    c, workers = g.c, len(g.worker_free)
+    dealer = Dealer(range(workers), g.in_flight)
+    dealer.add(list(range(len(g.d))), g.chunk_size)
     driver = 0.0  # when the driver is free
 
-    def fill(now: float, members) -> float:
+    def send(now: float) -> float:
         t = max(now, driver)
-        for depth in range(IN_FLIGHT_PER_WORKER):
-            for w in members:
-                if queue and load[w] <= depth:
-                    t = g.cpu(t, c.send_s)
-                    g.driver_busy_s += c.send_s
-                    g.driver_requests += 1
-                    g.worker_requests += 1
-                    load[w] += 1
-                    g.at(g.play(w, queue.popleft(), t + g.latency()) + g.latency(), w)
+        for s in dealer.deal():
+            t = g.cpu(t, c.send_s)
+            g.driver_busy_s += c.send_s
+            g.driver_requests += 1
+            g.worker_requests += 1
+            g.sent.append((s.member, s.chunk))
+            g.at(g.play(s.member, s.chunk, t + g.latency()) + g.latency(), s.member, s.chunk)
         return t
 
-    driver = fill(0.0, range(workers))
+    driver = send(0.0)
     end = 0.0
     while g.events:
-        t, _, w = heapq.heappop(g.events)
+        t, _, w, chunk = heapq.heappop(g.events)
+        g.answered.append((w, chunk))
         driver = g.cpu(max(t, driver), c.receive_s)
         g.driver_busy_s += c.receive_s
-        load[w] -= 1
+        dealer.done(w, chunk)
         end = driver
-        # the pool fills breadth first over every member; after the first round only the one
-        # that answered has a free place, so filling it alone is the same
-        driver = fill(driver, (w,))
+        driver = send(driver)
     return end
 
 
 def _per_node(g: _Generation) -> float:
-    c, lam = g.c, len(g.d)
+    c = g.c
     node_send, node_receive = c.node_costs
-    total = sum(map(len, g.groups))
-    pending = deque(range(lam))
-    held = [0] * len(g.groups)  # offspring each node holds unscored
-    busy = [False] * len(g.groups)  # a take in flight
-    queue = [deque() for _ in g.groups]  # each dispatcher's chunks
-    load = [dict.fromkeys(ws, 0) for ws in g.groups]
+    groups = dict(enumerate(g.groups))
+    dealer = NodeDealer(deque(range(len(g.d))), g.chunk_size, g.in_flight)
+    nodes = [Dealer(ws, g.in_flight) for ws in g.groups]  # each dispatcher's own
     more = [False] * len(g.groups)
-    finished = [0] * len(g.groups)  # scores since the node's last answer
+    open_call = [False] * len(g.groups)  # a take the dispatcher has not answered yet
+    finished: list[list[int]] = [[] for _ in g.groups]  # scores since the node's last answer
     dispatcher = [0.0] * len(g.groups)
     driver = 0.0
 
     def deal(now: float) -> float:
-        t, left, batches = max(now, driver), len(pending), []
-        chunk = g.chunk_size if g.chunk_size is not None else max(1, -(-left // (4 * total)))
-        for k, ws in enumerate(g.groups):
-            if busy[k] or not (pending or held[k]):
-                continue
-            n = min(batch_size(left, len(ws), total, held[k]), len(pending)) if pending else 0
-            batches.append((k, [pending.popleft() for _ in range(n)]))
-        for k, batch in batches:  # `more`: whether anything is left once this round is dealt
-            held[k] += len(batch)
-            busy[k] = True
+        t = max(now, driver)
+        for b in dealer.deal(groups):
             t = g.cpu(t, c.send_s)
             g.driver_busy_s += c.send_s
             g.driver_requests += 1
-            g.at(t + g.latency(), "batch", k, batch, bool(pending), chunk)
+            g.at(t + g.latency(), "batch", b.group, b)
         return t
 
-    def node_fill(k: int, t: float) -> float:
-        for depth in range(IN_FLIGHT_PER_WORKER):
-            for w in g.groups[k]:
-                if queue[k] and load[k][w] <= depth:
-                    t = g.cpu(t, node_send)
-                    g.worker_requests += 1
-                    load[k][w] += 1
-                    chunk = queue[k].popleft()
-                    g.at(g.play(w, chunk, t + g.latency()) + g.latency(), "done", k, w, len(chunk))
+    def node_send_chunks(k: int, t: float) -> float:
+        for s in nodes[k].deal():
+            t = g.cpu(t, node_send)
+            g.worker_requests += 1
+            g.sent.append((s.member, s.chunk))
+            g.at(g.play(s.member, s.chunk, t + g.latency()) + g.latency(), "done", k, s.member, s.chunk)
         return t
 
     def maybe_answer(k: int, t: float) -> None:
-        idle = not queue[k] and not any(load[k].values())
-        if (more[k] and hungry(len(queue[k]), list(load[k].values()))) or (not more[k] and idle):
-            busy[k] = "answering"
+        # as es_ray.runtime.node_dispatch's take: more to come and a free place, or all scored
+        if (more[k] and nodes[k].hungry()) or (not more[k] and nodes[k].idle()):
+            open_call[k] = False
             dispatcher[k] = g.cpu(t, node_send)
-            g.at(dispatcher[k] + g.latency(), "report", k, finished[k])
-            finished[k] = 0
+            g.at(dispatcher[k] + g.latency(), "report", k, tuple(finished[k]))
+            finished[k] = []
 
     driver = deal(0.0)
     end = 0.0
     while g.events:
         t, _, kind, k, *rest = heapq.heappop(g.events)
         if kind == "batch":
-            batch, more[k], chunk = rest
+            (b,) = rest
+            more[k], open_call[k] = b.more, True
             t = g.cpu(max(t, dispatcher[k]), node_receive)
-            start = 0
-            for n in chunk_sizes(len(batch), len(g.groups[k]), chunk) if batch else ():
-                queue[k].append(batch[start : start + n])
-                start += n
-            dispatcher[k] = node_fill(k, t)
+            nodes[k].in_flight = b.in_flight
+            nodes[k].add(b.offspring, b.chunk_size)
+            dispatcher[k] = node_send_chunks(k, t)
             maybe_answer(k, dispatcher[k])
         elif kind == "done":
-            w, n = rest
+            w, chunk = rest
+            g.answered.append((w, chunk))
             t = g.cpu(max(t, dispatcher[k]), node_receive)
-            load[k][w] -= 1
-            finished[k] += n
-            dispatcher[k] = node_fill(k, t)
-            if busy[k] is True:
+            nodes[k].done(w, chunk)
+            finished[k].extend(chunk)
+            dispatcher[k] = node_send_chunks(k, t)
+            if open_call[k]:
                 maybe_answer(k, dispatcher[k])
         else:  # "report": the driver takes a node's answer
-            (n,) = rest
+            (scored,) = rest
             driver = g.cpu(max(t, driver), c.receive_s)
             g.driver_busy_s += c.receive_s
-            held[k] -= n
-            busy[k] = False
+            dealer.answered(k, scored)
             end = driver
             driver = deal(driver)
     return end
@@ -492,6 +504,7 @@ def replay(result: dict, costs: Costs, replicas: int = REPLICAS) -> dict:
                     result.get("chunk_size"),
                     costs,
                     np.random.default_rng([g["generation"], k]),
+                    g.get("in_flight", IN_FLIGHT_PER_WORKER),  # as the run dealt it (older results: always 2)
                 )
             )
     timeline = {key: statistics.median(r.timeline[key] for r in runs) for key in runs[0].timeline}
@@ -531,7 +544,7 @@ def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_nod
     for gen in range(generations):
         d = np.array([episode_duration(10**6 * gen + k, **spec) for k in range(lam)])
         run = simulate_detail(d, workers, per_node, mode, None, costs, np.random.default_rng(gen))
-        zero = simulate(d, workers, per_node, mode, None, Costs())
+        zero = simulate(d, workers, per_node, mode, None, Costs(), run.in_flight)
         rows.append((run.wall_s, zero, oracle_bound(d, workers), run.driver_busy_s / run.wall_s, run.driver_requests))
     wall, zero, bound, busy, requests = (statistics.median(r[i] for r in rows) for i in range(5))
     return {
@@ -659,7 +672,7 @@ def saturation(mode: str, costs: Costs, spec: dict, per_node: int, largest: int 
     while w <= largest:
         d = np.array([episode_duration(k, **spec) for k in range(2 * w)])
         run = simulate_detail(d, w, per_node, mode, None, costs)
-        if run.driver_busy_s >= simulate(d, w, per_node, mode, None, Costs()):
+        if run.driver_busy_s >= simulate(d, w, per_node, mode, None, Costs(), run.in_flight):
             return w
         w *= 2
     return None

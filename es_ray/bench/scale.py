@@ -263,6 +263,7 @@ def measure(
                 "generation": row["generation"],
                 "requests": row["requests"],
                 "worker_requests": row["worker_requests"],
+                "in_flight": row.get("in_flight", 2),
                 "deal_s": row.get("deal_s"),
             }
         )
@@ -313,7 +314,7 @@ def measure(
         g = after["generation"]
         durations = generation_durations(result, g)
         wall = after["t"] - before["t_end"]  # this callback's own time is no part of a generation
-        zero = simulate(durations, workers, per_node, mode, None, Costs())
+        zero = simulate(durations, workers, per_node, mode, None, Costs(), after["in_flight"])
         bound = oracle_bound(durations, workers)
         out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
         back_bytes = sizes["node_report" if mode == "per_node" else "result"] * lam
@@ -336,6 +337,7 @@ def measure(
                 "dispatcher_cpu_s": after["dispatcher_cpu"] - before["dispatcher_cpu"],
                 "driver_requests": after["requests"],
                 "worker_requests": after["worker_requests"],
+                "in_flight": after["in_flight"],
                 "workers_cpu_s": after["workers_cpu"] - before["workers_cpu"],
                 "serial_s": wall - after["deal_s"],  # the driver's own work and the caller's, between dealings
                 "driver_bytes_out": out_bytes,

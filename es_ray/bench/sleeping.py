@@ -4,12 +4,11 @@ and Ray themselves cost (es_ray.bench.scale). No Ray, no torch here: a worker im
 
 A candidate's duration is drawn from its seed alone, so the harness knows every duration of a
 generation without asking the workers (`episode_duration`), and can replay them through the same
-dispatch with no framework cost (`zero_cost_makespan`).
+dispatch with no framework cost (es_ray.bench.model with every cost zero).
 """
 
 from __future__ import annotations
 
-import heapq
 import json
 import math
 import os
@@ -104,37 +103,6 @@ def timeline_summary(episodes: dict[int, tuple[int, float, float]], seeds: Seque
         "idle_between_s": gaps,
         "tail_s": end - last,
     }
-
-
-def zero_cost_makespan(durations: Sequence[float], chunks: Sequence[int], workers: int, in_flight: int) -> float:
-    """How long a generation takes with no framework cost at all: the chunks (sizes, in the order
-    they are handed out) dealt as es_ray's pool deals them (breadth first, each worker holding up
-    to `in_flight` chunks, a freed place refilled at once), each worker playing its chunks one
-    candidate after the other."""
-    starts = np.concatenate([[0], np.cumsum(chunks)])
-    work = [float(np.sum(durations[starts[i] : starts[i + 1]])) for i in range(len(chunks))]
-    queue = list(range(len(chunks)))
-    busy_until = [0.0] * workers  # when each worker finishes what it holds
-    load = [0] * workers
-    done: list[tuple[float, int]] = []  # (finish time, worker) of each chunk handed out
-
-    def fill(now: float) -> None:
-        for depth in range(in_flight):
-            for w in range(workers):
-                if queue and load[w] <= depth:
-                    c = queue.pop(0)
-                    busy_until[w] = max(busy_until[w], now) + work[c]
-                    load[w] += 1
-                    heapq.heappush(done, (busy_until[w], w))
-
-    fill(0.0)
-    end = 0.0
-    while done:
-        t, w = heapq.heappop(done)
-        load[w] -= 1
-        end = max(end, t)
-        fill(t)
-    return end
 
 
 def oracle_bound(durations: Sequence[float], workers: int) -> float:

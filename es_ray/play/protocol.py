@@ -72,6 +72,7 @@ class TaskResult:
     generation: int
     worker: int
     scores: tuple[Score, ...]
+    play_s: float = 0.0  # the worker's time on the task (es_ray.runtime.dealing.Pace)
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,7 @@ class NodeBatch:
     more: bool = False
     joined: tuple[tuple[int, Any], ...] = ()
     left: tuple[int, ...] = ()
+    in_flight: int = 1  # chunks each worker holds at once (es_ray.runtime.dealing.Pace)
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,8 @@ class NodeReport:
     returned: tuple[Offspring, ...] = ()
     lost: tuple[tuple[int, str], ...] = ()
     requests: int = 0
+    play_s: float = 0.0  # the workers' time on the tasks of these scores
+    round_trip_s: float | None = None  # the mean wait of a chunk sent to an idle worker, besides its play
 
 
 @dataclass(frozen=True, eq=False)

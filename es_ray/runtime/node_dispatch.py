@@ -3,14 +3,16 @@ workers there) deal that node's share of a generation to the node's own workers,
 driver's requests grow with the nodes, not with λ (`workers.dispatch: per_node`;
 es_ray.runtime.pool decides when).
 
-The driver hands a dispatcher batches of offspring (`NodeBatch`), each sized by
-es_ray.runtime.dealing.batch_size: at first enough to fill every slot of its workers, later a
-share of what is left in proportion to its workers, with the chunk size the driver's own
-factoring would give now. The dispatcher cuts a batch into chunks of that size, keeps up to
-IN_FLIGHT_PER_WORKER chunks on each worker, and answers (`NodeReport`, every score finished
-since its last answer) as soon as
+The driver hands a dispatcher batches of offspring (`NodeBatch`), dealt by
+es_ray.runtime.dealing.NodeDealer: at first enough to fill two places of each of its workers,
+later a share of what is left in proportion to its workers, with the chunk size the driver's
+own factoring would give now. The dispatcher cuts a batch into chunks of that size and deals
+them with the one dealer (es_ray.runtime.dealing.Dealer): greedily, each worker holding the
+batch's `in_flight` chunks at once (one, unless a round trip matters), and answers
+(`NodeReport`: every score finished since its last answer, the workers' play time and the
+round trips it saw) as soon as
 
-- its queue is empty while a worker has a free slot and the driver has more to hand out, or
+- its queue is empty while a worker has a free place and the driver has more to hand out, or
 - the driver has nothing more and everything the node holds is scored, or
 - a worker was lost (it died, was restarted by Ray, or ran past workers.timeout_s): its chunk
   goes back to the node's queue, and the driver brings the worker back (attach, ping) on
@@ -29,7 +31,6 @@ that θ never crosses the network; each answer carries θ's checksum for the dri
 from __future__ import annotations
 
 import time
-from collections import deque
 
 import ray
 from ray.exceptions import RayActorError, RayTaskError
@@ -39,24 +40,26 @@ from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
 from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, Score, Task
-from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, chunk_sizes, hungry
+from es_ray.runtime.dealing import Dealer
 from es_ray.runtime.worker import NotAttached
 
 
-@ray.remote(num_cpus=0, max_restarts=0)
-class NodeDispatcher:
-    """Deals one node's batches to its workers; one `take` at a time (the driver waits for the
-    answer before it sends the next), so the actor needs no lock."""
+class Dispatching:
+    """Deals one node's batches to its workers (the actor `NodeDispatcher`; a plain class, so
+    that tests/test_dealer.py drives its loop without Ray); one `take` at a time (the driver
+    waits for the answer before it sends the next), so it needs no lock."""
 
     def __init__(self, timeout_s: float | None):
         self.timeout_s = timeout_s
         self.members: dict[int, object] = {}  # pool index -> Worker handle
-        self.load: dict[int, int] = {}  # chunks each member holds
-        self.queue: deque[Task] = deque()
-        self.inflight: dict = {}  # ref -> (member, task, submit time)
+        self.dealer = Dealer()  # the node's chunks and who holds which
+        self.inflight: dict = {}  # ref -> (member, task, submit time, whether the member held nothing then)
         self.finished: list[Score] = []
+        self.play_s = 0.0  # the workers' time on the finished scores' tasks
+        self.waits: list[float] = []  # round trips of chunks sent to idle workers, since the last answer
         self.lost: list[tuple[int, str]] = []  # (member, what happened), since the last answer
         self.requests = 0  # tasks sent to workers, since the last answer
+        self.generation = 0  # the last batch's
         self.replica: Replica | None = None  # the node's copy of the search (workers.theta: node)
         self.search_ref = None  # its search state, put on this node
 
@@ -82,58 +85,58 @@ class NodeDispatcher:
         return NodeHeld(self.replica.generation, checksum, [self.search_ref], apply_s)
 
     def take(self, batch: NodeBatch) -> NodeReport:
-        for w in batch.left:
+        self.generation = batch.generation
+        for w in batch.left:  # moved to another group: what it holds still answers here
             self.members.pop(w, None)
-            self.load.pop(w, None)
+            self.dealer.leave(w)
         for w, handle in batch.joined:
-            self.members[w], self.load[w] = handle, 0
+            self.members[w] = handle
+            self.dealer.join(w)
         search = batch.search
         if isinstance(search, NodeTheta):  # this node's own θ_t
             if self.replica is None or self.replica.generation != search.generation:
                 at = None if self.replica is None else self.replica.generation
                 raise RuntimeError(f"a batch of generation {search.generation} for a node dispatcher at θ_{at}")
             search = self.search_ref
-        offspring = batch.offspring
-        start = 0
-        for size in chunk_sizes(len(offspring), max(len(self.members), 1), batch.chunk_size) if offspring else ():
-            chunk = offspring[start : start + size]
-            start += size
-            self.queue.append(
-                Task(batch.generation, search, chunk, batch.policy_state, batch.training, batch.behaviour)
-            )
+        self.dealer.in_flight = batch.in_flight
+        self.dealer.add(batch.offspring, batch.chunk_size)
+
+        def task(chunk) -> Task:
+            return Task(batch.generation, search, chunk, batch.policy_state, batch.training, batch.behaviour)
+
         while True:
-            self._fill()
+            self._send(task)
             if self.lost or not self.members:
                 break
-            if batch.more and hungry(len(self.queue), list(self.load.values())):
+            if batch.more and self.dealer.hungry():
                 break
-            if not batch.more and not self.queue and not self.inflight:
+            if not batch.more and self.dealer.idle():
                 break
             self._collect()
         returned: tuple[Offspring, ...] = ()
         if not self.members:  # nobody left here to play them: the driver deals them elsewhere
-            returned = tuple(o for task in self.queue for o in task.offspring)
-            self.queue.clear()
-        report = NodeReport(tuple(self.finished), returned, tuple(self.lost), self.requests)
-        self.finished, self.lost, self.requests = [], [], 0
+            returned = tuple(self.dealer.take_queue())
+        wait = sum(self.waits) / len(self.waits) if self.waits else None
+        report = NodeReport(tuple(self.finished), returned, tuple(self.lost), self.requests, self.play_s, wait)
+        self.finished, self.lost, self.requests, self.play_s, self.waits = [], [], 0, 0.0, []
         return report
 
-    def _fill(self) -> None:
-        # Breadth first, as the pool deals: every free member gets a chunk before any its second.
-        for depth in range(IN_FLIGHT_PER_WORKER):
-            for w, handle in self.members.items():
-                if self.queue and self.load[w] <= depth:
-                    task = self.queue.popleft()
-                    self.inflight[handle.evaluate.remote(task)] = (w, task, time.time())
-                    self.load[w] += 1
-                    self.requests += 1
+    def _send(self, task) -> None:
+        for s in self.dealer.deal():
+            self.inflight[self.members[s.member].evaluate.remote(task(s.chunk))] = (
+                s.member,
+                s.chunk,
+                time.time(),
+                s.behind == 0,
+            )
+            self.requests += 1
 
     def _drop(self, w: int, why: str) -> None:
         """Member `w` is out: its chunks go back to the front of the queue."""
-        for ref in [r for r, (x, _, _) in self.inflight.items() if x == w]:
-            self.queue.appendleft(self.inflight.pop(ref)[1])
+        chunks = [self.inflight.pop(r)[1] for r in [r for r, (x, *_) in self.inflight.items() if x == w]]
+        self.dealer.leave(w)
+        self.dealer.requeue(chunks)
         self.members.pop(w, None)
-        self.load.pop(w, None)
         self.lost.append((w, why))
 
     def _collect(self) -> None:
@@ -145,11 +148,11 @@ class NodeDispatcher:
         for ref in ready:
             if ref not in self.inflight:  # its member was dropped by an earlier answer of this batch
                 continue
-            w, task, _ = self.inflight[ref]
+            w, chunk, sent, was_idle = self.inflight[ref]
             try:
                 result = ray.get(ref)
             except RayActorError as exc:
-                self._drop(w, f"died in generation {task.generation} ({type(exc).__name__})")
+                self._drop(w, f"died in generation {self.generation} ({type(exc).__name__})")
                 continue
             except RayTaskError as exc:
                 cause = exc.as_instanceof_cause()
@@ -158,11 +161,16 @@ class NodeDispatcher:
                 self._drop(w, "was restarted by Ray")
                 continue
             del self.inflight[ref]
-            if w in self.load:  # not moved to another group meanwhile (its scores count all the same)
-                self.load[w] -= 1
+            self.dealer.done(w, chunk)  # a member moved to another group meanwhile: its scores count all the same
             self.finished.extend(result.scores)
+            self.play_s += result.play_s
+            if was_idle:
+                self.waits.append(time.time() - sent - result.play_s)
         if self.timeout_s:
             now = time.time()
-            for w in {w for w, _, t0 in self.inflight.values() if now - t0 > self.timeout_s}:
+            for w in {w for w, _, t0, _ in self.inflight.values() if now - t0 > self.timeout_s}:
                 ray.kill(self.members[w], no_restart=False)
                 self._drop(w, f"exceeded workers.timeout_s = {self.timeout_s:g} s")
+
+
+NodeDispatcher = ray.remote(num_cpus=0, max_restarts=0)(Dispatching)

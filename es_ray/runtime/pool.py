@@ -2,9 +2,11 @@
 
 Each member is an `es_ray.runtime.worker.Worker` (one environment, one network, the noise table). The
 pool starts them in the background (`start`, which a caller can poll to say what it waits for),
-hands out chunks of offspring to whichever member is free (`dispatch`: episode lengths vary
-100×, so a static split would wait on the slowest; by default the chunks shrink towards the end
-of a generation), hands out again a chunk whose member died or ran past `workers.timeout_s`,
+hands out chunks of offspring to whichever member is free first (`dispatch`, driving the one
+dealer of es_ray.runtime.dealing: episode lengths vary 100×, so a static split would wait on the
+slowest; by default the chunks shrink towards the end of a generation, and a member holds a
+second chunk only where a round trip costs more than a twentieth of a chunk's play), hands out
+again a chunk whose member died or ran past `workers.timeout_s`,
 and lets a member that Ray restarted rejoin once it answers a ping. Scores come back in
 offspring order, whatever the arrival order.
 """
@@ -24,7 +26,7 @@ from es_ray.errors import RunError
 from es_ray.play.numerics import mismatch_line
 from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, Score, Task, WorkerInfo
 from es_ray.runtime import resources
-from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, batch_size, chunk_sizes, dispatch_groups
+from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups
 from es_ray.runtime.node_dispatch import NodeDispatcher
 from es_ray.runtime.worker import NotAttached, Worker
 
@@ -173,6 +175,8 @@ class WorkerPool:
         self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
         self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
         self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
+        self.pace = Pace()  # what an offspring plays and a round trip costs, for how many chunks a member holds
+        self.in_flight = 1  # chunks a member held at once in the last dealing
         # workers.theta: node: the dispatchers hold θ; `replica_state` (from the caller, `hold_theta`)
         # puts the driver's for a new one, `held` has each dispatcher's last answer (a NodeHeld ref)
         self.theta = theta
@@ -226,50 +230,40 @@ class WorkerPool:
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
         timeout = self.config.workers.timeout_s
-        chunks, start = deque(), 0
-        for size in chunk_sizes(len(offspring), len(members), chunk_size):
-            chunks.append(tuple(offspring[start : start + size]))
-            start += size
-        inflight: dict = {}  # ref -> (member, chunk, submit time)
-        load = dict.fromkeys(members, 0)
+        dealer = Dealer((w for w in members if self.available[w]), self.pace.in_flight(chunk_size or 1))
+        dealer.add(offspring, chunk_size)
+        self.in_flight = dealer.in_flight
+        inflight: dict = {}  # ref -> (member, chunk, submit time, whether the member held nothing then)
         results: dict[int, Score] = {}
 
-        def fill() -> None:
-            # Breadth first: every free member gets a chunk before any gets its second, so that
-            # as few chunks as members (lockstep's) still go one to each.
-            for depth in range(IN_FLIGHT_PER_WORKER):
-                for w in members:
-                    if not (chunks and self.available[w] and load[w] <= depth):
-                        continue
-                    chunk = chunks.popleft()
-                    task = Task(generation, search_ref, chunk, policy_state_ref, training, behaviour)
-                    inflight[self.members[w].evaluate.remote(task)] = (
-                        w,
-                        chunk,
-                        time.time(),
-                    )
-                    load[w] += 1
-                    self.requests += 1
-                    self.worker_requests += 1
+        def send() -> None:
+            for s in dealer.deal():
+                task = Task(generation, search_ref, s.chunk, policy_state_ref, training, behaviour)
+                inflight[self.members[s.member].evaluate.remote(task)] = (s.member, s.chunk, time.time(), s.behind == 0)
+                self.requests += 1
+                self.worker_requests += 1
 
-        def requeue(ref) -> None:
-            w, chunk, _ = inflight.pop(ref)
-            load[w] -= 1
-            chunks.appendleft(chunk)
+        def drop(w: int) -> None:
+            """Member `w` is out: everything it holds goes back to the front of the queue."""
+            for ref in [r for r, (x, *_) in inflight.items() if x == w]:
+                del inflight[ref]
+            dealer.lose(w)
 
-        fill()
-        while inflight or chunks:
+        send()
+        while inflight or not dealer.idle():
             waiting = list(inflight) + list(self.pings)
-            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings else None)
+            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings or not inflight else None)
             for ref in ready:
                 if ref in self.pings:
                     self._answer_ping(ref)
                     continue
-                w, chunk, _ = inflight[ref]
+                if ref not in inflight:  # its member was dropped by an earlier answer
+                    continue
+                w, chunk, sent, was_idle = inflight[ref]
                 try:
                     reply = ray.get(ref)
                 except RayActorError as exc:
-                    requeue(ref)
+                    drop(w)
                     if self.available[w]:
                         self.lost(w)
                         self.say(
@@ -280,26 +274,29 @@ class WorkerPool:
                 except RayTaskError as exc:
                     if not isinstance(exc.as_instanceof_cause(), NotAttached):
                         raise run_failed(exc, self.config.env.id) from None
-                    requeue(ref)  # it was restarted while idle: attach it again first
+                    drop(w)  # it was restarted while idle: attach it again first
                     if self.available[w]:
                         self.lost(w)
                         self.say(f"{self.names[w]} was restarted by Ray; attaching it again")
                     continue
                 del inflight[ref]
-                load[w] -= 1
+                dealer.done(w, chunk)
+                self.pace.saw(len(chunk), reply.play_s, time.time() - sent - reply.play_s if was_idle else None)
                 for s in reply.scores:
                     results[s.id] = s
             if timeout:
                 now = time.time()
-                for w in {w for w, _, t0 in inflight.values() if now - t0 > timeout}:
-                    for ref in [r for r, (x, _, _) in inflight.items() if x == w]:
-                        requeue(ref)
+                for w in {w for w, _, t0, _ in inflight.values() if now - t0 > timeout}:
+                    drop(w)
                     self.restart(w)
                     self.say(
                         f"{self.names[w]} exceeded workers.timeout_s = {timeout:g} s in generation "
                         f"{generation}; restarted, its offspring handed out again"
                     )
-            fill()
+            for w in members:  # back from a restart: it takes chunks again
+                if self.available[w]:
+                    dealer.join(w)
+            send()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
     def _dispatch_by_node(
@@ -310,8 +307,9 @@ class WorkerPool:
         batches (dealing.batch_size) and answers with their scores; a group whose dispatcher dies
         (with its node) has its unscored offspring handed out again to the others."""
         members = list(members)
-        pending = deque(offspring)  # not handed to any group yet
-        held: dict[tuple, dict[int, Offspring]] = {}  # group -> its unscored offspring
+        depth = self.pace.in_flight(chunk_size or 1)
+        dealer = NodeDealer(deque(offspring), chunk_size, depth, ident=lambda o: o.id)
+        self.in_flight = depth
         calls: dict = {}  # ref of a take -> group
         results: dict[int, Score] = {}
         grouped: list = [None, {}]  # (the membership they were made for, the groups)
@@ -320,41 +318,30 @@ class WorkerPool:
             if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
                 available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
                 grouped[:] = [self.membership, dispatch_groups(available)]
-            groups = grouped[1]
-            total, left, busy = sum(map(len, groups.values())), len(pending), set(calls.values())
-            # Chunks as the driver would cut them now (dealing.chunk_sizes' factoring), whichever
-            # group takes them; `more`: whether anything is left once this round is dealt.
-            chunk = chunk_size if chunk_size is not None else max(1, -(-left // (4 * max(total, 1))))
-            batches = []
-            for key, group in groups.items():
-                if key in busy or not (pending or held.get(key)):
-                    continue
-                n = batch_size(left, len(group), total, len(held.get(key, ()))) if pending else 0
-                batches.append((key, group, tuple(pending.popleft() for _ in range(min(n, len(pending))))))
-            for key, group, batch in batches:
-                dispatcher = self.dispatchers.get(key) or self._new_dispatcher(key)
-                have = self.node_members[key]
-                joined = tuple((w, self.members[w]) for w in group if w not in have)
-                gone = tuple(sorted(have - set(group)))
-                held.setdefault(key, {}).update((o.id, o) for o in batch)
-                self.node_members[key] = set(group)
+            for b in dealer.deal(grouped[1]):
+                dispatcher = self.dispatchers.get(b.group) or self._new_dispatcher(b.group)
+                have = self.node_members[b.group]
+                joined = tuple((w, self.members[w]) for w in b.members if w not in have)
+                gone = tuple(sorted(have - set(b.members)))
+                self.node_members[b.group] = set(b.members)
                 request = NodeBatch(
                     generation,
                     search_ref,
-                    batch,
+                    b.offspring,
                     policy_state_ref,
                     training,
                     behaviour,
-                    chunk,
-                    bool(pending),
+                    b.chunk_size,
+                    b.more,
                     joined,
                     gone,
+                    b.in_flight,
                 )
-                calls[dispatcher.take.remote(request)] = key
+                calls[dispatcher.take.remote(request)] = b.group
                 self.requests += 1
 
         deal()
-        while calls or pending:
+        while calls or dealer.pending:
             waiting = list(calls) + list(self.pings)
             ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if self.pings else None)
             for ref in ready:
@@ -365,8 +352,7 @@ class WorkerPool:
                 try:
                     report = ray.get(ref)
                 except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
-                    back = sorted(held.pop(key, {}).values(), key=lambda o: o.id)
-                    pending.extendleft(reversed(back))
+                    back = dealer.lose(key)
                     self.dispatchers.pop(key, None)
                     self.held.pop(key, None)
                     for w in sorted(self.node_members.pop(key, set())):
@@ -379,13 +365,10 @@ class WorkerPool:
                     continue
                 except RayTaskError as exc:
                     raise run_failed(exc, self.config.env.id) from None
-                group_held = held[key]
                 for s in report.scores:
                     results[s.id] = s
-                    group_held.pop(s.id, None)
-                for o in report.returned:
-                    group_held.pop(o.id, None)
-                pending.extendleft(reversed(report.returned))
+                dealer.answered(key, (s.id for s in report.scores), report.returned)
+                self.pace.saw(len(report.scores), report.play_s, report.round_trip_s)
                 self.worker_requests += report.requests
                 for w, why in report.lost:
                     self.node_members[key].discard(w)

@@ -377,6 +377,7 @@ class Training:
             "deal_s": round(self.deal_s, 6),
         }
         row["requests"], row["worker_requests"] = self.pool.take_requests()  # the driver's, and all to workers
+        row["in_flight"] = self.pool.in_flight  # chunks a worker held at once (es_ray.runtime.dealing.Pace)
         self.behaviour_episodes = 0
         with disk_writes(self.run.path):  # a full disk stops the run; what was written stays valid
             self.metrics.add(row)

@@ -84,11 +84,12 @@ class Worker:
         # go with it: a worker that kept it would pin that generation's θ_t (128.7 MiB for the GA's
         # 20 parents on the Nature network) until its next task, which for the evaluation worker
         # comes only every eval.every generations (benchmarks/object_store_soak.py).
+        t0 = time.perf_counter()
         search = ray.get(task.search)
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
         del search
-        return TaskResult(task.generation, self.index, scores)
+        return TaskResult(task.generation, self.index, scores, time.perf_counter() - t0)
 
     def take_timings(self) -> dict:
         """The evaluator's `Timings` since the last call, plus the wall time they cover (the
