@@ -285,3 +285,19 @@ def test_cpu_snapshot_reads_a_ray_named_process_from_proc():
     assert training["training_workers"] > 0.3 / cores
     assert other["evaluation_workers"] > 0.3 / cores and other["training_workers"] == 0
     assert sum(training.values()) == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.unit
+def test_episode_seeds_all_at_once_are_the_seed_sequences_one_by_one():
+    from es_ray.seeding import EVAL_EPISODE, TRAIN_EPISODE, episode_seed, episode_seeds
+
+    rng = np.random.default_rng(7)
+    seeds = [0, 1, 2**32 - 1, 2**32, 2**40 + 7, 2**70 + 3, *rng.integers(0, 2**63, 4).tolist()]
+    for seed in seeds:
+        for kind, generation in ((TRAIN_EPISODE, 0), (TRAIN_EPISODE, 17), (EVAL_EPISODE, 2**31), (5, 2**33)):
+            indices = [*range(40), 2**32 - 1, *rng.integers(0, 2**32, 8).tolist()]
+            one_by_one = [episode_seed(seed, kind, generation, k) for k in indices]
+            assert episode_seeds(seed, kind, generation, indices) == one_by_one
+    # outside the array path's range: the same numbers, one by one
+    assert episode_seeds(3, 2, 1, [2**32 + 5]) == [episode_seed(3, 2, 1, 2**32 + 5)]
+    assert episode_seeds(3, 2, 1, []) == []

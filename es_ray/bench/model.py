@@ -72,8 +72,9 @@ def _nodes(workers: int, per_node: int) -> list[list[int]]:
 class _Generation:
     """The state of one simulated generation; `run` returns its wall time."""
 
-    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs, jitter=None, in_flight=1):
+    def __init__(self, durations, workers, per_node, chunk_size, costs: Costs, jitter=None, in_flight=1, relay=None):
         self.d, self.c, self.chunk_size = np.asarray(durations, dtype=np.float64), costs, chunk_size
+        self.relay = relay  # dispatchers a relay deals to (None: the driver deals to them all)
         self.in_flight = in_flight  # chunks a worker holds at once (es_ray.runtime.dealing.Pace)
         self.sent: list[tuple[int, tuple]] = []  # (worker, chunk) in the order sent
         self.answered: list[tuple[int, tuple]] = []  # (worker, chunk) in the order the answers came
@@ -179,12 +180,21 @@ def simulate(
 
 
 def simulate_detail(
-    durations, workers, per_node, mode="direct", chunk_size=None, costs: Costs = Costs(), jitter=None, in_flight=None
+    durations,
+    workers,
+    per_node,
+    mode="direct",
+    chunk_size=None,
+    costs: Costs = Costs(),
+    jitter=None,
+    in_flight=None,
+    relay=None,
 ) -> Simulated:
     """`simulate`, with what the driver did; `jitter`: a np.random.Generator for the messages'
-    latencies (`_Generation.latency`), None: every message takes latency_s."""
+    latencies (`_Generation.latency`), None: every message takes latency_s; `relay`: with
+    `per_node`, the dispatchers each relay deals to (a second level, `_per_node`)."""
     depth = steady_in_flight(durations, costs, mode) if in_flight is None else in_flight
-    g = _Generation(durations, workers, per_node, chunk_size, costs, jitter, depth)
+    g = _Generation(durations, workers, per_node, chunk_size, costs, jitter, depth, relay)
     end = _direct(g) if mode == "direct" else _per_node(g)
     serial = g.fixed_s * costs.sender_slowdown  # on one machine it is slowed as every step of the driver's
     wall = end + serial
@@ -231,23 +241,41 @@ def _direct(g: _Generation) -> float:
 
 
 def _per_node(g: _Generation) -> float:
+    """The driver deals batches to node dispatchers (NodeDealer), each dispatcher chunks to its
+    workers (Dealer); with `g.relay`, the driver deals to relays, each dealing to `g.relay`
+    dispatchers as the driver would (a second level: the driver's requests grow with the relays)."""
     c = g.c
     node_send, node_receive = c.node_costs
-    groups = dict(enumerate(g.groups))
-    dealer = NodeDealer(deque(range(len(g.d))), g.chunk_size, g.in_flight)
+    leaves = list(range(len(g.groups)))
     nodes = [Dealer(ws, g.in_flight) for ws in g.groups]  # each dispatcher's own
-    more = [False] * len(g.groups)
-    open_call = [False] * len(g.groups)  # a take the dispatcher has not answered yet
-    finished: list[list[int]] = [[] for _ in g.groups]  # scores since the node's last answer
-    dispatcher = [0.0] * len(g.groups)
-    driver = 0.0
+    # relays: ("r", j) over leaves [j·relay, (j+1)·relay), each with its own NodeDealer
+    kids = {"root": leaves}
+    if g.relay:
+        kids["root"] = [("r", j) for j in range(-(-len(leaves) // g.relay))]
+        for j, r in enumerate(kids["root"]):
+            kids[r] = leaves[j * g.relay : (j + 1) * g.relay]
+    workers_of = {k: g.groups[k] for k in leaves}
+    for r in kids["root"] if g.relay else ():
+        workers_of[r] = [w for k in kids[r] for w in g.groups[k]]
+    dealers = {r: NodeDealer(deque(), g.chunk_size, g.in_flight) for r in kids}
+    dealers["root"].pending.extend(range(len(g.d)))
+    parent = {k: r for r, ks in kids.items() for k in ks}
+    more = dict.fromkeys(parent, False)
+    open_call = dict.fromkeys(parent, False)  # a take its parent sent, not answered yet
+    finished: dict = {k: [] for k in parent}  # scores since its last answer
+    free_at = dict.fromkeys([*parent, "root"], 0.0)  # when each sender is free
 
-    def deal(now: float) -> float:
-        t = max(now, driver)
-        for b in dealer.deal(groups):
-            t = g.cpu(t, c.send_s)
-            g.driver_busy_s += c.send_s
-            g.driver_requests += 1
+    def costs_of(x) -> tuple[float, float]:
+        return (c.send_s, c.receive_s) if x == "root" else (node_send, node_receive)
+
+    def deal(r, now: float) -> float:
+        t = max(now, free_at[r])
+        send, _ = costs_of(r)
+        for b in dealers[r].deal({k: workers_of[k] for k in kids[r]}):
+            t = g.cpu(t, send)
+            if r == "root":
+                g.driver_busy_s += send
+                g.driver_requests += 1
             g.at(t + g.latency(), "batch", b.group, b)
         return t
 
@@ -259,42 +287,58 @@ def _per_node(g: _Generation) -> float:
             g.at(g.play(s.member, s.chunk, t + g.latency()) + g.latency(), "done", k, s.member, s.chunk)
         return t
 
-    def maybe_answer(k: int, t: float) -> None:
+    def maybe_answer(x, t: float) -> None:
         # as es_ray.runtime.node_dispatch's take: more to come and a free place, or all scored
-        if (more[k] and nodes[k].hungry()) or (not more[k] and nodes[k].idle()):
-            open_call[k] = False
-            dispatcher[k] = g.cpu(t, node_send)
-            g.at(dispatcher[k] + g.latency(), "report", k, tuple(finished[k]))
-            finished[k] = []
+        if not open_call[x]:
+            return
+        if isinstance(x, int):
+            ready = (more[x] and nodes[x].hungry()) or (not more[x] and nodes[x].idle())
+        else:
+            ready = dealers[x].should_answer(kids[x])
+        if ready:
+            open_call[x] = False
+            free_at[x] = g.cpu(t, node_send)
+            g.at(free_at[x] + g.latency(), "report", parent[x], x, tuple(finished[x]))
+            finished[x] = []
 
-    driver = deal(0.0)
+    free_at["root"] = deal("root", 0.0)
     end = 0.0
     while g.events:
-        t, _, kind, k, *rest = heapq.heappop(g.events)
-        if kind == "batch":
+        t, _, kind, x, *rest = heapq.heappop(g.events)
+        if kind == "batch":  # to a dispatcher (x an int) or a relay
             (b,) = rest
-            more[k], open_call[k] = b.more, True
-            t = g.cpu(max(t, dispatcher[k]), node_receive)
-            nodes[k].in_flight = b.in_flight
-            nodes[k].add(b.offspring, b.chunk_size)
-            dispatcher[k] = node_send_chunks(k, t)
-            maybe_answer(k, dispatcher[k])
+            more[x], open_call[x] = b.more, True
+            t = g.cpu(max(t, free_at[x]), node_receive)
+            if isinstance(x, int):
+                nodes[x].in_flight = b.in_flight
+                nodes[x].add(b.offspring, b.chunk_size)
+                free_at[x] = node_send_chunks(x, t)
+            else:
+                dealers[x].pending.extend(b.offspring)
+                dealers[x].upstream_more = b.more
+                free_at[x] = deal(x, t)
+            maybe_answer(x, free_at[x])
         elif kind == "done":
             w, chunk = rest
             g.answered.append((w, chunk))
-            t = g.cpu(max(t, dispatcher[k]), node_receive)
-            nodes[k].done(w, chunk)
-            finished[k].extend(chunk)
-            dispatcher[k] = node_send_chunks(k, t)
-            if open_call[k]:
-                maybe_answer(k, dispatcher[k])
-        else:  # "report": the driver takes a node's answer
-            (scored,) = rest
-            driver = g.cpu(max(t, driver), c.receive_s)
-            g.driver_busy_s += c.receive_s
-            dealer.answered(k, scored)
-            end = driver
-            driver = deal(driver)
+            t = g.cpu(max(t, free_at[x]), node_receive)
+            nodes[x].done(w, chunk)
+            finished[x].extend(chunk)
+            free_at[x] = node_send_chunks(x, t)
+            maybe_answer(x, free_at[x])
+        else:  # "report": relay or driver `x` takes child `k`'s answer
+            k, scored = rest
+            _, receive = costs_of(x)
+            free_at[x] = g.cpu(max(t, free_at[x]), receive)
+            if x == "root":
+                g.driver_busy_s += receive
+                end = free_at[x]
+            else:
+                finished[x].extend(scored)
+            dealers[x].answered(k, scored)
+            free_at[x] = deal(x, free_at[x])
+            if x != "root":
+                maybe_answer(x, free_at[x])
     return end
 
 
@@ -535,16 +579,27 @@ def measured_timeline(result: dict) -> dict | None:
     return {key: statistics.median(r[key] for r in rows) for key in rows[0]} if rows else None
 
 
-def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_node: int, generations: int = 5) -> dict:
+def predict(
+    workers: int,
+    lam: int,
+    mode: str,
+    costs: Costs,
+    spec: dict,
+    per_node: int,
+    generations: int = 5,
+    in_flight: int | None = None,
+    relay: int | None = None,
+) -> dict:
     """The fitted model at `workers`: wall, zero-cost makespan, bound, both efficiencies, the
-    driver's busy fraction; medians over `generations` draws of `spec`'s durations."""
+    driver's busy fraction; medians over `generations` draws of `spec`'s durations. Each worker
+    holds `in_flight` chunks at once (None: as the pool decides, `steady_in_flight`)."""
     from es_ray.bench.sleeping import episode_duration, oracle_bound
 
     rows = []
     for gen in range(generations):
         d = np.array([episode_duration(10**6 * gen + k, **spec) for k in range(lam)])
-        run = simulate_detail(d, workers, per_node, mode, None, costs, np.random.default_rng(gen))
-        zero = simulate(d, workers, per_node, mode, None, Costs(), run.in_flight)
+        run = simulate_detail(d, workers, per_node, mode, None, costs, np.random.default_rng(gen), in_flight, relay)
+        zero = simulate_detail(d, workers, per_node, mode, None, Costs(), None, run.in_flight, relay).wall_s
         rows.append((run.wall_s, zero, oracle_bound(d, workers), run.driver_busy_s / run.wall_s, run.driver_requests))
     wall, zero, bound, busy, requests = (statistics.median(r[i] for r in rows) for i in range(5))
     return {
@@ -558,6 +613,8 @@ def predict(workers: int, lam: int, mode: str, costs: Costs, spec: dict, per_nod
         "scheduling_efficiency": bound / zero,
         "driver_busy_fraction": busy,
         "driver_requests": requests,
+        "in_flight": run.in_flight,
+        "relay": relay,
     }
 
 
@@ -574,6 +631,21 @@ def main(argv=None) -> int:
     p.add_argument("--dim", type=int, default=NATURE_PARAMS, help="θ's parameters in the predictions")
     p.add_argument("--gbit", type=float, default=25.0, help="network bandwidth, Gbit/s, for θ's fetch")
     p.add_argument("--per-node", type=int, default=72, help="workers a node in the predictions")
+    p.add_argument(
+        "--in-flight",
+        type=int,
+        choices=[1, 2],
+        help="chunks a worker holds at once in the predictions (default: as the pool decides; 2: the dealing "
+        "before greedy, every worker two chunks from the start)",
+    )
+    p.add_argument(
+        "--relay", type=int, help="per_node predictions with relays, each dealing to this many node dispatchers"
+    )
+    p.add_argument("--draws", type=int, default=5, help="generations drawn for each prediction (medians)")
+    p.add_argument(
+        "--modes", nargs="+", default=["direct", "per_node"], choices=["direct", "per_node"], help="predicted dealings"
+    )
+    p.add_argument("--no-saturation", action="store_true", help="skip the search for the W that saturates the driver")
     p.add_argument(
         "--strategy", default="canonical", choices=["canonical", "openai"], help="whose update the driver makes"
     )
@@ -639,8 +711,18 @@ def main(argv=None) -> int:
     for recorded in args.recorded:
         for w in args.predict:
             for lam in (2 * w, 798):
-                for mode in ("direct", "per_node"):
-                    row = predict(w, lam, mode, atari, {"recorded": recorded}, args.per_node)
+                for mode in args.modes:
+                    row = predict(
+                        w,
+                        lam,
+                        mode,
+                        atari,
+                        {"recorded": recorded},
+                        args.per_node,
+                        args.draws,
+                        args.in_flight,
+                        args.relay if mode == "per_node" else None,
+                    )
                     out["predictions"].append(
                         {**row, "recorded": Path(recorded).name, "per_node": args.per_node, "strategy": args.strategy}
                     )
@@ -650,8 +732,8 @@ def main(argv=None) -> int:
                         f"scheduling {row['scheduling_efficiency']:.2f}, "
                         f"driver busy {100 * row['driver_busy_fraction']:.1f} %"
                     )
-    for recorded in args.recorded:
-        for mode in ("direct", "per_node"):
+    for recorded in [] if args.no_saturation else args.recorded:
+        for mode in args.modes:
             w = saturation(mode, atari, {"recorded": recorded}, args.per_node)
             out["saturation"].append({"recorded": Path(recorded).name, "dispatch": mode, "workers": w})
             print(f"  {Path(recorded).stem} {mode:8s}: the driver saturates at W = {w} (λ = 2W)")

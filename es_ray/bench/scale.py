@@ -316,6 +316,9 @@ def measure(
         wall = after["t"] - before["t_end"]  # this callback's own time is no part of a generation
         zero = simulate(durations, workers, per_node, mode, None, Costs(), after["in_flight"])
         bound = oracle_bound(durations, workers)
+        # greedy list scheduling of single candidates (whoever is free first takes the next): the
+        # makespan that es_ray's dealing should reach with no framework cost
+        greedy = simulate(durations, workers, workers, "direct", 1, Costs(), 1)
         out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
         back_bytes = sizes["node_report" if mode == "per_node" else "result"] * lam
         wire = {}
@@ -330,6 +333,8 @@ def measure(
                 "wall_s": wall,
                 "zero_cost_makespan_s": zero,
                 "bound_s": bound,
+                "greedy_s": greedy,
+                "of_greedy": greedy / wall,
                 "framework_efficiency": zero / wall,
                 "scheduling_efficiency": bound / zero,
                 "observe_s": before["t_end"] - before["t"],
@@ -374,6 +379,9 @@ def main(argv=None) -> int:
     p.add_argument("--median", type=float, default=0.5, help="lognormal episode time: its median, s")
     p.add_argument("--sigma", type=float, default=0.5, help="lognormal episode time: σ of its log")
     p.add_argument("--recorded", help='episode times recorded from real runs: a JSON file {"seconds": [...]}')
+    p.add_argument(
+        "--time-scale", type=float, default=1.0, help="the --recorded times times this (a faster run, same shape)"
+    )
     p.add_argument("--dim", type=int, default=1000, help="parameters of θ (what is put each generation)")
     p.add_argument(
         "--dispatch",
@@ -394,8 +402,9 @@ def main(argv=None) -> int:
     )
     p.add_argument("--json", help="write every figure here")
     args = p.parse_args(argv)
+    scaled = {"time_scale": args.time_scale} if args.time_scale != 1 else {}
     spec = (
-        {"recorded": str(Path(args.recorded).resolve())}
+        {"recorded": str(Path(args.recorded).resolve()), **scaled}
         if args.recorded
         else {"median": args.median, "sigma": args.sigma}
     )
@@ -423,7 +432,8 @@ def main(argv=None) -> int:
                 uss = r["worker_uss_mib"] or float("nan")
                 print(
                     f"W = {w:4d}, λ = {lam:4d}, {r['nodes']} nodes, {r['dispatch_mode']}: wall {m['wall_s']:.2f} s, "
-                    f"zero-cost {m['zero_cost_makespan_s']:.2f} s, bound {m['bound_s']:.2f} s; "
+                    f"zero-cost {m['zero_cost_makespan_s']:.2f} s, greedy {m['greedy_s']:.2f} s "
+                    f"(wall {m['wall_s'] / m['greedy_s'] - 1:+.0%} of it), bound {m['bound_s']:.2f} s; "
                     f"framework efficiency {m['framework_efficiency']:.2f}, "
                     f"scheduling {m['scheduling_efficiency']:.2f}; "
                     f"driver {m['driver_cpu_s']:.2f} CPU-s a generation, {m['driver_requests']:.0f} requests "

@@ -33,13 +33,16 @@ def _recorded(path: str) -> np.ndarray:
     return seconds
 
 
-def episode_duration(seed: int, median: float = 0.5, sigma: float = 0.5, recorded: str | None = None) -> float:
+def episode_duration(
+    seed: int, median: float = 0.5, sigma: float = 0.5, recorded: str | None = None, time_scale: float = 1.0
+) -> float:
     """Seconds the candidate of `seed` plays: a lognormal draw (its median and the σ of its log),
-    or a draw from the episode times in the JSON file `recorded`."""
+    or a draw from the episode times in the JSON file `recorded` times `time_scale` (a recorded
+    distribution run faster, its shape kept)."""
     rng = np.random.default_rng([DURATION_STREAM, int(seed)])
     if recorded is not None:
         times = _recorded(recorded)
-        return float(times[rng.integers(times.size)])
+        return float(times[rng.integers(times.size)]) * time_scale
     return float(median * math.exp(sigma * rng.standard_normal()))
 
 
@@ -56,13 +59,14 @@ def sleep_episode(
     sigma: float = 0.5,
     recorded: str | None = None,
     timeline: str | None = None,
+    time_scale: float = 1.0,
 ) -> float:
     """The objective (`objective.function: es_ray.bench.sleeping:sleep_episode`): sleep for the
     candidate's duration, then return −Σ x² so that the strategy has something to climb. With
     `timeline` (a directory), each episode's seed, start and end (time.time()) are appended to
     <timeline>/<pid>.tsv, for `read_timeline`."""
     start = time.time()
-    time.sleep(episode_duration(seed, median, sigma, recorded))
+    time.sleep(episode_duration(seed, median, sigma, recorded, time_scale))
     if timeline is not None:
         with open(os.path.join(timeline, f"{os.getpid()}.tsv"), "a") as f:
             f.write(f"{seed}\t{start!r}\t{time.time()!r}\n")

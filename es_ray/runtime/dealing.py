@@ -221,6 +221,7 @@ class NodeDealer:
     chunk_size: int | None = None
     in_flight: int = 1
     slots: int = IN_FLIGHT_PER_WORKER  # chunks a batch fills a worker's place with (batch_size's in_flight)
+    upstream_more: bool = False  # a relay's: whether its own dealer has more to come
     ident: Callable = field(default=lambda item: item)
     held: dict = field(default_factory=dict)  # group -> {id: item} unscored
     busy: set = field(default_factory=set)  # groups with a call open
@@ -241,7 +242,7 @@ class NodeDealer:
         for key, members, items in chosen:
             self.held.setdefault(key, {}).update((self.ident(o), o) for o in items)
             self.busy.add(key)
-            batches.append(Batch(key, members, items, chunk, bool(self.pending), self.in_flight))
+            batches.append(Batch(key, members, items, chunk, bool(self.pending) or self.upstream_more, self.in_flight))
         return batches
 
     def answered(self, group: Hashable, scored: Iterable, returned: Sequence = ()) -> None:
@@ -263,3 +264,10 @@ class NodeDealer:
 
     def finished(self) -> bool:
         return not self.pending and not self.busy
+
+    def should_answer(self, groups: Iterable[Hashable]) -> bool:
+        """A relay's answer rule, as a node dispatcher's: with more to come upstream, once nothing
+        is pending here while one of its `groups` waits for work; else once everything is scored."""
+        if self.upstream_more:
+            return not self.pending and any(g not in self.busy for g in groups)
+        return self.finished()

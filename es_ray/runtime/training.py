@@ -48,6 +48,7 @@ from es_ray.seeding import (
     TRAIN_EPISODE,
     VALIDATION_EPISODE,
     episode_seed,
+    episode_seeds,
     stream,
 )
 
@@ -245,7 +246,8 @@ class Training:
         if not self._play_behaviours(gen, search_ref):
             return {"stop": "interrupted", "events": []}
         perturbations = self.opt.ask(self.rng)  # λ × (noise index, sign, parent)
-        offspring = [Offspring(k, p, episode_seed(seed, TRAIN_EPISODE, gen, k)) for k, p in enumerate(perturbations)]
+        env_seeds = episode_seeds(seed, TRAIN_EPISODE, gen, range(len(perturbations)))
+        offspring = [Offspring(k, p, s) for k, (p, s) in enumerate(zip(perturbations, env_seeds, strict=True))]
 
         self.pool.collect_pings(timeout=0)  # workers back from a restart take work this generation
         eval_ref = None  # meanwhile the evaluation worker plays θ_t itself (every eval.every generations)
