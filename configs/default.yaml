@@ -60,7 +60,8 @@ workers:
   timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
   episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
   lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)
-  dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | auto (per_node from 32 workers)
+  dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | relayed (per_node, the batches going through relays of dispatchers_per_relay dispatchers each) | auto (per_node from 32 workers, relayed from 48 dispatchers)
+  dispatchers_per_relay: 16  # with dispatch: relayed: the node dispatchers each relay deals to
   require_identical_numerics: true  # stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on
   theta: driver          # driver (it puts θ_t each generation) | node (each node's dispatcher holds θ, moved by the driver's step plan; canonical, openai, ars)
 noise:

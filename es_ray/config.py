@@ -101,7 +101,7 @@ def key(default: Any, doc: str, check: Range | OneOf | Each | None = None) -> An
 RESETS = ("snapshot", "reload")
 ACTIVATIONS = ("tanh", "relu", "elu")
 BACKENDS = ("numpy", "torch")
-DISPATCH = ("auto", "direct", "per_node")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
+DISPATCH = ("auto", "direct", "per_node", "relayed")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
 NOISE_SOURCES = ("table", "counter")  # noise.source (es_ray.optimizers.noise, es_ray.optimizers.counter_noise)
 THETA_HOMES = ("driver", "node")  # workers.theta (es_ray.optimizers.replica, es_ray.runtime.node_dispatch)
 BOX_ACTIONS = ("clip", "tanh")
@@ -300,8 +300,15 @@ class WorkersConfig:
     dispatch: str = key(
         "auto",
         "who deals offspring to workers: direct (the driver, one request each chunk) | per_node "
-        "(a dispatcher on each node, the driver sends it batches) | auto (per_node from 32 workers)",
+        "(a dispatcher on each node, the driver sends it batches) | relayed (per_node, the driver sending "
+        "its batches to relays that each deal to workers.dispatchers_per_relay dispatchers) | auto "
+        "(per_node from 32 workers, relayed from 48 node dispatchers)",
         OneOf(DISPATCH),
+    )
+    dispatchers_per_relay: int = key(
+        16,
+        "with workers.dispatch: relayed (or auto from 48 dispatchers): the node dispatchers each relay deals to",
+        Range(2, allowed="an integer >= 2", problem="{} is below 2"),
     )
     require_identical_numerics: bool = key(
         True, "stop when workers' numeric fingerprints differ (θ would depend on placement); false: warn, go on"
@@ -705,7 +712,7 @@ def validate(c: Config) -> None:
             w.dispatch != "direct",
             "workers.theta",
             "node with workers.dispatch: direct (θ_t is held by the node dispatchers)",
-            "node with workers.dispatch: per_node or auto, or workers.theta: driver",
+            "node with workers.dispatch: per_node, relayed or auto, or workers.theta: driver",
         )
         _check(
             w.lockstep == 1,

@@ -76,7 +76,7 @@ def pool_sends(workers, lam, depth, order, monkeypatch):
     p.config = SimpleNamespace(workers=SimpleNamespace(timeout_s=None, dispatch="direct"), env=None)
     p.members = [FakeWorker(w, sent) for w in range(workers)]
     p.available, p.pings, p.infos, p.theta = [True] * workers, {}, [], "driver"
-    p.requests = p.worker_requests = 0
+    p.requests = p.worker_requests = p.deals = 0
     p.pace, p.say = FixedPace(depth), print
     monkeypatch.setattr(pool, "ray", ScriptedRay(order))
     scores = p.dispatch(0, None, offspring(lam), list(range(workers)), None)
@@ -87,7 +87,7 @@ def pool_sends(workers, lam, depth, order, monkeypatch):
 def dispatcher_sends(workers, lam, depth, order, monkeypatch):
     sent = []
     monkeypatch.setattr(node_dispatch, "ray", ScriptedRay(order))
-    d = node_dispatch.Dispatching(timeout_s=None)
+    d = node_dispatch.NodeDispatcher(timeout_s=None)
     joined = tuple((w, FakeWorker(w, sent)) for w in range(workers))
     report = d.take(NodeBatch(0, None, tuple(offspring(lam)), joined=joined, in_flight=depth))
     assert sorted(s.id for s in report.scores) == list(range(lam)) and report.requests == len(sent)

@@ -105,6 +105,23 @@ def test_the_model_charges_the_driver_serially_per_request():
 
 
 @pytest.mark.unit
+def test_relays_cut_the_drivers_requests_and_still_deal_every_offspring_once():
+    d = np.random.default_rng(3).lognormal(np.log(0.5), 0.5, 3200)
+    c = Costs(send_s=0.002, receive_s=0.002, latency_s=0.0005, node_send_s=0.0005, node_receive_s=0.0005)
+    flat = simulate_detail(d, 1600, 16, "per_node", None, c, in_flight=1)
+    relayed = simulate_detail(d, 1600, 16, "relayed", None, c, in_flight=1, relay=10)  # 100 dispatchers, 10 relays
+    for run in (flat, relayed):
+        assert sorted(i for _, chunk in run.sent for i in chunk) == list(range(3200))
+        assert sorted(run.sent) == sorted(run.answered)
+    assert relayed.driver_requests * 5 < flat.driver_requests
+    # the driver's 100 first batches, one after the other, no longer hold back the last nodes
+    assert relayed.wall_s < flat.wall_s - 0.1
+    # with every cost zero a relay deals as the driver would: about the same makespan
+    zero = [simulate(d, 1600, 16, mode, None, Costs(), 1) for mode in ("per_node", "relayed")]
+    assert zero[1] == pytest.approx(zero[0], rel=0.05)
+
+
+@pytest.mark.unit
 def test_the_fit_recovers_the_costs_the_harness_figures_were_made_with():
     # harness medians made from known costs: the driver's CPU line, its serial work against λ,
     # the workers' CPU against their requests (beside their idle threads' CPU)
@@ -235,6 +252,7 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
     base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None, "eval.episodes": 0}
     alone = _one_worker_runs(base, tmp_path)
     cluster, _ = _four_nodes()
+    per_node_rows = {}
     try:
         for name, sets in STRATEGIES.items():
             run = _run(
@@ -243,11 +261,18 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
             nodes = {w["node_id"] for w in json.loads((run.path / "run.json").read_text())["workers"]}
             assert len(nodes) == 4, name  # two workers on each node, a dispatcher each
             assert np.array_equal(run.theta, alone[name].theta), name
-            rows = run.metrics
+            rows = per_node_rows[name] = run.metrics
             assert all(r["worker_requests"] == 24 and r["requests"] < r["worker_requests"] for r in rows), rows
             # each row's dealing time is part of its generation's time (time_s counts from the start)
             spans = np.diff([0.0] + [r["time_s"] for r in rows])
             assert all(0 < r["deal_s"] < span for r, span in zip(rows, spans, strict=True)), rows
+        # a second level: 2 relays, each dealing to 2 of the 4 node dispatchers
+        relayed = {**base, **STRATEGIES["canonical"], "workers.num": 8, "workers.dispatch": "relayed"}
+        run = _run({**relayed, "workers.dispatchers_per_relay": 2}, tmp_path / "relayed", cluster.address)
+        assert np.array_equal(run.theta, alone["canonical"].theta)
+        requests = [(r["requests"], r["worker_requests"]) for r in run.metrics]
+        flat = [r["requests"] for r in per_node_rows["canonical"]]
+        assert all(w == 24 and n <= m for (n, w), m in zip(requests, flat, strict=True)), (requests, flat)
         # stopped after one generation, then resumed, dealt through the dispatchers both times
         # (OpenAI ES: its Adam moments come back from the checkpoint too): the same θ
         sets = {**base, **STRATEGIES["openai"], "workers.num": 8, "workers.dispatch": "per_node"}
@@ -260,13 +285,15 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
         cluster.shutdown()
 
 
-@pytest.mark.parametrize("theta", ["driver", "node"])
-def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(no_ray, tmp_path, theta):
-    """10 workers on 4 nodes of 3 CPUs (2 spare), through node dispatchers: in generation 1
-    one worker is killed, in generation 3 one whole node is removed (its 3 workers restart on
-    the spare CPUs, or the others play without them); each generation is scored in full. With
-    `workers.theta: node` the lost node's θ goes with it, and a new dispatcher starts from the
-    driver's."""
+@pytest.mark.parametrize("theta,dispatch", [("driver", "per_node"), ("node", "per_node"), ("driver", "relayed")])
+def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(
+    no_ray, tmp_path, theta, dispatch
+):
+    """10 workers on 4 nodes of 3 CPUs (2 spare), through node dispatchers (relayed: under 2
+    relays of 2 dispatchers each): in generation 1 one worker is killed, in generation 3 one
+    whole node is removed (its 3 workers restart on the spare CPUs, or the others play without
+    them); each generation is scored in full. With `workers.theta: node` the lost node's θ goes
+    with it, and a new dispatcher starts from the driver's."""
     import os
     import signal
 
@@ -281,7 +308,8 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
         "optimizer.mu": 10,
         "optimizer.sigma": 0.1,
         "workers.num": 10,
-        "workers.dispatch": "per_node",
+        "workers.dispatch": dispatch,
+        "workers.dispatchers_per_relay": 2,
         "workers.theta": theta,
         "eval.episodes": 0,
         "noise.size": 100_000,
@@ -325,7 +353,8 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
     assert [r["generation"] for r in run.metrics] == list(range(6))
     assert all(r["episodes"] == 40 for r in run.metrics)
     assert any("worker" in e and "died" in e for e in events), events
-    assert any("dispatcher of node" in e for e in events), events
+    lost = ("relay on node", "lost its node dispatcher") if dispatch == "relayed" else ("dispatcher of node",)
+    assert any(any(what in e for what in lost) for e in events), events
     assert np.array_equal(run.theta, clean.theta)
 
 

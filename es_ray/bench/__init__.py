@@ -1,6 +1,7 @@
 """`python -m es_ray.bench [--quick] [--json FILE] [--parts LETTERS]`: throughput, driver cost
 and memory, one module a part (plain_limit a, generations b, driver_cost c, memory d,
-atari_step e, references f, mujoco g, lockstep h, startup s, atari_reset r; `__main__` runs them).
+atari_step e, references f, mujoco g, lockstep h, startup s, atari_reset r, dealing k; `__main__`
+runs them).
 
     s. the start: `python -m es_ray.run` with configs/default.yaml (CartPole, the 1 GB noise
        table) in a fresh process, 5 times — when each part of its start was ready, seconds
@@ -43,7 +44,13 @@ atari_step e, references f, mujoco g, lockstep h, startup s, atari_reset r; `__m
        `snapshot` in turns (3 rounds, the order alternating), on Pong and on Breakout, the
        paper's 25,000-step cap — training frames/s per core and the ratio of the medians.
 
+    k. the dealing itself (es_ray.bench.dealing, no Ray): scheduling efficiency (bound /
+       zero-cost makespan) of es_ray's dealer on the recorded episode times (late and early
+       Pong, Qbert, HalfCheetah) at W = 64, 128, 400 and 1,440, λ = 2W and 798, direct and per
+       node, beside two chunks in flight a worker (the dealing before greedy) and greedy list
+       scheduling; medians of 9 draws.
+
 `--quick` shrinks every part (it is CI's smoke test); its numbers are not the targets.
 """
 
-PARTS = "sfeabdghrc"  # in the order they run (python -m es_ray.bench --parts)
+PARTS = "sfeabdghrck"  # in the order they run (python -m es_ray.bench --parts)

@@ -16,6 +16,7 @@ from es_ray.bench.common import (
     PAPER_LAMBDA,
     cpu_line,
 )
+from es_ray.bench.dealing import scheduling
 from es_ray.bench.driver_cost import dispatch_cost, optimizer_updates
 from es_ray.bench.generations import es_generations
 from es_ray.bench.lockstep import lockstep_comparison
@@ -88,6 +89,16 @@ def main(argv=None) -> int:
             f"{a_plain['frames_per_s']:,.0f} frames/s with gymnasium wrappers + torch modules; "
             f"{a_fast['frames_per_s']:,.0f} frames/s with es_ray's fast paths",
         )
+
+    if "k" in parts:
+        k = scheduling(workers=(64,) if quick else (64, 128, 400, 1440), draws=3 if quick else 9)
+        results["k_dealing"] = k
+        for r in k:
+            show(
+                f"k. {r['recorded']} W = {r['workers']} λ = {r['lambda']} {r['dispatch']}",
+                f"scheduling efficiency {r['scheduling_efficiency']:.3f} ({r['in_flight']} in flight a worker); "
+                f"two in flight from the start {r['two_in_flight']:.3f}; greedy list scheduling {r['greedy_list']:.3f}",
+            )
 
     if not parts & {"b", "g", "h", "c", "r"}:
         return _write(results, args.json)

@@ -38,6 +38,7 @@ import numpy as np
 
 from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, Dealer, NodeDealer, dispatch_groups, in_flight
 
+DISPATCHERS_PER_RELAY = 16  # workers.dispatchers_per_relay's default
 NATURE_PARAMS = 1_700_000  # the paper's Nature network (es_ray.policies.nature: 1.69M)
 DATA = Path(__file__).parent / "data"
 OSDI_2018_PER_DOUBLING = 1.6  # Moritz et al. 2018 (Ray), §5.3.1: ES speed-up per doubling of cores
@@ -192,7 +193,10 @@ def simulate_detail(
 ) -> Simulated:
     """`simulate`, with what the driver did; `jitter`: a np.random.Generator for the messages'
     latencies (`_Generation.latency`), None: every message takes latency_s; `relay`: with
-    `per_node`, the dispatchers each relay deals to (a second level, `_per_node`)."""
+    `per_node`, the dispatchers each relay deals to (a second level, `_per_node`); mode
+    `relayed` is `per_node` with `relay` (default: the config's workers.dispatchers_per_relay)."""
+    if mode == "relayed":
+        mode, relay = "per_node", relay or DISPATCHERS_PER_RELAY
     depth = steady_in_flight(durations, costs, mode) if in_flight is None else in_flight
     g = _Generation(durations, workers, per_node, chunk_size, costs, jitter, depth, relay)
     end = _direct(g) if mode == "direct" else _per_node(g)
@@ -315,7 +319,7 @@ def _per_node(g: _Generation) -> float:
                 free_at[x] = node_send_chunks(x, t)
             else:
                 dealers[x].pending.extend(b.offspring)
-                dealers[x].upstream_more = b.more
+                dealers[x].upstream_more, dealers[x].chunk_size = b.more, b.chunk_size  # as Relay.take
                 free_at[x] = deal(x, t)
             maybe_answer(x, free_at[x])
         elif kind == "done":
@@ -468,7 +472,7 @@ def harness_slowdown(result: dict, cpus: int) -> float:
 
 def _groups(result: dict) -> int:
     """The node dispatchers a harness run had (none when the driver dealt)."""
-    if result["dispatch_mode"] != "per_node":
+    if result["dispatch_mode"] == "direct":
         return 0
     return len(dispatch_groups([(w, str(w // result["per_node"])) for w in range(result["workers"])]))
 
@@ -490,7 +494,7 @@ def fit(results: Sequence[dict], sender_cpus: int | None = None) -> Costs:
     x = np.array([[1.0, r["median"]["driver_requests"], r["median"]["wall_s"]] for r in results])
     y = np.array([r["median"]["driver_cpu_s"] for r in results])
     fixed, per_request, background = np.linalg.lstsq(x, y, rcond=None)[0]
-    node = [r for r in results if r["dispatch_mode"] == "per_node"]
+    node = [r for r in results if r["dispatch_mode"] != "direct"]
     node_request = None
     if node:
         xs = np.array([r["median"]["worker_requests"] for r in node])
@@ -544,11 +548,12 @@ def replay(result: dict, costs: Costs, replicas: int = REPLICAS) -> dict:
                     durations,
                     result["workers"],
                     result["per_node"],
-                    result.get("dispatch_mode", "direct"),
+                    "direct" if result.get("dispatch_mode", "direct") == "direct" else "per_node",
                     result.get("chunk_size"),
                     costs,
                     np.random.default_rng([g["generation"], k]),
                     g.get("in_flight", IN_FLIGHT_PER_WORKER),  # as the run dealt it (older results: always 2)
+                    result.get("per_relay"),
                 )
             )
     timeline = {key: statistics.median(r.timeline[key] for r in runs) for key in runs[0].timeline}
@@ -639,11 +644,18 @@ def main(argv=None) -> int:
         "before greedy, every worker two chunks from the start)",
     )
     p.add_argument(
-        "--relay", type=int, help="per_node predictions with relays, each dealing to this many node dispatchers"
+        "--per-relay",
+        type=int,
+        default=DISPATCHERS_PER_RELAY,
+        help="node dispatchers each relay deals to, in the relayed predictions",
     )
     p.add_argument("--draws", type=int, default=5, help="generations drawn for each prediction (medians)")
     p.add_argument(
-        "--modes", nargs="+", default=["direct", "per_node"], choices=["direct", "per_node"], help="predicted dealings"
+        "--modes",
+        nargs="+",
+        default=["direct", "per_node", "relayed"],
+        choices=["direct", "per_node", "relayed"],
+        help="predicted dealings",
     )
     p.add_argument("--no-saturation", action="store_true", help="skip the search for the W that saturates the driver")
     p.add_argument(
@@ -721,7 +733,7 @@ def main(argv=None) -> int:
                         args.per_node,
                         args.draws,
                         args.in_flight,
-                        args.relay if mode == "per_node" else None,
+                        args.per_relay if mode == "relayed" else None,
                     )
                     out["predictions"].append(
                         {**row, "recorded": Path(recorded).name, "per_node": args.per_node, "strategy": args.strategy}
@@ -783,7 +795,8 @@ def plot(out: dict, results: Sequence[dict], path: str) -> None:
     )
     style = {
         "direct": ("tab:red", "o", "driver deals (before)"),
-        "per_node": ("tab:blue", "s", "node dispatchers (after)"),
+        "per_node": ("tab:blue", "s", "node dispatchers"),
+        "relayed": ("tab:green", "^", "relays over node dispatchers"),
     }
     for mode, (color, marker, name) in style.items():
         measured = sorted(

@@ -58,11 +58,11 @@ def generation_durations(result: dict, generation: int) -> np.ndarray:
 
 
 def _dispatcher_cpu() -> float:
-    """CPU-seconds of every node dispatcher process on this machine (their titles name them)."""
+    """CPU-seconds of every node dispatcher and relay process on this machine (their titles name them)."""
     total = 0.0
     for proc in psutil.process_iter(["cmdline"]):
         try:
-            if any("NodeDispatcher" in part for part in proc.info["cmdline"] or ()):
+            if any("NodeDispatcher" in part or "ray::Relay" in part for part in proc.info["cmdline"] or ()):
                 cpu = proc.cpu_times()
                 total += cpu.user + cpu.system
         except psutil.Error:
@@ -203,16 +203,18 @@ def measure(
     dispatch: str = "direct",
     faults: bool = False,
     timeline: bool = False,
+    per_relay: int = 16,
 ) -> dict:
     """One run of `lam` sleeping candidates a generation on `workers` workers, dealt by
-    `dispatch` (workers.dispatch); its figures. With `faults`, workers and a node are lost
-    in the middle of generations (`inject_faults`). With `timeline`, every episode's start and
-    end are recorded (sleeping.sleep_episode) and each generation gets their `timeline_summary`."""
+    `dispatch` (workers.dispatch; `per_relay`: workers.dispatchers_per_relay); its figures.
+    With `faults`, workers and a node are lost in the middle of generations (`inject_faults`).
+    With `timeline`, every episode's start and end are recorded (sleeping.sleep_episode) and each
+    generation gets their `timeline_summary`."""
     import ray
     from ray.cluster_utils import Cluster
 
     from es_ray.api import train
-    from es_ray.bench.model import Costs, simulate
+    from es_ray.bench.model import Costs, simulate, simulate_detail
     from es_ray.runtime.pool import dispatch_mode
 
     nodes = math.ceil(workers / per_node)
@@ -232,6 +234,7 @@ def measure(
         "optimizer.sigma": 0.1,
         "workers.num": workers,
         "workers.dispatch": dispatch,
+        "workers.dispatchers_per_relay": per_relay,
         "eval.episodes": 0,
         "noise.size": 1_000_000,
         "checkpoint.every": None,
@@ -296,6 +299,7 @@ def measure(
         "per_node": per_node,
         "dispatch": dispatch,
         "dispatch_mode": mode,
+        "per_relay": per_relay if mode == "relayed" else None,
         "chunk_size": None,
         "seed": seed,
         "distribution": spec,
@@ -314,13 +318,23 @@ def measure(
         g = after["generation"]
         durations = generation_durations(result, g)
         wall = after["t"] - before["t_end"]  # this callback's own time is no part of a generation
-        zero = simulate(durations, workers, per_node, mode, None, Costs(), after["in_flight"])
+        zero = simulate_detail(
+            durations,
+            workers,
+            per_node,
+            "direct" if mode == "direct" else "per_node",
+            None,
+            Costs(),
+            None,
+            after["in_flight"],
+            per_relay if mode == "relayed" else None,
+        ).wall_s
         bound = oracle_bound(durations, workers)
         # greedy list scheduling of single candidates (whoever is free first takes the next): the
         # makespan that es_ray's dealing should reach with no framework cost
         greedy = simulate(durations, workers, workers, "direct", 1, Costs(), 1)
-        out_bytes = sizes["node_batch" if mode == "per_node" else "task"] * lam + dim * 4  # the offspring, θ put once
-        back_bytes = sizes["node_report" if mode == "per_node" else "result"] * lam
+        out_bytes = sizes["task" if mode == "direct" else "node_batch"] * lam + dim * 4  # the offspring, θ put once
+        back_bytes = sizes["result" if mode == "direct" else "node_report"] * lam
         wire = {}
         if before["wire"] and after["wire"]:  # connections opened or closed between the two are not counted
             wire = {
@@ -387,8 +401,11 @@ def main(argv=None) -> int:
         "--dispatch",
         nargs="+",
         default=["auto"],
-        choices=["auto", "direct", "per_node"],
+        choices=["auto", "direct", "per_node", "relayed"],
         help="workers.dispatch of each run (several: each W once with each, in turn)",
+    )
+    p.add_argument(
+        "--per-relay", type=int, default=16, help="with --dispatch relayed: node dispatchers each relay deals to"
     )
     p.add_argument(
         "--faults",
@@ -410,6 +427,13 @@ def main(argv=None) -> int:
     )
     results = []
     with tempfile.TemporaryDirectory() as tmp:
+
+        def run(w: int, lam: int, dispatch: str, tag: str, generations: int, faults=False, timeline=False) -> dict:
+            out = Path(tmp) / f"w{w}-{dispatch}{tag}"
+            return measure(
+                w, lam, generations, args.per_node, spec, args.dim, out, dispatch, faults, timeline, args.per_relay
+            )
+
         for w in args.workers:
             for dispatch in args.dispatch:  # the ways of dealing in turn, on the same W
                 lam = args.lam or 2 * w
@@ -417,17 +441,7 @@ def main(argv=None) -> int:
                     f"W = {w}, λ = {lam}, dispatch {dispatch}: starting {math.ceil(w / args.per_node)} nodes …",
                     flush=True,
                 )
-                r = measure(
-                    w,
-                    lam,
-                    args.generations,
-                    args.per_node,
-                    spec,
-                    args.dim,
-                    Path(tmp) / f"w{w}-{dispatch}",
-                    dispatch,
-                    timeline=args.timeline,
-                )
+                r = run(w, lam, dispatch, "", args.generations, timeline=args.timeline)
                 m = r["median"]
                 uss = r["worker_uss_mib"] or float("nan")
                 print(
@@ -457,14 +471,8 @@ def main(argv=None) -> int:
                 if args.faults:
                     print(f"W = {w}, dispatch {dispatch}: the same run with faults …", flush=True)
                     gens = max(args.generations, 4)  # generation 4 loses a node
-                    f = measure(
-                        w, lam, gens, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}-f", dispatch, True
-                    )
-                    clean = r if gens == args.generations else None
-                    if clean is None:
-                        clean = measure(
-                            w, lam, gens, args.per_node, spec, args.dim, Path(tmp) / f"w{w}-{dispatch}-c", dispatch
-                        )
+                    f = run(w, lam, dispatch, "-f", gens, faults=True)
+                    clean = r if gens == args.generations else run(w, lam, dispatch, "-c", gens)
                     f["theta_equals_fault_free"] = f["theta_sha256"] == clean["theta_sha256"]
                     f["every_generation_in_full"] = all(n == lam for n in f["episodes_per_generation"])
                     walls = ", ".join(f"{g['wall_s']:.2f}" for g in f["generations"])

@@ -107,6 +107,32 @@ class NodeReport:
     requests: int = 0
     play_s: float = 0.0  # the workers' time on the tasks of these scores
     round_trip_s: float | None = None  # the mean wait of a chunk sent to an idle worker, besides its play
+    dead: tuple = ()  # a relay's: the keys of its node dispatchers that died (their workers are in `lost`)
+
+
+@dataclass(frozen=True)
+class RelayChild:
+    """One of a relay's node dispatchers: its key (node id, group), its workers (pool indices),
+    its handle, and the workers that joined it (pool index, Worker handle) or left it since the
+    driver last told this relay."""
+
+    key: tuple
+    members: tuple[int, ...]
+    handle: Any
+    joined: tuple[tuple[int, Any], ...] = ()
+    left: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class RelayBatch:
+    """Offspring for a relay (es_ray.runtime.node_dispatch.Relay): `batch` as a node
+    dispatcher would get it (its offspring, chunk size, `more`, what its tasks carry), the
+    relay's node dispatchers (`children`) and which dealing it belongs to (`deal`: one number
+    each call of the pool's `dispatch`)."""
+
+    batch: NodeBatch
+    children: tuple[RelayChild, ...]
+    deal: int
 
 
 @dataclass(frozen=True, eq=False)

@@ -82,6 +82,14 @@ def dispatch_groups(members: list[tuple[int, str]]) -> dict[tuple[str, int], lis
     return groups
 
 
+def relay_groups(groups: dict[tuple, list[int]], per_relay: int) -> dict[tuple, list[tuple]]:
+    """Node dispatchers' groups (`dispatch_groups`) under relays, `per_relay` consecutive groups
+    each, in their order: relay key ("relay", *its first group's key) -> its groups' keys (the
+    relay runs on its first group's node)."""
+    keys = list(groups)
+    return {("relay", *keys[i]): keys[i : i + per_relay] for i in range(0, len(keys), per_relay)}
+
+
 def in_flight(play_s: float | None, round_trip_s: float | None) -> int:
     """Chunks a member holds at once: IN_FLIGHT_PER_WORKER while a chunk plays in under
     PREFETCH_BELOW round trips (there a member that waited a round trip for each chunk would
@@ -232,7 +240,9 @@ class NodeDealer:
         chunk = self.chunk_size if self.chunk_size is not None else max(1, -(-left // (4 * max(total, 1))))
         chosen = []
         for key, members in groups.items():
-            if key in self.busy or not (self.pending or self.held.get(key)):
+            # a group that holds offspring gets an empty batch only to hear that no more will come
+            # (a relay with more to come upstream has nothing to tell it: it would answer at once)
+            if key in self.busy or not (self.pending or (self.held.get(key) and not self.upstream_more)):
                 continue
             n = batch_size(left, len(members), total, len(self.held.get(key, ())), self.slots) if self.pending else 0
             chosen.append(

@@ -1,4 +1,4 @@
-"""Per-node dispatch: `NodeDispatcher` actors on each node (one for each WORKERS_PER_DISPATCHER
+"""Per-node dispatch: `NodeDispatcher` actors (`NodeDispatcherActor`) on each node (one for each WORKERS_PER_DISPATCHER
 workers there) deal that node's share of a generation to the node's own workers, so that the
 driver's requests grow with the nodes, not with λ (`workers.dispatch: per_node`;
 es_ray.runtime.pool decides when).
@@ -31,21 +31,23 @@ that θ never crosses the network; each answer carries θ's checksum for the dri
 from __future__ import annotations
 
 import time
+from collections import deque
+from dataclasses import replace
 
 import ray
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import ActorUnschedulableError, RayActorError, RayTaskError
 
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
-from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, Score, Task
-from es_ray.runtime.dealing import Dealer
+from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Score, Task
+from es_ray.runtime.dealing import Dealer, NodeDealer
 from es_ray.runtime.worker import NotAttached
 
 
-class Dispatching:
-    """Deals one node's batches to its workers (the actor `NodeDispatcher`; a plain class, so
+class NodeDispatcher:
+    """Deals one node's batches to its workers (the actor `NodeDispatcherActor`; a plain class, so
     that tests/test_dealer.py drives its loop without Ray); one `take` at a time (the driver
     waits for the answer before it sends the next), so it needs no lock."""
 
@@ -173,4 +175,85 @@ class Dispatching:
                 self._drop(w, f"exceeded workers.timeout_s = {self.timeout_s:g} s")
 
 
-NodeDispatcher = ray.remote(num_cpus=0, max_restarts=0)(Dispatching)
+NodeDispatcherActor = ray.remote(num_cpus=0, max_restarts=0)(NodeDispatcher)
+
+
+class Relay:
+    """A second level of dealing (`workers.dispatch: relayed`): the driver's batches go to a
+    relay, which deals them to its node dispatchers with the one dealer
+    (es_ray.runtime.dealing.NodeDealer) exactly as the driver deals to node dispatchers, and
+    answers the driver as a node dispatcher does (`NodeReport`): once nothing is pending here
+    while one of its dispatchers waits for work and the driver has more, or once everything is
+    scored. So the driver's requests grow with the relays, not with the nodes. Its dispatchers'
+    calls may outlive a `take` (their answers come in during the next); a dispatcher that dies
+    hands its offspring back here, its workers go into the answer as lost and its key into
+    `dead`. One `take` at a time, as a node dispatcher."""
+
+    def __init__(self):
+        self.handles: dict = {}  # child key -> its NodeDispatcher
+        self.members: dict = {}  # child key -> its workers
+        self.changes: dict = {}  # child key -> (joined, left) not yet sent to it
+        self.dealer = NodeDealer(deque())
+        self.deal_id = None
+        self.calls: dict = {}  # ref of a child's take -> child key
+        self.template: NodeBatch | None = None
+
+    def take(self, relay: RelayBatch) -> NodeReport:
+        batch = relay.batch
+        if relay.deal != self.deal_id:  # a new dealing: nothing of the last one is open (it ended scored)
+            self.deal_id, self.calls = relay.deal, {}
+            self.dealer = NodeDealer(deque(), batch.chunk_size, batch.in_flight, ident=lambda o: o.id)
+        for child in relay.children:
+            self.handles[child.key], self.members[child.key] = child.handle, child.members
+            joined, left = self.changes.get(child.key, ((), ()))
+            self.changes[child.key] = (joined + child.joined, left + child.left)
+        for key in [k for k in self.handles if k not in {c.key for c in relay.children}]:
+            del self.handles[key], self.members[key]  # regrouped elsewhere by the driver
+        self.template = batch
+        self.dealer.chunk_size, self.dealer.in_flight = batch.chunk_size, batch.in_flight
+        self.dealer.pending.extend(batch.offspring)
+        self.dealer.upstream_more = batch.more
+        finished, lost, dead, requests, play_s, waits = [], [], [], 0, 0.0, []
+        while True:
+            for b in self.dealer.deal({k: self.members[k] for k in self.handles}):
+                joined, left = self.changes.pop(b.group, ((), ()))
+                request = replace(
+                    self.template,
+                    offspring=b.offspring,
+                    chunk_size=b.chunk_size,
+                    more=b.more,
+                    joined=joined,
+                    left=left,
+                    in_flight=b.in_flight,
+                )
+                self.calls[self.handles[b.group].take.remote(request)] = b.group
+            if lost or not self.handles or self.dealer.should_answer(self.handles):
+                break
+            ready, _ = ray.wait(list(self.calls), num_returns=1)
+            for ref in ready:
+                key = self.calls.pop(ref)
+                try:
+                    report = ray.get(ref)
+                except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
+                    self.dealer.lose(key)
+                    gone = self.members.pop(key, ())
+                    self.handles.pop(key, None)
+                    lost.extend((w, f"lost its node dispatcher ({type(exc).__name__})") for w in gone)
+                    dead.append(key)
+                    continue
+                finished.extend(report.scores)
+                self.dealer.answered(key, (s.id for s in report.scores), report.returned)
+                lost.extend(report.lost)
+                requests += report.requests
+                play_s += report.play_s
+                if report.round_trip_s is not None:
+                    waits.append(report.round_trip_s)
+        returned = ()
+        if not self.handles:  # no dispatcher left to deal to: the driver deals them elsewhere
+            returned = tuple(self.dealer.pending)
+            self.dealer.pending.clear()
+        wait = sum(waits) / len(waits) if waits else None
+        return NodeReport(tuple(finished), returned, tuple(lost), requests, play_s, wait, tuple(dead))
+
+
+RelayActor = ray.remote(num_cpus=0, max_restarts=0)(Relay)

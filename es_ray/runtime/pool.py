@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import ray
 from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostError, RayActorError, RayTaskError
@@ -24,20 +24,23 @@ from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostE
 from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.play.numerics import mismatch_line
-from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, Score, Task, WorkerInfo
+from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, RelayBatch, RelayChild, Score, Task, WorkerInfo
 from es_ray.runtime import resources
-from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups
-from es_ray.runtime.node_dispatch import NodeDispatcher
+from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, relay_groups
+from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
 from es_ray.runtime.worker import NotAttached, Worker
 
 PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
+RELAY_FROM = 48  # and through relays from this many node dispatchers (es_ray.bench.model's predictions)
 
 
 def dispatch_mode(setting: str, members: int, theta: str = "driver") -> str:
     """Who deals a generation (`workers.dispatch`): "direct", the driver itself, one request a
     chunk; or "per_node", a dispatcher on each node (es_ray.runtime.node_dispatch), the driver
-    sending it batches. "auto" is per_node from PER_NODE_FROM members (es_ray.bench.scale), and
-    always with `workers.theta: node` (`theta`), whose θ_t the dispatchers hold."""
+    sending it batches, or "relayed", those batches going to relays that each deal to
+    `workers.dispatchers_per_relay` dispatchers. "auto" is per_node from PER_NODE_FROM members
+    (es_ray.bench.scale), and always with `workers.theta: node` (`theta`), whose θ_t the
+    dispatchers hold; it goes through relays from RELAY_FROM dispatchers (`_dispatch_by_node`)."""
     if setting == "auto":
         return "per_node" if members >= PER_NODE_FROM or theta == "node" else "direct"
     return setting
@@ -173,6 +176,8 @@ class WorkerPool:
         self.pings: dict = {}  # ping ref -> member index
         self.refs, self.starting, self.infos = None, [], []
         self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
+        self.relays: dict[tuple, object] = {}  # ("relay", node id, group) -> its Relay (relayed)
+        self.deals = 0  # calls of `dispatch`, so that a relay tells one dealing from the next
         self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
         self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
         self.pace = Pace()  # what an offspring plays and a round trip costs, for how many chunks a member holds
@@ -225,7 +230,8 @@ class WorkerPool:
         """Score `offspring` on `members` in chunks (`chunk_sizes`); see the module docstring.
         The tasks carry `policy_state_ref` (the policy state of this generation), `training` and
         `behaviour`. Dealt by the driver itself, or through node dispatchers (`dispatch_mode`)."""
-        if self.infos and dispatch_mode(self.config.workers.dispatch, len(members), self.theta) == "per_node":
+        self.deals += 1
+        if self.infos and dispatch_mode(self.config.workers.dispatch, len(members), self.theta) != "direct":
             return self._dispatch_by_node(
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
@@ -312,18 +318,20 @@ class WorkerPool:
         self.in_flight = depth
         calls: dict = {}  # ref of a take -> group
         results: dict[int, Score] = {}
-        grouped: list = [None, {}]  # (the membership they were made for, the groups)
+        grouped: list = [None, {}, None]  # (the membership they were made for, the groups, their relays)
+        setting, per_relay = self.config.workers.dispatch, self.config.workers.dispatchers_per_relay
 
         def deal() -> None:
             if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
                 available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
-                grouped[:] = [self.membership, dispatch_groups(available)]
-            for b in dealer.deal(grouped[1]):
-                dispatcher = self.dispatchers.get(b.group) or self._new_dispatcher(b.group)
-                have = self.node_members[b.group]
-                joined = tuple((w, self.members[w]) for w in b.members if w not in have)
-                gone = tuple(sorted(have - set(b.members)))
-                self.node_members[b.group] = set(b.members)
+                groups = dispatch_groups(available)
+                relayed = setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)
+                grouped[:] = [self.membership, groups, relay_groups(groups, per_relay) if relayed else None]
+            groups, relays = grouped[1], grouped[2]
+            targets = groups
+            if relays is not None:
+                targets = {r: [w for k in keys for w in groups[k]] for r, keys in relays.items()}
+            for b in dealer.deal(targets):
                 request = NodeBatch(
                     generation,
                     search_ref,
@@ -333,11 +341,17 @@ class WorkerPool:
                     behaviour,
                     b.chunk_size,
                     b.more,
-                    joined,
-                    gone,
-                    b.in_flight,
+                    in_flight=b.in_flight,
                 )
-                calls[dispatcher.take.remote(request)] = b.group
+                if relays is None:
+                    dispatcher, joined, gone = self._regroup(b.group, b.members)
+                    request = replace(request, joined=joined, left=gone)
+                    calls[dispatcher.take.remote(request)] = b.group
+                else:
+                    keys = relays[b.group]
+                    children = tuple(RelayChild(k, tuple(groups[k]), *self._regroup(k, groups[k])) for k in keys)
+                    relay = self.relays.get(b.group) or self._new_relay(b.group)
+                    calls[relay.take.remote(RelayBatch(request, children, self.deals))] = b.group
                 self.requests += 1
 
         deal()
@@ -353,11 +367,18 @@ class WorkerPool:
                     report = ray.get(ref)
                 except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
                     back = dealer.lose(key)
-                    self.dispatchers.pop(key, None)
-                    self.held.pop(key, None)
-                    for w in sorted(self.node_members.pop(key, set())):
-                        if self.available[w]:
-                            self.lost(w)
+                    if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
+                        self.relays.pop(key)
+                        for k in grouped[2].get(key, ()) if grouped[2] else ():
+                            if k in self.dispatchers:
+                                ray.kill(self.dispatchers[k])
+                            self._drop_dispatcher(k)
+                        self.say(
+                            f"the relay on node {key[1][:12]} died in generation {generation} "
+                            f"({type(exc).__name__}); its {len(back)} offspring are handed out again"
+                        )
+                        continue
+                    self._drop_dispatcher(key, lose_members=True)
                     self.say(
                         f"the dispatcher of node {key[0][:12]} died in generation {generation} "
                         f"({type(exc).__name__}); its {len(back)} offspring are handed out again, its workers restart"
@@ -370,20 +391,48 @@ class WorkerPool:
                 dealer.answered(key, (s.id for s in report.scores), report.returned)
                 self.pace.saw(len(report.scores), report.play_s, report.round_trip_s)
                 self.worker_requests += report.requests
+                for k in report.dead:  # a relay's dispatcher that died: its workers are in `lost`
+                    self._drop_dispatcher(k)
                 for w, why in report.lost:
-                    self.node_members[key].discard(w)
+                    for held in self.node_members.values():
+                        held.discard(w)
                     if self.available[w]:
                         self.lost(w)
                         self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
             deal()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
+    def _regroup(self, key: tuple[str, int], group: Sequence[int]) -> tuple:
+        """The dispatcher of group `key` (made if none), and the members that joined it and left
+        it since it was last told: it holds `group` from now on."""
+        dispatcher = self.dispatchers.get(key) or self._new_dispatcher(key)
+        have = self.node_members[key]
+        joined = tuple((w, self.members[w]) for w in group if w not in have)
+        gone = tuple(sorted(have - set(group)))
+        self.node_members[key] = set(group)
+        return dispatcher, joined, gone
+
+    def _drop_dispatcher(self, key: tuple, lose_members: bool = False) -> None:
+        """Forget the dispatcher of `key` (it died); with `lose_members`, its workers restart."""
+        self.dispatchers.pop(key, None)
+        self.held.pop(key, None)
+        for w in sorted(self.node_members.pop(key, set())):
+            if lose_members and self.available[w]:
+                self.lost(w)
+
+    def _new_relay(self, key: tuple):
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        on_node = NodeAffinitySchedulingStrategy(key[1], soft=False)  # its first dispatcher's node
+        self.relays[key] = RelayActor.options(scheduling_strategy=on_node).remote()
+        return self.relays[key]
+
     def _new_dispatcher(self, key: tuple[str, int]):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
         on_node = NodeAffinitySchedulingStrategy(key[0], soft=False)
-        dispatcher = NodeDispatcher.options(scheduling_strategy=on_node).remote(self.config.workers.timeout_s)
+        dispatcher = NodeDispatcherActor.options(scheduling_strategy=on_node).remote(self.config.workers.timeout_s)
         self.dispatchers[key] = dispatcher
         self.node_members[key] = set()
         if self.theta == "node":  # before its first batch: an actor runs one caller's calls in order
@@ -516,9 +565,9 @@ class WorkerPool:
         self._end_dispatchers()
 
     def _end_dispatchers(self) -> None:
-        for d in self.dispatchers.values():
+        for d in [*self.dispatchers.values(), *self.relays.values()]:
             ray.kill(d)
-        self.dispatchers, self.node_members, self.held = {}, {}, {}
+        self.dispatchers, self.node_members, self.held, self.relays = {}, {}, {}, {}
 
     def release(self) -> list:
         """End the run keeping the members for another (es_ray.runtime.kept): (cpus, Worker)
