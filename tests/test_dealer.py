@@ -120,3 +120,26 @@ def test_a_second_chunk_in_flight_only_where_the_round_trip_matters():
     # the model decides as the pool would, once it has seen such episodes
     assert steady_in_flight(np.full(10, 0.033), Costs(latency_s=0.001, send_s=0.0005, receive_s=0.0005)) == 2
     assert steady_in_flight(np.full(10, 0.74), Costs(latency_s=0.001, send_s=0.0005, receive_s=0.0005)) == 1
+
+
+def test_a_dispatcher_keeps_its_relay_and_a_group_made_again_hands_its_offspring_back():
+    from collections import deque
+
+    from es_ray.runtime.dealing import NodeDealer, keep_relays, relay_groups
+
+    groups = {("a", 0): [0, 1], ("b", 0): [2, 3], ("c", 0): [4, 5], ("d", 0): [6, 7]}
+    relays = relay_groups(groups, 2)
+    assert relays == {("relay", "a", 0): [("a", 0), ("b", 0)], ("relay", "c", 0): [("c", 0), ("d", 0)]}
+    # node a is gone and node c has a second group: b stays with its relay (consecutive groups
+    # would have moved it), c's new group joins c's relay
+    again = {("b", 0): [2, 3], ("c", 0): [4], ("c", 1): [5], ("d", 0): [6, 7]}
+    assert keep_relays(relays, again) == {
+        ("relay", "a", 0): [("b", 0)],
+        ("relay", "c", 0): [("c", 0), ("c", 1), ("d", 0)],
+    }
+    dealer = NodeDealer(deque(range(8)), chunk_size=1, in_flight=1)
+    first = {b.group: b.offspring for b in dealer.deal({"x": [0, 1], "y": [2, 3]})}
+    assert first == {"x": (0, 1, 2, 3), "y": (4, 5, 6, 7)}
+    dealer.answered("x", [0, 1])  # x answered, holding 2 and 3 still
+    # x is not among the groups any more (made again): what it held comes back to be dealt
+    assert [(b.group, b.offspring) for b in dealer.deal({"z": [0, 1]})] == [("z", (2, 3))]

@@ -90,6 +90,19 @@ def relay_groups(groups: dict[tuple, list[int]], per_relay: int) -> dict[tuple, 
     return {("relay", *keys[i]): keys[i : i + per_relay] for i in range(0, len(keys), per_relay)}
 
 
+def keep_relays(relays: dict[tuple, list[tuple]], groups: dict[tuple, list[int]]) -> dict[tuple, list[tuple]]:
+    """`relays` for the node dispatchers' groups made again (`groups`): each group that was
+    there keeps its relay (a dispatcher answers only the relay that sent it its batch), a group
+    that is gone leaves it, a new one joins a relay of its node or gets one of its own."""
+    relay_of = {k: r for r, keys in relays.items() for k in keys}
+    kept: dict[tuple, list[tuple]] = {}
+    for key in groups:
+        r = relay_of.get(key) or next((relay_of[k] for k in relay_of if k[0] == key[0]), ("relay", *key))
+        relay_of[key] = r
+        kept.setdefault(r, []).append(key)
+    return kept
+
+
 def in_flight(play_s: float | None, round_trip_s: float | None) -> int:
     """Chunks a member holds at once: IN_FLIGHT_PER_WORKER while a chunk plays in under
     PREFETCH_BELOW round trips (there a member that waited a round trip for each chunk would
@@ -235,6 +248,8 @@ class NodeDealer:
     busy: set = field(default_factory=set)  # groups with a call open
 
     def deal(self, groups: dict[Hashable, Sequence]) -> list[Batch]:
+        for key in [k for k, held in self.held.items() if held and k not in groups and k not in self.busy]:
+            self.lose(key)  # a group made again without this one (a member came or went): its offspring come back
         total, left = sum(map(len, groups.values())), len(self.pending)
         # chunks as the direct dealing would cut them now (factoring), whichever group takes them
         chunk = self.chunk_size if self.chunk_size is not None else max(1, -(-left // (4 * max(total, 1))))

@@ -26,7 +26,7 @@ from es_ray.errors import RunError
 from es_ray.play.numerics import mismatch_line
 from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, RelayBatch, RelayChild, Score, Task, WorkerInfo
 from es_ray.runtime import resources
-from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, relay_groups
+from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, keep_relays, relay_groups
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
 from es_ray.runtime.worker import NotAttached, Worker
 
@@ -325,8 +325,12 @@ class WorkerPool:
             if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
                 available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
                 groups = dispatch_groups(available)
-                relayed = setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)
-                grouped[:] = [self.membership, groups, relay_groups(groups, per_relay) if relayed else None]
+                relays = grouped[2]
+                if relays is None and (setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)):
+                    relays = relay_groups(groups, per_relay)
+                elif relays is not None:  # a dispatcher keeps its relay for the whole dealing
+                    relays = keep_relays(relays, groups)
+                grouped[:] = [self.membership, groups, relays]
             groups, relays = grouped[1], grouped[2]
             targets = groups
             if relays is not None:
