@@ -116,6 +116,15 @@ def test_relays_cut_the_drivers_requests_and_still_deal_every_offspring_once():
     assert relayed.driver_requests * 5 < flat.driver_requests
     # the driver's 100 first batches, one after the other, no longer hold back the last nodes
     assert relayed.wall_s < flat.wall_s - 0.1
+    # θ_t through the relays: each relay's node fetches it from the driver's, the others from
+    # their relay's. 23 nodes of 72 one after the other from the driver's: the last has it after
+    # 23 fetches; 111 dispatchers under 12 relays (of 10): the last after 12 (relay 11's node at
+    # 11, the other node under it one later)
+    fetch = Costs(fetch_s=0.05)
+    flat = simulate_detail(d, 1600, 72, "per_node", None, fetch, in_flight=1)
+    relayed = simulate_detail(d, 1600, 72, "relayed", None, fetch, in_flight=1, relay=10)
+    assert flat.timeline["first_start_max_s"] == pytest.approx(23 * 0.05)
+    assert relayed.timeline["first_start_max_s"] == pytest.approx(12 * 0.05)
     # with every cost zero a relay deals as the driver would: about the same makespan
     zero = [simulate(d, 1600, 16, mode, None, Costs(), 1) for mode in ("per_node", "relayed")]
     assert zero[1] == pytest.approx(zero[0], rel=0.05)

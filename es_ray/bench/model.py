@@ -86,6 +86,8 @@ class _Generation:
         # the node dispatchers' groups, as the pool forms them
         self.groups = list(dispatch_groups([(w, str(self.node_of[w])) for w in range(workers)]).values())
         self.fetched = [(k + 1) * costs.fetch_s for k in range(len(self.nodes))]  # θ_t on node k from then
+        if relay:  # θ_t goes through the relays: each relay's node from the driver's, the others from their relay's
+            self.fetched = self._fetched_through_relays(relay, costs.fetch_s)
         self.worker_free = [0.0] * workers
         self.events: list = []
         self.seq = itertools.count()
@@ -93,6 +95,21 @@ class _Generation:
         self.fixed_s = costs.fixed_s + costs.per_offspring_s * len(self.d)
         self.driver_busy_s = self.fixed_s
         self.cpus = [0.0] * costs.sender_cpus if costs.sender_cpus else None
+
+    def _fetched_through_relays(self, relay: int, fetch_s: float) -> list[float]:
+        """When θ_t is on each node when it goes through relays (es_ray.runtime.node_dispatch.Relay
+        puts the copy it fetched for its dispatchers): the relays' nodes fetch from the driver's
+        one after the other, every other node from its relay's node, one after the other there."""
+        node_of_group = [self.node_of[ws[0]] for ws in self.groups]
+        relays = [node_of_group[i : i + relay] for i in range(0, len(node_of_group), relay)]
+        fetched = [float("inf")] * len(self.nodes)
+        for j, nodes in enumerate(relays):
+            fetched[nodes[0]] = min(fetched[nodes[0]], (j + 1) * fetch_s)
+        for nodes in relays:
+            rest = [n for n in dict.fromkeys(nodes[1:]) if n != nodes[0]]
+            for i, n in enumerate(rest):
+                fetched[n] = min(fetched[n], fetched[nodes[0]] + (i + 1) * fetch_s)
+        return fetched
 
     def cpu(self, ready: float, cost: float) -> float:
         """A sender's step of `cost` CPU-seconds, ready at `ready`: when it is done. With shared

@@ -184,7 +184,9 @@ class Relay:
     (es_ray.runtime.dealing.NodeDealer) exactly as the driver deals to node dispatchers, and
     answers the driver as a node dispatcher does (`NodeReport`): once nothing is pending here
     while one of its dispatchers waits for work and the driver has more, or once everything is
-    scored. So the driver's requests grow with the relays, not with the nodes. Its dispatchers'
+    scored. So the driver's requests grow with the relays, not with the nodes; and θ_t (with
+    `workers.theta: driver`) is fetched by the relay's node from the driver's and by its
+    dispatchers' nodes from the relay's, a tree instead of every node from the driver's. Its dispatchers'
     calls may outlive a `take` (their answers come in during the next); a dispatcher that dies
     hands its offspring back here, its workers go into the answer as lost and its key into
     `dead`. One `take` at a time, as a node dispatcher."""
@@ -197,12 +199,19 @@ class Relay:
         self.deal_id = None
         self.calls: dict = {}  # ref of a child's take -> child key
         self.template: NodeBatch | None = None
+        self.search_ref = None  # this dealing's θ_t, put on this node for the dispatchers' nodes
 
     def take(self, relay: RelayBatch) -> NodeReport:
         batch = relay.batch
         if relay.deal != self.deal_id:  # a new dealing: nothing of the last one is open (it ended scored)
             self.deal_id, self.calls = relay.deal, {}
             self.dealer = NodeDealer(deque(), batch.chunk_size, batch.in_flight, ident=lambda o: o.id)
+            if isinstance(batch.search, ray.ObjectRef):  # θ_t put by the driver (workers.theta: driver):
+                # its dispatchers' nodes fetch it from here, not every node from the driver's
+                self.search_ref = None  # the last dealing's goes first
+                self.search_ref = ray.put(ray.get(batch.search))
+        if isinstance(batch.search, ray.ObjectRef):
+            batch = replace(batch, search=self.search_ref)
         for child in relay.children:
             self.handles[child.key], self.members[child.key] = child.handle, child.members
             joined, left = self.changes.get(child.key, ((), ()))
