@@ -811,7 +811,7 @@ def plot(out: dict, results: Sequence[dict], path: str) -> None:
         xs, [osdi_2018_efficiency(x) for x in xs], color="grey", ls=":", label="Ray ES, OSDI 2018 (1.6× a doubling)"
     )
     style = {
-        "direct": ("tab:red", "o", "driver deals (before)"),
+        "direct": ("tab:red", "o", "driver deals"),
         "per_node": ("tab:blue", "s", "node dispatchers"),
         "relayed": ("tab:green", "^", "relays over node dispatchers"),
     }
