@@ -1,7 +1,7 @@
 """How a generation's offspring are dealt: one dealer, as plain state machines (no Ray).
 
 Everything that deals drives these objects and only sends what they answer: the pool's own
-loop (es_ray.runtime.pool, `workers.dispatch: direct`), each node dispatcher's
+loop (es_ray.runtime.pool, `workers.dispatch: direct`), each node dispatcher's and relay's
 (es_ray.runtime.node_dispatch) and the scale model's simulation (es_ray.bench.model).
 
 - `Dealer` deals chunks of items to members (workers): it is told what to deal (`add`), that
@@ -9,7 +9,9 @@ loop (es_ray.runtime.pool, `workers.dispatch: direct`), each node dispatcher's
   goes to which member (`deal`). Dealing is greedy list scheduling: whichever member is free
   first takes the next chunk, in offspring order.
 - `NodeDealer` deals batches of offspring to node groups (the driver's side of
-  `workers.dispatch: per_node`): told that a group answered (`answered`) or is gone (`lose`),
+  `workers.dispatch: per_node`, and with `relayed` both the driver's to its relays and each
+  relay's to its dispatchers: `relay_groups`, `keep_relays`): told that a group answered
+  (`answered`) or is gone (`lose`),
   it answers which batch goes to which group (`deal`). A batch fills two places a worker while
   much is left (so that a node asks the driver a few times a generation, not once an
   episode); the node's dispatcher deals it greedily to its own workers with its own `Dealer`.
@@ -18,7 +20,7 @@ loop (es_ray.runtime.pool, `workers.dispatch: direct`), each node dispatcher's
   before anyone knows how long the first will play: with λ = 2W it deals the whole generation
   at the start and the generation lasts as long as its worst *pair* of episodes (late Pong:
   half the greedy rate). So a member holds a second chunk only where the round trip matters,
-  when a chunk plays in under PREFETCH_BELOW round trips (es_ray.bench.model measures both).
+  when a chunk plays in under PREFETCH_BELOW round trips (the pool measures both as it deals).
 
 Which member plays an offspring never changes its score (a pure function of θ_t and its seed),
 and the scores are indexed by offspring, never by arrival: θ does not depend on any of this.
