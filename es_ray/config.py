@@ -101,6 +101,7 @@ def key(default: Any, doc: str, check: Range | OneOf | Each | None = None) -> An
 RESETS = ("snapshot", "reload")
 ACTIVATIONS = ("tanh", "relu", "elu")
 BACKENDS = ("numpy", "torch")
+DISPATCHERS_PER_RELAY = 16  # workers.dispatchers_per_relay's default
 DISPATCH = ("auto", "direct", "per_node", "relayed")  # workers.dispatch (es_ray.runtime.pool.dispatch_mode)
 NOISE_SOURCES = ("table", "counter")  # noise.source (es_ray.optimizers.noise, es_ray.optimizers.counter_noise)
 THETA_HOMES = ("driver", "node")  # workers.theta (es_ray.optimizers.replica, es_ray.runtime.node_dispatch)
@@ -306,7 +307,7 @@ class WorkersConfig:
         OneOf(DISPATCH),
     )
     dispatchers_per_relay: int = key(
-        16,
+        DISPATCHERS_PER_RELAY,
         "with workers.dispatch: relayed (or auto from 48 dispatchers): the node dispatchers each relay deals to",
         Range(2, allowed="an integer >= 2", problem="{} is below 2"),
     )
@@ -698,6 +699,12 @@ def validate(c: Config) -> None:
         f"K = {w.lockstep} slots share θ_t's weights, which needs optimizer.noise: lowrank "
         f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
         "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
+    )
+    _check(
+        w.dispatchers_per_relay == DISPATCHERS_PER_RELAY or w.dispatch in ("relayed", "auto"),
+        "workers.dispatchers_per_relay",
+        f"{w.dispatchers_per_relay} with workers.dispatch: {w.dispatch}, which deals through no relays",
+        f"{DISPATCHERS_PER_RELAY} (the default), or workers.dispatch: relayed or auto",
     )
     if w.theta == "node":
         replicable = STRATEGIES.get(c.optimizer.name).replicable()

@@ -404,3 +404,15 @@ def test_each_declared_constraint_is_checked_with_its_keys_error_line():
         if isinstance(check, OneOf):
             for choice in check.choices:  # and each allowed value passes its check
                 assert check.holds(choice)
+
+
+@pytest.mark.unit
+def test_dispatchers_per_relay_is_refused_where_no_relays_deal():
+    assert (
+        load_config(None, ["workers.dispatch=relayed", "workers.dispatchers_per_relay=4"]).workers.dispatchers_per_relay
+        == 4
+    )
+    load_config(None, ["workers.dispatch=auto", "workers.dispatchers_per_relay=4"])
+    for dispatch in ("direct", "per_node"):
+        with pytest.raises(ConfigError, match="workers.dispatchers_per_relay"):
+            load_config(None, [f"workers.dispatch={dispatch}", "workers.dispatchers_per_relay=4"])

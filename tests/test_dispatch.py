@@ -318,7 +318,7 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
         "optimizer.sigma": 0.1,
         "workers.num": 10,
         "workers.dispatch": dispatch,
-        "workers.dispatchers_per_relay": 2,
+        **({"workers.dispatchers_per_relay": 2} if dispatch == "relayed" else {}),
         "workers.theta": theta,
         "eval.episodes": 0,
         "noise.size": 100_000,
@@ -326,8 +326,9 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
         "stop.generations": 6,
         "stop.eval_return": None,
     }
+    one_worker = {k: v for k, v in sets.items() if k != "workers.dispatchers_per_relay"}
     clean = _run(
-        {**sets, "workers.dispatch": "direct", "workers.num": 1, "workers.theta": "driver"}, tmp_path / "clean"
+        {**one_worker, "workers.dispatch": "direct", "workers.num": 1, "workers.theta": "driver"}, tmp_path / "clean"
     )
     cluster, nodes = _four_nodes(cpus=3)
     events: list[str] = []

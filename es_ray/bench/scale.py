@@ -234,7 +234,7 @@ def measure(
         "optimizer.sigma": 0.1,
         "workers.num": workers,
         "workers.dispatch": dispatch,
-        "workers.dispatchers_per_relay": per_relay,
+        **({"workers.dispatchers_per_relay": per_relay} if dispatch in ("relayed", "auto") else {}),
         "eval.episodes": 0,
         "noise.size": 1_000_000,
         "checkpoint.every": None,
