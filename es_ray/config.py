@@ -281,7 +281,7 @@ class WorkersConfig:
         Range(1, allowed="an integer >= 1, or null for one per CPU", problem="{} workers"),
     )
     chunk_size: int | None = key(
-        None, "per request; None = decreasing (pool.chunk_sizes), or a worker's share in lockstep", AT_LEAST_1_OR_NULL
+        None, "per request; None = decreasing (dealing.chunk_sizes), or a worker's share in lockstep", AT_LEAST_1_OR_NULL
     )
     timeout_s: float | None = key(
         None,

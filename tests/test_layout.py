@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import re
-import warnings
 from pathlib import Path
 
 import grimp
@@ -116,13 +115,9 @@ def test_generated_config_reference_names_every_key():
 def test_documented_imports_keep_working():
     from es_ray.optimizers import SNES, CanonicalES, NoiseTable, OpenAIES, SepCMAES, make_table, noise  # noqa: F401
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        import es_ray.noise as moved
-
-        importlib.reload(moved)
-    assert moved.NoiseTable is noise.NoiseTable and moved.make_table is noise.make_table
-    assert any(issubclass(w.category, DeprecationWarning) and "es_ray.optimizers" in str(w.message) for w in caught)
+    assert NoiseTable is noise.NoiseTable and make_table is noise.make_table
+    with pytest.raises(ModuleNotFoundError):  # the 0.2 alias, removed in 0.4 as it promised
+        importlib.import_module("es_ray.noise")
 
 
 @pytest.mark.unit
@@ -221,10 +216,8 @@ def test_docs_pages_name_no_module_that_does_not_exist(doc_page):
         if "your_" in path:  # a how-to's placeholder
             continue
         assert (ROOT / path).is_file(), f"{doc_page.name}: {path}"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # es_ray.noise, the moved module
-        for dotted in sorted(set(re.findall(r"\b(es_ray(?:\.[A-Za-z_]+)+)", text))):
-            assert "your_" in dotted or dotted in groups or _resolves(dotted), f"{doc_page.name}: {dotted}"
+    for dotted in sorted(set(re.findall(r"\b(es_ray(?:\.[A-Za-z_]+)+)", text))):
+        assert "your_" in dotted or dotted in groups or _resolves(dotted), f"{doc_page.name}: {dotted}"
 
 
 @pytest.mark.unit

@@ -2,7 +2,7 @@
 
 At batch 1 a small network is all call overhead in torch (~10 op dispatches per layer); its
 numpy forward is one BLAS product and one elementwise call per layer, several times faster
-(`python -m es_ray.bench --parts mujoco`), and a worker that plays it never imports torch
+(`python -m es_ray.bench --parts g`), and a worker that plays it never imports torch
 (seconds of CPU per process). `policy.backend: torch` plays the MLP through torch.nn layers
 instead (es_ray.policies.torch_policy.TorchMLPPolicy), as es_ray 0.2 did: its outputs differ from
 these in the last bits, so a run saved by 0.2 resumes with it (es_ray.config.upgrade_saved).
