@@ -95,5 +95,6 @@ llm:                     # a language model to fine-tune on a text task instead 
   max_new_tokens: 32     # greedy decoding stops after this many tokens or at the end-of-text token
 run:
   max_restarts: 2        # the driver actor's process dies (SIGKILL, OOM, its node lost): restart it from the newest checkpoint this often
+  tensorboard: null      # TensorBoard scalars beside metrics.jsonl: true, false, or null = when tensorboardX (the [analysis] extra) is installed
 ray:
   runtime_env: {}        # Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node

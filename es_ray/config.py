@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from es_ray.errors import ConfigError
+from es_ray.extras import require
 from es_ray.registry import (
     ATARI_PIPELINES,
     OBJECTIVES,
@@ -246,6 +247,11 @@ class RunConfig:
         "the driver actor's process dies: restart it from the newest checkpoint this often",
         Range(0, allowed="an integer >= 0", problem="{} is negative"),
     )
+    tensorboard: bool | None = key(
+        None,
+        "TensorBoard scalars beside metrics.jsonl: true, false, or null = when tensorboardX "
+        "(the [analysis] extra) is installed",
+    )
 
 
 @dataclass(frozen=True)
@@ -281,7 +287,9 @@ class WorkersConfig:
         Range(1, allowed="an integer >= 1, or null for one per CPU", problem="{} workers"),
     )
     chunk_size: int | None = key(
-        None, "per request; None = decreasing (dealing.chunk_sizes), or a worker's share in lockstep", AT_LEAST_1_OR_NULL
+        None,
+        "per request; None = decreasing (dealing.chunk_sizes), or a worker's share in lockstep",
+        AT_LEAST_1_OR_NULL,
     )
     timeout_s: float | None = key(
         None,
@@ -763,6 +771,8 @@ def validate(c: Config) -> None:
             )
         else:
             _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
+    if c.run.tensorboard:
+        require("analysis", "run.tensorboard", "true (TensorBoard scalars)")
     s = c.stop
     _check(
         any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),

@@ -11,6 +11,7 @@ import gymnasium as gym
 
 from es_ray.config import EnvConfig
 from es_ray.errors import ConfigError
+from es_ray.extras import require
 from es_ray.registry import ATARI_PIPELINES
 
 
@@ -18,7 +19,8 @@ def is_atari(env_id: str) -> bool:
     return env_id.startswith("ALE/")
 
 
-def _register_ale() -> None:
+def _register_ale(env_id: str) -> None:
+    require("atari", "env.id", repr(env_id))
     import ale_py  # the ROMs ship inside ale-py
 
     ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner from every worker
@@ -39,6 +41,7 @@ def _mujoco_warning(message: str) -> None:
 def _quiet_mujoco(env_id: str) -> None:
     entry = getattr(gym.envs.registry.get(env_id), "entry_point", "")
     if isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco"):
+        require("mujoco", "env.id", repr(env_id))
         import mujoco
 
         mujoco.set_mju_user_warning(_mujoco_warning)
@@ -46,7 +49,7 @@ def _quiet_mujoco(env_id: str) -> None:
 
 def _register(env_id: str) -> None:
     if is_atari(env_id):
-        _register_ale()
+        _register_ale(env_id)
     elif env_id in gym.envs.registry:
         _quiet_mujoco(env_id)
     elif env_id.startswith("es_ray/"):

@@ -9,6 +9,7 @@ import numpy as np
 
 from es_ray.config import Config, ConfigError
 from es_ray.envs.make import check_env, make_env
+from es_ray.extras import require
 from es_ray.play.objective import ObjectiveEvaluator, ObjectiveParams, theta0_of
 from es_ray.play.protocol import PolicyFacts
 from es_ray.registry import POLICIES, TASKS
@@ -86,11 +87,7 @@ def check_language_model(config: Config) -> None:
     """`llm.model` can be loaded where the run starts: transformers is installed, and a local
     directory holds a saved model (a hub id is resolved by the workers, from their cache or the
     hub); the task's class takes `llm.task_kwargs`."""
-    from es_ray.policies.causal_lm import transformers_missing
-
-    missing = transformers_missing()
-    if missing:
-        raise ConfigError("llm.model", missing, "es_ray installed with its [llm] extra")
+    require("llm", "llm.model", repr(config.llm.model))
     model = config.llm.model
     looks_local = model.startswith((".", "/", "~")) or Path(model).exists()
     if looks_local and not (Path(model).expanduser() / "config.json").is_file():

@@ -28,15 +28,6 @@ def _quiet_transformers() -> None:
     hf_logging.disable_progress_bar()
 
 
-def transformers_missing() -> str | None:
-    """Why `llm.model` cannot be used here (transformers not installed), or None."""
-    import importlib.util
-
-    if importlib.util.find_spec("transformers") is None:
-        return "transformers is not installed: pip install 'es_ray[llm]'"
-    return None
-
-
 class CausalLM:
     """The model and its tokenizer, loaded once; `buffer` (float32, d) holds θ of the
     parameters in `model.parameters()` order (tied weights once), `param_shapes` their shapes."""

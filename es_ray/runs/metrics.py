@@ -1,22 +1,28 @@
-"""A run's log of committed generations: one row each in `metrics.jsonl` and the same numbers
-as TensorBoard scalars beside it."""
+"""A run's log of committed generations: one row each in `metrics.jsonl` and, where
+`run.tensorboard` asks for them, the same numbers as TensorBoard scalars beside it."""
 
 from __future__ import annotations
+
+import importlib.util
 
 from es_ray.runs.rundir import RunDir
 from es_ray.runs.tensorboard import ScalarLog
 
 
 class MetricsLog:
-    def __init__(self, run: RunDir):
-        self.run, self.scalars = run, ScalarLog(run.path)
+    def __init__(self, run: RunDir, tensorboard: bool | None = None):
+        """`tensorboard`: run.tensorboard (None: when tensorboardX, the [analysis] extra, is there)."""
+        write_scalars = importlib.util.find_spec("tensorboardX") is not None if tensorboard is None else tensorboard
+        self.run, self.scalars = run, ScalarLog(run.path) if write_scalars else None
 
     def add(self, row: dict) -> None:
         self.run.append_metrics(row)
-        self.scalars.add(row)
+        if self.scalars is not None:
+            self.scalars.add(row)
 
     def close(self) -> None:
-        self.scalars.close()
+        if self.scalars is not None:
+            self.scalars.close()
 
 
 def format_row(m: dict) -> str:

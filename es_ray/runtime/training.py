@@ -122,7 +122,7 @@ class Training:
         self.budget = Budget(config.stop, config.checkpoint)
         mark_done = bool(self.start_point and self.start_point.mark_done)
         self.checkpoints = CheckpointWriter(run_dir, config.checkpoint, self.budget, mark_done)
-        self.metrics = MetricsLog(self.run)
+        self.metrics = MetricsLog(self.run, config.run.tensorboard)
 
         self.started = False  # the workers start in the background: on a cluster they may wait for CPUs
         self.resumed_generation = counters.generation if self.start_point is not None else None
