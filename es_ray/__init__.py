@@ -4,7 +4,9 @@ Hutter (IJCAI 2018), and the strategies that followed them.
 The package is layered; a module imports only from its own layer or below (checked by
 `lint-imports`, configured in pyproject.toml):
 
-    run, evaluate, tune, compare, plot, bench   the commands (python -m es_ray.<command>)
+    run, evaluate, tune, compare, plot          the commands' python -m forms (python -m es_ray.run)
+    commands                                    the es-ray command: train, evaluate, tune, compare, plot, bench
+    bench                                       the benchmark (es-ray bench)
     api                                         the Python API: train, evaluate, load_policy
     cli                                         what the commands share: one-line errors
     runtime | analysis                          all Ray code | reading results
@@ -14,6 +16,7 @@ The package is layered; a module imports only from its own layer or below (check
     envs | optimizers | objectives              environments | strategies, noise table | black boxes
     config                                      YAML into frozen dataclasses
     registry                                    every plug-in by name
+    extras                                      the install's extras, and the line naming a missing one
     errors | seeding                            the error of bad input | random streams
 """
 
@@ -33,6 +36,7 @@ __all__ = [
 
 _API = {
     "train": "es_ray.api",
+    "evaluate": "es_ray.api",
     "load_policy": "es_ray.api",
     "Run": "es_ray.api",
     "TrainedPolicy": "es_ray.api",
@@ -44,11 +48,9 @@ _API = {
 
 def __getattr__(name: str):
     """The Python API, imported on first use (so that `import es_ray` does not import Ray and
-    torch). `es_ray.evaluate` is the command's module, which is callable as the API's evaluate."""
+    torch)."""
     import importlib
 
-    if name == "evaluate":
-        return importlib.import_module("es_ray.evaluate")
     if name in _API:
         return getattr(importlib.import_module(_API[name]), name)
     raise AttributeError(f"module 'es_ray' has no attribute {name!r}")

@@ -108,3 +108,15 @@ def list_schedule_makespan(durations: Sequence[float], chunks: Sequence[int], wo
         end = max(end, t)
         fill(t)
     return end
+
+
+def es_ray_script() -> list[str]:
+    """The installed `es-ray` console script: beside this Python (a virtual environment's
+    bin/), or on PATH."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).with_name("es-ray")
+    found = str(beside) if beside.is_file() else shutil.which("es-ray")
+    assert found, "the es-ray console script is not installed (pip install -e .)"
+    return [found]

@@ -255,7 +255,7 @@ def test_tune_trial_larger_than_this_machine_is_an_error(ray_tmpdir):
 
 @pytest.mark.unit
 def test_paper_mu_sweep_file():
-    from es_ray.tune import parse_args, read_sweep
+    from es_ray.commands.tune import parse_args, read_sweep
 
     base, sets, grid, samples = read_sweep(parse_args(["--config", str(ROOT / "configs/tune/paper_mu.yaml")]))
     assert grid == {"optimizer.mu": [10, 20, 50, 100, 200, 400]} and samples == 3

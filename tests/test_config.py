@@ -270,7 +270,7 @@ def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
 def test_driver_start_failure_says_why_in_one_line():
     """`python -m es_ray.run` reports a driver that could not start by Ray's reason, without the
     header and id fields of Ray's message; a constructor that raised by its own exception."""
-    from es_ray.run import actor_error_reason
+    from es_ray.commands.train import actor_error_reason
 
     system = (
         "The actor died unexpectedly before finishing this task.\n\tclass_name: Driver\n\tactor_id: ab12\n\tpid: 3\n"
@@ -353,7 +353,7 @@ def test_switching_strategy_on_the_command_line_drops_the_files_keys_with_a_note
 def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
     """A trial's config comes from the base mapping with its grid values over it: a value that
     switches optimizer.name drops the base file's keys the strategy does not take (mu, csa, …)."""
-    from es_ray import tune
+    from es_ray.commands import tune
 
     base = tune.resolved_base(str(ROOT / "configs/cartpole.yaml"), ["stop.generations=3"])
     assert "mu" in base["optimizer"]

@@ -12,6 +12,8 @@ import grimp
 import pytest
 import yaml
 
+from tests.helpers import es_ray_script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -155,12 +157,11 @@ def test_readme_plugins_file_trains_through_the_commands_it_shows(ray_local, tmp
     --runtime-env, as on a cluster)."""
     import shlex
     import subprocess
-    import sys
 
     (tmp_path / "my_plugins.py").write_text(_readme_block("# my_plugins.py\n"))
     text = (ROOT / "README.md").read_text()
     commands = re.findall(
-        r"^(python -m es_ray\.run --set optimizer\.name=my_plugins.*?)(?<!\\)$",
+        r"^(es-ray train --set optimizer\.name=my_plugins.*?)(?<!\\)$",
         text.replace("\\\n    ", ""),
         flags=re.M,
     )
@@ -174,11 +175,11 @@ def test_readme_plugins_file_trains_through_the_commands_it_shows(ray_local, tmp
         str(tmp_path / "runtime_env.yaml"),
     ]
     for k, command in enumerate(commands):
-        args = shlex.split(command)[3:] + ["--set", "noise.size=1000000", "--set", "stop.generations=20"]
+        args = shlex.split(command)[2:] + ["--set", "noise.size=1000000", "--set", "stop.generations=20"]
         args += ["--set", "workers.num=1", "--set", "eval.num_cpus=0", "--out", str(tmp_path / f"run{k}")]
         args += joined if k == 1 else []
         proc = subprocess.run(
-            [sys.executable, "-m", "es_ray.run", *args],
+            [*es_ray_script(), "train", *args],
             capture_output=True,
             text=True,
             env=env,
@@ -189,19 +190,20 @@ def test_readme_plugins_file_trains_through_the_commands_it_shows(ray_local, tmp
 
 
 def _resolves(dotted: str) -> bool:
-    """`es_ray.a.b.Name` is a module, or an attribute path inside the longest module prefix."""
+    """`es_ray.a.b.Name` is an attribute path from the package, importing a module only where
+    no attribute has the name (so that `es_ray.evaluate`, the API's function, is not replaced by
+    the module of its `python -m` command)."""
     parts = dotted.split(".")
-    for n in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:n]))
-        except ImportError:
+    obj = importlib.import_module(parts[0])
+    for n in range(1, len(parts)):
+        if hasattr(obj, parts[n]):
+            obj = getattr(obj, parts[n])
             continue
-        for attribute in parts[n:]:
-            if not hasattr(obj, attribute):
-                return False
-            obj = getattr(obj, attribute)
-        return True
-    return False
+        try:
+            obj = importlib.import_module(".".join(parts[: n + 1]))
+        except ImportError:
+            return False
+    return True
 
 
 @pytest.mark.unit

@@ -523,7 +523,7 @@ def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(ray_local, tmp_
 
 
 def test_evaluate_30_episodes(kept_actors, tmp_path, ray_tmpdir):
-    from es_ray import evaluate
+    from es_ray.commands import evaluate
 
     a, b = tmp_path / "a", tmp_path / "b"
     train(cartpole("stop.generations=2"), a, **QUIET, actors=kept_actors)
@@ -578,7 +578,7 @@ def write_eval(path, returns):
 def test_compare_prints_table_with_p_values(tmp_path, capsys):
     from scipy.stats import mannwhitneyu
 
-    from es_ray import compare
+    from es_ray.commands import compare
 
     rng = np.random.default_rng(0)
     a = rng.normal(10, 2, 30)
@@ -597,7 +597,7 @@ def test_compare_prints_table_with_p_values(tmp_path, capsys):
 
 @pytest.mark.unit
 def test_compare_bad_input(tmp_path, capsys):
-    from es_ray import compare
+    from es_ray.commands import compare
 
     (tmp_path / "x.json").write_text("[]")
     assert compare.main([str(tmp_path / "x.json"), str(tmp_path / "x.json")]) == 2
@@ -644,7 +644,7 @@ def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
 
     from scipy.stats import trim_mean
 
-    from es_ray import compare
+    from es_ray.commands import compare
 
     files, randoms = write_suite(tmp_path)
     assert compare.main(suite_args(files, randoms) + ["--reps", "2000", "--reps-improvement", "200"]) == 0
@@ -689,7 +689,7 @@ def test_compare_aggregates_runs_and_games_with_rliable(tmp_path, capsys):
 
 @pytest.mark.unit
 def test_compare_aggregate_bad_input(tmp_path, capsys):
-    from es_ray import compare
+    from es_ray.commands import compare
 
     files, randoms = write_suite(tmp_path)
     cases = [
@@ -708,7 +708,7 @@ def test_compare_aggregate_bad_input(tmp_path, capsys):
 
 @pytest.mark.unit
 def test_plot_interval_estimates_png(tmp_path):
-    from es_ray import plot
+    from es_ray.commands import plot
 
     files, randoms = write_suite(tmp_path)
     out = tmp_path / "intervals.png"
@@ -718,7 +718,7 @@ def test_plot_interval_estimates_png(tmp_path):
 
 
 def test_plot_writes_png(kept_actors, tmp_path):
-    from es_ray import plot
+    from es_ray.commands import plot
 
     run = tmp_path / "run"
     train(cartpole("stop.generations=3"), run, **QUIET, actors=kept_actors)
@@ -730,7 +730,7 @@ def test_plot_writes_png(kept_actors, tmp_path):
 def test_video_is_a_playable_colour_mp4(kept_actors, tmp_path):
     import cv2
 
-    from es_ray import evaluate
+    from es_ray.commands import evaluate
 
     run = tmp_path / "pong"
     train(

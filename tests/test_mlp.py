@@ -103,7 +103,7 @@ def test_backend_keys_saved_configs_and_sweeps():
     with pytest.raises(ConfigError, match="policy.backend") as err:
         load_config(None, ["policy.backend=jax"])
     assert "numpy | torch" in str(err.value)
-    from es_ray import tune
+    from es_ray.commands import tune
     from es_ray.config import build_config, to_dict
 
     data = to_dict(load_config(None))

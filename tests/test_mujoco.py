@@ -175,7 +175,7 @@ def mujoco_run(env_id, *sets):
 
 @pytest.mark.parametrize("env_id", MUJOCO)
 def test_each_mujoco_env_trains_and_evaluates(kept_actors, tmp_path, env_id):
-    from es_ray.evaluate import main as evaluate_main
+    from es_ray.commands.evaluate import main as evaluate_main
 
     out = tmp_path / "run"
     last = train(mujoco_run(env_id, "workers.num=2"), out, **QUIET, actors=kept_actors)

@@ -194,7 +194,7 @@ def test_evaluate_says_in_one_line_that_its_workers_disagree(monkeypatch, capsys
     """An evaluation pool checks its workers' fingerprints as a run's does (WorkerPool.start): the
     command prints the stop as one error line and exits 1, no traceback."""
     import es_ray.api
-    from es_ray import evaluate as command
+    from es_ray.commands import evaluate as command
     from es_ray.runtime.pool import NumericsDiffer
 
     line = "workers compute different numbers: node aaa (…) against node bbb (…) differ in policy"

@@ -158,7 +158,7 @@ def test_observation_moments_resume_bit_identically_and_reach_evaluate(kept_acto
     assert second["obs_count"] < final["obs_count"]
 
     # es_ray.evaluate plays θ with the stored moments: the same returns as in this process.
-    from es_ray.evaluate import evaluate_parallel
+    from es_ray.commands.evaluate import evaluate_parallel
 
     source = load_source(full)
     assert policy_state.same_state(source.policy_state, final)

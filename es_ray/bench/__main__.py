@@ -28,8 +28,8 @@ from es_ray.bench.startup import startup_timeline
 from es_ray.cli import ArgParser
 
 
-def main(argv=None) -> int:
-    p = ArgParser(prog="python -m es_ray.bench", description="Benchmark es_ray on this machine.")
+def main(argv=None, prog: str = "python -m es_ray.bench") -> int:
+    p = ArgParser(prog=prog, description="Benchmark es_ray on this machine.")
     p.add_argument("--quick", action="store_true", help="small sizes: a smoke test, not the targets")
     p.add_argument("--json", help="also write the results to this JSON file")
     p.add_argument(

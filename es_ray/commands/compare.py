@@ -19,11 +19,12 @@ from es_ray.analysis import aggregate
 from es_ray.analysis.evaluations import load_eval, table
 from es_ray.cli import ArgParser, fail
 from es_ray.config import ConfigError
+from es_ray.extras import require
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "es-ray compare") -> int:
     p = ArgParser(
-        prog="python -m es_ray.compare",
+        prog=prog,
         description="Compare evaluations (paper Table 1 form), or "
         "algorithms over runs and games (IQM, probability of improvement).",
     )
@@ -32,6 +33,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         if args.algorithm:
+            require("analysis", "--algorithm", "comparing algorithms over runs and games (rliable)")
             if args.files:
                 raise ConfigError(
                     "files", "given together with --algorithm", "either FILE... or --algorithm NAME FILE..."

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +25,8 @@ from es_ray.runs.policy_source import load_source
 from es_ray.runtime.evaluation import evaluate_parallel  # noqa: F401
 
 
-def parse_args(argv):
-    p = ArgParser(prog="python -m es_ray.evaluate", description="Evaluate a trained policy (paper protocol).")
+def parse_args(argv, prog: str = "es-ray evaluate"):
+    p = ArgParser(prog=prog, description="Evaluate a trained policy (paper protocol).")
     p.add_argument("source", help="run directory or checkpoints/gen_<N> directory")
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (no-op starts)")
@@ -65,11 +64,11 @@ def summarise(result: dict) -> str:
     )
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "es-ray evaluate") -> int:
     from es_ray.api import evaluate
 
     try:
-        args = parse_args(argv)
+        args = parse_args(argv, prog)
         if args.random and args.video:
             raise ConfigError("--video", "not available with --random", "--video for a trained θ")
         source = load_source(args.source, warn=lambda m: print(m, file=sys.stderr))
@@ -107,18 +106,6 @@ def main(argv=None) -> int:
     print(f"wrote {out}")
     return 0
 
-
-class _CallableModule(types.ModuleType):
-    """`es_ray.evaluate(...)` is the Python API's evaluate (es_ray.api.evaluate) although this
-    module, the command, has the same name: importing it rebinds the package's attribute."""
-
-    def __call__(self, *args, **kwargs):
-        from es_ray.api import evaluate
-
-        return evaluate(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -19,11 +19,12 @@ from es_ray.analysis import aggregate
 from es_ray.analysis.curves import plot
 from es_ray.cli import ArgParser, fail
 from es_ray.config import ConfigError
+from es_ray.extras import require
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "es-ray plot") -> int:
     p = ArgParser(
-        prog="python -m es_ray.plot",
+        prog=prog,
         description="Plot training curves of runs, or interval estimates of algorithms over runs and games.",
     )
     p.add_argument("runs", nargs="*", help="run directories")
@@ -32,6 +33,7 @@ def main(argv=None) -> int:
     aggregate.add_arguments(p)
     args = p.parse_args(argv)
     try:
+        require("analysis", "plot", "drawing figures (matplotlib" + (", rliable)" if args.algorithm else ")"))
         if args.algorithm:
             if args.runs:
                 raise ConfigError("runs", "given together with --algorithm", "either RUN_DIR... or --algorithm ...")

@@ -23,9 +23,9 @@ from es_ray.runtime.launch import Interrupted, actor_error_reason, catch_signals
 __all__ = ["main", "actor_error_reason", "Interrupted"]
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
+def parse_args(argv: list[str] | None, prog: str = "es-ray train") -> argparse.Namespace:
     p = ArgParser(
-        prog="python -m es_ray.run",
+        prog=prog,
         description="Train a policy with Evolution Strategies on Ray.",
         epilog=f"Registered names (es_ray/registry.py): {names_help()}.",
     )
@@ -54,8 +54,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
+    args = parse_args(argv, prog)
     try:
         runtime_env = read_runtime_env(args.runtime_env) if args.runtime_env else None
         config, out = prepare(

@@ -331,9 +331,9 @@ def write_lineage(out: Path) -> Path:
     return path
 
 
-def parse_args(argv):
+def parse_args(argv, prog: str = "es-ray tune"):
     p = ArgParser(
-        prog="python -m es_ray.tune",
+        prog=prog,
         description="Ray Tune sweep of full ES runs.",
         epilog=f"Registered names (es_ray/registry.py): {names_help()}.",
     )
@@ -414,8 +414,8 @@ def fit_sweep(args, base, sets: list[str], grid: dict, mutations: dict, first: C
         watcher.stop()
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
+def main(argv=None, prog: str = "es-ray tune") -> int:
+    args = parse_args(argv, prog)
     try:
         base, sets, grid, samples = read_sweep(args)
         if args.runtime_env:  # as ray.runtime_env in the base config (applied first: the plug-ins' paths)
