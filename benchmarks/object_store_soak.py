@@ -87,7 +87,7 @@ def search_state_bytes(run: es_ray.Run) -> int:
     """One generation's search state: θ (and a scale) for most strategies, T parents for the GA."""
     d = run.theta.size
     o = run.config.optimizer
-    return (o.truncation if o.name == "ga" else 2) * d * 4  # 2: θ and a per-coordinate scale at most
+    return (o.params.truncation if o.name == "ga" else 2) * d * 4  # 2: θ and a per-coordinate scale at most
 
 
 def main(argv=None) -> int:

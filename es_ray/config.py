@@ -264,7 +264,7 @@ class RayConfig:
 @dataclass(frozen=True)
 class OptimizerConfig:
     """`name` picks a registered strategy (es_ray.registry.STRATEGIES); the other keys of the
-    `optimizer:` section are that strategy's own `Params`, read as `config.optimizer.<key>`."""
+    `optimizer:` section are that strategy's own `Params`, read as `config.optimizer.params.<key>`."""
 
     name: str = "canonical"
     params: Any = None  # the strategy's Params; None: its defaults
@@ -273,10 +273,24 @@ class OptimizerConfig:
         if self.params is None:
             object.__setattr__(self, "params", STRATEGIES.get(self.name).Params())
 
-    def __getattr__(self, key: str):  # only for what the dataclass itself lacks: the parameters
-        if key.startswith("__") or key == "params":
-            raise AttributeError(key)
-        return getattr(self.params, key)
+    @property
+    def strategy(self) -> type:
+        """The registered strategy class that `name` picks; what it supports it declares
+        (ESOptimizer.lowrank_noise, theta_on_node, sets_obs_norm)."""
+        return STRATEGIES.get(self.name)
+
+    @property
+    def lowrank_rank(self) -> int | None:
+        """r where the strategy reads low-rank noise (optimizer.noise: lowrank); None: full rank."""
+        if self.strategy.lowrank_noise and self.params.noise == "lowrank":
+            return self.params.rank
+        return None
+
+    @property
+    def obs_norm(self) -> bool | None:
+        """Whether the strategy's way of playing normalises observations (ARS's version, where
+        it declares sets_obs_norm); None: the strategy leaves it to policy.obs_norm."""
+        return bool(self.params.obs_norm) if self.strategy.sets_obs_norm else None
 
 
 @dataclass(frozen=True)
@@ -622,8 +636,8 @@ def resolved(config: Config) -> Config:
     env, policy = config.env, config.policy
     if env.id.startswith("ALE/") and env.reset == "snapshot" and env.power_on_seed is None:
         env = dataclasses.replace(env, power_on_seed=episode_seed(config.seed, POWER_ON, 0, 0))
-    wanted = getattr(config.optimizer.params, "obs_norm", None)
-    if isinstance(wanted, bool) and policy.obs_norm is None:
+    wanted = config.optimizer.obs_norm
+    if wanted is not None and policy.obs_norm is None:
         policy = dataclasses.replace(policy, obs_norm=wanted)
     if env is config.env and policy is config.policy:
         return config
@@ -701,12 +715,13 @@ def validate(c: Config) -> None:
     c.optimizer.params.check()  # the strategy's own checks (also run when its section is read)
     check_keys(c)
     w, e, p, o = c.workers, c.env, c.policy, c.objective
+    lowrank = [n for n in STRATEGIES.names() if STRATEGIES.get(n).lowrank_noise]
     _check(
-        w.lockstep == 1 or getattr(c.optimizer.params, "noise", "full") == "lowrank",
+        w.lockstep == 1 or c.optimizer.lowrank_rank is not None,
         "workers.lockstep",
         f"K = {w.lockstep} slots share θ_t's weights, which needs optimizer.noise: lowrank "
-        f"(strategy {c.optimizer.name}, noise {getattr(c.optimizer.params, 'noise', 'full')})",
-        "1, or K >= 2 with optimizer.noise: lowrank (canonical, openai)",
+        f"(strategy {c.optimizer.name}, noise {'lowrank' if c.optimizer.lowrank_rank else 'full'})",
+        f"1, or K >= 2 with optimizer.noise: lowrank ({', '.join(lowrank)})",
     )
     _check(
         w.dispatchers_per_relay == DISPATCHERS_PER_RELAY or w.dispatch in ("relayed", "auto"),
@@ -715,13 +730,12 @@ def validate(c: Config) -> None:
         f"{DISPATCHERS_PER_RELAY} (the default), or workers.dispatch: relayed or auto",
     )
     if w.theta == "node":
-        replicable = STRATEGIES.get(c.optimizer.name).replicable()
         _check(
-            replicable,
+            c.optimizer.strategy.theta_on_node,
             "workers.theta",
             f"node with strategy {c.optimizer.name}, whose step is not one weighted sum of perturbations",
-            "driver, or node with a strategy that has plan and apply: "
-            + ", ".join(n for n in STRATEGIES.names() if STRATEGIES.get(n).replicable()),
+            "driver, or node with a strategy that declares theta_on_node: "
+            + ", ".join(n for n in STRATEGIES.names() if STRATEGIES.get(n).theta_on_node),
         )
         _check(
             w.dispatch != "direct",
@@ -743,15 +757,16 @@ def validate(c: Config) -> None:
         "(the sticky actions would repeat)",
         "0 with env.reset: snapshot, or env.reset: reload",
     )
-    wanted = getattr(c.optimizer.params, "obs_norm", None)
-    _check(
-        not isinstance(wanted, bool) or p.obs_norm is None or p.obs_norm == wanted,
-        "policy.obs_norm",
-        f"{p.obs_norm}, but optimizer {c.optimizer.name} version {getattr(c.optimizer.params, 'version', '?')} plays "
-        + ("normalised" if wanted else "raw")
-        + " observations",
-        f"{str(wanted).lower()} or null with that version",
-    )
+    wanted = c.optimizer.obs_norm
+    if wanted is not None:
+        _check(
+            p.obs_norm is None or p.obs_norm == wanted,
+            "policy.obs_norm",
+            f"{p.obs_norm}, but optimizer {c.optimizer.name} version {c.optimizer.params.version} plays "
+            + ("normalised" if wanted else "raw")
+            + " observations",
+            f"{str(wanted).lower()} or null with that version",
+        )
     if c.llm.model is not None:
         _check(
             o.function is None,

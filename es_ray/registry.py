@@ -154,6 +154,7 @@ STEP_RULES = Registry(
         "clipup": "es_ray.optimizers.steps:ClipUp",
     },
     group="es_ray.step_rules",
+    validator="es_ray.optimizers.steps:check_step_rule",
 )
 BEHAVIOURS = Registry(
     "optimizer.behaviour",

@@ -102,7 +102,7 @@ def test_ars_config_and_its_errors():
     with pytest.raises(ConfigError, match="policy.obs_norm: True, but optimizer ars version v1 plays raw"):
         load_config(None, ["optimizer.name=ars", "optimizer.version=v1", "policy.obs_norm=true"])
     opt = make_optimizer(hopper.optimizer, np.zeros(5, np.float32), NoiseTable(make_table(1000, 0), 5))
-    assert isinstance(opt, ARS) and opt.top == 4 and opt.sigma == hopper.optimizer.sigma
+    assert isinstance(opt, ARS) and opt.top == 4 and opt.sigma == hopper.optimizer.params.sigma
 
 
 def hopper(*sets: str):
@@ -161,8 +161,8 @@ SHIFT = {"hopper": 1, "halfcheetah": 0, "walker2d": 1, "ant": 1, "humanoid": 5} 
 def test_the_ars_configs_carry_the_papers_hyperparameters(name):
     config = load_config(ROOT / "configs" / "mujoco" / f"{name}_ars.yaml")
     n, b, alpha, nu = PAPER_V2_T[name]
-    o = config.optimizer
-    assert o.name == "ars" and (o.lam, o.top, o.lr, o.sigma, o.version) == (2 * n, b, alpha, nu, "v2")
+    o = config.optimizer.params
+    assert config.optimizer.name == "ars" and (o.lam, o.top, o.lr, o.sigma, o.version) == (2 * n, b, alpha, nu, "v2")
     assert config.policy.name == "linear" and config.policy.obs_norm and config.policy.obs_norm_prob == 1.0
     assert config.env.max_episode_steps == 1000 and config.env.id.endswith("-v5") and config.stop.time_s == 600
     assert config.env.reward_shift == SHIFT[name]

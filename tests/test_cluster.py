@@ -59,15 +59,15 @@ def test_paper_configs_fill_the_cluster():
         assert c.env.max_episode_steps == 25_000 and c.env.noop_max == 30
         assert c.workers.num + c.eval.num_cpus == PAPER_CPUS
         if c.optimizer.name == "ga":  # Such et al. 2017's Atari setting (uber-research's ga_atari_config.json)
-            o = c.optimizer
+            o = c.optimizer.params
             assert (o.lam, o.truncation, o.sigma, o.validate, o.validation_episodes) == (1000, 20, 0.002, 10, 30)
             assert c.stop.frames == 10**9 and c.stop.time_s is None
             continue
-        assert c.optimizer.lam == 798
+        assert c.optimizer.params.lam == 798
         assert c.stop.time_s == 10 * 3600  # the paper's "5 hours": 10 h on 400 CPUs, 2 offspring each
         assert c.checkpoint.mark_time_s == 2 * 3600 and c.checkpoint.mark_frames == 10**9  # its "1 hour"
         if c.optimizer.name == "canonical":
-            assert c.optimizer.mu == 50
+            assert c.optimizer.params.mu == 50
 
 
 # The three tests that stop the test run's Ray (no_ray: each starts a cluster of its own) stand
@@ -260,7 +260,7 @@ def test_paper_mu_sweep_file():
     base, sets, grid, samples = read_sweep(parse_args(["--config", str(ROOT / "configs/tune/paper_mu.yaml")]))
     assert grid == {"optimizer.mu": [10, 20, 50, 100, 200, 400]} and samples == 3
     config = load_config(base, sets)
-    assert config.optimizer.lam == 798 and config.optimizer.name == "canonical"
+    assert config.optimizer.params.lam == 798 and config.optimizer.name == "canonical"
 
 
 def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
@@ -303,7 +303,7 @@ def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
     for run in runs:
         rows = (run / "metrics.jsonl").read_text().splitlines()
         assert len(rows) == 3 and (run / "config.yaml").exists() and (run / "checkpoints").is_dir()
-    mus = sorted(load_config(r / "config.yaml").optimizer.mu for r in runs)
+    mus = sorted(load_config(r / "config.yaml").optimizer.params.mu for r in runs)
     assert mus == [5, 5, 10, 10]
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert again.returncode == 0 and "resuming the sweep" in again.stdout

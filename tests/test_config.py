@@ -100,11 +100,11 @@ def test_overrides_are_typed_yaml():
             "optimizer.csa=true",
         ],
     )
-    assert c.optimizer.sigma == 0.02 and isinstance(c.optimizer.sigma, float)
+    assert c.optimizer.params.sigma == 0.02 and isinstance(c.optimizer.params.sigma, float)
     assert c.policy.hidden == [8, 8] and c.stop.eval_return is None
-    assert c.optimizer.name == "canonical" and c.optimizer.csa is True
+    assert c.optimizer.name == "canonical" and c.optimizer.params.csa is True
     c = load_config(None, ["optimizer.name=openai", "optimizer.lam=10", "optimizer.divide_by_sigma=false"])
-    assert c.optimizer.name == "openai" and c.optimizer.divide_by_sigma is False and c.optimizer.lam == 10
+    assert c.optimizer.name == "openai" and c.optimizer.params.divide_by_sigma is False and c.optimizer.params.lam == 10
 
 
 @pytest.mark.unit
@@ -140,7 +140,7 @@ def test_each_strategy_takes_its_own_keys():
 
 @pytest.mark.unit
 def test_int_accepted_where_float_expected():
-    assert load_config(None, ["optimizer.sigma=1"]).optimizer.sigma == 1.0
+    assert load_config(None, ["optimizer.sigma=1"]).optimizer.params.sigma == 1.0
 
 
 @pytest.mark.unit
@@ -257,13 +257,13 @@ def test_a_run_saved_by_an_older_es_ray_still_loads_as_it_ran(tmp_path):
     }
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
     c = load_config(tmp_path / "config.yaml", saved=True)
-    assert c.env.preprocessing == "gymnasium" and c.optimizer.name == "canonical" and c.optimizer.mu == 5
+    assert c.env.preprocessing == "gymnasium" and c.optimizer.name == "canonical" and c.optimizer.params.mu == 5
     with pytest.raises(ConfigError, match="not a parameter of canonical"):
         load_config(tmp_path / "config.yaml")  # as a user's config the same file is an error
     old["optimizer"].update(name="openai", lr=0.05)
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
     c = load_config(tmp_path / "config.yaml", saved=True)
-    assert c.optimizer.name == "openai" and c.optimizer.lr == 0.05 and c.optimizer.divide_by_sigma is True
+    assert c.optimizer.name == "openai" and c.optimizer.params.lr == 0.05 and c.optimizer.params.divide_by_sigma is True
 
 
 @pytest.mark.unit
@@ -324,12 +324,14 @@ def test_switching_strategy_on_the_command_line_drops_the_files_keys_with_a_note
     the old strategy given on the command line is still an error."""
     notes = []
     config = load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=ga"], notes=notes)
-    assert config.optimizer.name == "ga" and config.optimizer.lam == 40 and config.optimizer.sigma == 0.1
+    assert config.optimizer.name == "ga" and config.optimizer.params.lam == 40 and config.optimizer.params.sigma == 0.1
     assert notes == [
         "optimizer.name is ga (the file says canonical): dropped the file's optimizer.mu, which ga does not take"
     ]
     same = []
-    assert load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=canonical"], notes=same).optimizer.mu == 10
+    assert (
+        load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=canonical"], notes=same).optimizer.params.mu == 10
+    )
     assert same == []  # the file's own strategy: nothing dropped
     with pytest.raises(ConfigError, match=r"optimizer\.mu: not a parameter of ga"):
         load_config(ROOT / "configs/cartpole.yaml", ["optimizer.name=ga", "optimizer.mu=3"])
@@ -361,9 +363,9 @@ def test_a_tune_grid_over_the_strategy_builds_each_trials_config():
         UserWarning, match=r"optimizer.name is ga \(the file says canonical\): dropped the file's optimizer.mu"
     ):
         ga = tune.trial_config_of({"base": base, "overrides": {"optimizer.name": "ga", "optimizer.lam": 40}})
-    assert ga.optimizer.name == "ga" and ga.optimizer.lam == 40 and ga.stop.generations == 3
+    assert ga.optimizer.name == "ga" and ga.optimizer.params.lam == 40 and ga.stop.generations == 3
     canonical = tune.trial_config_of({"base": base, "overrides": {"optimizer.mu": 3}})
-    assert canonical.optimizer.name == "canonical" and canonical.optimizer.mu == 3
+    assert canonical.optimizer.name == "canonical" and canonical.optimizer.params.mu == 3
     old = tune.trial_config_of({"sets": ["stop.generations=2"], "overrides": {"seed": 4}})  # 0.2.0's sweeps
     assert old.seed == 4 and old.stop.generations == 2
 

@@ -112,7 +112,7 @@ def chunk_scores(config, order):
     rng = np.random.default_rng(3)
     if evaluator.policy.state_names:
         evaluator.set_state(evaluator.policy.initial_state(evaluator.env, rng))
-    search = IsotropicSearch(evaluator.policy.init_theta(rng), config.optimizer.sigma)
+    search = IsotropicSearch(evaluator.policy.init_theta(rng), config.optimizer.params.sigma)
     indices = evaluator.noise.sample_indices(rng, 5)
     offspring = [Offspring(k, Perturbation(int(indices[k]), (-1) ** k), 50 + k) for k in range(5)]
     scores = evaluator.play_chunk(search, [offspring[j] for j in order], behaviour="final_obs")

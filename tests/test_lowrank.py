@@ -125,7 +125,7 @@ def test_noise_and_rank_are_checked_config_keys():
     from es_ray.errors import ConfigError
 
     cfg = load_config(None, ["optimizer.noise=lowrank", "optimizer.rank=2"])
-    assert cfg.optimizer.noise == "lowrank" and cfg.optimizer.rank == 2
+    assert cfg.optimizer.params.noise == "lowrank" and cfg.optimizer.params.rank == 2
     with pytest.raises(ConfigError, match="optimizer.noise"):
         load_config(None, ["optimizer.noise=sparse"])
     with pytest.raises(ConfigError, match="optimizer.rank"):

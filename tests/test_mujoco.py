@@ -215,8 +215,8 @@ def test_mujoco_configs_load_and_name_what_they_say():
     h = load_config(ROOT / "configs" / "mujoco" / "humanoid_openai.yaml")
     # The OpenAI starter's configurations/humanoid.json.
     assert h.env.id == "Humanoid-v5" and h.optimizer.name == "openai"
-    assert h.optimizer.sigma == 0.02 and h.optimizer.lr == 0.01 and h.optimizer.step == "adam"
-    assert h.optimizer.weight_decay == 0.005 and not h.optimizer.divide_by_sigma
+    assert h.optimizer.params.sigma == 0.02 and h.optimizer.params.lr == 0.01 and h.optimizer.params.step == "adam"
+    assert h.optimizer.params.weight_decay == 0.005 and not h.optimizer.params.divide_by_sigma
     assert h.policy.obs_norm_prob == 0.01 and h.policy.action_noise == 0.01
     assert h.policy.hidden == [256, 256] and h.policy.activation == "tanh" and h.policy.box_action == "clip"
     make_optimizer(h.optimizer, np.zeros(10, np.float32), NoiseTable(make_table(1000, 0), 10))

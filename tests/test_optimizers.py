@@ -150,13 +150,16 @@ def test_openai_steps_theta_in_slices_with_the_whole_arrays_bits(step):
 
 
 def test_openai_steps_theta_whole_with_a_rule_that_has_only_step():
-    """A step rule with only `step(grad)` (a plug-in's, or ClipUp, which needs the whole gradient's
-    norm) gets the whole gradient −g + c·θ at once, and θ moves by what it returns."""
+    """A step rule that declares elementwise = False and has only `step(grad)` (a plug-in's, or
+    ClipUp, which needs the whole gradient's norm) gets the whole gradient −g + c·θ at once, and
+    θ moves by what it returns."""
     from es_ray.optimizers.openai import SLICE
 
     seen = []
 
     class WholeRule:
+        elementwise = False
+
         def step(self, grad):
             seen.append(grad.copy())
             return np.float32(-0.5) * grad
@@ -216,7 +219,8 @@ def test_paper_openai_configs_make_the_starter_update():
     assert len(paths) == 8
     for path in paths:
         cfg = load_config(path, ["optimizer.lam=10"]).optimizer  # λ 798 → 10 for a toy problem
-        assert (cfg.sigma, cfg.lr, cfg.step, cfg.weight_decay) == (0.02, 0.01, "adam", 0.005)
+        keys = cfg.params
+        assert (keys.sigma, keys.lr, keys.step, keys.weight_decay) == (0.02, 0.01, "adam", 0.005)
         theta0 = np.ones(dim, np.float32)
         noise = table(dim, size=10_000)
         opt = make_optimizer(cfg, theta0, noise)
@@ -227,10 +231,10 @@ def test_paper_openai_configs_make_the_starter_update():
             eps.append(np.stack([noise.get(p.index) for p in offspring[::2]]))
             opt.tell(offspring, [f(opt.candidate(p)) for p in offspring])
 
-        def returns(t, theta, e, sigma=cfg.sigma):  # F at the hand-computed θ ± σε
+        def returns(t, theta, e, sigma=keys.sigma):  # F at the hand-computed θ ± σε
             return np.array([[f(theta + np.float32(sigma) * x), f(theta - np.float32(sigma) * x)] for x in e])
 
-        expected = starter_update_by_hand(theta0, eps, returns, cfg.sigma, cfg.lr, cfg.weight_decay, generations)
+        expected = starter_update_by_hand(theta0, eps, returns, keys.sigma, keys.lr, keys.weight_decay, generations)
         np.testing.assert_allclose(opt.theta, expected, rtol=1e-5, atol=1e-6)
         assert np.abs(opt.theta - theta0).max() > 0.1  # it moved: the comparison is not vacuous
     # The paper's 1/σ instead changes θ visibly: the decay is 50× weaker relative to g.

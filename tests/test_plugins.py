@@ -92,10 +92,10 @@ def plugin_dir(tmp_path, monkeypatch):
 @pytest.mark.unit
 def test_a_strategy_by_import_path_and_by_entry_point(plugin_dir):
     by_path = load_config(None, ["optimizer.name=my_plugin:HillClimber", "optimizer.lam=6"])
-    assert type(by_path.optimizer.params).__name__ == "HillClimberParams" and by_path.optimizer.lam == 6
+    assert type(by_path.optimizer.params).__name__ == "HillClimberParams" and by_path.optimizer.params.lam == 6
     assert "hill" in STRATEGIES.names() and "hill" in STRATEGIES
     by_name = load_config(None, ["optimizer.name=hill", "optimizer.sigma=0.2"])
-    assert by_name.optimizer.sigma == 0.2 and STRATEGIES.get("hill").__name__ == "HillClimber"
+    assert by_name.optimizer.params.sigma == 0.2 and STRATEGIES.get("hill").__name__ == "HillClimber"
     with pytest.raises(ConfigError, match=r"optimizer\.mu: not a parameter of hill"):
         load_config(None, ["optimizer.name=hill", "optimizer.mu=2"])
 
@@ -262,3 +262,60 @@ def test_your_own_strategy_on_your_own_environment_is_bit_identical_on_1_and_2_w
     assert "name: hill" in saved and "make: my_envs:make_corridor" in saved  # resumable by the same names
     proc = _cli(["--set", "env.make=my_envs:missing", "--out", str(tmp_path / "bad")], plugin_dir)
     assert proc.returncode == 2 and proc.stderr.startswith("error: env.make: "), proc.stderr
+
+
+# ------------------------------------------------------ a strategy's declared capabilities
+# Each strategy of tests/user_strategies.py is named by one line (its import path, as an entry
+# point would name it), and the checks read only what its class declares.
+
+
+def _strategy_config(name: str, *sets: str):
+    from es_ray.config import load_config
+
+    return load_config(None, [f"optimizer.name=tests.user_strategies:{name}", "optimizer.lam=4", *sets])
+
+
+@pytest.mark.unit
+def test_a_strategy_without_declarations_gets_none_of_the_capabilities():
+    from es_ray.config import ConfigError
+
+    assert _strategy_config("Hill").optimizer.lowrank_rank is None  # plays full rank
+    with pytest.raises(ConfigError, match="workers.lockstep") as refused:
+        _strategy_config("Hill", "workers.lockstep=2")
+    assert "canonical, openai" in str(refused.value) and "Hill" not in refused.value.allowed
+    with pytest.raises(ConfigError, match="workers.theta: node with strategy tests.user_strategies:Hill"):
+        _strategy_config("Hill", "workers.theta=node", "workers.dispatch=per_node")  # has plan() but does not say so
+
+
+@pytest.mark.unit
+def test_declared_capabilities_are_accepted():
+    lowrank = _strategy_config("LowRankHill", "optimizer.noise=lowrank", "optimizer.rank=2", "workers.lockstep=2")
+    assert lowrank.optimizer.lowrank_rank == 2 and lowrank.workers.lockstep == 2
+    node = _strategy_config("NodeHill", "workers.theta=node", "workers.dispatch=per_node")
+    assert node.workers.theta == "node"
+    versioned = _strategy_config("VersionedHill", "optimizer.version=normalised")
+    assert versioned.optimizer.obs_norm is True and versioned.policy.obs_norm is True  # filled in from the version
+
+
+@pytest.mark.unit
+def test_a_declared_play_refuses_a_policy_that_plays_otherwise():
+    from es_ray.config import ConfigError
+
+    with pytest.raises(ConfigError, match="policy.obs_norm: True, but optimizer .* version raw plays raw"):
+        _strategy_config("VersionedHill", "policy.obs_norm=true")
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(
+    ("name", "said"),
+    [
+        ("ClaimsNodeWithoutPlan", "declares theta_on_node, so it needs plan() and apply()"),
+        ("ClaimsLowRankWithoutKeys", "declares lowrank_noise, so its Params need the fields noise and rank"),
+    ],
+)
+def test_a_declaration_the_class_cannot_keep_is_refused_when_named(name, said):
+    from es_ray.config import ConfigError
+
+    with pytest.raises(ConfigError, match="optimizer.name") as refused:
+        _strategy_config(name)
+    assert said in str(refused.value)

@@ -395,7 +395,7 @@ def driver_work(dim: int, lam: int = 798, table: int = 20_000_000, repeats: int 
     out: dict = {"dim": dim, "lambda": lam, "per_offspring_s": per_offspring}
     for name, sets in {"canonical": ["optimizer.mu=50"], "openai": []}.items():
         cfg = load_config(None, [f"optimizer.name={name}", f"optimizer.lam={lam}", *sets]).optimizer
-        opt = make_optimizer(cfg, theta.copy(), noise_of_run(noise_table, [(dim,)], cfg.params))
+        opt = make_optimizer(cfg, theta.copy(), noise_of_run(noise_table, [(dim,)], cfg))
         rng, times = np.random.default_rng(1), []
         for _ in range(repeats):
             t = time.perf_counter()

@@ -89,6 +89,8 @@ def top_directions(plus: np.ndarray, minus: np.ndarray, b: int) -> np.ndarray:
 
 class ARS(ESOptimizer):
     Params = ARSParams
+    theta_on_node = True
+    sets_obs_norm = True
 
     def __init__(
         self,

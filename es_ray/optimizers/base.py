@@ -52,14 +52,27 @@ def check_noise(params) -> None:
 
 def check_strategy_class(obj) -> None:
     """What a strategy plug-in must be (es_ray.registry's validator): an ESOptimizer subclass
-    whose `Params` is a frozen dataclass with `lam` and a `check()`."""
+    whose `Params` is a frozen dataclass with `lam` and a `check()`, and which has what its
+    declared capabilities (`lowrank_noise`, `theta_on_node`, `sets_obs_norm`) need."""
     if not (isinstance(obj, type) and issubclass(obj, ESOptimizer)):
         raise TypeError(f"{obj!r} is not a subclass of es_ray.optimizers.ESOptimizer")
-    params = getattr(obj, "Params", None)
+    params = _inherited(obj, "Params")
     if not (isinstance(params, type) and dataclasses.is_dataclass(params)):
         raise TypeError(f"{obj.__name__} has no Params dataclass (its parameters, one field each)")
-    if "lam" not in {f.name for f in dataclasses.fields(params)} or not callable(getattr(params, "check", None)):
+    fields = {f.name for f in dataclasses.fields(params)}
+    if "lam" not in fields or not callable(_inherited(params, "check")):
         raise TypeError(f"{obj.__name__}.Params needs a field lam and a check() method")
+    if obj.lowrank_noise and not set(NOISE_KEYS) <= fields:
+        raise TypeError(f"{obj.__name__} declares lowrank_noise, so its Params need the fields noise and rank")
+    if obj.theta_on_node and (obj.plan is ESOptimizer.plan or obj.apply is ESOptimizer.apply):
+        raise TypeError(f"{obj.__name__} declares theta_on_node, so it needs plan() and apply()")
+    if obj.sets_obs_norm and not ("version" in fields and _inherited(params, "obs_norm") is not None):
+        raise TypeError(f"{obj.__name__} declares sets_obs_norm, so its Params need a field version and obs_norm")
+
+
+def _inherited(cls: type, name: str):
+    """`name` as defined by `cls` or a base class (None where none defines it)."""
+    return next((c.__dict__[name] for c in cls.__mro__ if name in c.__dict__), None)
 
 
 def require(ok: bool, key: str, problem: str, allowed: str) -> None:
@@ -87,6 +100,21 @@ class ESOptimizer:
     strategy needing none of them keeps."""
 
     Params: type
+
+    # What the strategy supports, declared: the config's checks and the runtime read these
+    # (es_ray.config, es_ray.optimizers.lowrank) and never probe a strategy for them.
+    lowrank_noise: bool = False
+    """Its Params have `noise` (full | lowrank) and `rank`: it reads the table low-rank (EGGROLL)
+    with optimizer.noise: lowrank, and so plays in lockstep (workers.lockstep K >= 2)."""
+
+    theta_on_node: bool = False
+    """It has `plan` and `apply` (its step is one weighted sum of perturbations), so the nodes
+    can hold θ and apply the driver's step plans (workers.theta: node)."""
+
+    sets_obs_norm: bool = False
+    """Its Params' `obs_norm` (True or False) says whether the policy plays normalised
+    observations, and its `version` names that way of playing (ARS V1 and V2);
+    policy.obs_norm must agree."""
 
     behaviour: str | None = None
     """The behaviour characterisation (an es_ray.registry.BEHAVIOURS name, or "auto") that each
@@ -145,9 +173,9 @@ class ESOptimizer:
 
     @classmethod
     def replicable(cls) -> bool:
-        """Whether the strategy has `plan` and `apply`: its update can be made wherever a copy
-        of its state is, from a few numbers per offspring (`workers.theta: node`)."""
-        return cls.plan is not ESOptimizer.plan and cls.apply is not ESOptimizer.apply
+        """`theta_on_node`: its update can be made wherever a copy of its state is, from a few
+        numbers per offspring (`workers.theta: node`)."""
+        return cls.theta_on_node
 
     def behaviour_candidates(self) -> list[Perturbation]:
         """With a `behaviour`: the parents whose behaviour must be played before `ask` (one

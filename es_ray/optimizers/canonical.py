@@ -50,6 +50,8 @@ class CanonicalParams:
 
 class CanonicalES(ESOptimizer):
     Params = CanonicalParams
+    lowrank_noise = True
+    theta_on_node = True
 
     def __init__(
         self, theta0: np.ndarray, noise: NoiseTable, lam: int, mu: int, sigma: float, lr: float = 1.0, csa: bool = False

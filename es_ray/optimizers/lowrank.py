@@ -164,16 +164,18 @@ def make_noise(table: np.ndarray, shapes: Sequence[tuple[int, ...]], kind: str =
 
 
 def noise_of_run(table: np.ndarray, shapes: Sequence[tuple[int, ...]], optimizer) -> NoiseTable:
-    """The noise a run's `optimizer:` section asks for (`noise`, `rank`; strategies without
-    them read the table full rank), for the driver and every worker alike."""
-    return make_noise(table, shapes, getattr(optimizer, "noise", "full"), getattr(optimizer, "rank", 1))
+    """The noise a run's `optimizer:` section asks for (`optimizer.noise`, `optimizer.rank`, for
+    a strategy that declares lowrank_noise; others read the table full rank), for the driver
+    and every worker alike."""
+    rank = optimizer.lowrank_rank
+    return make_noise(table, shapes, "full" if rank is None else "lowrank", rank or 1)
 
 
 def noise_of_config(config: Config, shapes: Sequence[tuple[int, ...]], table: np.ndarray | None):
     """A run's noise, for the driver and every worker alike: ε from counters keyed by the run's
     noise seed (`noise.source: counter`: no table), or read from `table` (None: not yet there)."""
     if config.noise.source == "counter":
-        if getattr(config.optimizer, "noise", "full") == "lowrank":
-            return CounterLowRankNoise(noise_seed(config), LowRankLayout(shapes, getattr(config.optimizer, "rank", 1)))
+        if config.optimizer.lowrank_rank is not None:
+            return CounterLowRankNoise(noise_seed(config), LowRankLayout(shapes, config.optimizer.lowrank_rank))
         return CounterNoise(noise_seed(config), shapes)
     return None if table is None else noise_of_run(table, shapes, config.optimizer)

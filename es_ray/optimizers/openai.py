@@ -63,6 +63,8 @@ SLICE = 1 << 20  # entries of θ stepped at a time (4 MiB of float32)
 
 class OpenAIES(ESOptimizer):
     Params = OpenAIParams
+    lowrank_noise = True
+    theta_on_node = True
 
     def __init__(
         self,
@@ -102,7 +104,7 @@ class OpenAIES(ESOptimizer):
         g = self.noise.weighted_sum(plan.indices, plan.coeffs, self.batch_size)
         g /= np.float32(plan.scale)
         decay, rule = np.float32(self.weight_decay), self.stepper
-        if not hasattr(rule, "step_slice"):  # a rule that needs the whole gradient (ClipUp's norms)
+        if not rule.elementwise:  # a rule that needs the whole gradient (ClipUp's norms)
             step = rule.step(-g + decay * self.theta)
             self.theta += step
             return step

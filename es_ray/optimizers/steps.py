@@ -2,7 +2,8 @@
 (Toklu et al. 2020, PGPE's in EvoTorch).
 
 Each `step(grad)` takes the gradient of a loss to *minimise* and returns the change to add to θ.
-An elementwise rule (Adam, SGD) also has `begin()` and `step_slice(grad, part)`, so that a
+An elementwise rule (Adam, SGD; it declares `elementwise = True`) also has `begin()` and
+`step_slice(grad, part)`, so that a
 strategy can step θ one slice at a time with a slice's temporaries, the same bits. All state is
 float32 numpy arrays plus a step count, so it fits in a checkpoint as `.npz`. `build(dim, lr,
 momentum, max_speed)` makes one from a strategy's parameters; a rule ignores those it has no use
@@ -14,7 +15,20 @@ from __future__ import annotations
 import numpy as np
 
 
+def check_step_rule(obj) -> None:
+    """What a step-rule plug-in must be (es_ray.registry's validator): a class with `build` and
+    `step`, declaring `elementwise` (True: it also has `begin` and `step_slice`)."""
+    if not (isinstance(obj, type) and hasattr(obj, "build") and hasattr(obj, "step")):
+        raise TypeError(f"{obj!r} is not a step-rule class with build() and step()")
+    if not (hasattr(obj, "elementwise") and isinstance(obj.elementwise, bool)):
+        raise TypeError(f"{obj.__name__} does not declare elementwise = True or False")
+    if obj.elementwise and not (hasattr(obj, "begin") and hasattr(obj, "step_slice")):
+        raise TypeError(f"{obj.__name__} declares elementwise, so it needs begin() and step_slice()")
+
+
 class Adam:
+    elementwise = True  # step_slice: θ one slice at a time
+
     @classmethod
     def build(cls, dim: int, lr: float, momentum: float, max_speed: float | None = None) -> Adam:
         return cls(dim, lr)  # momentum is SGD's and ClipUp's (Adam has β1), max_speed ClipUp's
@@ -55,6 +69,8 @@ class Adam:
 
 
 class SGDMomentum:
+    elementwise = True  # step_slice: θ one slice at a time
+
     @classmethod
     def build(cls, dim: int, lr: float, momentum: float, max_speed: float | None = None) -> SGDMomentum:
         return cls(dim, lr, momentum)
@@ -83,6 +99,8 @@ class SGDMomentum:
 
 
 class ClipUp:
+    elementwise = False  # needs the whole gradient (its norms)
+
     """Toklu, Liskowski & Srivastava 2020, "ClipUp: a simple and powerful optimizer for
     distribution-based policy evolution", Algorithm 1:
 

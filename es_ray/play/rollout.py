@@ -106,7 +106,7 @@ class Evaluator:
         from es_ray.play.numerics import fingerprint
 
         k = self.config.workers.lockstep  # K > 1 only with optimizer.noise: lowrank (es_ray.config)
-        lockstep = (k, self.config.optimizer.rank) if k > 1 else None
+        lockstep = (k, self.config.optimizer.lowrank_rank) if k > 1 else None
         return fingerprint(build_policy(self.config, self.env), self.env.observation_space, lockstep)
 
     def score(self, theta: np.ndarray, sigma: float, offspring: Offspring) -> Score:

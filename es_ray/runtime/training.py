@@ -469,6 +469,6 @@ def chunk_size(config: Config, num_workers: int) -> int | None:
     """Offspring per request: `workers.chunk_size`; in lockstep a worker's whole share at once
     (at least K), so that a slot whose episode ends takes the next offspring; otherwise None,
     chunks that shrink as the generation goes (es_ray.runtime.dealing.chunk_sizes)."""
-    lam, slots = config.optimizer.lam, config.workers.lockstep
+    lam, slots = config.optimizer.params.lam, config.workers.lockstep
     lockstep_chunk = max(slots, math.ceil(lam / num_workers)) if slots > 1 else None
     return config.workers.chunk_size or lockstep_chunk
