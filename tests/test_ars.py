@@ -127,6 +127,7 @@ def hopper(*sets: str):
     return load_config(None, base + list(sets))
 
 
+@pytest.mark.slow
 def test_ars_v2_theta_and_moments_identical_on_1_2_3_workers_and_after_resume(kept_actors, tmp_path):
     silent = {"echo": quiet, "actors": kept_actors}
     runs = []

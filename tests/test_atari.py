@@ -351,6 +351,7 @@ def test_reference_batch_fixed_for_a_run_and_survives_reload(kept_actors, tmp_pa
     assert kept_actors.driver is not None and "torch" not in ray.get(kept_actors.driver.modules.remote())
 
 
+@pytest.mark.slow
 def test_pong_smoke_run(kept_actors, tmp_path):
     """The CI smoke run: 2 generations of λ = 4 on Pong with a 200-step cap."""
     from es_ray.runtime.launch import run_training as train

@@ -70,6 +70,7 @@ def qbert(preprocessing: str, workers: int, generations: int, *extra: str):
     return load_config(None, sets)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preprocessing", ["paper", "gymnasium"])
 def test_snapshot_runs_are_bit_identical_on_1_2_and_3_workers_fast_or_library_steps_and_resumed(
     kept_actors, tmp_path, preprocessing
@@ -91,6 +92,7 @@ def test_snapshot_runs_are_bit_identical_on_1_2_and_3_workers_fast_or_library_st
     assert saved["reset"] == "snapshot" and saved["power_on_seed"] == episode_seed(0, POWER_ON, 0, 0)
 
 
+@pytest.mark.slow
 def test_a_reload_run_saved_before_env_reset_resumes_as_it_ran(kept_actors, tmp_path):
     """A run of `env.reset: reload` whose saved configs lack the key (as es_ray 0.2 wrote them):
     resumed, it goes on reloading and ends where an uninterrupted reload run ends, which is not

@@ -72,6 +72,7 @@ def test_paper_configs_fill_the_cluster():
 
 # The three tests that stop the test run's Ray (no_ray: each starts a cluster of its own) stand
 # together, so that a test process that runs them in turn restarts its Ray once, not three times.
+@pytest.mark.slow
 def test_multi_node_run_survives_a_lost_node(no_ray, tmp_path):
     """`python -m es_ray.run --address` joins a 3-node cluster; one node is removed mid-run."""
     from ray.cluster_utils import Cluster
@@ -124,6 +125,7 @@ def test_multi_node_run_survives_a_lost_node(no_ray, tmp_path):
         cluster.shutdown()
 
 
+@pytest.mark.slow
 def test_joined_cluster_waits_for_cpus_and_goes_on_when_a_node_joins(no_ray, tmp_path, monkeypatch):
     """On a cluster joined with --address the run asks for more CPUs than there are: it says so,
     repeats what is pending, and goes on once a node with the missing CPU joins."""
@@ -179,6 +181,7 @@ def value(params, seed):
 '''
 
 
+@pytest.mark.slow
 def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_path):
     """The objective's package is on no node's import path: without ray.runtime_env the config is
     refused before Ray; with py_modules naming it, a run on a two-node cluster trains with it on
@@ -263,6 +266,7 @@ def test_paper_mu_sweep_file():
     assert config.optimizer.params.lam == 798 and config.optimizer.name == "canonical"
 
 
+@pytest.mark.slow
 def test_tune_grid_names_the_best_trial_and_resumes(ray_local, tmp_path):
     cmd = [
         sys.executable,
@@ -326,6 +330,7 @@ def _free_port() -> int:
             return port
 
 
+@pytest.mark.slow
 def test_a_token_authenticated_cluster_takes_es_ray_with_the_token_and_refuses_everyone_else(tmp_path):
     """`ray start --head` with RAY_AUTH_MODE=token on loopback ports: es_ray's run and tune join
     it with the token; without it run and tune are one `error:` line each (exit 2), and a job

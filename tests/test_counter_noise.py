@@ -75,6 +75,7 @@ def test_perturb_and_weighted_sums_do_the_tables_arithmetic_on_the_same_noise():
     ],
     ids=["canonical", "openai", "canonical-lowrank", "openai-lowrank-lockstep"],
 )
+@pytest.mark.slow
 def test_a_run_on_counter_noise_is_bit_identical_on_1_and_2_workers_and_after_resume(kept_actors, tmp_path, strategy):
     """noise.source: counter end to end: no table is made or put, every worker makes its own ε,
     and θ is the same whatever the workers and after a resume; not the table's θ."""

@@ -75,6 +75,7 @@ def test_a_metrics_line_cut_short_is_cut_off(tmp_path, monkeypatch):
     assert run.read_metrics() == [{"generation": 0, "frames": 10}]  # every line parses
 
 
+@pytest.mark.slow
 def test_a_failed_write_stops_the_run_and_it_resumes_bit_identically(kept_actors, tmp_path):
     """Injected: after generation 2 metrics.jsonl cannot be written (a directory stands in its
     place). The run stops with one line naming it, gen_000003 stays valid, and once the path

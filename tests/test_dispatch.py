@@ -257,6 +257,7 @@ def _one_worker_runs(base: dict, tmp_path) -> dict:
     }
 
 
+@pytest.mark.slow
 def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray, tmp_path):
     base = {**small_cartpole_overrides(3), "checkpoint.every": None, "workers.chunk_size": None, "eval.episodes": 0}
     alone = _one_worker_runs(base, tmp_path)
@@ -294,6 +295,7 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
         cluster.shutdown()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("theta,dispatch", [("driver", "per_node"), ("node", "per_node"), ("driver", "relayed")])
 def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without_faults(
     no_ray, tmp_path, theta, dispatch

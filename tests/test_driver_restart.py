@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import psutil
+import pytest
 
 import es_ray
 from tests.helpers import quiet, small_cartpole_overrides
@@ -107,6 +108,7 @@ def test_a_driver_that_dies_past_its_restarts_ends_the_command_in_one_line(tmp_p
     assert newest in errors[0] and np.load(run_dir / "checkpoints" / newest / "theta.npy").size > 0
 
 
+@pytest.mark.slow
 def test_a_tune_trial_whose_driver_is_killed_restarts_and_ends_bit_identically(ray_local, tmp_path):
     """A one-trial sweep on the test run's Ray: its driver SIGKILLed after generation 1 restarts
     from the trial's newest checkpoint (the same path as `run`'s) and ends on the θ of the same

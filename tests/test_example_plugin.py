@@ -66,6 +66,7 @@ def theta(run_dir: Path) -> bytes:
     return np.load(run_dir / "theta.npy").tobytes()
 
 
+@pytest.mark.slow
 def test_installed_names_through_the_command_line(installed, ray_local, tmp_path):
     """CEM + TinyMLP on the Corridor: 1 worker for 3 generations on the command's own Ray (which
     inherits PYTHONPATH), and 2 workers for 2 then resumed to 3 on the test run's Ray (joined with
@@ -110,6 +111,7 @@ def ray_with_example(shared_ray, installed, monkeypatch):
         del sys.modules[name]
 
 
+@pytest.mark.slow
 def test_installed_names_through_the_python_api(ray_with_example, installed, tmp_path):
     """The same through es_ray.train: the objective with 1 worker, and with 2 workers resumed,
     end on the same θ; CEM climbs; the network trains on the environment and plays outside."""

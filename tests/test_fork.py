@@ -111,6 +111,7 @@ def test_fork_bad_arguments(tmp_path, args, needle):
     run_refused([subst.get(a, a) for a in args], needle)
 
 
+@pytest.mark.slow
 def test_pbt_exploits_through_forks_and_writes_the_lineage(ray_local, tmp_path):
     """Two CartPole trials under Tune's PopulationBasedTraining: at generation 2 the worse one
     copies the better one's checkpoint as an es_ray fork with a perturbed σ."""

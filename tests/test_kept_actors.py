@@ -110,6 +110,7 @@ def same_run(a, b) -> None:
     assert [{k: r.get(k) for k in keys} for r in a.metrics] == [{k: r.get(k) for k in keys} for r in b.metrics]
 
 
+@pytest.mark.slow
 def test_runs_on_kept_actors_are_the_runs_new_actors_give(ray_local, tmp_path):
     fresh = {name: train(name, tmp_path / f"fresh {name}") for name in RUNS if name != "canonical again"}
     lines = []

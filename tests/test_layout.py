@@ -150,6 +150,7 @@ def test_readme_api_example_runs(ray_local, tmp_path, monkeypatch, capsys):
     assert float(mean) > 100 and action in ("0", "1")
 
 
+@pytest.mark.slow
 def test_readme_plugins_file_trains_through_the_commands_it_shows(ray_local, tmp_path):
     """`my_plugins.py` from the README, and the two commands below it, as written (with a
     smaller noise table and the commands' other keys unchanged): the first on a Ray of its own,

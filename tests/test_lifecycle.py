@@ -164,6 +164,7 @@ def session_pids(sid):
     return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_is_bit_identical(ray_local, uninterrupted, tmp_path):
     sets = [
         "--set",
@@ -220,6 +221,7 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, uninterrupted, tmp_path
     assert np.load(killed / "theta.npy").tobytes() == uninterrupted(load_config(killed / "config.yaml")).tobytes()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local, uninterrupted, tmp_path, signum, code):
     """SIGINT / SIGTERM to `python -m es_ray.run`: a checkpoint of the last finished generation

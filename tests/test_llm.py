@@ -131,6 +131,7 @@ def _sets(model, generations: int, workers: int, theta: str) -> dict:
     return {**overrides(model, generations, workers, theta=theta), "checkpoint.every": 1, "checkpoint.keep": None}
 
 
+@pytest.mark.slow
 def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and_two_workers(
     ray_local, tiny_model, tmp_path
 ):

@@ -157,6 +157,7 @@ def lockstep_cartpole(strategy: str, workers: int, generations: int):
     return small_cartpole(sets, workers, generations, "workers.lockstep=4", "workers.chunk_size=5")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["canonical", "openai"])
 def test_lockstep_runs_are_worker_count_independent_and_resume(kept_actors, tmp_path, strategy):
     silent = dict(echo=quiet, actors=kept_actors)
@@ -182,6 +183,7 @@ def test_lockstep_needs_lowrank_noise():
     assert load_config(None, ["optimizer.noise=lowrank", "workers.lockstep=4"]).workers.lockstep == 4
 
 
+@pytest.mark.slow
 def test_atari_lockstep_run_is_worker_count_independent(kept_actors, tmp_path):
     sets = [
         "env.id=ALE/Pong-v5",

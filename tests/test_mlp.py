@@ -119,6 +119,7 @@ def test_backend_keys_saved_configs_and_sweeps():
     assert tune.trial_config_of({"base": base, "overrides": {}}).policy.backend == "numpy"
 
 
+@pytest.mark.slow
 def test_numpy_mlp_workers_import_no_torch(kept_actors, tmp_path):
     """New workers of a numpy MLP run never load torch (seconds of CPU each); the same kept
     workers load it for a `policy.backend: torch` run."""
@@ -145,6 +146,7 @@ def pendulum(workers: int, generations: int, *extra: str):
     )
 
 
+@pytest.mark.slow
 def test_a_run_saved_by_0_2_resumes_with_torch_layers_and_the_torch_backend_is_worker_count_independent(
     kept_actors, tmp_path
 ):

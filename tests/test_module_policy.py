@@ -90,6 +90,7 @@ def test_a_network_that_does_not_fit_is_named_before_ray(name, problem):
         check_playable(load_config(None, [f"policy.name={name}"]))
 
 
+@pytest.mark.slow
 def test_a_module_policy_trains_bit_identically_on_1_and_2_workers_and_resumed(kept_actors, tmp_path):
     sets = {
         "policy.name": "tests.user_plugins:TinyNet",

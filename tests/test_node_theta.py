@@ -154,6 +154,7 @@ def test_the_config_names_the_strategies_that_can_hold_theta_on_the_nodes():
         load_config(None, ["workers.theta=everywhere"])
 
 
+@pytest.mark.slow
 def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray, tmp_path):
     import ray
 
@@ -204,6 +205,7 @@ def _store_bytes_used(at_most: int, wait_s: float = 10.0) -> int:
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
     import ray
 
@@ -240,6 +242,7 @@ def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_st
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_the_node_stores_theta_once_when_worker_0_made_the_policy(no_ray, tmp_path):
     """A policy's θ₀ comes from training worker 0 (PolicyFacts): once the driver's strategy holds
     it, neither worker 0's copy nor the driver's stays in the store."""

@@ -42,6 +42,7 @@ SETS = {
 }
 
 
+@pytest.mark.slow
 def test_an_objective_trains_bit_identically_on_1_and_2_workers_and_resumed(kept_actors, tmp_path):
     """Rastrigin from θ₀ = 1.5: the evaluation of generation 0 is θ₀'s own value (computed here
     independently), the metrics are the function's values, and θ is the same bytes with 1 or 2

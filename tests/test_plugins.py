@@ -237,6 +237,7 @@ def test_env_make_that_returns_no_env_is_named(env_dir):
         make_env(load_config(None, ["env.make=my_envs:not_an_env"]).env)
 
 
+@pytest.mark.slow
 def test_your_own_strategy_on_your_own_environment_is_bit_identical_on_1_and_2_workers_and_resumed(
     plugin_dir, env_dir, ray_local, tmp_path
 ):

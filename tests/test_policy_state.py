@@ -96,6 +96,7 @@ def test_mlp_normalises_and_clips_by_the_installed_moments():
 # ---------------------------------------------------------------- the channel through a run
 
 
+@pytest.mark.slow
 def test_observation_moments_are_those_of_the_kept_steps_and_identical_across_workers(kept_actors, tmp_path):
     runs = {}
     for n in (1, 2, 3):

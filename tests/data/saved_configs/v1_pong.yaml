@@ -1,0 +1,50 @@
+name: pong
+seed: 0
+env:
+  id: ALE/Pong-v5
+  max_episode_steps: 2000
+  frame_skip: null
+  noop_max: 30
+  sticky_actions: 0.0
+policy:
+  name: nature
+  hidden:
+  - 32
+  - 32
+  activation: tanh
+  init_std: 0.05
+  reference_size: 128
+  reference_prob: 0.01
+  fast: true
+optimizer:
+  name: canonical
+  lam: 20
+  mu: 5
+  sigma: 0.01
+  lr: 1.0
+  csa: false
+  step: adam
+  momentum: 0.9
+  weight_decay: 0.005
+  batch_size: 32
+workers:
+  num: 2
+  chunk_size: null
+  timeout_s: null
+  episode_retries: 3
+noise:
+  size: 50000000
+  seed: null
+eval:
+  episodes: 2
+  num_cpus: 0.0
+checkpoint:
+  every: 10
+  keep: 3
+  mark_frames: 1000000000
+  mark_time_s: 3600.0
+stop:
+  generations: null
+  frames: null
+  time_s: 3600.0
+  eval_return: null
