@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from es_ray.config import Config, ConfigError, build_config, load_config, to_dict
+from es_ray.play.kinds import kind_of
 from es_ray.registry import plugin_search_path, runtime_env_paths
 from es_ray.runs.policy_source import PolicySource, load_source
 from es_ray.runs.rundir import RunDir, new_run_dir
@@ -280,9 +281,7 @@ def evaluate(
     returns = [s.ret for s in scores]
     return {
         "source": label,
-        "env": config.objective.function
-        or (config.llm.model and f"{config.llm.task} ({config.llm.model})")
-        or config.env.id,
+        "env": kind_of(config).plays(config),
         "episodes": episodes,
         "seed": seed,
         "max_episode_steps": config.env.max_episode_steps,
@@ -320,11 +319,11 @@ class TrainedPolicy:
         from es_ray.play.rollout import build_policy
 
         self.config, self.theta, self.source = source.config, source.theta, source.label
-        if self.config.objective.function is not None or self.config.llm.model is not None:
-            what = self.config.objective.function or f"language model {self.config.llm.model}"
+        kind = kind_of(self.config)
+        if not kind.has_policy:
             raise ConfigError(
                 "load_policy",
-                f"{self.source} is a run of {'objective ' if self.config.objective.function else ''}{what}",
+                f"{self.source} is a run of {kind.plays(self.config)} ({kind.claimed_by})",
                 "a run with a policy (its θ is Run.theta)",
             )
         probe = make_env(self.config.env)

@@ -24,6 +24,7 @@ from es_ray.registry import (
     ATARI_PIPELINES,
     OBJECTIVES,
     POLICIES,
+    RUN_KINDS,
     STRATEGIES,
     TASKS,
     plugin_search_path,
@@ -710,6 +711,22 @@ def noise_seed(config: Config) -> int:
     return config.seed if config.noise.seed is None else config.noise.seed
 
 
+def run_kind_name(config: Config) -> str:
+    """The name of the run kind (es_ray.registry.RUN_KINDS) that claims `config` by its key
+    (`claimed_by`: objective.function, llm.model), or of the default kind (an environment) where
+    none does; claimed by two kinds, a ConfigError naming both keys."""
+    kinds = {name: RUN_KINDS.get(name) for name in RUN_KINDS.names()}
+    claimed = [name for name, kind in kinds.items() if kind.claimed_by is not None and kind.claims(config)]
+    if len(claimed) > 1:
+        keys = [kinds[name].claimed_by for name in claimed]
+        raise ConfigError(
+            keys[-1],
+            f"set together with {', '.join(keys[:-1])}",
+            "one of " + ", ".join(keys) + " (a run plays one thing)",
+        )
+    return claimed[0] if claimed else next(name for name, kind in kinds.items() if kind.claimed_by is None)
+
+
 def validate(c: Config) -> None:
     """The strategy's own checks, every key's declared constraint, then what relates keys."""
     c.optimizer.params.check()  # the strategy's own checks (also run when its section is read)
@@ -767,17 +784,12 @@ def validate(c: Config) -> None:
             + " observations",
             f"{str(wanted).lower()} or null with that version",
         )
-    if c.llm.model is not None:
-        _check(
-            o.function is None,
-            "llm.model",
-            f"set together with objective.function {o.function!r}",
-            "one of them: a language model on a text task, or an objective",
-        )
+    kind = run_kind_name(c)  # one run kind claims the config, or none (es_ray.play.kinds)
+    if kind == "llm":  # the keys of the section that claimed the run
         TASKS.check(c.llm.task)
     if p.name != "auto":
         POLICIES.check(p.name)  # a registered name, an installed one, or a plug-in's import path
-    if o.function is not None:
+    if kind == "objective":
         OBJECTIVES.check(o.function)
         _check(o.dim is None or o.dim >= 1, "objective.dim", f"{o.dim}", "an integer >= 1")
         if isinstance(o.theta0, str):

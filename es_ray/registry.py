@@ -206,7 +206,28 @@ ATARI_PIPELINES = Registry(
     group="es_ray.atari_pipelines",
 )
 
-KINDS = (STRATEGIES, STEP_RULES, POLICIES, OBJECTIVES, TASKS, BEHAVIOURS, ATARI_PIPELINES)  # every kind, once
+RUN_KINDS = Registry(
+    "objective.function | llm.model",  # the keys that claim a run for a kind (es_ray.play.kinds)
+    "run kind",
+    {
+        "environment": "es_ray.play.kinds:EnvironmentRun",  # the default: a policy's episodes in an env
+        "objective": "es_ray.play.kinds:ObjectiveRun",  # objective.function: a black box, no env
+        "llm": "es_ray.play.kinds:LanguageModelRun",  # llm.model: a language model on a text task
+    },
+    group="es_ray.run_kinds",
+    validator="es_ray.play.kinds:check_run_kind_class",
+)
+
+KINDS = (
+    STRATEGIES,
+    STEP_RULES,
+    POLICIES,
+    OBJECTIVES,
+    TASKS,
+    BEHAVIOURS,
+    ATARI_PIPELINES,
+    RUN_KINDS,
+)  # every kind, once
 
 
 def names_help() -> str:

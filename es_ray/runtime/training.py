@@ -29,6 +29,7 @@ from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.noise import Perturbation
 from es_ray.optimizers.replica import ReplicaState, theta_checksum
+from es_ray.play.kinds import kind_of
 from es_ray.play.players import policy_facts
 from es_ray.play.protocol import NodeTheta, Offspring, PolicyFacts, Score, Task
 from es_ray.policies import state as policy_state
@@ -95,7 +96,7 @@ class Training:
         # them, a VBN reference batch played maybe, as soon as its process is up, while the noise
         # table is still being made.
         self.fresh = self.start_point is None
-        self.facts = policy_facts(config, self.fresh) if config.objective.function is not None else None
+        self.facts = policy_facts(config, self.fresh) if kind_of(config).facts_on_driver else None
         self.facts_ref = (
             None if self.facts is not None else self.pool.members[0].policy_facts.remote(self.fresh, config, 0)
         )
