@@ -66,6 +66,7 @@ def edit_saved_configs(run: Path, edit) -> None:
     then lists the edited file, so that it still loads as intact."""
     for path in [run / "config.yaml", *run.glob("checkpoints/*/config.yaml")]:
         data = yaml.safe_load(path.read_text())
+        data.pop("schema_version")  # written since es_ray 0.4: an older one wrote none
         edit(data)
         path.write_text(yaml.safe_dump(data))
         manifest = path.parent / "manifest.json"

@@ -145,8 +145,9 @@ def test_evaluate_and_load_policy_use_a_trained_policy(kept_actors, tmp_path):
 
 
 def test_the_run_command_is_a_thin_layer_over_the_api(tmp_path):
-    """`python -m es_ray.run` goes through es_ray.api.prepare and es_ray.runtime.launch.run_training."""
-    source = (ROOT / "es_ray" / "run.py").read_text()
+    """`es-ray train` (`python -m es_ray.run`) goes through es_ray.api.prepare and
+    es_ray.runtime.launch.run_training."""
+    source = (ROOT / "es_ray" / "commands" / "train.py").read_text()
     assert "from es_ray.api import prepare" in source and "run_training(" in source
     assert len(source.splitlines()) < 100
     proc = subprocess.run(

@@ -309,6 +309,7 @@ def test_vbn_normalises_the_reference_batch():
         np.testing.assert_allclose(out.std(axis=0), 1, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_reference_batch_fixed_for_a_run_and_survives_reload(kept_actors, tmp_path):
     from es_ray.runtime.launch import run_training as train
 
@@ -443,6 +444,7 @@ def test_fused_forward_matches_the_module_path():
         assert policy.fused[0][0].is_contiguous(memory_format=torch.channels_last)
 
 
+@pytest.mark.slow
 def test_fast_paths_give_the_same_run(kept_actors, tmp_path):
     from es_ray.runtime.launch import run_training as train
 

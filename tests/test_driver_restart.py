@@ -29,6 +29,7 @@ def driver_pid(run_dir: Path) -> int:
     return json.loads((run_dir / "run.json").read_text())["driver_pid"]
 
 
+@pytest.mark.slow
 def test_a_killed_driver_is_restarted_from_its_checkpoint_and_ends_bit_identically(kept_actors, tmp_path):
     """Kept actors too: the run starts on the driver the straight run left, which is killed."""
     config = ROOT / "configs/cartpole.yaml"
@@ -67,6 +68,7 @@ def own_processes(marker: str) -> list[psutil.Process]:
     return found
 
 
+@pytest.mark.slow
 def test_a_driver_that_dies_past_its_restarts_ends_the_command_in_one_line(tmp_path):
     """run.max_restarts: 0 and the driver SIGKILLed after its first generation: the command
     exits 1 within 30 s, one `error:` line with the --resume command, and no process it

@@ -493,6 +493,7 @@ def test_nan_returns_rank_worst_in_a_run(kept_actors, tmp_path, optimizer):
     assert np.isfinite(np.load(tmp_path / "run" / "theta.npy")).all()
 
 
+@pytest.mark.slow
 def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(ray_local, tmp_path):
     """On the test run's Ray (--address): what is tested is the error line, not Ray's start."""
     proc = subprocess.run(
@@ -524,6 +525,7 @@ def test_env_that_keeps_raising_stops_the_run_with_a_clear_error(ray_local, tmp_
     assert (tmp_path / "run" / "config.yaml").exists()
 
 
+@pytest.mark.slow
 def test_evaluate_30_episodes(kept_actors, tmp_path, ray_tmpdir):
     from es_ray.commands import evaluate
 
@@ -729,6 +731,7 @@ def test_plot_writes_png(kept_actors, tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
 
+@pytest.mark.slow
 def test_video_is_a_playable_colour_mp4(kept_actors, tmp_path):
     import cv2
 

@@ -115,6 +115,7 @@ def test_mismatch_line_names_the_nodes_the_workers_and_the_parts():
     assert json.loads(json.dumps(record)) == record
 
 
+@pytest.mark.slow
 def test_a_node_that_computes_differently_stops_the_run_or_with_the_key_off_is_named(no_ray, tmp_path, monkeypatch):
     """Two nodes of a cluster_utils cluster, the second started with another BLAS kernel: the run
     stops before its first generation with one line naming both nodes; with

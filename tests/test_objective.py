@@ -160,6 +160,7 @@ def test_theta0_from_a_npy_file_sets_the_dimension(tmp_path):
         check_playable(wrong)
 
 
+@pytest.mark.slow
 def test_a_tune_sweep_over_an_objective(ray_local, tmp_path):
     """`python -m es_ray.tune` on an objective (its σ swept): every trial trains on the function
     and the best trial is named; each trial's metrics are the function's values."""

@@ -141,6 +141,7 @@ def test_observation_moments_are_those_of_the_kept_steps_and_identical_across_wo
     np.testing.assert_allclose(first.policy_state["obs_m2"], ((x - x.mean(axis=0)) ** 2).sum(axis=0), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_observation_moments_resume_bit_identically_and_reach_evaluate(kept_actors, tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     train(obs_norm_run("workers.num=2", "stop.generations=4"), full, **QUIET, actors=kept_actors)
