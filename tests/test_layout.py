@@ -265,3 +265,18 @@ def test_the_architecture_tree_names_every_module_and_only_those():
     named = _architecture_tree()
     assert modules - named == set(), "modules missing from docs/pages/architecture.md's tree"
     assert named - modules == set(), "the tree names modules that do not exist"
+
+
+@pytest.mark.unit
+def test_the_results_index_lists_every_results_file_and_only_those():
+    """benchmarks/results/README.md names each file (or folder) of measured results there."""
+    folder = ROOT / "benchmarks" / "results"
+    index = (folder / "README.md").read_text()
+    named = set()
+    for cell in re.findall(r"^\| (`[^|]+?`) \|", index, flags=re.M):  # a table's first column
+        for name in re.findall(r"`([^`]+)`", cell):
+            head, brace, tail = re.match(r"([^{]*)(?:\{([^}]*)\})?(.*)", name).groups()
+            named |= {f"{head}{part}{tail}".rstrip("/") for part in (brace.split(",") if brace else [""])}
+    present = {p.name for p in folder.iterdir() if p.name != "README.md"}
+    assert present - named == set(), "results files the index does not list"
+    assert named - present == set(), "the index lists files that are not there"
