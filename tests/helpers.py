@@ -121,3 +121,8 @@ def es_ray_script() -> list[str]:
     found = str(beside) if beside.is_file() else shutil.which("es-ray")
     assert found, "the es-ray console script is not installed (pip install -e .)"
     return [found]
+
+
+def joining(ray) -> list[str]:
+    """`--address` of the test run's Ray, so that a resumed CLI run starts no Ray of its own."""
+    return ["--address", ray.get_runtime_context().gcs_address]

@@ -31,7 +31,7 @@ def full_disk(*args, **kwargs):
 
 @pytest.mark.unit
 def test_a_checkpoint_cut_short_leaves_no_trace_and_the_older_one_valid(tmp_path, monkeypatch):
-    from tests.test_lifecycle import make_checkpoint
+    from tests.test_checkpoints import make_checkpoint
 
     make_checkpoint(tmp_path, 1, np.ones(4, np.float32))
     monkeypatch.setattr(ckpt.np, "savez", full_disk)  # the disk fills while the optimizer state is written

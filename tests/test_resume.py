@@ -1,0 +1,204 @@
+"""Exact resume: a run stopped, SIGKILLed or interrupted (SIGINT, SIGTERM) goes on to the θ of an
+uninterrupted one."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from es_ray.config import dump_yaml, load_config
+from es_ray.runs import checkpoint as ckpt
+from es_ray.runtime.launch import run_training as train
+from tests.helpers import joining, quiet, small_cartpole
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = dict(echo=quiet)
+
+
+def cartpole(*sets):
+    """The shared small run on 2 workers, its strategy the sets' optimizer.name (canonical if none)."""
+    names = [s.split("=", 1)[1] for s in sets if s.startswith("optimizer.name=")]
+    return small_cartpole(names[0] if names else "canonical", 2, 100, *sets)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """θ of an uninterrupted run of a config, each config trained once per module (the SIGINT
+    and SIGTERM tests resume the same run)."""
+    thetas = {}
+
+    def theta(config):
+        key = dump_yaml(config)
+        if key not in thetas:
+            out = tmp_path_factory.mktemp("uninterrupted")
+            train(config, out, **QUIET)
+            thetas[key] = np.load(out / "theta.npy")
+        return thetas[key]
+
+    return theta
+
+
+def session_pids(sid):
+    out = subprocess.run(["ps", "-e", "-o", "pid=,sid="], capture_output=True, text=True).stdout
+    return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
+
+
+def test_stop_and_resume_is_bit_identical(kept_actors, tmp_path):
+    silent = {**QUIET, "actors": kept_actors}
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), full, **silent)
+    train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **silent)
+    train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **silent)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    rows = [json.loads(line) for line in (part / "metrics.jsonl").read_text().splitlines()]
+    assert [r["generation"] for r in rows] == list(range(6))
+    full_rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
+    assert [r["train_mean"] for r in rows] == [r["train_mean"] for r in full_rows]
+    assert len(json.loads((part / "run.json").read_text())["resumes"]) == 1
+    lines = []  # resuming a finished run without a larger budget changes nothing
+    train(
+        cartpole("stop.generations=6", "optimizer.name=openai"),
+        part,
+        resume=True,
+        echo=lines.append,
+        actors=kept_actors,
+    )
+    assert any(line.startswith("nothing to do") for line in lines)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert len((part / "metrics.jsonl").read_text().splitlines()) == 6
+
+
+@pytest.mark.parametrize("strategy", ["sep_cma_es", "snes"])
+def test_per_coordinate_strategies_resume_bit_identically(kept_actors, tmp_path, strategy):
+    silent = {**QUIET, "actors": kept_actors}
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), full, **silent)
+    train(cartpole("stop.generations=2", f"optimizer.name={strategy}"), part, **silent)
+    train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), part, resume=True, **silent)
+    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
+    assert len({r["sigma"] for r in rows}) > 1  # the logged mean scale moves: the strategy adapts it
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_is_bit_identical(ray_local, uninterrupted, tmp_path):
+    sets = [
+        "--set",
+        "stop.generations=12",
+        "--set",
+        "env.max_episode_steps=200",
+        "--set",
+        "optimizer.lam=12",
+        "--set",
+        "workers.num=1",
+        "--set",
+        "noise.size=1000000",
+        "--set",
+        "stop.eval_return=null",
+        "--set",
+        "checkpoint.every=1",
+        "--set",
+        "eval.episodes=1",
+        "--set",
+        "policy.hidden=[8]",
+        "--set",
+        "eval.num_cpus=0",
+    ]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--out", str(killed), *sets],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        cwd=ROOT,
+    )
+    try:
+        deadline = time.time() + 120
+        while not (killed / "checkpoints" / "gen_000002").exists():
+            assert time.time() < deadline and proc.poll() is None, "the run never reached generation 2"
+            time.sleep(0.02)
+    finally:
+        for pid in session_pids(proc.pid):  # the run and the Ray processes it started, by id
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.wait()
+    assert not (killed / "theta.npy").exists()  # it really died before the end
+    rc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--resume", str(killed), *joining(ray_local)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert rc.returncode == 0, rc.stderr
+    assert "resumed from checkpoint" in rc.stdout
+    assert np.load(killed / "theta.npy").tobytes() == uninterrupted(load_config(killed / "config.yaml")).tobytes()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local, uninterrupted, tmp_path, signum, code):
+    """SIGINT / SIGTERM to `python -m es_ray.run`: a checkpoint of the last finished generation
+    (no periodic ones here), one line naming --resume, exit 128 + signal, no Ray process left;
+    the resumed run ends on the θ of an uninterrupted one."""
+    sets = [
+        "stop.generations=15",
+        "env.max_episode_steps=200",
+        "optimizer.lam=12",
+        "workers.num=1",
+        "noise.size=1000000",
+        "stop.eval_return=null",
+        "checkpoint.every=null",
+        "eval.episodes=1",
+        "policy.hidden=[8]",
+        "eval.num_cpus=0",
+    ]
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--out", str(run), *[a for s in sets for a in ("--set", s)]],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        cwd=ROOT,
+    )
+    try:
+        deadline = time.time() + 120
+        metrics = run / "metrics.jsonl"
+        while not metrics.exists() or len(metrics.read_text().splitlines()) < 3:
+            ended = proc.poll() is not None
+            assert time.time() < deadline and not ended, "the run never reached generation 3: " + (
+                proc.stderr.read()[-3000:] if ended else "timed out"
+            )
+            time.sleep(0.02)
+        os.kill(proc.pid, signum)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, stderr
+    assert stderr.strip().splitlines()[-1].endswith(f"continue with: python -m es_ray.run --resume {run}"), stderr
+    deadline = time.time() + 30  # ray.shutdown() has returned; its processes may take a moment to exit
+    while session_pids(proc.pid):
+        assert time.time() < deadline, f"Ray processes left behind: {session_pids(proc.pid)}"
+        time.sleep(0.1)
+    assert not (run / "theta.npy").exists()
+    finished = len(metrics.read_text().splitlines())
+    assert [p.name for p in ckpt.list_checkpoints(run)] == [f"gen_{finished:06d}"]
+    rc = subprocess.run(
+        [sys.executable, "-m", "es_ray.run", "--resume", str(run), *joining(ray_local)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
+    assert np.load(run / "theta.npy").tobytes() == uninterrupted(load_config(run / "config.yaml")).tobytes()
