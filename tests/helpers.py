@@ -126,3 +126,56 @@ def es_ray_script() -> list[str]:
 def joining(ray) -> list[str]:
     """`--address` of the test run's Ray, so that a resumed CLI run starts no Ray of its own."""
     return ["--address", ray.get_runtime_context().gcs_address]
+
+
+# ------------------------------------------------------------------------------ bit-identity
+# The one check of the invariant every run keeps: the same config and seed give θ of the same
+# bytes whatever the number of workers or nodes, and after any resume.
+
+
+def theta_of(source) -> np.ndarray:
+    """θ of an es_ray.Run (its `theta`), a run or checkpoint directory (its theta.npy) or an array."""
+    if isinstance(source, (str, Path)):
+        return np.load(Path(source) / "theta.npy", allow_pickle=False)
+    return np.asarray(source.theta if hasattr(source, "theta") else source)
+
+
+def assert_same_theta(*sources, unlike: Sequence = ()) -> np.ndarray:
+    """Every source's θ (see `theta_of`) is float32 of the same bytes, and each of `unlike`
+    (another noise, another config) has other bytes; returns that θ."""
+    thetas = [theta_of(s) for s in sources]
+    first = thetas[0]
+    assert first.dtype == np.float32, first.dtype
+    for k, theta in enumerate(thetas[1:], 1):
+        assert theta.dtype == first.dtype and theta.tobytes() == first.tobytes(), (
+            f"θ of {sources[k]!r} differs from θ of {sources[0]!r}"
+        )
+    for other in unlike:
+        assert theta_of(other).tobytes() != first.tobytes(), f"θ of {other!r} is the same bytes"
+    return first
+
+
+def bit_identity_runs(
+    train,
+    root: Path,
+    workers: Sequence[int] = (1, 2),
+    generations: int = 3,
+    stop_after: int = 1,
+    stop_on: int | None = None,
+    resume_on: int | None = None,
+) -> dict[str, Path]:
+    """The runs of a bit-identity test: `train(out, workers, generations, resume)` (a function of
+    the test's, which trains its config into `out`) on each count of `workers` for
+    `generations`, and once stopped after `stop_after` generations on `stop_on` workers (the
+    last count unless given) and resumed to `generations` on `resume_on` (the first unless
+    given); asserts that all their θ have the same bytes and returns their directories by name:
+    "w<N>" for each count, and "resumed"."""
+    runs = {}
+    for n in workers:
+        runs[f"w{n}"] = root / f"w{n}"
+        train(runs[f"w{n}"], n, generations, False)
+    runs["resumed"] = root / "resumed"
+    train(runs["resumed"], workers[-1] if stop_on is None else stop_on, stop_after, False)
+    train(runs["resumed"], workers[0] if resume_on is None else resume_on, generations, True)
+    assert_same_theta(*runs.values())
+    return runs

@@ -13,7 +13,7 @@ import pytest
 
 import es_ray
 from es_ray.config import ConfigError, load_config, to_dict
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,12 +32,12 @@ def test_train_takes_a_path_a_mapping_or_a_config_and_returns_the_run(kept_actor
     )
     by_config = es_ray.train(by_path.config, out=tmp_path / "c", echo=quiet, actors=kept_actors)
     assert by_path.stop == by_mapping.stop == by_config.stop == "generations"
-    assert by_path.theta.tobytes() == by_mapping.theta.tobytes() == by_config.theta.tobytes()
-    assert by_path.theta.tobytes() == np.load(tmp_path / "a" / "theta.npy").tobytes()
+    assert_same_theta(by_path, by_mapping, by_config, tmp_path / "a")
     assert [m["generation"] for m in by_path.metrics] == [0, 1]
     assert by_path.policy_state == {}  # the CartPole MLP declares no state
     opened = es_ray.Run.open(tmp_path / "a")
-    assert opened.config == by_path.config and opened.theta.tobytes() == by_path.theta.tobytes()
+    assert opened.config == by_path.config
+    assert_same_theta(opened, by_path)
     assert data == to_dict(load_config(ROOT / "configs/cartpole.yaml"))  # the caller's mapping is untouched
 
 
@@ -110,7 +110,7 @@ def test_a_callback_stops_the_run_and_one_that_raises_checkpoints_and_resumes_bi
     assert f"continue with: python -m es_ray.run --resume {tmp_path / 'r'}" in message and "gen_000003" in message
     resumed = es_ray.train(resume=tmp_path / "r", echo=quiet, actors=kept_actors)
     assert resumed.stop == "generations" and [m["generation"] for m in resumed.metrics] == [0, 1, 2, 3]
-    assert resumed.theta.tobytes() == straight.theta.tobytes()
+    assert_same_theta(resumed, straight)
 
 
 def test_evaluate_and_load_policy_use_a_trained_policy(kept_actors, tmp_path):
@@ -137,7 +137,8 @@ def test_evaluate_and_load_policy_use_a_trained_policy(kept_actors, tmp_path):
         assert action in (0, 1)
         obs, reward, terminated, truncated, _ = env.step(action)
         total, done = total + reward, terminated or truncated
-    assert policy.theta.tobytes() == run.theta.tobytes() and total >= 1
+    assert_same_theta(policy, run)
+    assert total >= 1
     # what the policy does is what es_ray's own evaluation plays: the same return from the same seed
     from es_ray.play.rollout import run_episode
 

@@ -15,7 +15,7 @@ from es_ray.optimizers.ars import ARS
 from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.policies import state as policy_state
 from es_ray.runtime.launch import run_training
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -141,8 +141,8 @@ def test_ars_v2_theta_and_moments_identical_on_1_2_3_workers_and_after_resume(ke
     theta = np.load(runs[0] / "theta.npy")
     state = policy_state.load(runs[0] / policy_state.STATE_FILE)
     assert np.any(theta != 0) and state["obs_count"] > 3 * 8 * 10  # every step of 3 × 8 episodes
+    assert_same_theta(*runs)
     for r in runs[1:]:
-        assert np.load(r / "theta.npy").tobytes() == theta.tobytes(), r
         assert policy_state.same_state(policy_state.load(r / policy_state.STATE_FILE), state), r
 
 

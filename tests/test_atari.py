@@ -14,7 +14,7 @@ from es_ray.envs.make import make_env
 from es_ray.play.rollout import Evaluator
 from es_ray.policies.networks import NaturePolicy, collect_reference_batch, make_policy
 from es_ray.seeding import EVAL_EPISODE, INIT, REFERENCE, episode_seed, stream
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -465,8 +465,8 @@ def test_fast_paths_give_the_same_run(kept_actors, tmp_path):
         out = tmp_path / fast
         config = load_config(ROOT / "configs/atari/pong.yaml", sets + [f"policy.fast={fast}"])
         train(config, out, echo=quiet, actors=kept_actors)
-        thetas.append(np.load(out / "theta.npy"))
-    assert thetas[0].tobytes() == thetas[1].tobytes()
+        thetas.append(out)
+    assert_same_theta(*thetas)
 
 
 def test_fused_pack_never_outlives_its_weights():

@@ -14,7 +14,7 @@ import yaml
 from es_ray.config import ConfigError, config_from_dict, load_config
 from es_ray.runtime.launch import run_training
 from es_ray.seeding import POWER_ON, episode_seed
-from tests.helpers import edit_saved_configs, quiet
+from tests.helpers import assert_same_theta, edit_saved_configs, quiet
 
 
 @pytest.mark.unit
@@ -84,8 +84,7 @@ def test_snapshot_runs_are_bit_identical_on_1_2_and_3_workers_fast_or_library_st
     run_training(qbert(preprocessing, 3, 1, "policy.fast=false"), three, echo=quiet, actors=kept_actors)
     resumed = qbert(preprocessing, 2, 2, "policy.fast=false")
     run_training(resumed, three, echo=quiet, resume=True, actors=kept_actors)
-    theta_one, theta_three = (np.load(d / "theta.npy") for d in (one, three))
-    assert theta_one.tobytes() == theta_three.tobytes() and np.any(theta_one)
+    assert np.any(assert_same_theta(one, three))
     rows = [json.loads(line) for line in (one / "metrics.jsonl").read_text().splitlines()]
     assert any(r["train_max"] > r["train_min"] for r in rows)  # the ranking, hence θ, depends on the episodes
     saved = yaml.safe_load((one / "config.yaml").read_text())["env"]
@@ -112,8 +111,7 @@ def test_a_reload_run_saved_before_env_reset_resumes_as_it_ran(kept_actors, tmp_
     run_training(config, old, echo=quiet, resume=True, actors=kept_actors)
     snapshot = tmp_path / "snapshot"
     run_training(qbert("paper", 2, 2), snapshot, echo=quiet, actors=kept_actors)
-    thetas = [np.load(d / "theta.npy").tobytes() for d in (whole, old, snapshot)]
-    assert thetas[0] == thetas[1] != thetas[2]
+    assert_same_theta(whole, old, unlike=[snapshot])
 
 
 @pytest.mark.parametrize("preprocessing", ["paper", "gymnasium"])

@@ -10,7 +10,7 @@ import pytest
 
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import assert_same_theta, quiet, small_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = dict(echo=quiet)
@@ -132,7 +132,7 @@ def test_resume_falls_back_past_a_damaged_checkpoint(kept_actors, tmp_path):
         train(cartpole("stop.generations=4"), copy, resume=True, echo=lines.append, actors=kept_actors)
         assert any("skipping corrupt checkpoint" in line and newest.name in line for line in lines), (name, lines)
         assert any("resumed from checkpoint gen_000003" in line for line in lines), name
-        assert np.load(copy / "theta.npy").tobytes() == straight.tobytes(), name
+        assert_same_theta(copy, straight)
 
 
 def test_resume_with_every_checkpoint_damaged_is_one_error_before_ray(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from es_ray.config import ConfigError, load_config
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CPUS = 400  # 399 training workers + 1 evaluation worker
@@ -226,7 +226,7 @@ def test_a_plugin_reaches_every_node_only_through_the_runtime_env(no_ray, tmp_pa
     assert run.config.ray.runtime_env == runtime_env  # saved with the run: a resume gets it too
     local = es_ray.train(overrides=sets, out=tmp_path / "local", runtime_env=runtime_env, echo=quiet)
     sys.modules.pop("cluster_plugin", None)
-    assert local.theta.tobytes() == run.theta.tobytes()
+    assert_same_theta(local, run)
 
 
 def test_tune_trial_larger_than_this_machine_is_an_error(ray_tmpdir):

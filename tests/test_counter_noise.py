@@ -82,22 +82,17 @@ def test_a_run_on_counter_noise_is_bit_identical_on_1_and_2_workers_and_after_re
     import json
 
     from es_ray.runtime.launch import run_training
-    from tests.helpers import quiet, small_cartpole
+    from tests.helpers import assert_same_theta, bit_identity_runs, quiet, small_cartpole
 
     silent = {"echo": quiet, "actors": kept_actors}
-    runs = {}
-    for n in (1, 2):
-        runs[n] = tmp_path / f"w{n}"
-        run_training(small_cartpole(strategy, n, 3, "noise.source=counter"), runs[n], **silent)
-    part = tmp_path / "part"
-    run_training(small_cartpole(strategy, 2, 1, "noise.source=counter"), part, **silent)
-    run_training(small_cartpole(strategy, 1, 3, "noise.source=counter"), part, resume=True, **silent)
+
+    def counter_run(out, n, generations, resume):
+        run_training(small_cartpole(strategy, n, generations, "noise.source=counter"), out, resume=resume, **silent)
+
+    runs = bit_identity_runs(counter_run, tmp_path, workers=(1, 2), generations=3, stop_after=1)
     table = tmp_path / "table"
     run_training(small_cartpole(strategy, 2, 3), table, **silent)
-    theta = np.load(runs[1] / "theta.npy")
-    for r in (runs[2], part):
-        assert np.load(r / "theta.npy").tobytes() == theta.tobytes(), r
-    assert np.load(table / "theta.npy").tobytes() != theta.tobytes()  # other noise, other θ
+    assert_same_theta(runs["w1"], unlike=[table])  # other noise, other θ
     info = json.loads((runs[2] / "run.json").read_text())
     assert info["noise_table"] == {"source": "counter", "seed": info["config"]["seed"], "bytes": 0}
 

@@ -19,7 +19,7 @@ import es_ray
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs import rundir
 from es_ray.runs.rundir import DiskWriteError, RunDir
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = small_cartpole_overrides(generations=5)
@@ -102,7 +102,7 @@ def test_a_failed_write_stops_the_run_and_it_resumes_bit_identically(kept_actors
     metrics.rmdir()
     metrics.write_bytes((tmp_path / "saved_metrics").read_bytes())
     resumed = es_ray.train(resume=run_dir, echo=quiet, actors=kept_actors)
-    assert resumed.theta.tobytes() == straight.theta.tobytes()
+    assert_same_theta(resumed, straight)
     assert [r["generation"] for r in resumed.metrics] == list(range(5))
 
 
@@ -157,4 +157,4 @@ def test_a_full_filesystem_stops_the_command_with_one_line_and_loses_nothing(
         echo=quiet,
         actors=kept_actors,
     )
-    assert resumed.theta.tobytes() == straight.theta.tobytes()
+    assert_same_theta(resumed, straight)

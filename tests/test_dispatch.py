@@ -28,7 +28,7 @@ from es_ray.runtime.dealing import (
     dispatch_groups,
 )
 from es_ray.runtime.pool import PER_NODE_FROM, dispatch_mode
-from tests.helpers import list_schedule_makespan, quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, list_schedule_makespan, quiet, small_cartpole_overrides
 
 
 @pytest.mark.unit
@@ -270,7 +270,7 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
             )
             nodes = {w["node_id"] for w in json.loads((run.path / "run.json").read_text())["workers"]}
             assert len(nodes) == 4, name  # two workers on each node, a dispatcher each
-            assert np.array_equal(run.theta, alone[name].theta), name
+            assert_same_theta(run, alone[name])
             rows = per_node_rows[name] = run.metrics
             assert all(r["worker_requests"] == 24 and r["requests"] < r["worker_requests"] for r in rows), rows
             # each row's dealing time is part of its generation's time (time_s counts from the start)
@@ -279,7 +279,7 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
         # a second level: 2 relays, each dealing to 2 of the 4 node dispatchers
         relayed = {**base, **STRATEGIES["canonical"], "workers.num": 8, "workers.dispatch": "relayed"}
         run = _run({**relayed, "workers.dispatchers_per_relay": 2}, tmp_path / "relayed", cluster.address)
-        assert np.array_equal(run.theta, alone["canonical"].theta)
+        assert_same_theta(run, alone["canonical"])
         requests = [(r["requests"], r["worker_requests"]) for r in run.metrics]
         flat = [r["requests"] for r in per_node_rows["canonical"]]
         assert all(w == 24 and n <= m for (n, w), m in zip(requests, flat, strict=True)), (requests, flat)
@@ -290,7 +290,7 @@ def test_theta_through_node_dispatchers_on_four_nodes_equals_one_workers(no_ray,
         _run({**sets, "stop.generations": 1}, part, cluster.address)
         resumed = _run({"stop.generations": 3}, part, cluster.address, resume=True)
         assert [r["generation"] for r in resumed.metrics] == [0, 1, 2]
-        assert np.array_equal(resumed.theta, alone["openai"].theta)
+        assert_same_theta(resumed, alone["openai"])
     finally:
         cluster.shutdown()
 
@@ -367,7 +367,7 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
     assert any("worker" in e and "died" in e for e in events), events
     lost = ("relay on node", "lost its node dispatcher") if dispatch == "relayed" else ("dispatcher of node",)
     assert any(any(what in e for what in lost) for e in events), events
-    assert np.array_equal(run.theta, clean.theta)
+    assert_same_theta(run, clean)
 
 
 @pytest.mark.unit

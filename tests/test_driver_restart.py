@@ -19,7 +19,7 @@ import psutil
 import pytest
 
 import es_ray
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, quiet, small_cartpole_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = small_cartpole_overrides(generations=6)
@@ -53,7 +53,8 @@ def test_a_killed_driver_is_restarted_from_its_checkpoint_and_ends_bit_identical
     assert len(restarts) == 2, lines
     assert "restart 1 of 2, from checkpoint gen_000002" in restarts[0]
     assert "restart 2 of 2, from checkpoint gen_000004" in restarts[1]
-    assert run.stop == "generations" and run.theta.tobytes() == straight.theta.tobytes()
+    assert run.stop == "generations"
+    assert_same_theta(run, straight)
     assert [r["generation"] for r in run.metrics] == list(range(6))  # each generation once
 
 
@@ -160,8 +161,7 @@ def test_a_tune_trial_whose_driver_is_killed_restarts_and_ends_bit_identically(r
     run_dir, pid = killed[0]
     assert driver_pid(run_dir) != pid  # a new driver finished the trial
     (straight_run,) = (tmp_path / "straight" / "runs").iterdir()
-    theta = np.load(run_dir / "theta.npy", allow_pickle=False)
-    assert theta.tobytes() == np.load(straight_run / "theta.npy", allow_pickle=False).tobytes()
+    assert_same_theta(run_dir, straight_run)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [r["generation"] for r in rows] == list(range(8))
     table = [line for line in proc.stdout.splitlines() if line.startswith("| ") and "optimizer.sigma" not in line]

@@ -10,7 +10,7 @@ import pytest
 
 from es_ray.config import load_config
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import assert_same_theta, quiet, small_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,27 +23,24 @@ def small(optimizer="canonical", workers=1, **extra):
     "optimizer,workers", [("canonical", (1, 2, 3)), ("openai", (1, 2)), ("sep_cma_es", (1, 2)), ("snes", (1, 2))]
 )
 def test_theta_identical_whatever_the_number_of_workers(kept_actors, tmp_path, optimizer, workers):
-    thetas = []
     for n in workers:
         out = tmp_path / f"w{n}"
         train(small(optimizer, n), out, echo=quiet, actors=kept_actors)
-        thetas.append(np.load(out / "theta.npy", allow_pickle=False))
         assert len(json.loads((out / "run.json").read_text())["workers"]) == n
-    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
-    assert np.linalg.norm(thetas[0]) > 0
+    assert np.linalg.norm(assert_same_theta(*(tmp_path / f"w{n}" for n in workers))) > 0
 
 
 def test_theta_identical_whatever_the_chunking(kept_actors, tmp_path):
     """Decreasing chunks (the default) on 1 and 3 workers and fixed chunks of 1 give one θ:
     scores go back in offspring order whatever the requests were."""
-    thetas = []
+    names = []
     for name, n, chunk in (("fixed", 2, "1"), ("decreasing1", 1, "null"), ("decreasing3", 3, "null")):
         config = small_cartpole("canonical", n, 3, f"workers.chunk_size={chunk}")
         train(config, tmp_path / name, echo=quiet, actors=kept_actors)
-        thetas.append(np.load(tmp_path / name / "theta.npy", allow_pickle=False))
+        names.append(tmp_path / name)
         info = json.loads((tmp_path / name / "run.json").read_text())
         assert info["chunk_size"] == (1 if chunk == "1" else "decreasing")
-    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+    assert_same_theta(*names)
 
 
 @pytest.mark.unit
@@ -103,8 +100,7 @@ def test_eval_every_evaluates_only_those_generations_and_leaves_theta_alone(kept
     rows = [json.loads(line) for line in (tmp_path / "every2" / "metrics.jsonl").read_text().splitlines()]
     evaluated = [r["generation"] for r in rows if r["eval_return"] is not None]  # NaN is written as null
     assert evaluated == [0, 2, 4]
-    thetas = [np.load(tmp_path / d / "theta.npy", allow_pickle=False) for d in ("every1", "every2")]
-    assert thetas[0].tobytes() == thetas[1].tobytes()  # evaluation never touches θ
+    assert_same_theta(tmp_path / "every1", tmp_path / "every2")  # evaluation never touches θ
 
 
 @pytest.mark.unit

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import es_ray
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "es_ray_plugin_example"
@@ -124,7 +124,7 @@ def test_installed_names_through_the_python_api(ray_with_example, installed, tmp
         resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **silent)
         env_run = [*ON_ITS_ENV, "workers.num=2", "stop.generations=2"]
         on_env = es_ray.train(overrides=env_run, out=tmp_path / "e", **silent)
-    assert one.theta.tobytes() == resumed.theta.tobytes()
+    assert_same_theta(one, resumed)
     assert type(resumed.config.optimizer.params).__name__ == "CEMParams"
     rows = one.metrics
     assert rows[-1]["train_max"] > rows[0]["train_min"] and all(r["failed"] == 0 for r in rows)

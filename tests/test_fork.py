@@ -14,7 +14,7 @@ import pytest
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.fork import fork
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import assert_same_theta, quiet, small_cartpole
 
 QUIET = dict(echo=quiet)
 
@@ -54,7 +54,7 @@ def test_fork_without_changes_continues_exactly_and_with_changes_uses_them(kept_
     same = tmp_path / "same"
     config = fork(parent, ["stop.generations=4"], same)
     train(config, same, resume=True, **QUIET, actors=kept_actors)
-    assert np.load(same / "theta.npy").tobytes() == np.load(full / "theta.npy").tobytes()
+    assert_same_theta(same, full)
     assert [r["generation"] for r in rows(same)] == [0, 1, 2, 3]
     assert rows(same)[:2] == rows(parent)  # the source's rows up to the fork
 
@@ -70,7 +70,7 @@ def test_fork_without_changes_continues_exactly_and_with_changes_uses_them(kept_
     train(config, changed, resume=True, **QUIET, actors=kept_actors)
     sigmas = [r["sigma"] for r in rows(changed)]
     assert sigmas == [0.02, 0.02, 0.05, 0.05]
-    assert np.load(changed / "theta.npy").tobytes() != np.load(full / "theta.npy").tobytes()
+    assert_same_theta(full, unlike=[changed])
     assert json.loads((changed / "run.json").read_text())["forked_from"] == origin  # kept by the resume
 
     grandchild = tmp_path / "grandchild"

@@ -15,7 +15,7 @@ from es_ray.optimizers.noise import NoiseTable, Perturbation, make_table
 from es_ray.optimizers.search import ParentSearch
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import bit_identity_runs, quiet, small_cartpole
 
 D, LAM, T, SIGMA, V, E = 30, 16, 4, 0.1, 3, 2
 
@@ -189,17 +189,17 @@ def cartpole_ga(workers: int, generations: int, *extra: str):
 
 def test_ga_runtime_is_worker_count_independent_and_resumes(kept_actors, tmp_path):
     silent = dict(echo=quiet, actors=kept_actors)
-    thetas = []
-    for n in (1, 2, 3):
-        train(cartpole_ga(n, 4), tmp_path / f"w{n}", **silent)
-        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
-    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+    runs = bit_identity_runs(
+        lambda out, n, generations, resume: train(cartpole_ga(n, generations), out, resume=resume, **silent),
+        tmp_path,
+        workers=(1, 2, 3),
+        generations=4,
+        stop_after=2,
+        stop_on=2,
+    )
+    part = runs["resumed"]
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
     assert all(r["episodes"] == 12 + 3 * 2 for r in rows)  # λ training episodes + the validation ones
-    part = tmp_path / "part"
-    train(cartpole_ga(2, 2), part, **silent)
-    train(cartpole_ga(1, 4), part, resume=True, **silent)
-    assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()
     # the checkpoint holds the T genomes, not the T × d parents; resuming rebuilt the parents
     # from them (DeepGA.load_state_dict refuses a genome that does not rebuild the saved θ)
     state = ckpt.latest_valid(part).optimizer

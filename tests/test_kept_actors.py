@@ -17,7 +17,7 @@ import ray
 import es_ray
 from es_ray.runtime.kept import KeptActors
 from es_ray.runtime.launch import CallbackError
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, quiet, small_cartpole_overrides
 
 ROOT = es_ray.__file__.rsplit("/", 2)[0]
 CARTPOLE = f"{ROOT}/configs/cartpole.yaml"
@@ -102,7 +102,7 @@ def restarted(driver, timeout: float = 60) -> list[int]:
 
 def same_run(a, b) -> None:
     """The same θ, metrics and policy state (the observation moments, where there are some)."""
-    assert a.theta.tobytes() == b.theta.tobytes()
+    assert_same_theta(a, b)
     state_a, state_b = a.policy_state, b.policy_state
     assert sorted(state_a) == sorted(state_b)
     assert all(state_a[k].tobytes() == state_b[k].tobytes() for k in state_a)

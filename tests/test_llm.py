@@ -137,7 +137,7 @@ def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and
 ):
     from es_ray.api import train
     from es_ray.runs import checkpoint
-    from tests.helpers import quiet
+    from tests.helpers import assert_same_theta, quiet
 
     # two workers whose node dispatcher holds θ (workers.theta: node), stopped after 2 generations and resumed
     part = train(overrides=_sets(tiny_model, 2, 2, "node"), out=tmp_path / "learn", echo=quiet)
@@ -152,5 +152,6 @@ def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and
     # one worker whose driver puts θ: the same θ after 4 generations as the resumed run's checkpoint
     one = train(overrides=_sets(tiny_model, 4, 1, "driver"), out=tmp_path / "one", echo=quiet)
     at_four = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 4]
-    assert len(at_four) == 1 and np.array_equal(one.theta, at_four[0].theta)
+    assert len(at_four) == 1
+    assert_same_theta(one, at_four[0])
     assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in rows[:4]]

@@ -20,7 +20,7 @@ from es_ray.play.protocol import Offspring
 from es_ray.play.rollout import Evaluator
 from es_ray.policies.networks import MLPPolicy, NaturePolicy
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import assert_same_theta, bit_identity_runs, quiet, small_cartpole
 
 SIGMA = 0.05
 
@@ -161,15 +161,15 @@ def lockstep_cartpole(strategy: str, workers: int, generations: int):
 @pytest.mark.parametrize("strategy", ["canonical", "openai"])
 def test_lockstep_runs_are_worker_count_independent_and_resume(kept_actors, tmp_path, strategy):
     silent = dict(echo=quiet, actors=kept_actors)
-    thetas = []
-    for n in (1, 2, 3):
-        train(lockstep_cartpole(strategy, n, 4), tmp_path / f"w{n}", **silent)
-        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
-    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
-    part = tmp_path / "part"
-    train(lockstep_cartpole(strategy, 2, 2), part, **silent)
-    train(lockstep_cartpole(strategy, 3, 4), part, resume=True, **silent)
-    assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()
+    bit_identity_runs(
+        lambda out, n, gens, resume: train(lockstep_cartpole(strategy, n, gens), out, resume=resume, **silent),
+        tmp_path,
+        workers=(1, 2, 3),
+        generations=4,
+        stop_after=2,
+        stop_on=2,
+        resume_on=3,
+    )
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
     assert all(r["episodes"] == 12 for r in rows) and rows[-1]["theta_norm"] != rows[0]["theta_norm"]
 
@@ -201,11 +201,9 @@ def test_atari_lockstep_run_is_worker_count_independent(kept_actors, tmp_path):
         "stop.eval_return=null",
         "eval.episodes=1",
     ]
-    thetas = []
     for n in (1, 2):
         train(load_config(None, [*sets, f"workers.num={n}"]), tmp_path / f"w{n}", echo=quiet, actors=kept_actors)
-        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
-    assert thetas[0].tobytes() == thetas[1].tobytes()
+    assert_same_theta(tmp_path / "w1", tmp_path / "w2")
 
 
 class SlowReset(gym.Wrapper):

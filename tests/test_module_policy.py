@@ -18,7 +18,7 @@ from es_ray.config import ConfigError, load_config
 from es_ray.play.players import check_playable
 from es_ray.policies.networks import ModulePolicy, make_policy
 from es_ray.seeding import INIT, stream
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 from tests.user_plugins import TinyNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,6 +113,6 @@ def test_a_module_policy_trains_bit_identically_on_1_and_2_workers_and_resumed(k
     two = {**sets, "workers.num": 2, "stop.generations": 2}
     es_ray.train(ROOT / "configs/cartpole.yaml", overrides=two, out=tmp_path / "b", **silent)
     resumed = es_ray.train(resume=tmp_path / "b", overrides=["stop.generations=3"], **silent)
-    assert one.theta.tobytes() == resumed.theta.tobytes()
+    assert_same_theta(one, resumed)
     assert json.loads(json.dumps(one.metrics[-1]["train_max"])) == resumed.metrics[-1]["train_max"]
     assert es_ray.load_policy(one).network.module.__class__.__name__ == "TinyNet"

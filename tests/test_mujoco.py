@@ -17,7 +17,7 @@ from es_ray.play.rollout import Evaluator, run_episode
 from es_ray.policies import state as policy_state
 from es_ray.policies.networks import LinearPolicy, make_policy
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = {"echo": quiet}
@@ -202,8 +202,8 @@ def test_hopper_theta_and_moments_identical_with_1_2_3_workers_and_after_resume(
     theta = np.load(runs[0] / "theta.npy")
     state = policy_state.load(runs[0] / policy_state.STATE_FILE)
     assert np.any(theta != 0) and state["obs_count"] > 0
+    assert_same_theta(*runs)
     for r in runs[1:]:
-        assert np.load(r / "theta.npy").tobytes() == theta.tobytes(), r
         assert policy_state.same_state(policy_state.load(r / policy_state.STATE_FILE), state), r
 
 

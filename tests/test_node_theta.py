@@ -25,7 +25,7 @@ from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise
 from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.replica import PlanOutOfOrder, Replica, ReplicaState, theta_checksum
 from es_ray.registry import STRATEGIES
-from tests.helpers import quiet, small_cartpole_overrides
+from tests.helpers import assert_same_theta, quiet, small_cartpole_overrides
 from tests.test_dispatch import STRATEGIES as STRATEGY_SETS
 from tests.test_dispatch import _four_nodes, _one_worker_runs, _run
 
@@ -166,7 +166,7 @@ def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray
             run = _run({**base, **sets, "workers.num": 7, "workers.theta": "node"}, tmp_path / name, cluster.address)
             info = json.loads((run.path / "run.json").read_text())
             assert len({w["node_id"] for w in info["workers"]}) == 4, name
-            assert np.array_equal(run.theta, alone[name].theta), name
+            assert_same_theta(run, alone[name])
             # the evaluation worker played θ_t as a node held it: the same returns
             assert [r["eval_return"] for r in run.metrics] == [r["eval_return"] for r in alone[name].metrics]
         # stopped after one generation and resumed: the dispatchers start from the checkpoint's θ
@@ -175,7 +175,7 @@ def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray
         part = tmp_path / "openai-resumed"
         _run({**sets, "stop.generations": 1}, part, cluster.address)
         resumed = _run({"stop.generations": 3}, part, cluster.address, resume=True)
-        assert np.array_equal(resumed.theta, alone["openai"].theta)
+        assert_same_theta(resumed, alone["openai"])
         # the run evaluates as any other (its evaluation workers get θ from the caller)
         from es_ray.api import evaluate
 

@@ -15,7 +15,7 @@ from es_ray.optimizers.noise import NoiseTable, make_table
 from es_ray.optimizers.novelty import NSES, NSRES, novelty
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import quiet, small_cartpole
+from tests.helpers import bit_identity_runs, quiet, small_cartpole
 
 D, LAM, M = 12, 10, 3
 
@@ -135,17 +135,17 @@ def cartpole_ns(workers: int, generations: int, name: str = "nsr_es"):
 
 def test_novelty_runtime_is_worker_count_independent_and_resumes(kept_actors, tmp_path):
     silent = dict(echo=quiet, actors=kept_actors)
-    thetas = []
-    for n in (1, 2, 3):
-        train(cartpole_ns(n, 4), tmp_path / f"w{n}", **silent)
-        thetas.append(np.load(tmp_path / f"w{n}" / "theta.npy", allow_pickle=False))
-    assert all(t.tobytes() == thetas[0].tobytes() for t in thetas[1:])
+    bit_identity_runs(
+        lambda out, n, generations, resume: train(cartpole_ns(n, generations), out, resume=resume, **silent),
+        tmp_path,
+        workers=(1, 2, 3),
+        generations=4,
+        stop_after=2,
+        stop_on=2,
+        resume_on=3,
+    )
     rows = [json.loads(line) for line in (tmp_path / "w1" / "metrics.jsonl").read_text().splitlines()]
     assert [r["episodes"] for r in rows] == [10 + 3, 10 + 1, 10 + 1, 10 + 1]  # λ + the parents' behaviour episodes
     state = ckpt.latest_valid(tmp_path / "w1").optimizer
     assert state["archive"].shape == (3 + 3, 4)  # CartPole's final observations: M, then one per generation
     assert state["members"].shape[0] == 3
-    part = tmp_path / "part"
-    train(cartpole_ns(2, 2), part, **silent)
-    train(cartpole_ns(3, 4), part, resume=True, **silent)
-    assert np.load(part / "theta.npy").tobytes() == thetas[0].tobytes()

@@ -21,7 +21,7 @@ from es_ray.optimizers.search import IsotropicSearch
 from es_ray.play.objective import ObjectiveEvaluator
 from es_ray.play.players import check_playable
 from es_ray.play.protocol import Offspring
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,7 +53,7 @@ def test_an_objective_trains_bit_identically_on_1_and_2_workers_and_resumed(kept
     )
     assert two.stop == "generations" and len(two.metrics) == 3
     resumed = es_ray.train(resume=tmp_path / "w2", overrides=["stop.generations=6"], echo=quiet, actors=kept_actors)
-    assert one.theta.tobytes() == resumed.theta.tobytes() and one.theta.dtype == np.float32
+    assert_same_theta(one, resumed)
     rows = one.metrics
     assert rows[0]["eval_return"] == rastrigin(np.full(12, 1.5, np.float32), 0)
     assert all(r["frames"] == 16 * (r["generation"] + 1) and r["failed"] == 0 for r in rows)  # one frame a call

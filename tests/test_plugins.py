@@ -9,11 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from es_ray.config import ConfigError, load_config
 from es_ray.registry import POLICIES, STRATEGIES
+from tests.helpers import assert_same_theta
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -257,7 +257,7 @@ def test_your_own_strategy_on_your_own_environment_is_bit_identical_on_1_and_2_w
         assert proc.returncode == 0, proc.stderr[-2000:]
     proc = _cli(["--resume", str(tmp_path / "w2"), "--set", "stop.generations=3", *joined], plugin_dir, timeout=300)
     assert proc.returncode == 0 and "resumed from checkpoint gen_000002" in proc.stdout, proc.stderr[-2000:]
-    assert np.load(tmp_path / "w1" / "theta.npy").tobytes() == np.load(tmp_path / "w2" / "theta.npy").tobytes()
+    assert_same_theta(tmp_path / "w1", tmp_path / "w2")
     assert len((tmp_path / "w2" / "metrics.jsonl").read_text().splitlines()) == 3
     saved = (tmp_path / "w2" / "config.yaml").read_text()
     assert "name: hill" in saved and "make: my_envs:make_corridor" in saved  # resumable by the same names

@@ -17,7 +17,7 @@ from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.policy_source import load_source
 from es_ray.runtime.launch import run_training as train
 from es_ray.seeding import TRAIN_EPISODE, episode_seed
-from tests.helpers import quiet
+from tests.helpers import assert_same_theta, quiet
 
 QUIET = {"echo": quiet}
 
@@ -106,8 +106,8 @@ def test_observation_moments_are_those_of_the_kept_steps_and_identical_across_wo
             policy_state.load(tmp_path / f"w{n}" / policy_state.STATE_FILE),
         )
     theta, state = runs[1]
+    assert_same_theta(*(tmp_path / f"w{n}" for n in (1, 2, 3)))
     for n in (2, 3):
-        assert runs[n][0].tobytes() == theta.tobytes()
         assert policy_state.same_state(runs[n][1], state)
     assert state["obs_count"] > 0 and np.all(state["obs_m2"] > 0)
 
@@ -148,7 +148,7 @@ def test_observation_moments_resume_bit_identically_and_reach_evaluate(kept_acto
     train(obs_norm_run("workers.num=2", "stop.generations=2"), part, **QUIET, actors=kept_actors)
     train(obs_norm_run("workers.num=1", "stop.generations=4"), part, resume=True, **QUIET, actors=kept_actors)
     kept_actors.end()  # the evaluation below starts workers of its own: all the CPUs free
-    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert_same_theta(full, part)
     final = policy_state.load(full / policy_state.STATE_FILE)
     assert policy_state.same_state(policy_state.load(part / policy_state.STATE_FILE), final)
     last = ckpt.load(full / "checkpoints" / "gen_000004")

@@ -15,7 +15,7 @@ import pytest
 from es_ray.config import dump_yaml, load_config
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runtime.launch import run_training as train
-from tests.helpers import joining, quiet, small_cartpole
+from tests.helpers import assert_same_theta, joining, quiet, small_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = dict(echo=quiet)
@@ -55,7 +55,7 @@ def test_stop_and_resume_is_bit_identical(kept_actors, tmp_path):
     train(cartpole("stop.generations=6", "optimizer.name=openai"), full, **silent)
     train(cartpole("stop.generations=3", "optimizer.name=openai"), part, **silent)
     train(cartpole("stop.generations=6", "optimizer.name=openai"), part, resume=True, **silent)
-    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert_same_theta(full, part)
     rows = [json.loads(line) for line in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["generation"] for r in rows] == list(range(6))
     full_rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
@@ -70,7 +70,7 @@ def test_stop_and_resume_is_bit_identical(kept_actors, tmp_path):
         actors=kept_actors,
     )
     assert any(line.startswith("nothing to do") for line in lines)
-    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert_same_theta(full, part)
     assert len((part / "metrics.jsonl").read_text().splitlines()) == 6
 
 
@@ -81,7 +81,7 @@ def test_per_coordinate_strategies_resume_bit_identically(kept_actors, tmp_path,
     train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), full, **silent)
     train(cartpole("stop.generations=2", f"optimizer.name={strategy}"), part, **silent)
     train(cartpole("stop.generations=4", f"optimizer.name={strategy}"), part, resume=True, **silent)
-    assert np.load(full / "theta.npy").tobytes() == np.load(part / "theta.npy").tobytes()
+    assert_same_theta(full, part)
     rows = [json.loads(line) for line in (full / "metrics.jsonl").read_text().splitlines()]
     assert len({r["sigma"] for r in rows}) > 1  # the logged mean scale moves: the strategy adapts it
 
@@ -140,7 +140,7 @@ def test_sigkill_then_resume_is_bit_identical(ray_local, uninterrupted, tmp_path
     )
     assert rc.returncode == 0, rc.stderr
     assert "resumed from checkpoint" in rc.stdout
-    assert np.load(killed / "theta.npy").tobytes() == uninterrupted(load_config(killed / "config.yaml")).tobytes()
+    assert_same_theta(killed, uninterrupted(load_config(killed / "config.yaml")))
 
 
 @pytest.mark.slow
@@ -201,4 +201,4 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
         timeout=300,
     )
     assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
-    assert np.load(run / "theta.npy").tobytes() == uninterrupted(load_config(run / "config.yaml")).tobytes()
+    assert_same_theta(run, uninterrupted(load_config(run / "config.yaml")))
