@@ -36,7 +36,8 @@ class Problem:
 def check_task(obj) -> None:
     """What a task plug-in must be (es_ray.registry's validator): a class with `problem` and
     `reward`."""
-    if not isinstance(obj, type) or not all(callable(getattr(obj, m, None)) for m in ("problem", "reward")):
+    methods = ("problem", "reward")
+    if not isinstance(obj, type) or not all(hasattr(obj, m) and callable(getattr(obj, m)) for m in methods):
         raise TypeError(f"{obj!r} is not a class with problem(rng) and reward(problem, completion) methods")
 
 

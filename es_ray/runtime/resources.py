@@ -170,10 +170,9 @@ def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connect
             runtime_env=runtime_env,
         )
         return Connection(connected=True, joined=False)
-    refused = getattr(ray.exceptions, "AuthenticationError", ())  # Ray >= 2.52: token authentication
     try:
         ray.init(address=address, logging_level=logging.WARNING, runtime_env=runtime_env)
-    except refused as exc:
+    except ray.exceptions.AuthenticationError as exc:  # a cluster with token authentication
         where = address or os.environ.get("RAY_ADDRESS")
         why = str(exc).split(". To connect", 1)[0].removeprefix("RPC error: ")
         raise ConfigError(
