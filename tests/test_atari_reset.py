@@ -100,8 +100,8 @@ def test_a_reload_run_saved_before_env_reset_resumes_as_it_ran(kept_actors, tmp_
     run_training(qbert("paper", 2, 2, "env.reset=reload"), whole, echo=quiet, actors=kept_actors)
     run_training(qbert("paper", 2, 1, "env.reset=reload"), old, echo=quiet, actors=kept_actors)
 
-    def as_0_2_wrote_it(data):
-        del data["env"]["reset"], data["env"]["power_on_seed"]
+    def as_0_2_wrote_it(data):  # keys that 0.3 added: 0.2's file had none of them
+        del data["env"]["reset"], data["env"]["power_on_seed"], data["policy"]["backend"]
 
     edit_saved_configs(old, as_0_2_wrote_it)
     from es_ray.api import prepare

@@ -93,7 +93,7 @@ def test_a_run_on_counter_noise_is_bit_identical_on_1_and_2_workers_and_after_re
     table = tmp_path / "table"
     run_training(small_cartpole(strategy, 2, 3), table, **silent)
     assert_same_theta(runs["w1"], unlike=[table])  # other noise, other θ
-    info = json.loads((runs[2] / "run.json").read_text())
+    info = json.loads((runs["w2"] / "run.json").read_text())
     assert info["noise_table"] == {"source": "counter", "seed": info["config"]["seed"], "bytes": 0}
 
 

@@ -202,3 +202,28 @@ def test_interrupt_checkpoints_says_how_to_resume_and_resumes_exactly(ray_local,
     )
     assert rc.returncode == 0 and f"resumed from checkpoint gen_{finished:06d}" in rc.stdout, rc.stderr
     assert_same_theta(run, uninterrupted(load_config(run / "config.yaml")))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_that_ray_wraps_while_it_deserialises_is_still_an_interrupt(
+    kept_actors, tmp_path, monkeypatch, signum
+):
+    """The signal handler raises Interrupted in the main thread; arriving while Ray deserialises
+    a reply there, it reaches run_training wrapped in RaySystemError (seen in CI: exit status 1
+    instead of 130). It is still the interrupt: a checkpoint line to resume from, its exit code."""
+    import ray
+
+    from es_ray.runtime import launch
+
+    config = small_cartpole("canonical", 2, 3)
+    real_drive = launch.drive
+
+    def drive_then_signal(driver, *args):
+        real_drive(driver, *args)  # the run's generations, checkpointed
+        raise ray.exceptions.RaySystemError(launch.Interrupted(signum), "Traceback: … raise Interrupted(signum)")
+
+    monkeypatch.setattr(launch, "drive", drive_then_signal)
+    with pytest.raises(launch.Interrupted) as stop:
+        launch.run_training(config, tmp_path / "run", echo=quiet, actors=kept_actors)
+    assert stop.value.exit_code == 128 + signum
+    assert "--resume" in stop.value.resume_line and "gen_000003" in stop.value.resume_line

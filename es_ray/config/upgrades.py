@@ -59,7 +59,7 @@ STEPS = {1: to_2, 2: to_3}
 
 def version_of(data: dict) -> int:
     """A saved config's schema version: its `schema_version`, or for one saved before es_ray
-    wrote it, what its keys show (0.3 wrote policy.backend, 0.2 env.preprocessing)."""
+    wrote it, what its keys show (0.3 wrote policy.backend and env.reset, 0.2 env.preprocessing)."""
     if "schema_version" in data:
         version = data["schema_version"]
         if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= SCHEMA_VERSION:
@@ -69,10 +69,11 @@ def version_of(data: dict) -> int:
                 f"an integer from 1 to {SCHEMA_VERSION}, or an es_ray new enough for the file",
             )
         return version
-    policy, env = data.get("policy"), data.get("env")
-    if isinstance(policy, dict) and "backend" in policy:
+    policy = data.get("policy") if isinstance(data.get("policy"), dict) else {}
+    env = data.get("env") if isinstance(data.get("env"), dict) else {}
+    if "backend" in policy and "reset" in env:  # both came in 0.3
         return 3
-    if isinstance(env, dict) and "preprocessing" in env:
+    if "preprocessing" in env:
         return 2
     return 1
 

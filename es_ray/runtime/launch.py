@@ -132,6 +132,12 @@ def run_training(
                     last = drive(driver, members, out, echo, callbacks, noise, on_row)
                     finished = True
                     return last
+                except ray.exceptions.RaySystemError as exc:
+                    # SIGINT or SIGTERM arrived while Ray deserialised a reply in this thread: Ray
+                    # wraps what the handler raised, and the stop is still the signal's
+                    if isinstance(exc.client_exc, (Interrupted, KeyboardInterrupt)):
+                        raise exc.client_exc from None
+                    raise
                 except ray.exceptions.RayActorError as exc:
                     if exc.actor_init_failed:  # its constructor raised: a restart would raise again
                         raise
