@@ -18,9 +18,9 @@ EXTRAS: dict[str, tuple[str, ...]] = {
 }
 
 
-def missing_modules(extra: str) -> list[str]:
-    """The modules of `extra` that this Python cannot import."""
-    return [module for module in EXTRAS[extra] if not _findable(module)]
+def missing_modules(extra: str, modules: tuple[str, ...] | None = None) -> list[str]:
+    """The modules of `extra` (those of `modules` only, where given) that this Python cannot import."""
+    return [module for module in modules or EXTRAS[extra] if not _findable(module)]
 
 
 def _findable(module: str) -> bool:
@@ -28,10 +28,6 @@ def _findable(module: str) -> bool:
         return importlib.util.find_spec(module) is not None
     except (ImportError, ValueError):  # a finder that refuses the name, a module without a spec
         return False
-
-
-def installed(extra: str) -> bool:
-    return not missing_modules(extra)
 
 
 class MissingExtra(ConfigError):
@@ -50,8 +46,8 @@ class MissingExtra(ConfigError):
         return MissingExtra, (self.key, self.needed_by, self.extra)
 
 
-def require(extra: str, key: str, needed_by: str) -> None:
-    """Raise MissingExtra on `key` unless `extra` is installed; `needed_by` says what the config
-    or command asked for that needs it."""
-    if missing_modules(extra):
+def require(extra: str, key: str, needed_by: str, modules: tuple[str, ...] | None = None) -> None:
+    """Raise MissingExtra on `key` unless `extra` is installed (of it, `modules` where the
+    feature needs only those); `needed_by` says what the config or command asked for."""
+    if missing_modules(extra, modules):
         raise MissingExtra(key, needed_by, extra)

@@ -130,3 +130,12 @@ def test_without_tensorboardx_a_run_writes_its_metrics_only(monkeypatch, tmp_pat
     assert log.scalars is None
     log.close()
     assert not (tmp_path / "tensorboard").exists()
+
+
+@pytest.mark.unit
+def test_a_feature_needs_only_its_own_modules_of_an_extra(monkeypatch):
+    """TensorBoard scalars need tensorboardX alone (Ray's Tune installs it), not rliable."""
+    from es_ray.config import load_config
+
+    _without(monkeypatch, "rliable", "matplotlib")
+    assert load_config(None, ["run.tensorboard=true"]).run.tensorboard is True

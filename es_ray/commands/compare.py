@@ -33,7 +33,7 @@ def main(argv=None, prog: str = "es-ray compare") -> int:
     args = p.parse_args(argv)
     try:
         if args.algorithm:
-            require("analysis", "--algorithm", "comparing algorithms over runs and games (rliable)")
+            require("analysis", "--algorithm", "comparing algorithms over runs and games (rliable)", ("rliable",))
             if args.files:
                 raise ConfigError(
                     "files", "given together with --algorithm", "either FILE... or --algorithm NAME FILE..."

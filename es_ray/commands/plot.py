@@ -33,7 +33,8 @@ def main(argv=None, prog: str = "es-ray plot") -> int:
     aggregate.add_arguments(p)
     args = p.parse_args(argv)
     try:
-        require("analysis", "plot", "drawing figures (matplotlib" + (", rliable)" if args.algorithm else ")"))
+        needs = ("matplotlib", "rliable") if args.algorithm else ("matplotlib",)
+        require("analysis", "plot", f"drawing figures ({', '.join(needs)})", needs)
         if args.algorithm:
             if args.runs:
                 raise ConfigError("runs", "given together with --algorithm", "either RUN_DIR... or --algorithm ...")

@@ -124,7 +124,7 @@ def validate(c: Config) -> None:
         else:
             _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
     if c.run.tensorboard:
-        require("analysis", "run.tensorboard", "true (TensorBoard scalars)")
+        require("analysis", "run.tensorboard", "true (TensorBoard scalars)", ("tensorboardX",))
     s = c.stop
     _check(
         any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),
