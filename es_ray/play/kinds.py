@@ -10,6 +10,7 @@ module with such a class and one registry line.
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 import numpy as np
@@ -182,12 +183,8 @@ def check_run_kind_class(obj) -> None:
     if not (isinstance(obj, type) and issubclass(obj, RunKind)):
         raise TypeError(f"{obj!r} is not a subclass of es_ray.play.kinds.RunKind")
     for name in ("plays", "check", "player", "parameters"):
-        if vars(RunKind)[name] is _own(obj, name):
+        if inspect.getattr_static(obj, name) is vars(RunKind)[name]:  # the protocol's, not its own
             raise TypeError(f"{obj.__name__} does not define {name}()")
-
-
-def _own(cls: type, name: str):
-    return next(c.__dict__[name] for c in cls.__mro__ if name in c.__dict__)
 
 
 def check_policy_plugin(config: Config) -> None:
