@@ -373,10 +373,15 @@ class WorkerPool:
                     back = dealer.lose(key)
                     if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
                         self.relays.pop(key)
-                        for k in grouped[2].get(key, ()) if grouped[2] else ():
+                        for k in grouped[2].pop(key, ()):
                             if k in self.dispatchers:
                                 ray.kill(self.dispatchers[k])
-                            self._drop_dispatcher(k)
+                            # the relay's own node may be gone with it, and the workers of its
+                            # dispatcher there: they restart (a live one is attached again)
+                            self._drop_dispatcher(k, lose_members=k[0] == key[1])
+                        # its other groups go under another relay (keep_relays), never again
+                        # under one placed on a node that may be gone
+                        grouped[0] = None
                         self.say(
                             f"the relay on node {key[1][:12]} died in generation {generation} "
                             f"({type(exc).__name__}); its {len(back)} offspring are handed out again"
