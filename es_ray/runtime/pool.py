@@ -328,6 +328,8 @@ class WorkerPool:
                 relays = grouped[2]
                 if relays is None and (setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)):
                     relays = relay_groups(groups, per_relay)
+                    for key in [k for k in self.relays if k not in relays]:  # the last dealing's, unused now
+                        ray.kill(self.relays.pop(key))
                 elif relays is not None:  # a dispatcher keeps its relay for the whole dealing
                     relays = keep_relays(relays, groups)
                 grouped[:] = [self.membership, groups, relays]
