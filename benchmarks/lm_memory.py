@@ -38,7 +38,7 @@ def main() -> None:
     lm = CausalLM(SimpleNamespace(model=str(path)))
     gc.collect()
     after = uss()
-    lm.complete("Using the numbers [3, 5, 7], create an equation that equals 15. Answer: ", 8)
+    lm.complete(["Using the numbers [3, 5, 7], create an equation that equals 15. Answer: "], 8)
     gc.collect()
     print(
         f"{lm.buffer.size:,} parameters ({lm.buffer.nbytes / 2**20:.0f} MiB); USS: python {base:.0f} MiB, "

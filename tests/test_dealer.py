@@ -77,6 +77,7 @@ def pool_sends(workers, lam, depth, order, monkeypatch):
     p.members = [FakeWorker(w, sent) for w in range(workers)]
     p.available, p.pings, p.infos, p.theta = [True] * workers, {}, [], "driver"
     p.requests = p.worker_requests = p.deals = 0
+    p.group_size = 1
     p.pace, p.say = FixedPace(depth), print
     monkeypatch.setattr(pool, "ray", ScriptedRay(order))
     scores = p.dispatch(0, None, offspring(lam), list(range(workers)), None)
@@ -143,3 +144,37 @@ def test_a_dispatcher_keeps_its_relay_and_a_group_made_again_hands_its_offspring
     dealer.answered("x", [0, 1])  # x answered, holding 2 and 3 still
     # x is not among the groups any more (made again): what it held comes back to be dealt
     assert [(b.group, b.offspring) for b in dealer.deal({"z": [0, 1]})] == [("z", (2, 3))]
+
+
+def test_lockstep_groups_are_never_split_by_chunks_batches_or_what_comes_back():
+    """A language model's lockstep batches (es_ray.play.language) are the offspring of one id //
+    K: the dealer cuts chunks and node batches on those boundaries, also when a partial group
+    (λ not a multiple of K) or a lost group's offspring come back to the front."""
+    from collections import deque
+
+    from es_ray.runtime.dealing import Dealer, NodeDealer, cut, group_of
+
+    by4 = group_of(4)
+    assert group_of(1) is None
+    assert cut(list(range(10)), [3, 3, 3, 1]) == [(0, 1, 2), (3, 4, 5), (6, 7, 8), (9,)]
+    assert cut(list(range(10)), [3, 3, 3, 1], by4) == [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9)]
+    assert cut([8, 9, 0, 1, 2, 3, 4], [2, 2, 2, 1], by4) == [(8, 9), (0, 1, 2, 3), (4,)]
+    dealer = Dealer([0, 1, 2], group=by4)
+    dealer.add(list(range(10)), 1)
+    assert [s.chunk for s in dealer.deal()] == [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9)]
+
+    def groups_of(batches):
+        return [{o // 4 for o in b.offspring} for b in batches]
+
+    nodes = NodeDealer(deque(range(10)), chunk_size=1, in_flight=1, group=by4)
+    first = nodes.deal({"x": [0], "y": [1], "z": [2]})  # batches of 2 a worker, ended on a group's end
+    assert [b.offspring for b in first] == [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9)]
+    nodes.answered("x", [0, 1, 2, 3])
+    nodes.lose("z")  # the partial group comes back to the front, then y's
+    nodes.lose("y")
+    assert list(nodes.pending) == [4, 5, 6, 7, 8, 9]
+    again = nodes.deal({"x": [0]})
+    assert [b.offspring for b in again] == [(4, 5, 6, 7)]  # 2 a worker, taken to the group's end
+    nodes.answered("x", [4, 5, 6, 7])
+    assert [b.offspring for b in nodes.deal({"x": [0]})] == [(8, 9)]
+    assert all(len(g) == 1 for g in groups_of(first + again))

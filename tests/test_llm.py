@@ -70,15 +70,15 @@ def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generat
     ids = lm.tokenizer(prompt, return_tensors="pt")
     with torch.inference_mode():
         expected = reference.generate(**ids, max_new_tokens=6, do_sample=False, pad_token_id=0, eos_token_id=0)
-    text, tokens = lm.complete(prompt, 6)
+    [(text, tokens)] = lm.complete([prompt], 6)
     assert text == lm.tokenizer.decode(expected[0, ids["input_ids"].shape[1] :], skip_special_tokens=True)
     assert tokens == expected.shape[1] - ids["input_ids"].shape[1]
     # a candidate written into the buffer is the model: another θ, another completion, and back
     theta0 = lm.buffer.copy()
     lm.buffer[:] = np.random.default_rng(1).standard_normal(lm.buffer.size).astype(np.float32)
-    assert lm.complete(prompt, 6)[0] != text
+    assert lm.complete([prompt], 6)[0][0] != text
     lm.buffer[:] = theta0
-    assert lm.complete(prompt, 6) == (text, tokens)
+    assert lm.complete([prompt], 6) == [(text, tokens)]
 
 
 @pytest.mark.unit
@@ -97,16 +97,123 @@ def test_a_candidate_is_written_from_theta_so_nothing_is_left_to_restore(tiny_mo
     search, noise = IsotropicSearch(theta, 0.5), CounterNoise(7, lm.param_shapes)
     prompt = "[3, 5]->8:"
     first = search.write(noise, Perturbation(11, +1), out=lm.buffer).copy()
-    text = lm.complete(prompt, 6)
+    text = lm.complete([prompt], 6)
     assert all(not np.array_equal(first[a:b], theta[a:b]) for a, b in noise.layers)  # every layer moved
     for index, sign in ((12, -1), (11, -1), (2**62, +1)):
         search.write(noise, Perturbation(index, sign), out=lm.buffer)
-        lm.complete(prompt, 6)
+        lm.complete([prompt], 6)
     search.write(noise, Perturbation(0, 0), out=lm.buffer)
     assert np.array_equal(lm.buffer.view(np.uint32), theta.view(np.uint32))
     search.write(noise, Perturbation(11, +1), out=lm.buffer)
     assert np.array_equal(lm.buffer.view(np.uint32), first.view(np.uint32))
-    assert lm.complete(prompt, 6) == text
+    assert lm.complete([prompt], 6) == text
+
+
+@pytest.fixture(scope="module")
+def tiny_qwen(tmp_path_factory):
+    """A Qwen2 of random weights (RMSNorm, Linear layers with and without bias, an output layer
+    of its own) with the character tokenizer of `make_random_model`, made here."""
+    import torch
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    from es_ray.policies.causal_lm import make_random_model
+
+    path = make_random_model(tmp_path_factory.mktemp("llm") / "qwen", seed=0)
+    config = Qwen2Config(
+        vocab_size=96,
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=2,
+        num_attention_heads=4,
+        num_key_value_heads=2,
+        max_position_embeddings=256,
+        tie_word_embeddings=False,
+        bos_token_id=0,
+        eos_token_id=0,
+    )
+    torch.manual_seed(0)
+    Qwen2ForCausalLM(config).save_pretrained(path)
+    return path
+
+
+PROMPTS = ["[3, 5]->8:", "1->1:", "Using the numbers [2, 9], make 11: ", "q", "12+7=", "[1]->1:"]
+
+
+@pytest.mark.unit
+def test_a_batch_of_prompts_completes_as_each_prompt_alone(tiny_model):
+    """Left padding and the attention mask: every prompt of a batch, short or long, gets the
+    completion it gets alone; each ends at its own end-of-text token."""
+    from es_ray.policies.causal_lm import CausalLM
+
+    lm = CausalLM(load_config(None, [f"llm.model={tiny_model}"]).llm)
+    # end-of-text's embedding (tied to its output row) where "k"'s was, stronger: the random
+    # model, which writes runs of "k" after some prompts, ends those instead
+    wte = lm.buffer[: lm.param_shapes[0][0] * lm.param_shapes[0][1]].reshape(lm.param_shapes[0])
+    wte[lm.eos] = 1.5 * wte[lm.tokenizer.convert_tokens_to_ids("k")]
+    alone = [lm.complete([p], 12)[0] for p in PROMPTS]
+    assert lm.complete(PROMPTS, 12) == alone
+    assert len({n for _, n in alone}) > 2 and max(n for _, n in alone) == 12, alone  # some end early, at end-of-text
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("arch", ["gpt2", "qwen2"])
+def test_low_rank_candidates_in_one_forward_are_the_full_rank_candidates(tiny_model, tiny_qwen, arch):
+    """K = 3 candidates, P = 2 sequences each, in one forward with their terms added in every
+    layer (es_ray.policies.lowrank_lm): each candidate's logits are those of θ_t + cε written
+    into the weights (GPT-2: Conv1D, tied embedding and output, positions; Qwen2: RMSNorm, Linear
+    with and without bias); after the block, the model is θ_t's again."""
+    import torch
+
+    from es_ray.optimizers.lowrank import LowRankLayout
+    from es_ray.policies.causal_lm import CausalLM
+    from es_ray.policies.lowrank_lm import LowRankCandidates
+
+    lm = CausalLM(load_config(None, [f"llm.model={tiny_model if arch == 'gpt2' else tiny_qwen}"]).llm)
+    layout = LowRankLayout(lm.param_shapes, 2)
+    candidates = LowRankCandidates(lm.model, layout)
+    theta = lm.buffer.copy()
+    theta.flags.writeable = False  # as θ_t comes from the object store
+    lm.hold(theta)  # the weights are θ_t's memory itself, no buffer of the model's own
+    assert all(np.shares_memory(p.detach().numpy(), theta) for p in lm.params)
+    rng = np.random.default_rng(0)
+    z = [rng.standard_normal(layout.noise_dim).astype(np.float32) for _ in range(3)]
+    c = [0.3, -0.3, 0.2]
+    ids = lm.tokenizer(PROMPTS, return_tensors="pt", padding=True)
+    with torch.inference_mode():
+        plain = lm.model(**ids).logits
+        candidates.load(z, c, per_candidate=2)
+        with candidates.playing():
+            batched = lm.model(**ids).logits
+        after = lm.model(**ids).logits
+    assert torch.equal(after, plain)
+    for k in range(3):
+        eps = np.empty(theta.size, dtype=np.float32)
+        layout.expand(z[k], eps)
+        lm.buffer[:] = theta + np.float32(c[k]) * eps  # a buffer again, the candidate written into it
+        with torch.inference_mode():
+            written = lm.model(**ids).logits[2 * k : 2 * k + 2]
+        assert not torch.allclose(written, plain[2 * k : 2 * k + 2], atol=1e-2)  # the candidate moved it
+        torch.testing.assert_close(batched[2 * k : 2 * k + 2], written, rtol=0, atol=1e-4)
+
+
+@pytest.mark.unit
+def test_a_model_whose_layer_cannot_take_a_low_rank_term_is_one_error(tmp_path):
+    """OPT's positions are an Embedding with a forward of its own (offsets from the attention
+    mask): not a layer of the table, so lockstep refuses the model before Ray starts."""
+    import torch
+    from transformers import OPTConfig, OPTForCausalLM
+
+    from es_ray.play.players import check_playable
+    from es_ray.policies.causal_lm import make_random_model
+
+    path = make_random_model(tmp_path / "opt")
+    config = OPTConfig(vocab_size=96, hidden_size=16, ffn_dim=32, num_hidden_layers=1, num_attention_heads=2)
+    torch.manual_seed(0)
+    OPTForCausalLM(config).save_pretrained(path)
+    lockstep = [f"llm.model={path}", "optimizer.noise=lowrank", "workers.lockstep=4"]
+    with pytest.raises(ConfigError, match="workers.lockstep: 4 with llm.model.*OPTLearnedPositionalEmbedding"):
+        check_playable(load_config(None, lockstep))
+    check_playable(load_config(None, [f"llm.model={path}"]))  # full rank plays any model
 
 
 @pytest.mark.unit
@@ -122,6 +229,11 @@ def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
     with pytest.raises(ConfigError, match="llm.task_kwargs: countdown"):
         check_playable(load_config(None, [f"llm.model={tiny_model}", 'llm.task_kwargs={"colour": 1}']))
     check_playable(load_config(None, [f"llm.model={tiny_model}"]))
+    # lockstep with θ on the node: a language model's, not an environment's
+    node = ["optimizer.noise=lowrank", "workers.lockstep=4", "workers.theta=node", "workers.dispatch=per_node"]
+    check_playable(load_config(None, [f"llm.model={tiny_model}", *node]))
+    with pytest.raises(ConfigError, match="workers.theta: node with workers.lockstep: 4 .*llm"):
+        load_config(None, node)
 
 
 def _sets(model, generations: int, workers: int, theta: str) -> dict:
@@ -153,5 +265,34 @@ def test_a_tiny_language_model_learns_countdown_and_theta_is_the_same_on_one_and
     one = train(overrides=_sets(tiny_model, 4, 1, "driver"), out=tmp_path / "one", echo=quiet)
     at_four = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 4]
     assert len(at_four) == 1
+    assert_same_theta(one, at_four[0])
+    assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in rows[:4]]
+
+
+# r = 4: at r = 1 this run finds no reward in 30 generations
+LOCKSTEP = {"optimizer.noise": "lowrank", "optimizer.rank": 4, "workers.lockstep": 4}
+
+
+@pytest.mark.slow
+def test_low_rank_candidates_in_lockstep_learn_countdown_and_theta_is_the_same_on_one_and_two_workers(
+    ray_local, tiny_model, tmp_path
+):
+    """examples/llm_countdown.py's run with low-rank noise (counters), 4 candidates a batched
+    `generate`: the reward rises as on the full-rank path; θ is the same on one worker and on
+    two whose node holds θ, stopped and resumed (batches are fixed by offspring, not by dealing)."""
+    from es_ray.api import train
+    from es_ray.runs import checkpoint
+    from tests.helpers import assert_same_theta, quiet
+
+    part = train(overrides={**_sets(tiny_model, 2, 2, "node"), **LOCKSTEP}, out=tmp_path / "learn", echo=quiet)
+    learnt = train(resume=part.path, overrides={"stop.generations": 30}, echo=quiet)
+    rows = learnt.metrics
+    assert [r["generation"] for r in rows] == list(range(30))
+    means = [r["train_mean"] for r in rows]
+    assert np.mean(means[:5]) < 0.02 and np.mean(means[-5:]) >= 0.1, means  # from nearly nothing
+    assert max(r["eval_return"] for r in rows[-5:]) >= 0.5, [r["eval_return"] for r in rows]
+
+    one = train(overrides={**_sets(tiny_model, 4, 1, "driver"), **LOCKSTEP}, out=tmp_path / "one", echo=quiet)
+    at_four = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 4]
     assert_same_theta(one, at_four[0])
     assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in rows[:4]]

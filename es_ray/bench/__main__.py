@@ -100,6 +100,33 @@ def main(argv=None, prog: str = "python -m es_ray.bench") -> int:
                 f"two in flight from the start {r['two_in_flight']:.3f}; greedy list scheduling {r['greedy_list']:.3f}",
             )
 
+    if "l" in parts:
+        from es_ray.bench.language import language_models
+
+        results["l_language_models"] = lm_rows = language_models(quick, cores)
+        for r in lm_rows:
+            full, low, base = r["full_rank"], r["lowrank_lockstep"], r["plain"]
+            show(
+                f"l. GPT-2 shape {r['size']} ({r['weights_mib']:.0f} MiB), λ = {r['lambda']} × "
+                f"{r['problems']} problems × {r['max_new_tokens']} tokens",
+                f"plain batched generate {base['tokens_per_s']:.0f} tokens/s; ES full rank {full['tokens_per_s']:.0f} "
+                f"({r['full_rank_over_plain']:.2f} of plain), low-rank lockstep K = {low['lockstep']} "
+                f"{low['tokens_per_s']:.0f} ({r['lowrank_over_plain']:.2f}); worker peak PSS "
+                f"{max(full['worker_peak_pss_mib']):.0f} / {max(low['worker_peak_pss_mib']):.0f} MiB",
+            )
+
+    if "m" in parts:
+        from es_ray.bench.worker_memory import worker_memory
+
+        results["m_worker_memory"] = m = worker_memory(quick)
+        for r in m:
+            show(
+                f"m. objective d = {r['dim']:,} ({r['theta_mib']:.0f} MiB), θ on the {r['theta']}",
+                f"worker peak PSS {', '.join(f'{x:.0f}' for x in r['large_peak_pss_mib'])} MiB against "
+                f"{', '.join(f'{x:.0f}' for x in r['small_peak_pss_mib'])} MiB at d = 1,000: "
+                f"+{', '.join(f'{x:.2f}' for x in r['theta_per_worker'])} θ a worker",
+            )
+
     if not parts & {"b", "g", "h", "c", "r"}:
         return _write(results, args.json)
     import ray

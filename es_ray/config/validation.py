@@ -86,9 +86,9 @@ def validate(c: Config) -> None:
             "node with workers.dispatch: per_node, relayed or auto, or workers.theta: driver",
         )
         _check(
-            w.lockstep == 1,
+            w.lockstep == 1 or run_kind_name(c) == "llm",
             "workers.theta",
-            f"node with workers.lockstep: {w.lockstep} (not supported together)",
+            f"node with workers.lockstep: {w.lockstep} (supported together for llm: runs only)",
             "node with workers.lockstep: 1, or workers.theta: driver",
         )
     ATARI_PIPELINES.check(e.preprocessing)

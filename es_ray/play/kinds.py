@@ -38,6 +38,11 @@ class RunKind:
     has_policy: bool = True
     """θ is a policy that acts on observations (es_ray.load_policy gives its act())."""
 
+    whole_lockstep_groups: bool = False
+    """With `workers.lockstep: K`, offspring ids K·g … K·g + K − 1 are dealt together, never split
+    (es_ray.runtime.dealing.group_of): the player batches them, and a sequence's outputs depend on
+    its batch (a language model's padding); an environment's lockstep slots do not."""
+
     @classmethod
     def claims(cls, config: Config) -> bool:
         section, _, key = cls.claimed_by.partition(".")
@@ -137,6 +142,7 @@ class LanguageModelRun(RunKind):
 
     claimed_by = "llm.model"
     has_policy = False
+    whole_lockstep_groups = True
 
     @classmethod
     def plays(cls, config: Config) -> str:
@@ -158,6 +164,23 @@ class LanguageModelRun(RunKind):
             raise ConfigError(
                 "llm.task_kwargs", f"{config.llm.task}: {exc}", "the keywords of the task's class"
             ) from None
+        if config.workers.lockstep > 1 and looks_local:
+            # the model's layers, without its weights (the meta device): each one must take a term
+            import torch
+            from transformers import AutoConfig, AutoModelForCausalLM
+
+            from es_ray.policies.lowrank_lm import SUPPORTED, unsupported_layers
+
+            with torch.device("meta"):
+                skeleton = AutoModelForCausalLM.from_config(AutoConfig.from_pretrained(Path(model).expanduser()))
+            bad = unsupported_layers(skeleton)
+            if bad:
+                raise ConfigError(
+                    "workers.lockstep",
+                    f"{config.workers.lockstep} with llm.model {model!r}, whose layer {bad[0]} cannot take a low-rank "
+                    "candidate's term",
+                    f"1, or a model whose parameters are all in {SUPPORTED} layers",
+                )
 
     @classmethod
     def player(cls, config: Config, table: np.ndarray | None, policy_state: dict | None):

@@ -36,6 +36,14 @@ def theta0_of(cfg: ObjectiveConfig) -> np.ndarray:
     return np.full(cfg.dim, cfg.theta0, dtype=np.float32)
 
 
+def dim_of(cfg: ObjectiveConfig) -> int:
+    """θ's length, without making θ₀: `dim`, or the size in the .npy file's header (a worker
+    needs only the length, and a 30M-parameter θ₀ is 114 MiB that it would hold for nothing)."""
+    if isinstance(cfg.theta0, str):
+        return int(np.load(cfg.theta0, mmap_mode="r", allow_pickle=False).size)
+    return int(cfg.dim)
+
+
 class ObjectiveParams:
     """What the driver asks of a policy, for an objective: the parameter count and shape and
     θ₀; it declares no policy state."""
@@ -63,16 +71,17 @@ class ObjectiveEvaluator:
     def __init__(self, config: Config, table: np.ndarray | None):
         self.config, self.cfg = config, config.objective
         self.function = OBJECTIVES.get(self.cfg.function)
-        self.params = ObjectiveParams(self.cfg)
-        self.buffer = np.zeros(self.params.num_params, dtype=np.float32)
+        self.shapes = [(dim_of(self.cfg),)]
+        # the one candidate buffer (np.empty: its pages are touched as the first candidate is written)
+        self.buffer = np.empty(self.shapes[0][0], dtype=np.float32)
         self.view = self.buffer.view()
         self.view.flags.writeable = False  # the function sees the candidate, and cannot change the buffer
-        self.noise = noise_of_config(config, self.params.param_shapes(), table)  # counters need no table
+        self.noise = noise_of_config(config, self.shapes, table)  # counters need no table
         self.timings = Timings()
         self.lockstep = None
 
     def use_noise_table(self, table: np.ndarray) -> None:
-        self.noise = noise_of_run(table, self.params.param_shapes(), self.config.optimizer)
+        self.noise = noise_of_run(table, self.shapes, self.config.optimizer)
 
     def set_state(self, policy_state: dict) -> None:
         pass

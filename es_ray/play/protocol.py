@@ -93,6 +93,7 @@ class NodeBatch:
     joined: tuple[tuple[int, Any], ...] = ()
     left: tuple[int, ...] = ()
     in_flight: int = 1  # chunks each worker holds at once (es_ray.runtime.dealing.Pace)
+    group_size: int = 1  # offspring ids in groups of this many are dealt whole (dealing.group_of)
 
 
 @dataclass(frozen=True)

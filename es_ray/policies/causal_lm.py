@@ -1,11 +1,11 @@
 """A Hugging Face causal language model as the policy (`llm.model`): θ is its parameters, one
 float32 vector, and the model's tensors are views of that vector, so writing a candidate
 θ + σε into it (layer by layer, with counter noise) is all a perturbation takes: the model's
-weights exist once in a worker. Completions are greedy (`generate` with do_sample=False).
+weights exist once in a worker. Completions are greedy (`generate` with do_sample=False), a batch of prompts at once.
 
     lm = CausalLM(LLMConfig(model="path/to/model"))     # from_pretrained: a local directory or a hub id
     search.write(noise, perturbation, out=lm.buffer)    # the candidate, in place
-    lm.complete("Using the numbers [3, 5], …", 16)       # its greedy completion
+    lm.complete(["Using the numbers [3, 5], …", …], 16)  # its greedy completions, one batch
 
 `make_random_model` writes a GPT-2 of random weights and a character tokenizer with
 `save_pretrained`, made here from a seed: nothing is downloaded (the tests,
@@ -41,39 +41,84 @@ class CausalLM:
         self.tokenizer = AutoTokenizer.from_pretrained(cfg.model)
         model = AutoModelForCausalLM.from_pretrained(cfg.model, dtype=torch.float32)
         model.eval()
-        params = list(model.parameters())
-        self.param_shapes = [tuple(int(n) for n in p.shape) for p in params]
-        self.buffer = np.empty(sum(p.numel() for p in params), dtype=np.float32)
-        flat = torch.from_numpy(self.buffer)  # the same memory: θ written here is the model's weights
+        self.params = list(model.parameters())
+        self.param_shapes = [tuple(int(n) for n in p.shape) for p in self.params]
+        self.dim = sum(p.numel() for p in self.params)
+        self._buffer = np.empty(self.dim, dtype=np.float32)
+        flat = torch.from_numpy(self._buffer)
         offset = 0
-        for p in params:
+        for p in self.params:
             n = p.numel()
             flat[offset : offset + n] = p.detach().reshape(-1)
-            p.data = flat[offset : offset + n].view(p.shape)
             offset += n
+        self._point(self._buffer)  # the same memory: θ written there is the model's weights
         self.model = model
         self.eos = self.tokenizer.eos_token_id
+        # a batch's prompts are padded on the left, so that every sequence's next token is last
+        self.tokenizer.padding_side = "left"
+        self.pad = self.eos if self.tokenizer.pad_token_id is None else self.tokenizer.pad_token_id
+        if self.tokenizer.pad_token_id is None:
+            self.tokenizer.pad_token_id = self.pad
+
+    def _point(self, theta: np.ndarray) -> None:
+        """Every parameter tensor a view of its slice of `theta` (float32, d)."""
+        import warnings
+
+        import torch
+
+        with warnings.catch_warnings():  # θ_t from the object store is read-only; a forward only reads it
+            warnings.simplefilter("ignore", UserWarning)
+            flat = torch.from_numpy(theta)
+        offset = 0
+        for p in self.params:
+            n = p.numel()
+            p.data = flat[offset : offset + n].view(p.shape)
+            offset += n
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """θ of the model's weights, to write a candidate into (made again after `hold`)."""
+        if self._buffer is None:
+            self._buffer = np.empty(self.dim, dtype=np.float32)
+            self._point(self._buffer)
+        return self._buffer
+
+    def hold(self, theta: np.ndarray) -> None:
+        """The weights become views of `theta` (θ_t as mapped from the node's object store,
+        read-only, shared by the node's workers) and the model's own buffer is let go: a worker
+        that only adds low-rank terms (es_ray.policies.lowrank_lm) holds no weights of its own.
+        θ_t stays mapped (and pinned in the store) until the next `hold` or `buffer`."""
+        self._point(theta)
+        self._buffer = None
 
     @property
     def theta0(self) -> np.ndarray:
         return self.buffer.copy()
 
-    def complete(self, prompt: str, max_new_tokens: int) -> tuple[str, int]:
-        """The greedy completion of `prompt` (up to `max_new_tokens` tokens or the end-of-text
-        token) as text, and the tokens generated."""
+    def complete(self, prompts: list[str], max_new_tokens: int) -> list[tuple[str, int]]:
+        """The greedy completions of `prompts`, in one batched `generate` (left padding, with
+        the attention mask; each sequence ends at its first end-of-text token or after
+        `max_new_tokens`): (text, tokens generated, the end-of-text token counted) for each.
+        A sequence's tokens depend on the whole batch (its padding, its companions' shapes in
+        the kernels), so a caller that needs the same tokens on every worker always completes
+        the same prompts together."""
         import torch
 
-        ids = self.tokenizer(prompt, return_tensors="pt")
+        ids = self.tokenizer(prompts, return_tensors="pt", padding=True)
         with torch.inference_mode():
             out = self.model.generate(
                 **ids,
                 max_new_tokens=max_new_tokens,
                 do_sample=False,
                 eos_token_id=self.eos,
-                pad_token_id=self.eos if self.tokenizer.pad_token_id is None else self.tokenizer.pad_token_id,
+                pad_token_id=self.pad,
             )
-        new = out[0, ids["input_ids"].shape[1] :]
-        return self.tokenizer.decode(new, skip_special_tokens=True), int(new.numel())
+        completions = []
+        for row in out[:, ids["input_ids"].shape[1] :]:
+            ends = (row == self.eos).nonzero()
+            n = int(ends[0, 0]) + 1 if len(ends) else int(row.numel())
+            completions.append((self.tokenizer.decode(row[:n], skip_special_tokens=True), n))
+        return completions
 
 
 class LanguageModelParams:

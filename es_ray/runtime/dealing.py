@@ -59,6 +59,28 @@ def chunk_sizes(n: int, members: int, chunk_size: int | None) -> list[int]:
     return sizes
 
 
+def cut(items: Sequence, sizes: Iterable[int], group: Callable | None = None) -> list[tuple]:
+    """`items` in consecutive chunks of `sizes`; with `group` (an item's lockstep group, see
+    `group_of`), each chunk goes on to the end of its last item's group, so that none is split."""
+    chunks: list[tuple] = []
+    start = 0
+    for size in sizes:
+        if start >= len(items):
+            break
+        end = min(start + size, len(items))
+        while group is not None and end < len(items) and group(items[end]) == group(items[end - 1]):
+            end += 1
+        chunks.append(tuple(items[start:end]))
+        start = end
+    return chunks
+
+
+def group_of(group_size: int, ident: Callable = lambda item: item) -> Callable | None:
+    """An item's lockstep group, id // `group_size`, where groups are dealt whole (a language
+    model's lockstep batches: es_ray.play.language); None where any split will do."""
+    return None if group_size <= 1 else (lambda item: ident(item) // group_size)
+
+
 def batch_size(
     left: int, node_workers: int, total_workers: int, held: int, in_flight: int = IN_FLIGHT_PER_WORKER
 ) -> int:
@@ -155,17 +177,16 @@ class Dealer:
     joined (the pool's index order), breadth first: every free member gets a chunk before any
     its second, so that as few chunks as members (lockstep's) still go one to each."""
 
-    def __init__(self, members: Iterable[Hashable] = (), in_flight: int = 1):
+    def __init__(self, members: Iterable[Hashable] = (), in_flight: int = 1, group: Callable | None = None):
         self.in_flight = in_flight
+        self.group = group  # `group_of`: chunks are cut on group boundaries
         self.queue: deque[tuple] = deque()
         self.held: dict[Hashable, list[tuple]] = {m: [] for m in members}  # each member's chunks, oldest first
 
     def add(self, items: Sequence, chunk_size: int | None) -> None:
         """Deal `items` after what is queued, cut by `chunk_sizes` over the present members."""
-        start = 0
-        for size in chunk_sizes(len(items), max(len(self.held), 1), chunk_size) if items else ():
-            self.queue.append(tuple(items[start : start + size]))
-            start += size
+        if items:
+            self.queue.extend(cut(items, chunk_sizes(len(items), max(len(self.held), 1), chunk_size), self.group))
 
     def join(self, member: Hashable) -> None:
         self.held.setdefault(member, [])
@@ -246,6 +267,7 @@ class NodeDealer:
     slots: int = IN_FLIGHT_PER_WORKER  # chunks a batch fills a worker's place with (batch_size's in_flight)
     upstream_more: bool = False  # a relay's: whether its own dealer has more to come
     ident: Callable = field(default=lambda item: item)
+    group: Callable | None = None  # `group_of`: a batch goes on to the end of its last item's group
     held: dict = field(default_factory=dict)  # group -> {id: item} unscored
     busy: set = field(default_factory=set)  # groups with a call open
 
@@ -262,9 +284,15 @@ class NodeDealer:
             if key in self.busy or not (self.pending or (self.held.get(key) and not self.upstream_more)):
                 continue
             n = batch_size(left, len(members), total, len(self.held.get(key, ())), self.slots) if self.pending else 0
-            chosen.append(
-                (key, tuple(members), tuple(self.pending.popleft() for _ in range(min(n, len(self.pending)))))
-            )
+            items = [self.pending.popleft() for _ in range(min(n, len(self.pending)))]
+            while (
+                self.group is not None
+                and items
+                and self.pending
+                and self.group(self.pending[0]) == self.group(items[-1])
+            ):
+                items.append(self.pending.popleft())
+            chosen.append((key, tuple(members), tuple(items)))
         batches = []
         for key, members, items in chosen:
             self.held.setdefault(key, {}).update((self.ident(o), o) for o in items)

@@ -42,7 +42,7 @@ from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
 from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Score, Task
-from es_ray.runtime.dealing import Dealer, NodeDealer
+from es_ray.runtime.dealing import Dealer, NodeDealer, group_of
 from es_ray.runtime.worker import NotAttached
 
 
@@ -101,6 +101,7 @@ class NodeDispatcher:
                 raise RuntimeError(f"a batch of generation {search.generation} for a node dispatcher at θ_{at}")
             search = self.search_ref
         self.dealer.in_flight = batch.in_flight
+        self.dealer.group = group_of(batch.group_size, lambda o: o.id)
         self.dealer.add(batch.offspring, batch.chunk_size)
 
         def task(chunk) -> Task:
@@ -205,7 +206,13 @@ class Relay:
         batch = relay.batch
         if relay.deal != self.deal_id:  # a new dealing: nothing of the last one is open (it ended scored)
             self.deal_id, self.calls = relay.deal, {}
-            self.dealer = NodeDealer(deque(), batch.chunk_size, batch.in_flight, ident=lambda o: o.id)
+            self.dealer = NodeDealer(
+                deque(),
+                batch.chunk_size,
+                batch.in_flight,
+                ident=lambda o: o.id,
+                group=group_of(batch.group_size, lambda o: o.id),
+            )
             if isinstance(batch.search, ray.ObjectRef):  # θ_t put by the driver (workers.theta: driver):
                 # its dispatchers' nodes fetch it from here, not every node from the driver's
                 self.search_ref = None  # the last dealing's goes first

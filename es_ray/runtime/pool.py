@@ -23,10 +23,11 @@ from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostE
 
 from es_ray.config import Config
 from es_ray.errors import RunError
+from es_ray.play.kinds import kind_of
 from es_ray.play.numerics import mismatch_line
 from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, RelayBatch, RelayChild, Score, Task, WorkerInfo
 from es_ray.runtime import resources
-from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, keep_relays, relay_groups
+from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, group_of, keep_relays, relay_groups
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
 from es_ray.runtime.worker import NotAttached, Worker
 
@@ -173,6 +174,8 @@ class WorkerPool:
         # calls to a restarting actor would queue, and on a lost node wait for a free CPU.
         self.available = [True] * len(self.members)
         self.membership = 0  # counts changes of `available`: the node groups are made again after one
+        # offspring dealt in whole groups of this many: a run kind whose lockstep batches must not be split
+        self.group_size = config.workers.lockstep if kind_of(config).whole_lockstep_groups else 1
         self.pings: dict = {}  # ping ref -> member index
         self.refs, self.starting, self.infos = None, [], []
         self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
@@ -236,7 +239,8 @@ class WorkerPool:
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
         timeout = self.config.workers.timeout_s
-        dealer = Dealer((w for w in members if self.available[w]), self.pace.in_flight(chunk_size or 1))
+        group = group_of(self.group_size, lambda o: o.id)
+        dealer = Dealer((w for w in members if self.available[w]), self.pace.in_flight(chunk_size or 1), group)
         dealer.add(offspring, chunk_size)
         self.in_flight = dealer.in_flight
         inflight: dict = {}  # ref -> (member, chunk, submit time, whether the member held nothing then)
@@ -314,7 +318,8 @@ class WorkerPool:
         (with its node) has its unscored offspring handed out again to the others."""
         members = list(members)
         depth = self.pace.in_flight(chunk_size or 1)
-        dealer = NodeDealer(deque(offspring), chunk_size, depth, ident=lambda o: o.id)
+        group = group_of(self.group_size, lambda o: o.id)
+        dealer = NodeDealer(deque(offspring), chunk_size, depth, ident=lambda o: o.id, group=group)
         self.in_flight = depth
         calls: dict = {}  # ref of a take -> group
         results: dict[int, Score] = {}
@@ -348,6 +353,7 @@ class WorkerPool:
                     b.chunk_size,
                     b.more,
                     in_flight=b.in_flight,
+                    group_size=self.group_size,
                 )
                 if relays is None:
                     dispatcher, joined, gone = self._regroup(b.group, b.members)

@@ -1,0 +1,145 @@
+"""Part l, language models at inference speed: ES tokens/s of whole generations against one plain
+batched `generate` of as many prompts and tokens, on the same CPUs.
+
+For each model size (GPT-2 shapes with random weights, made here with save_pretrained: about
+25M parameters, and GPT-2 small's 124M) and each way of playing a candidate:
+
+- **plain**: this process, every core's thread, one `generate` of λ · P prompts of the task (the
+  problems of seeds 0 … λ − 1), greedy, `max_new_tokens` each: the tokens over its wall;
+- **full rank**: `es_ray.train`, 2 workers, λ candidates, each θ + σε written into the model and
+  its P problems completed in one batched `generate` (`workers.lockstep: 1`);
+- **low-rank lockstep**: the same with `optimizer.noise: lowrank` (r = 1) and
+  `workers.lockstep: K`: K candidates' K · P sequences in one `generate` over θ_t.
+
+A generation's tokens/s is its tokens (the row's frames) over its wall (the rows' time_s), the
+median of the measured generations after the first; every figure includes the perturbation,
+the generation and the scoring. Each worker's peak PSS is sampled as it runs (es_ray.bench.worker_memory).
+
+    python -m es_ray.bench --parts l
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from es_ray.bench.worker_memory import MIB, PeakPSS, _worker_pids
+
+TASK = {
+    "count": 3,
+    "low": 1,
+    "high": 9,
+    "template": "{numbers}->{target}:",
+}  # a short prompt: the tokens are generated ones
+SIZES = {  # GPT-2 shapes: (n_embd, n_layer, n_head, vocab_size)
+    "25M": (512, 8, 8, None),
+    "124M": (768, 12, 12, 50_257),
+}
+
+
+def make_model(path: Path, size: str) -> Path:
+    from es_ray.policies.causal_lm import make_random_model
+
+    n_embd, n_layer, n_head, vocab = SIZES[size]
+    return make_random_model(path, seed=0, n_embd=n_embd, n_layer=n_layer, n_head=n_head, vocab_size=vocab)
+
+
+def plain(model: Path, prompts: int, max_new_tokens: int, threads: int, repeats: int = 2) -> dict:
+    """One batched `generate` of `prompts` task prompts in this process: tokens/s (the best of
+    `repeats`, after a warm-up of one prompt)."""
+    import numpy as np
+    import torch
+
+    from es_ray.config import load_config
+    from es_ray.envs.text_tasks import Countdown
+    from es_ray.policies.causal_lm import CausalLM
+
+    lm = CausalLM(load_config(None, [f"llm.model={model}"]).llm)
+    torch.set_num_threads(threads)  # CausalLM sets one, as a worker has
+    task = Countdown(**TASK)
+    texts = [task.problem(np.random.default_rng(i)).prompt for i in range(prompts)]
+    lm.complete(texts[:1], 2)
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        done = lm.complete(texts, max_new_tokens)
+        walls.append(time.perf_counter() - t0)
+    tokens = sum(n for _, n in done)
+    return {"tokens": tokens, "wall_s": min(walls), "tokens_per_s": tokens / min(walls)}
+
+
+def es(model: Path, out: Path, lam: int, problems: int, max_new_tokens: int, lockstep: int, generations: int) -> dict:
+    """`generations` generations of Canonical ES on 2 workers: the tokens/s of the measured ones
+    and each worker's peak PSS."""
+    import ray
+
+    from es_ray.api import train
+
+    sets = {
+        "seed": 0,
+        "llm.model": str(model),
+        "llm.task_kwargs": TASK,
+        "llm.problems": problems,
+        "llm.max_new_tokens": max_new_tokens,
+        "optimizer.name": "canonical",
+        "optimizer.lam": lam,
+        "optimizer.mu": lam // 4,
+        "optimizer.sigma": 0.01,
+        "noise.source": "counter",
+        "workers.num": 2,
+        "eval.episodes": 0,
+        "checkpoint.every": None,
+        "stop.generations": generations,
+        "stop.eval_return": None,
+    }
+    if lockstep > 1:
+        sets.update({"optimizer.noise": "lowrank", "optimizer.rank": 1, "workers.lockstep": lockstep})
+    try:
+        with PeakPSS(_worker_pids(out), every_s=0.2) as sampler:
+            run = train(config=None, out=out, overrides=sets, echo=lambda *_: None)
+    finally:
+        ray.shutdown()
+    rows = run.metrics
+    walls = [b["time_s"] - a["time_s"] for a, b in zip(rows, rows[1:], strict=False)]
+    tokens = [b["frames"] - a["frames"] for a, b in zip(rows, rows[1:], strict=False)]
+    rates = [t / w for t, w in zip(tokens, walls, strict=True)]
+    return {
+        "lockstep": lockstep,
+        "generation_wall_s": statistics.median(walls),
+        "tokens_per_generation": statistics.median(tokens),
+        "tokens_per_s": statistics.median(rates),
+        "worker_peak_pss_mib": sorted(p / MIB for p in sampler.peak.values()),
+    }
+
+
+def language_models(quick: bool = False, cores: int = 2) -> list[dict]:
+    """Each size: plain, full rank and low-rank lockstep (K = λ / 2: a worker's whole share in
+    one batch), with the ratios to plain."""
+    lam, problems, tokens = (8, 2, 4) if quick else (16, 8, 16)
+    sizes = ["25M"] if quick else list(SIZES)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            model = make_model(Path(tmp) / size, size)
+            base = plain(model, lam * problems, tokens, cores)
+            full = es(model, Path(tmp) / f"{size}-full", lam, problems, tokens, 1, 2 if quick else 3)
+            low = es(model, Path(tmp) / f"{size}-lowrank", lam, problems, tokens, lam // 2, 2 if quick else 3)
+            weights_mib = Path(model, "model.safetensors").stat().st_size / MIB
+            rows.append(
+                {
+                    "size": size,
+                    "weights_mib": weights_mib,
+                    "lambda": lam,
+                    "problems": problems,
+                    "max_new_tokens": tokens,
+                    "plain": base,
+                    "full_rank": full,
+                    "lowrank_lockstep": low,
+                    "full_rank_over_plain": full["tokens_per_s"] / base["tokens_per_s"],
+                    "lowrank_over_plain": low["tokens_per_s"] / base["tokens_per_s"],
+                    "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                }
+            )
+    return rows
