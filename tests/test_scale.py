@@ -24,6 +24,9 @@ def test_a_duration_is_its_seeds_alone_lognormal_or_recorded(tmp_path):
     recorded.write_text(json.dumps({"seconds": [1.5, 2.5, 9.0]}))
     seen = {episode_duration(s, recorded=str(recorded)) for s in range(200)}
     assert seen == {1.5, 2.5, 9.0}
+    # a results file names the recorded file where it was made (another checkout): read by its name
+    shipped = [episode_duration(s, recorded="es_ray/bench/data/qbert_early.json") for s in range(20)]
+    assert [episode_duration(s, recorded=str(tmp_path / "gone" / "qbert_early.json")) for s in range(20)] == shipped
 
 
 def test_the_objective_sleeps_its_duration_and_scores_the_candidate(monkeypatch):

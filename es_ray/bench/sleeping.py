@@ -22,12 +22,18 @@ import numpy as np
 from es_ray.seeding import TRAIN_EPISODE, episode_seed
 
 DURATION_STREAM = 0x51EE9  # mixed into a candidate's seed for its duration draw
+DATA = Path(__file__).parent / "data"  # the recorded episode times (es_ray/bench/data/*.json)
 
 
 @cache
 def _recorded(path: str) -> np.ndarray:
-    """The episode times (seconds) of a recorded distribution: a JSON file {"seconds": [...]}."""
-    seconds = np.asarray(json.loads(Path(path).read_text())["seconds"], dtype=np.float64)
+    """The episode times (seconds) of a recorded distribution: a JSON file {"seconds": [...]}. A
+    path that is not there (a results file written in another checkout) is read by its name from
+    es_ray/bench/data, where the recorded files ship."""
+    where = Path(path)
+    if not where.exists() and (DATA / where.name).exists():
+        where = DATA / where.name
+    seconds = np.asarray(json.loads(where.read_text())["seconds"], dtype=np.float64)
     if seconds.size == 0 or not np.all(seconds > 0):
         raise ValueError(f"{path}: 'seconds' must be a non-empty list of positive numbers")
     return seconds
