@@ -14,16 +14,23 @@ import inspect
 import numpy as np
 
 
+BLOCK = 1 << 16  # entries summed in float64 at a time: a large candidate is never copied whole
+
+
+def _blocks(params: np.ndarray):
+    """`params` in float64, BLOCK entries at a time (one block, the whole of it, up to BLOCK)."""
+    for start in range(0, params.size, BLOCK):
+        yield params[start : start + BLOCK].astype(np.float64)
+
+
 def sphere(params: np.ndarray, seed: int) -> float:
     """−Σ x²: one optimum, at 0."""
-    x = params.astype(np.float64)
-    return -float(x @ x)
+    return -float(sum(x @ x for x in _blocks(params)))
 
 
 def rastrigin(params: np.ndarray, seed: int, a: float = 10.0) -> float:
     """−(a·n + Σ (x² − a·cos 2πx)) (Rastrigin 1974): a grid of local optima, the global one at 0."""
-    x = params.astype(np.float64)
-    return -float(a * x.size + np.sum(x * x - a * np.cos(2 * np.pi * x)))
+    return -float(a * params.size + sum(np.sum(x * x - a * np.cos(2 * np.pi * x)) for x in _blocks(params)))
 
 
 def check_objective(obj) -> None:

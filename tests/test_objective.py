@@ -182,3 +182,22 @@ def test_a_tune_sweep_over_an_objective(ray_local, tmp_path):
         rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
         assert len(rows) == 3 and all(r["frames"] == 16 * (r["generation"] + 1) for r in rows)
         assert rows[0]["eval_return"] == rastrigin(np.full(12, 1.5, np.float32), 0)
+
+
+@pytest.mark.unit
+def test_the_built_in_objectives_sum_in_float64_without_a_whole_copy():
+    """Up to BLOCK entries the value is the one float64 formula's, to the bit; a larger candidate
+    is summed a block at a time (a 30M-parameter one is never copied whole into float64)."""
+    from es_ray.objectives import BLOCK, sphere
+
+    for n in (3, BLOCK):
+        x = np.random.default_rng(n).standard_normal(n).astype(np.float32)
+        a = x.astype(np.float64)
+        assert sphere(x, 0) == -float(a @ a)
+        assert rastrigin(x, 0) == -float(10.0 * n + np.sum(a * a - 10.0 * np.cos(2 * np.pi * a)))
+    x = np.random.default_rng(0).standard_normal(3 * BLOCK + 5).astype(np.float32)
+    a = x.astype(np.float64)
+    assert sphere(x, 0) == pytest.approx(-float(a @ a), rel=1e-12)
+    assert rastrigin(x, 0) == pytest.approx(
+        -float(10.0 * a.size + np.sum(a * a - 10.0 * np.cos(2 * np.pi * a))), rel=1e-12
+    )
