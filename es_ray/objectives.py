@@ -13,7 +13,6 @@ import inspect
 
 import numpy as np
 
-
 BLOCK = 1 << 16  # entries summed in float64 at a time: a large candidate is never copied whole
 
 
