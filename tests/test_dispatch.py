@@ -364,6 +364,13 @@ def test_killed_workers_and_a_lost_node_in_mid_generation_leave_theta_as_without
             else:
                 driver_node = node_of_pid(info["driver_pid"], cluster)
                 alive = [n for n in nodes if n.node_id != driver_node and n in cluster.worker_nodes]
+                playing = set()  # nodes with workers, so that the node's dispatcher goes with it
+                for pid in _pids_of("ray::Worker"):
+                    try:
+                        playing.add(node_of_pid(pid, cluster))
+                    except Exception:  # a worker that is gone meanwhile
+                        pass
+                alive = [n for n in alive if n.node_id in playing] or alive
                 # relayed: the node of a relay, so that the relay dies with its own dispatcher (the
                 # driver once placed it there again and again: the generation never ended)
                 relay_nodes = {node_of_pid(pid, cluster) for pid in _pids_of("ray::Relay")}
