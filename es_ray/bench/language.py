@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from es_ray.bench.worker_memory import MIB, PeakPSS, _worker_pids
+from es_ray.bench.worker_memory import MIB, PeakPSS, worker_pids
 
 TASK = {
     "count": 3,
@@ -97,7 +97,7 @@ def es(model: Path, out: Path, lam: int, problems: int, max_new_tokens: int, loc
     if lockstep > 1:
         sets.update({"optimizer.noise": "lowrank", "optimizer.rank": 1, "workers.lockstep": lockstep})
     try:
-        with PeakPSS(_worker_pids(out), every_s=0.2) as sampler:
+        with PeakPSS(worker_pids(out), every_s=0.2) as sampler:
             run = train(config=None, out=out, overrides=sets, echo=lambda *_: None)
     finally:
         ray.shutdown()

@@ -49,7 +49,7 @@ class PeakPSS:
         self._thread.join()
 
 
-def _worker_pids(out: Path):
+def worker_pids(out: Path):
     def pids() -> list[int]:
         try:
             return [w["pid"] for w in json.loads((out / "run.json").read_text())["workers"]]
@@ -85,7 +85,7 @@ def objective_run(dim: int, theta: str, out: Path, generations: int = 3) -> dict
         "stop.eval_return": None,
     }
     try:
-        with PeakPSS(_worker_pids(out)) as sampler:
+        with PeakPSS(worker_pids(out)) as sampler:
             train(config=None, out=out, overrides=sets, echo=lambda *_: None)
     finally:
         ray.shutdown()
