@@ -13,7 +13,9 @@ For each model size (GPT-2 shapes with random weights, made here with save_pretr
 
 A generation's tokens/s is its tokens (the row's frames) over its wall (the rows' time_s), the
 median of the measured generations after the first; every figure includes the perturbation,
-the generation and the scoring. Each worker's peak PSS is sampled as it runs (es_ray.bench.worker_memory).
+the generation and the scoring. Each worker's peak PSS is sampled as it runs, once a second
+(es_ray.bench.worker_memory: a sampler takes CPU from what it samples). Plain is measured
+before, between and after the ES runs, and its figure is the median of those walls.
 
     python -m es_ray.bench --parts l
 """
@@ -46,9 +48,9 @@ def make_model(path: Path, size: str) -> Path:
     return make_random_model(path, seed=0, n_embd=n_embd, n_layer=n_layer, n_head=n_head, vocab_size=vocab)
 
 
-def plain(model: Path, prompts: int, max_new_tokens: int, threads: int, repeats: int = 2) -> dict:
-    """One batched `generate` of `prompts` task prompts in this process: tokens/s (the best of
-    `repeats`, after a warm-up of one prompt)."""
+def plain(model: Path, prompts: int, max_new_tokens: int, threads: int, repeats: int = 3) -> dict:
+    """One batched `generate` of `prompts` task prompts in this process, `repeats` times after a
+    warm-up of one prompt: the tokens and each wall."""
     import numpy as np
     import torch
 
@@ -66,8 +68,7 @@ def plain(model: Path, prompts: int, max_new_tokens: int, threads: int, repeats:
         t0 = time.perf_counter()
         done = lm.complete(texts, max_new_tokens)
         walls.append(time.perf_counter() - t0)
-    tokens = sum(n for _, n in done)
-    return {"tokens": tokens, "wall_s": min(walls), "tokens_per_s": tokens / min(walls)}
+    return {"tokens": sum(n for _, n in done), "walls_s": walls}
 
 
 def es(model: Path, out: Path, lam: int, problems: int, max_new_tokens: int, lockstep: int, generations: int) -> dict:
@@ -97,7 +98,7 @@ def es(model: Path, out: Path, lam: int, problems: int, max_new_tokens: int, loc
     if lockstep > 1:
         sets.update({"optimizer.noise": "lowrank", "optimizer.rank": 1, "workers.lockstep": lockstep})
     try:
-        with PeakPSS(worker_pids(out), every_s=0.2) as sampler:
+        with PeakPSS(worker_pids(out), every_s=1.0) as sampler:
             run = train(config=None, out=out, overrides=sets, echo=lambda *_: None)
     finally:
         ray.shutdown()
@@ -116,16 +117,24 @@ def es(model: Path, out: Path, lam: int, problems: int, max_new_tokens: int, loc
 
 def language_models(quick: bool = False, cores: int = 2) -> list[dict]:
     """Each size: plain, full rank and low-rank lockstep (K = λ / 2: a worker's whole share in
-    one batch), with the ratios to plain."""
+    one batch), with the ratios to plain. This machine's speed drifts within minutes, so plain
+    is measured before, between and after the two runs, and its figure is the median of all
+    those walls."""
     lam, problems, tokens = (8, 2, 4) if quick else (16, 8, 16)
     sizes = ["25M"] if quick else list(SIZES)
+    generations = 2 if quick else 4
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for size in sizes:
             model = make_model(Path(tmp) / size, size)
-            base = plain(model, lam * problems, tokens, cores)
-            full = es(model, Path(tmp) / f"{size}-full", lam, problems, tokens, 1, 2 if quick else 3)
-            low = es(model, Path(tmp) / f"{size}-lowrank", lam, problems, tokens, lam // 2, 2 if quick else 3)
+            walls, runs = [], {}
+            for path, lockstep in (("full_rank", 1), ("lowrank_lockstep", lam // 2), (None, 0)):
+                base = plain(model, lam * problems, tokens, cores)
+                walls += base["walls_s"]
+                if path:
+                    runs[path] = es(model, Path(tmp) / f"{size}-{path}", lam, problems, tokens, lockstep, generations)
+            wall = statistics.median(walls)
+            base = {"tokens": base["tokens"], "walls_s": walls, "wall_s": wall, "tokens_per_s": base["tokens"] / wall}
             weights_mib = Path(model, "model.safetensors").stat().st_size / MIB
             rows.append(
                 {
@@ -135,10 +144,9 @@ def language_models(quick: bool = False, cores: int = 2) -> list[dict]:
                     "problems": problems,
                     "max_new_tokens": tokens,
                     "plain": base,
-                    "full_rank": full,
-                    "lowrank_lockstep": low,
-                    "full_rank_over_plain": full["tokens_per_s"] / base["tokens_per_s"],
-                    "lowrank_over_plain": low["tokens_per_s"] / base["tokens_per_s"],
+                    **runs,
+                    "full_rank_over_plain": runs["full_rank"]["tokens_per_s"] / base["tokens_per_s"],
+                    "lowrank_over_plain": runs["lowrank_lockstep"]["tokens_per_s"] / base["tokens_per_s"],
                     "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                 }
             )

@@ -19,8 +19,20 @@ from pathlib import Path
 MIB = 2**20
 
 
+def pss(pid: int) -> int:
+    """The process's PSS in bytes: /proc/PID/smaps_rollup, the kernel's one sum (reading the
+    whole smaps, as psutil does, costs a sampled process several times more CPU)."""
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for line in f:
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    raise OSError(f"no Pss in /proc/{pid}/smaps_rollup")
+
+
 class PeakPSS:
-    """The largest PSS seen of each process in `pids()` (called each time: workers start late)."""
+    """The largest PSS seen of each process in `pids()` (called each time: workers start late),
+    every `every_s`. The kernel walks a process's pages to sum its PSS, so a sampler costs the
+    CPUs it measures on: timed runs sample seldom."""
 
     def __init__(self, pids, every_s: float = 0.05):
         self.pids, self.every_s = pids, every_s
@@ -29,15 +41,13 @@ class PeakPSS:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        import psutil
-
         while not self._stop.is_set():
             for pid in self.pids():
                 try:
-                    pss = psutil.Process(pid).memory_full_info().pss
-                except (psutil.Error, OSError):
+                    now = pss(pid)
+                except (OSError, ValueError):
                     continue
-                self.peak[pid] = max(self.peak.get(pid, 0), pss)
+                self.peak[pid] = max(self.peak.get(pid, 0), now)
             self._stop.wait(self.every_s)
 
     def __enter__(self):

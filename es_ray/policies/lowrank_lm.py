@@ -130,11 +130,14 @@ class LowRankCandidates:
                 return None
             k, x = self.candidates, args[0]
             if output.shape[0] == 1 and self.sequences > 1:  # one row for the whole batch (positions)
-                output = output.expand(self.sequences, *output.shape[1:])
+                output = output.expand(self.sequences, *output.shape[1:]).contiguous()
                 x = x.expand(self.sequences, *x.shape[1:])
-            shape = output.shape
-            # the batch is candidate-major: sequence s belongs to candidate s // P
-            return (output.reshape(k, -1, shape[-1]) + term(module, x, weight, bias, k)).reshape(shape)
+            elif not output.is_contiguous():
+                output = output.contiguous()
+            # the batch is candidate-major: sequence s belongs to candidate s // P; the layer's
+            # output is its own new tensor, so the term is added into it, allocating nothing more
+            term(module, x, output.view(k, -1, output.shape[-1]), weight, bias, k)
+            return output
 
         return hook
 
@@ -142,29 +145,33 @@ class LowRankCandidates:
     def _rows(x, k: int):
         return x.reshape(k, -1, x.shape[-1])
 
-    def _vector(self, block: int | None):
-        return 0.0 if block is None else self.factors[block][:, None, :]
+    def _add_vector(self, out, block: int | None) -> None:
+        if block is not None:
+            out.add_(self.factors[block][:, None, :])
 
-    def _linear(self, module, x, weight, bias, k):
+    def _linear(self, module, x, out, weight, bias, k):
         a, b = self.factors[weight]
-        return (self._rows(x, k) @ b) @ a.transpose(1, 2) + self._vector(bias)
+        out.baddbmm_(self._rows(x, k) @ b, a.transpose(1, 2))
+        self._add_vector(out, bias)
 
-    def _conv1d(self, module, x, weight, bias, k):
+    def _conv1d(self, module, x, out, weight, bias, k):
         a, b = self.factors[weight]
-        return (self._rows(x, k) @ a) @ b.transpose(1, 2) + self._vector(bias)
+        out.baddbmm_(self._rows(x, k) @ a, b.transpose(1, 2))
+        self._add_vector(out, bias)
 
-    def _embedding(self, module, ids, weight, bias, k):
+    def _embedding(self, module, ids, out, weight, bias, k):
         a, b = self.factors[weight]
         ids = ids.reshape(k, -1)
         picked = self._torch.gather(a, 1, ids.unsqueeze(-1).expand(-1, -1, a.shape[-1]))
-        return picked @ b.transpose(1, 2)
+        out.baddbmm_(picked, b.transpose(1, 2))
 
-    def _layernorm(self, module, x, weight, bias, k):
+    def _layernorm(self, module, x, out, weight, bias, k):
         n = self._torch.nn.functional.layer_norm(x, module.normalized_shape, None, None, module.eps)
-        return self._rows(n, k) * self._vector(weight) + self._vector(bias)
+        out.addcmul_(self._rows(n, k), self.factors[weight][:, None, :])
+        self._add_vector(out, bias)
 
-    def _rmsnorm(self, module, x, weight, bias, k):
+    def _rmsnorm(self, module, x, out, weight, bias, k):
         eps = getattr(module, "variance_epsilon", getattr(module, "eps", None))
         x = x.float()
         n = x * self._torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + eps)
-        return self._rows(n, k) * self._vector(weight)
+        out.addcmul_(self._rows(n, k), self.factors[weight][:, None, :])
