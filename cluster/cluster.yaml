@@ -26,6 +26,10 @@ available_node_types:
     node_config:
       InstanceType: c5.4xlarge            # 16 vCPU, 32 GiB
       ImageId: ami-0a0e5d9c7acc336f1      # Ubuntu 22.04 LTS (us-west-2); use your region's
+      # Runs should write to object storage (--out s3://YOUR-BUCKET/runs/NAME): the head needs
+      # write access to the bucket, e.g. an instance profile of yours with s3:PutObject,
+      # GetObject, ListBucket and DeleteObject on it:
+      # IamInstanceProfile: {Arn: arn:aws:iam::ACCOUNT:instance-profile/es-ray-runs}
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs: {VolumeSize: 100, VolumeType: gp3}

@@ -23,6 +23,11 @@ available_node_types:
     max_workers: 0
     node_config:
       machineType: n2-standard-16
+      # Runs should write to object storage (--out gs://YOUR-BUCKET/runs/NAME): the head's
+      # service account needs Storage Object Admin on that bucket (serviceAccounts: below).
+      # serviceAccounts:
+      #   - email: es-ray-runs@your-gcp-project-id.iam.gserviceaccount.com
+      #     scopes: [https://www.googleapis.com/auth/cloud-platform]
       disks:
         - boot: true
           autoDelete: true

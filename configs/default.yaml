@@ -96,5 +96,12 @@ llm:                     # a language model to fine-tune on a text task instead 
 run:
   max_restarts: 2        # the driver actor's process dies (SIGKILL, OOM, its node lost): restart it from the newest checkpoint this often
   tensorboard: null      # TensorBoard scalars beside metrics.jsonl: true, false, or null = when tensorboardX (the [analysis] extra) is installed
+tracking:                # experiment trackers beside metrics.jsonl (the [tracking] extra)
+  mlflow:
+    uri: null            # MLflow tracking URI (http://host:5000, a directory, sqlite:///mlflow.db); null: no MLflow
+    experiment: es_ray   # the MLflow experiment the run goes under (made if missing)
+  wandb:
+    project: null        # Weights & Biases project; null: no W&B
+    mode: online         # online (to the W&B server; WANDB_API_KEY) | offline (files only: wandb sync them later)
 ray:
   runtime_env: {}        # Ray's runtime_env for the job (working_dir, py_modules, pip, env_vars): your code on every node

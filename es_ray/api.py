@@ -28,6 +28,7 @@ from es_ray.play.kinds import kind_of
 from es_ray.registry import plugin_search_path, runtime_env_paths
 from es_ray.runs.policy_source import PolicySource, load_source
 from es_ray.runs.rundir import RunDir, new_run_dir
+from es_ray.runs.storage import RemoteDir, is_uri
 
 if TYPE_CHECKING:  # es_ray.runtime imports Ray, which `import es_ray.api` does not
     from es_ray.runtime.kept import KeptActors
@@ -35,7 +36,8 @@ if TYPE_CHECKING:  # es_ray.runtime imports Ray, which `import es_ray.api` does 
 __all__ = ["Run", "TrainedPolicy", "train", "evaluate", "load_policy", "DEFAULT_CONFIG"]
 
 DEFAULT_CONFIG = Path("configs/default.yaml")
-RESUME_KEYS = ("stop.", "workers.", "checkpoint.", "eval.num_cpus", "run.", "ray.")  # what a resume may change
+# what a resume may change
+RESUME_KEYS = ("stop.", "workers.", "checkpoint.", "eval.num_cpus", "run.", "ray.", "tracking.")
 
 
 @dataclass(frozen=True)
@@ -46,13 +48,18 @@ class Run:
     path: Path
     config: Config
     stop: str | None = None
+    uri: str | None = None  # where the run directory lives when it is on object storage (`path`: its local copy)
 
     @classmethod
     def open(cls, path: str | Path) -> Run:
-        p = Path(path)
+        """The run in a local directory, or at a URI (pulled into its local copy first)."""
+        from es_ray.runs.storage import local_copy
+
+        uri = str(path) if is_uri(str(path)) else None
+        p = local_copy(path, "run")
         if not (p / "config.yaml").is_file():
             raise ConfigError("run", f"{str(p)!r} holds no config.yaml", "the directory of an es_ray run")
-        return cls(p, load_config(p / "config.yaml", saved=True))
+        return cls(p, load_config(p / "config.yaml", saved=True), uri=uri)
 
     @property
     def theta(self) -> np.ndarray:
@@ -111,7 +118,7 @@ def resume_config(run: Path, overrides: list[str]) -> Config:
             raise ConfigError(
                 key,
                 "cannot change when resuming (θ would no longer match an uninterrupted run)",
-                "stop.*, workers.*, checkpoint.*, eval.num_cpus, run.*, ray.*",
+                "stop.*, workers.*, checkpoint.*, eval.num_cpus, run.*, ray.*, tracking.*",
             )
     return load_config(run / "config.yaml", overrides, saved=True)
 
@@ -141,6 +148,102 @@ def check_out_dir(out: Path | None) -> None:
         )
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """What `prepare_run` found: the config, the local run directory the run writes (for a
+    URI, its staging copy), and the URI's directory it is mirrored to, with the checkpoints
+    pulled from there (es_ray.runs.storage)."""
+
+    config: Config
+    run_dir: Path
+    storage: RemoteDir | None = None
+    pulled: Mapping[str, str] | None = None
+
+    def where(self) -> dict:
+        """run_training's keywords for where the run directory lives."""
+        return {"storage": self.storage, "pulled": self.pulled}
+
+
+def _new_remote_run(out: str) -> RemoteDir:
+    """A URI to start a run at: checked, and empty."""
+    from es_ray.runs.storage import open_remote
+
+    remote = open_remote(out, "--out")
+    if remote.files():
+        raise ConfigError("--out", f"{out!r} is not empty", "a new or empty prefix (nothing there is overwritten)")
+    return remote
+
+
+def prepare_run(
+    config=None,
+    *,
+    overrides: Iterable[str] | Mapping[str, object] = (),
+    out: str | Path | None = None,
+    resume: str | Path | None = None,
+    fork: str | Path | None = None,
+    runtime_env: Mapping | None = None,
+    echo: Callable[[str], None] = print,
+) -> Prepared:
+    """The config and run directory of a run `train` would start, checked (plug-ins imported,
+    the environment made once, a URI's store answering) without starting Ray; a fork's
+    directory is written; a resumed URI's run is pulled into its local copy."""
+    from es_ray.runs.storage import fresh_staging, open_remote, pull
+
+    sets = _as_overrides(overrides)
+    if runtime_env is not None:
+        sets.append(f"ray.runtime_env={json.dumps(dict(runtime_env))}")
+    storage, pulled = None, None
+    if resume is not None:
+        if config is not None or out is not None or fork is not None:
+            raise ConfigError("resume", "takes the config and directory of the run", "no config, out or fork with it")
+        if is_uri(str(resume)):
+            storage = open_remote(str(resume), "--resume", must_exist=True)
+            run_dir = fresh_staging(storage.uri, "--resume")
+            pulled = pull(storage, run_dir, echo)
+        else:
+            run_dir = Path(resume)
+        chosen = resume_config(run_dir, sets)
+        check_resumable(run_dir)
+    elif fork is not None:
+        from es_ray.runs.fork import fork as fork_run
+        from es_ray.runs.fork import forked_config, source_checkpoint
+
+        if config is not None or out is None:
+            raise ConfigError(
+                "fork", "takes the config of the checkpoint it starts from, and a new out", "fork=..., out=NEW"
+            )
+        if is_uri(str(out)):
+            storage = _new_remote_run(str(out))
+            run_dir = fresh_staging(storage.uri, "--out")  # the fork is written there now
+        else:
+            run_dir = Path(out)
+            check_out_dir(run_dir)
+        source = source_checkpoint(_fork_source(fork, echo))
+        forked_config(_checkpoint_config(source), sets)  # refuse a bad override before anything is written
+        chosen = fork_run(source, sets, run_dir)
+    else:
+        chosen = resolve_config(config, sets, echo)
+        if out is not None and is_uri(str(out)):
+            storage, run_dir = _new_remote_run(str(out)), None  # its local copy: once all is checked
+        else:
+            run_dir = Path(out) if out is not None else None
+            check_out_dir(run_dir)
+    from es_ray.play.players import check_playable  # gymnasium's registry: only once the config is read
+
+    with plugin_search_path(runtime_env_paths(chosen.ray.runtime_env)):
+        check_playable(chosen)
+    if run_dir is None:
+        run_dir = fresh_staging(storage.uri, "--out") if storage is not None else new_run_dir(chosen.name)
+    return Prepared(chosen, run_dir, storage, pulled)
+
+
+def _fork_source(fork: str | Path, echo) -> Path:
+    """The run or checkpoint directory to fork from (a URI's run pulled into its local copy)."""
+    from es_ray.runs.storage import local_source
+
+    return local_source(fork, "--fork", echo)
+
+
 def prepare(
     config=None,
     *,
@@ -151,38 +254,9 @@ def prepare(
     runtime_env: Mapping | None = None,
     echo: Callable[[str], None] = print,
 ) -> tuple[Config, Path]:
-    """The config and run directory of a run `train` would start, checked (plug-ins imported,
-    the environment made once) without starting Ray; a fork's directory is written."""
-    sets = _as_overrides(overrides)
-    if runtime_env is not None:
-        sets.append(f"ray.runtime_env={json.dumps(dict(runtime_env))}")
-    if resume is not None:
-        if config is not None or out is not None or fork is not None:
-            raise ConfigError("resume", "takes the config and directory of the run", "no config, out or fork with it")
-        chosen, run_dir = resume_config(Path(resume), sets), Path(resume)
-        check_resumable(run_dir)
-    elif fork is not None:
-        from es_ray.runs.fork import fork as fork_run
-        from es_ray.runs.fork import forked_config, source_checkpoint
-
-        if config is not None or out is None:
-            raise ConfigError(
-                "fork", "takes the config of the checkpoint it starts from, and a new out", "fork=..., out=NEW"
-            )
-        run_dir = Path(out)
-        check_out_dir(run_dir)
-        source = source_checkpoint(Path(fork))
-        forked_config(_checkpoint_config(source), sets)  # refuse a bad override before anything is written
-        chosen = fork_run(source, sets, run_dir)
-    else:
-        chosen = resolve_config(config, sets, echo)
-        run_dir = Path(out) if out is not None else None
-        check_out_dir(run_dir)
-    from es_ray.play.players import check_playable  # gymnasium's registry: only once the config is read
-
-    with plugin_search_path(runtime_env_paths(chosen.ray.runtime_env)):
-        check_playable(chosen)
-    return chosen, run_dir if run_dir is not None else new_run_dir(chosen.name)
+    """`prepare_run`'s config and local run directory (for a URI: its staging copy)."""
+    p = prepare_run(config, overrides=overrides, out=out, resume=resume, fork=fork, runtime_env=runtime_env, echo=echo)
+    return p.config, p.run_dir
 
 
 def _checkpoint_config(path: Path) -> Config:
@@ -212,9 +286,11 @@ def train(
 
     `config`: a YAML path, a mapping shaped like the YAML, or a `Config`; `overrides`: what
     `--set` takes (`["optimizer.sigma=0.05"]`, or `{"optimizer.sigma": 0.05}`); `out`: the run
-    directory (default runs/<name>-<time>); `address`: a Ray cluster to join (default: Ray on
-    this machine, or the one this process already initialised); `resume`: a run directory to
-    continue (then no config: its own); `fork`: a run or checkpoint to start a new run `out` from;
+    directory (default runs/<name>-<time>), or a URI (s3://bucket/prefix: a local copy is
+    written and uploaded there as the run goes, es_ray.runs.storage); `address`: a Ray cluster
+    to join (default: Ray on this machine, or the one this process already initialised);
+    `resume`: a run directory or URI to continue (then no config: its own); `fork`: a run or
+    checkpoint (or its URI) to start a new run `out` from;
     `runtime_env`: Ray's, for the job (as ray.runtime_env in the config).
 
     Each callback is called in this process with each committed generation's metrics row, before
@@ -230,24 +306,32 @@ def train(
     before; es_ray.runtime.kept)."""
     from es_ray.runtime.launch import run_training
 
-    chosen, run_dir = prepare(
+    prepared = prepare_run(
         config, overrides=overrides, out=out, resume=resume, fork=fork, runtime_env=runtime_env, echo=echo
     )
     last = run_training(
-        chosen,
-        run_dir,
+        prepared.config,
+        prepared.run_dir,
         address,
         echo=echo,
         resume=resume is not None or fork is not None,
         handle_signals=handle_signals,
         callbacks=tuple(callbacks),
         actors=actors,
+        storage=prepared.storage,
+        pulled=prepared.pulled,
     )
-    return Run(run_dir, chosen, last.get("stop"))
+    uri = prepared.storage.uri if prepared.storage is not None else None
+    return Run(prepared.run_dir, prepared.config, last.get("stop"), uri)
 
 
 def _source_of(run_or_checkpoint, echo: Callable[[str], None] = print) -> PolicySource:
-    path = run_or_checkpoint.path if isinstance(run_or_checkpoint, Run) else Path(run_or_checkpoint)
+    from es_ray.runs.storage import local_source
+
+    if isinstance(run_or_checkpoint, Run):
+        path = run_or_checkpoint.path
+    else:
+        path = local_source(run_or_checkpoint, "run", echo)  # a URI's run: pulled into its local copy
     return load_source(path, warn=echo)  # warns of a damaged checkpoint it passes over
 
 

@@ -70,11 +70,16 @@ def test_every_config_key_and_strategy_parameter_is_documented():
     assert len(rows) > 60
 
 
-def _flat_keys(data: dict) -> set[str]:
-    """`section.key` for the sections' keys (a value may itself be a mapping: env.kwargs)."""
-    return {f"{k}.{sub}" for k, v in data.items() if isinstance(v, dict) for sub in v} | {
-        k for k, v in data.items() if not isinstance(v, dict)
-    }
+def _flat_keys(data: dict, prefix: str = "") -> set[str]:
+    """`section.key` (`section.sub.key` in a section's section: tracking.mlflow.uri) for every
+    key; a key whose value is a mapping (env.kwargs: {}) is a key, not a section."""
+    keys: set[str] = set()
+    for k, v in data.items():
+        if isinstance(v, dict) and v:
+            keys |= _flat_keys(v, f"{prefix}{k}.")
+        else:
+            keys.add(f"{prefix}{k}")
+    return keys
 
 
 @pytest.mark.unit
@@ -87,8 +92,9 @@ def test_default_yaml_lists_exactly_the_schema_keys():
     assert _flat_keys(default) == schema
     config = load_config(ROOT / "configs/default.yaml")
     for row in describe():
-        section, _, key = row.key.rpartition(".")
-        value = getattr(getattr(config, section) if section else config, key)
+        value = config
+        for part in row.key.split("."):  # tracking.mlflow.uri: a section's section
+            value = getattr(value, part)
         assert yaml.safe_load(row.default) == value, row.key  # the file's values are the defaults
 
 

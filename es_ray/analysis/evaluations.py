@@ -16,9 +16,12 @@ SIGNIFICANT = 0.05
 
 
 def load_eval(path: str) -> dict:
-    p = Path(path)
+    """An evaluation file, local or at a URI (es_ray.runs.storage)."""
+    from es_ray.runs.storage import is_uri, read_text
+
+    p = Path(path.split("://", 1)[1]) if is_uri(path) else Path(path)
     try:
-        data = json.loads(p.read_text())
+        data = json.loads(read_text(path, path))
         returns = [float(x) for x in data["returns"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(

@@ -27,7 +27,7 @@ from es_ray.runtime.evaluation import evaluate_parallel  # noqa: F401
 
 def parse_args(argv, prog: str = "es-ray evaluate"):
     p = ArgParser(prog=prog, description="Evaluate a trained policy (paper protocol).")
-    p.add_argument("source", help="run directory or checkpoints/gen_<N> directory")
+    p.add_argument("source", help="run directory or checkpoints/gen_<N> directory (or its URI: s3://…)")
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (no-op starts)")
     p.add_argument(
@@ -71,9 +71,13 @@ def main(argv=None, prog: str = "es-ray evaluate") -> int:
         args = parse_args(argv, prog)
         if args.random and args.video:
             raise ConfigError("--video", "not available with --random", "--video for a trained θ")
-        source = load_source(args.source, warn=lambda m: print(m, file=sys.stderr))
+        from es_ray.runs.storage import local_source
+
+        # a URI's run is pulled into its local copy (es_ray.runs.storage) and read there
+        local = local_source(args.source, "source", warn=lambda m: print(m, file=sys.stderr))
+        source = load_source(local, warn=lambda m: print(m, file=sys.stderr))
         result = evaluate(
-            args.source,
+            local,
             args.episodes,
             seed=args.seed,
             max_steps=args.max_steps,
@@ -94,7 +98,7 @@ def main(argv=None, prog: str = "es-ray evaluate") -> int:
             path = Path(args.video) / f"episode_{k:02d}.mp4"
             ret, steps = record_video(config, source.theta, source.policy_state, args.seed, k, path)
             result["videos"].append({"episode": k, "path": str(path), "return": ret, "steps": steps})
-    src = Path(args.source)
+    src = local
     if (src / MANIFEST).is_file():  # a checkpoint: write beside the run's files, not into the checkpoint
         folder, prefix = src.parent.parent, f"evaluation_{src.name}"
     else:
@@ -104,7 +108,20 @@ def main(argv=None, prog: str = "es-ray evaluate") -> int:
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(summarise(result))
     print(f"wrote {out}")
+    if not args.out:
+        _upload_beside(args.source, folder, out)
     return 0
+
+
+def _upload_beside(source: str, folder: Path, out: Path) -> None:
+    """An evaluation of a run at a URI goes there too, beside the run's files."""
+    from es_ray.runs.storage import is_uri, open_remote, split_checkpoint
+
+    if not is_uri(source):
+        return
+    run_uri = split_checkpoint(source)[0]
+    open_remote(run_uri, "source").upload(out, out.name)
+    print(f"wrote {run_uri}/{out.name}")
 
 
 if __name__ == "__main__":

@@ -45,7 +45,9 @@ def main(argv=None, prog: str = "es-ray plot") -> int:
             return 0
         if not args.runs:
             raise ConfigError("runs", "none given", "one or more run directories, or --algorithm NAME FILE...")
-        runs = [Path(r) for r in args.runs]
+        from es_ray.runs.storage import local_copy
+
+        runs = [local_copy(r, str(r)) for r in args.runs]  # a URI's run: pulled into its local copy
         for r in runs:
             if not (r / "metrics.jsonl").is_file():
                 raise ConfigError(str(r), "has no metrics.jsonl", "a run directory of es_ray.run")

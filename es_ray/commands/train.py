@@ -1,10 +1,12 @@
 """`python -m es_ray.run`: train a policy with ES on Ray.
 
-    python -m es_ray.run [--config FILE] [--set KEY=VALUE]... [--out DIR] [--address ADDR]
-    python -m es_ray.run --resume RUN_DIR [--set stop.KEY=VALUE]... [--address ADDR]
+    python -m es_ray.run [--config FILE] [--set KEY=VALUE]... [--out DIR_OR_URI] [--address ADDR]
+    python -m es_ray.run --resume RUN_DIR_OR_URI [--set stop.KEY=VALUE]... [--address ADDR]
     python -m es_ray.run --fork RUN_OR_CHECKPOINT_DIR [--set optimizer.KEY=VALUE]... --out NEW
 
-Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job).
+Without --config it runs configs/default.yaml (the built-in defaults, a CartPole job). A run
+directory may be a URI (s3://bucket/prefix, gs://…): the run writes a local copy and uploads it
+there as it goes (es_ray.runs.storage).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from es_ray.api import prepare
+from es_ray.api import prepare_run
 from es_ray.cli import ArgParser, fail, read_runtime_env
 from es_ray.config import ConfigError
 from es_ray.errors import RunError
@@ -31,7 +33,7 @@ def parse_args(argv: list[str] | None, prog: str = "es-ray train") -> argparse.N
     )
     p.add_argument("--config", help="YAML config (default: configs/default.yaml, or built-in defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    p.add_argument("--out", help="run directory (default: runs/<name>-<timestamp>)")
+    p.add_argument("--out", help="run directory or URI, e.g. s3://bucket/prefix (default: runs/<name>-<timestamp>)")
     p.add_argument("--address", help="Ray cluster to join: auto or HOST:PORT (default: start Ray locally)")
     p.add_argument(
         "--runtime-env",
@@ -58,13 +60,8 @@ def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
     args = parse_args(argv, prog)
     try:
         runtime_env = read_runtime_env(args.runtime_env) if args.runtime_env else None
-        config, out = prepare(
-            args.config,
-            overrides=args.set,
-            out=args.out,
-            resume=args.resume,
-            fork=args.fork,
-            runtime_env=runtime_env,
+        run = prepare_run(
+            args.config, overrides=args.set, out=args.out, resume=args.resume, fork=args.fork, runtime_env=runtime_env
         )
     except ConfigError as exc:
         return fail(exc)
@@ -72,14 +69,16 @@ def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
 
     catch_signals()  # until Ray starts; run_training sets them again after ray.init
     try:
-        run_training(config, out, args.address, resume=bool(args.resume or args.fork), handle_signals=True)
+        resume = bool(args.resume or args.fork)
+        run_training(run.config, run.run_dir, args.address, resume=resume, handle_signals=True, **run.where())
     except Interrupted as exc:
         print(exc.resume_line, file=sys.stderr)
         return exc.exit_code
     except ConfigError as exc:  # asked for more CPUs than this Ray has
         return fail(exc)
     except RunError as exc:  # the run had to stop: a full disk, an environment that keeps raising, …
-        kept = "" if isinstance(exc, DiskWriteError) else f" (checkpoints in {out} are kept)"  # it says which
+        shown = run.storage.uri if run.storage is not None else run.run_dir
+        kept = "" if isinstance(exc, DiskWriteError) else f" (checkpoints in {shown} are kept)"  # it says which
         print(f"error: {exc}{kept}", file=sys.stderr)
         return 1
     except ray.exceptions.RayActorError as exc:  # the driver could not start (its constructor raised)

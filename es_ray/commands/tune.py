@@ -440,6 +440,14 @@ def main(argv=None, prog: str = "es-ray tune") -> int:
         mutations = pbt_mutations(args, first, grid)
         if mutations:  # PBT exploits through checkpoints: one at every exploit/explore step
             sets = [*sets, f"checkpoint.every={args.interval}"]
+        from es_ray.runs.storage import is_uri
+
+        if is_uri(args.out):
+            raise ConfigError(
+                "--out",
+                f"{args.out!r}: a sweep directory on object storage is not supported",
+                "a local directory (a run of its own takes --out s3://…: es-ray train)",
+            )
     except ConfigError as exc:
         return fail(exc)
 

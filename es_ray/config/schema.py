@@ -19,6 +19,7 @@ DISPATCH = ("auto", "direct", "per_node", "relayed")  # workers.dispatch (es_ray
 NOISE_SOURCES = ("table", "counter")  # noise.source (es_ray.optimizers.noise, es_ray.optimizers.counter_noise)
 THETA_HOMES = ("driver", "node")  # workers.theta (es_ray.optimizers.replica, es_ray.runtime.node_dispatch)
 BOX_ACTIONS = ("clip", "tanh")
+WANDB_MODES = ("online", "offline")  # tracking.wandb.mode (wandb.init's mode)
 AT_LEAST_1_OR_NULL = Range(1, allowed="an integer >= 1, or null")
 PROBABILITY = Range(0, 1, open_low=True, allowed="a probability in (0, 1]")
 NO_LIMIT_OR_POSITIVE = Range(
@@ -150,6 +151,37 @@ class RunConfig:
         "TensorBoard scalars beside metrics.jsonl: true, false, or null = when tensorboardX "
         "(the [analysis] extra) is installed",
     )
+
+
+@dataclass(frozen=True)
+class MLflowConfig:
+    uri: str | None = key(
+        None,
+        "MLflow tracking URI (http://host:5000, a directory, sqlite:///mlflow.db); null: no MLflow. "
+        "One MLflow run per es_ray run (a resumed run continues it): the config as params, one "
+        "metrics point per generation (step = generation), θ and evaluations as artifacts",
+    )
+    experiment: str = key("es_ray", "the MLflow experiment the run goes under (made if missing)")
+
+
+@dataclass(frozen=True)
+class WandbConfig:
+    project: str | None = key(
+        None,
+        "Weights & Biases project; null: no W&B. One W&B run per es_ray run (a resumed run continues "
+        "it), its files under <run dir>/wandb: the config, one history row per generation, θ",
+    )
+    mode: str = key(
+        "online",
+        "online (to the W&B server; WANDB_API_KEY) | offline (files only: `wandb sync` them later)",
+        OneOf(WANDB_MODES),
+    )
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    mlflow: MLflowConfig = section(MLflowConfig, "MLflow")
+    wandb: WandbConfig = section(WandbConfig, "Weights & Biases")
 
 
 @dataclass(frozen=True)
@@ -327,4 +359,7 @@ class Config:
     )
     llm: LLMConfig = section(LLMConfig, "a language model to fine-tune on a text task instead of an environment")
     run: RunConfig = section(RunConfig, "how a run outlives its own driver")
+    tracking: TrackingConfig = section(
+        TrackingConfig, "experiment trackers beside metrics.jsonl (the [tracking] extra): MLflow, W&B"
+    )
     ray: RayConfig = section(RayConfig, "what es_ray hands to Ray when it starts or joins it")

@@ -125,6 +125,10 @@ def validate(c: Config) -> None:
             _check(o.dim is not None, "objective.dim", "is not set", "the length of the parameter vector")
     if c.run.tensorboard:
         require("analysis", "run.tensorboard", "true (TensorBoard scalars)", ("tensorboardX",))
+    if c.tracking.mlflow.uri is not None:
+        require("tracking", "tracking.mlflow.uri", f"MLflow tracking ({c.tracking.mlflow.uri})", ("mlflow",))
+    if c.tracking.wandb.project is not None:
+        require("tracking", "tracking.wandb.project", f"W&B tracking ({c.tracking.wandb.project})", ("wandb",))
     s = c.stop
     _check(
         any(getattr(s, k) is not None for k in ("generations", "frames", "time_s", "eval_return")),

@@ -69,6 +69,8 @@ def run_training(
     actors=None,
     on_row=None,
     in_trial: bool = False,
+    storage=None,
+    pulled=None,
 ) -> dict:
     """Run the driver until a stop condition and return the last metrics row (its `stop` says
     why: a budget's name, or `callback` when one asked for it). Each callback is called here,
@@ -84,7 +86,9 @@ def run_training(
     `in_trial`: the run is a Ray Tune trial, whose placement group already holds its CPUs: the
     driver starts inside it (not pinned beside this process) and makes the noise table itself.
     A driver actor that dies is restarted from the newest checkpoint, up to run.max_restarts
-    times, in every mode."""
+    times, in every mode. `storage`: the run directory's URI (es_ray.runs.storage.RemoteDir),
+    `out` being its local copy: what the run writes is uploaded there as it goes and at the
+    end, `pulled` the checkpoints already there; the lines that say how to continue name it."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     from es_ray.runtime.driver import Driver
@@ -92,6 +96,7 @@ def run_training(
     from es_ray.runtime.pool import Members
 
     launched = {"launched": time.time()}
+    shown = storage.uri if storage is not None else out  # what the lines that say how to continue name
     if resources.starts_ray_here(address):  # refused before Ray (and the noise table) start
         cpus = resources.local_cpus()
         members = Members.training(config, resources.num_workers(config, cpus))
@@ -105,7 +110,20 @@ def run_training(
             catch_signals()
         actors = actors if actors is not None and not ray_connection.connected else None  # a Ray of the caller's
         driver, finished = None, False
+        mirror = tracking = None
         try:
+            if storage is not None:
+                from es_ray.runs.storage import Mirror
+
+                mirror = Mirror(storage, out, pulled, warn=echo).start()
+            if config.tracking.mlflow.uri is not None or config.tracking.wandb.project is not None:
+                from es_ray.runs.tracking import Tracking
+
+                trial = {"tune_trial": out.name} if in_trial else {}
+                tracking = Tracking(config, out, str(shown), warn=echo, tags=trial)
+            if mirror is not None or tracking is not None:
+                on_row = _also(on_row, mirror, tracking)
+
             members = Members.training(config, resources.num_workers(config))  # what the driver's pool will hold
             if not in_trial:  # a trial's CPUs are its placement group's
                 kept_cpus = actors.cpus() if actors is not None else 0.0
@@ -129,7 +147,7 @@ def run_training(
                 if noise_table is not None:
                     noise = noise or [noise_table.put()]  # once: a restarted driver maps the same table
                 try:
-                    last = drive(driver, members, out, echo, callbacks, noise, on_row)
+                    last = drive(driver, members, out, echo, callbacks, noise, on_row, shown)
                     finished = True
                     return last
                 except ray.exceptions.RaySystemError as exc:
@@ -143,7 +161,7 @@ def run_training(
                         raise
                     reason = actor_error_reason(exc)
                     if restarts >= config.run.max_restarts:
-                        raise DriverLost(lost_line(out, reason, restarts)) from None
+                        raise DriverLost(lost_line(out, reason, restarts, shown)) from None
                     restarts += 1
                     point = newest_checkpoint(out)
                     if point is None:  # the restart starts afresh: the lost attempt's rows go
@@ -157,7 +175,7 @@ def run_training(
                 raise exc.cause from None
             raise
         except (Interrupted, KeyboardInterrupt) as stop:
-            line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})")
+            line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})", shown=shown)
             if isinstance(stop, Interrupted):
                 stop.resume_line = line
             else:
@@ -167,6 +185,26 @@ def run_training(
             kept = driver is not None and finished and actors is not None and keep_actors(actors, driver)
             if driver is not None and not kept:
                 ray.kill(driver)  # its workers go with it (it owns them)
+            if tracking is not None:  # the last rows, θ and the config as artifacts
+                tracking.close("finished" if finished else "killed")
+            if mirror is not None:  # what is left, the interrupted run's checkpoint too
+                echo(f"note: uploading the run directory to {storage.uri}")
+                mirror.close()
+
+
+def _also(on_row, mirror, tracking):
+    """`on_row`, then the row to the trackers (queued) and the mirror asked to upload (both
+    work in threads of their own: neither holds up the next generation)."""
+
+    def each(row: dict) -> None:
+        if tracking is not None:
+            tracking.row(row)
+        if mirror is not None:
+            mirror.request()
+        if on_row is not None:
+            on_row(row)
+
+    return each
 
 
 def keep_actors(actors, driver) -> bool:
@@ -190,7 +228,7 @@ def begin_on(driver, config: Config, run_dir: str, resume: bool, launched: dict)
     return driver
 
 
-def drive(driver, members, out: Path, echo, callbacks, noise: list | None, on_row=None) -> dict:
+def drive(driver, members, out: Path, echo, callbacks, noise: list | None, on_row=None, shown=None) -> dict:
     """One driver actor's life: its generations, each echoed, shown to `on_row` and (all but
     the last) to the callbacks, to the stop; the last row. Raises RayActorError if the actor
     dies on the way."""
@@ -207,13 +245,13 @@ def drive(driver, members, out: Path, echo, callbacks, noise: list | None, on_ro
         if on_row is not None:
             on_row(m)
         if not m["stop"]:
-            reason = ask_callbacks(callbacks, m, driver, out)
+            reason = ask_callbacks(callbacks, m, driver, out, shown)
             if reason:
                 ray.get(driver.finish.remote())
                 m = {**m, "stop": "callback"}
                 echo(f"note: {reason}")
         if m["stop"]:
-            echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {out}")
+            echo(f"stopped: {m['stop']} after {m['generation'] + 1} generations; run directory {shown or out}")
             return m
     raise RuntimeError("the driver stopped without a stop condition")  # generations() always ends on one
 
@@ -227,14 +265,16 @@ def newest_checkpoint(out: Path) -> str | None:
     return None if newest is None else f"gen_{newest.generation:06d}"
 
 
-def lost_line(out: Path, reason: str, restarts: int) -> str:
+def lost_line(out: Path, reason: str, restarts: int, shown=None) -> str:
     times = f" after {restarts} restart{'s' if restarts != 1 else ''} (run.max_restarts)" if restarts else ""
     point = newest_checkpoint(out)
     where = f"checkpoint {point} is the newest" if point else "no checkpoint was written"
-    return f"the driver actor died ({reason}){times}; {where}; continue with: python -m es_ray.run --resume {out}"
+    return (
+        f"the driver actor died ({reason}){times}; {where}; continue with: python -m es_ray.run --resume {shown or out}"
+    )
 
 
-def ask_callbacks(callbacks, row: dict, driver, out: Path) -> str | None:
+def ask_callbacks(callbacks, row: dict, driver, out: Path, shown=None) -> str | None:
     """Each callback on the row, in order; the first that asks to stop gives the reason line. A
     callback that raises: checkpoint, then `CallbackError` naming it and its error."""
     for callback in callbacks:
@@ -242,14 +282,14 @@ def ask_callbacks(callbacks, row: dict, driver, out: Path) -> str | None:
             answer = callback(dict(row))
         except Exception as exc:
             what = f"callback {callback_name(callback)} raised {type(exc).__name__}: {exc}"
-            raise CallbackError(checkpoint_line(driver, out, what, in_flight=False)) from exc
+            raise CallbackError(checkpoint_line(driver, out, what, in_flight=False, shown=shown)) from exc
         if answer:
             why = f": {answer}" if isinstance(answer, str) else ""
             return f"callback {callback_name(callback)} stopped the run after generation {row['generation']}{why}"
     return None
 
 
-def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str:
+def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True, shown=None) -> str:
     """Checkpoint the last finished generation; the line that says so and how to continue
     (`in_flight`: a generation was being played, and is dropped)."""
     try:
@@ -257,7 +297,7 @@ def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str
     except ray.exceptions.RayActorError:  # the driver is gone: what is on disk is what there is
         point = newest_checkpoint(out)
         return (
-            f"{what}: checkpoint {point} is the newest; continue with: python -m es_ray.run --resume {out}"
+            f"{what}: checkpoint {point} is the newest; continue with: python -m es_ray.run --resume {shown or out}"
             if point
             else f"{what}: nothing to resume"
         )
@@ -267,7 +307,7 @@ def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True) -> str
     when = f"in generation {generation}" if in_flight else f"after generation {generation - 1}"
     return (
         f"{what} {when}: checkpoint {Path(path).name} holds the {generation} "
-        f"finished ones; continue with: python -m es_ray.run --resume {out}"
+        f"finished ones; continue with: python -m es_ray.run --resume {shown or out}"
     )
 
 

@@ -12,6 +12,7 @@ from es_ray.config import Config
 from es_ray.play.players import make_evaluator, policy_facts
 from es_ray.play.protocol import PolicyFacts, Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
+from es_ray.runtime.pages import release
 
 
 class NotAttached(RuntimeError):
@@ -88,6 +89,9 @@ class Worker:
         search = ray.get(task.search)
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
+        # and its pages: the store's arena stays mapped, so the pages read would stay counted in
+        # this process for generations after (es_ray.runtime.pages)
+        release(search)
         del search
         return TaskResult(task.generation, self.index, scores, time.perf_counter() - t0)
 
