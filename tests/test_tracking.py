@@ -14,6 +14,7 @@ import json
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -203,35 +204,52 @@ def test_wandb_offline_writes_one_history_row_per_generation(kept_actors, tmp_pa
     assert [int(h["_step"]) for h in history] == [0, 1, 2, 3]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [float(h["train_mean"]) for h in history] == [r["train_mean"] for r in rows]
-    config_file = next((out / "wandb").glob(f"offline-run-*-{run_id}/files/config.yaml"), None)
-    if config_file is not None:  # written at the run's end
-        assert "optimizer.sigma" in config_file.read_text()
+    (run,) = [r.run for r in wandb_records(files[0]) if r.WhichOneof("record_type") == "run"]
+    config = {item.key: json.loads(item.value_json) for item in run.config.update}
+    assert config["optimizer.sigma"] == 0.1 and config["objective.function"] == "sphere"
+
+
+def wandb_records(path: Path) -> list:
+    """The records of an offline W&B run file: wandb's LevelDB-style log (a 7-byte header, then
+    32 KiB blocks of records, each a 7-byte header and a chunk, FULL or FIRST/MIDDLE/LAST), each
+    record wandb's own protobuf `Record`."""
+    from wandb.proto import wandb_internal_pb2
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B", data[:7]
+    block, pos, records, parts = 32768, 7, [], b""
+    while pos + 7 <= len(data):
+        left = block - pos % block
+        if left < 7:  # a block's tail too short for a header is padding
+            pos += left
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        if length == 0 and kind == 0:
+            pos += left
+            continue
+        chunk, pos = data[pos + 7 : pos + 7 + length], pos + 7 + length
+        if kind in (1, 4):  # FULL, LAST
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(parts + chunk)
+            records.append(record)
+            parts = b""
+        else:  # FIRST, MIDDLE
+            parts += chunk
+    return records
 
 
 def wandb_history(path: Path) -> list[dict]:
-    """The history rows of an offline W&B run file, read with wandb's own record reader."""
-    from wandb.proto import wandb_internal_pb2
-    from wandb.sdk.internal import datastore
-
-    store = datastore.DataStore()
-    store.open_for_scan(str(path))
-    rows = []
-    while True:
-        data = store.scan_data()
-        if data is None:
-            break
-        record = wandb_internal_pb2.Record()
-        record.ParseFromString(data)
-        if record.WhichOneof("record_type") == "history":
-            rows.append(
-                {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in record.history.item}
-            )
-    return rows
+    return [
+        {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in r.history.item}
+        for r in wandb_records(path)
+        if r.WhichOneof("record_type") == "history"
+    ]
 
 
 @pytest.mark.slow
 def test_each_tune_trial_is_an_mlflow_run_of_its_own(mlflow_server, ray_local, tmp_path):
-    sets = _sets(**{"tracking.mlflow.uri": mlflow_server, "tracking.mlflow.experiment": "sweep", "stop.generations": 2})
+    tracked = {"tracking.mlflow.uri": mlflow_server, "tracking.mlflow.experiment": "sweep"}
+    sets = _sets(**tracked, **{"stop.generations": 2, "eval.episodes": 1, "eval.num_cpus": 0})
     args = [a for s in sets if not s.startswith("optimizer.sigma=") for a in ("--set", s)]
     proc = subprocess.run(
         [sys.executable, "-m", "es_ray.tune", "--address", ray_local.get_runtime_context().gcs_address, *args]

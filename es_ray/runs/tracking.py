@@ -30,19 +30,25 @@ CLOSE_WAIT_S = 60.0  # how long the end of a run waits for its trackers' last ro
 ARTIFACTS = ("theta.npy", "config.yaml", "policy_state.npz")  # and every evaluation*.json
 
 
-def flat_params(config: Config) -> dict[str, str]:
-    """The config as `section.key` → value (as text; a list or mapping as JSON)."""
-    out: dict[str, str] = {}
+def flat_config(config: Config) -> dict[str, object]:
+    """The config as `section.key` → its value (`tracking.mlflow.uri`: a section's section; a
+    mapping-valued key such as `objective.kwargs` one level more)."""
+    out: dict[str, object] = {}
 
     def walk(prefix: str, value) -> None:
         if isinstance(value, dict) and value and prefix.count(".") < 2:
             for k, v in value.items():
                 walk(f"{prefix}.{k}" if prefix else str(k), v)
         else:
-            out[prefix] = value if isinstance(value, str) else json.dumps(value)
+            out[prefix] = value
 
     walk("", to_dict(config))
     return out
+
+
+def as_text(value) -> str:
+    """A param's value as MLflow keeps it: text (a number, list or null as JSON)."""
+    return value if isinstance(value, str) else json.dumps(value)
 
 
 def metric_values(row: dict) -> dict[str, float]:
@@ -86,7 +92,7 @@ class MLflowTracker:
             experiment.experiment_id if experiment is not None else self.client.create_experiment(self.cfg.experiment)
         )
         run = self.client.create_run(experiment_id, run_name=label, tags={"es_ray.run_dir": label, **tags})
-        params = [Param(k, v[:6000]) for k, v in flat_params(config).items()]
+        params = [Param(k, as_text(v)[:6000]) for k, v in flat_config(config).items()]
         for start in range(0, len(params), 100):  # MLflow takes at most 100 params a batch
             self.client.log_batch(run.info.run_id, params=params[start : start + 100])
         self.run_id = run.info.run_id
@@ -121,9 +127,11 @@ class WandbTracker:
         self.run = None
 
     def open(self, run_dir: Path, config: Config, known: str | None, label: str, tags: dict) -> str:
+        import secrets
+
         import wandb
 
-        run_id = known or wandb.util.generate_id()
+        run_id = known or secrets.token_hex(4)  # W&B's ids: 8 lowercase characters
         self.run = wandb.init(
             project=self.cfg.project,
             mode=self.cfg.mode,
@@ -131,7 +139,7 @@ class WandbTracker:
             id=run_id,
             name=label,
             resume="allow",
-            config=flat_params(config),
+            config=flat_config(config),
             tags=[f"{k}={v}" for k, v in tags.items()][:64],
             settings=wandb.Settings(console="off", silent=True),
         )
