@@ -1,4 +1,4 @@
-"""es_ray.runtime.pages: a task's mapped search state lets go of its pages, never of the data,
+"""es_ray.play.pages: a task's mapped search state lets go of its pages, never of the data,
 and private memory is never touched."""
 
 import mmap
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from es_ray.runtime.pages import release
+from es_ray.play.pages import release
 
 
 def rss_kib() -> int:
@@ -42,3 +42,34 @@ def test_private_memory_is_never_released():
     view = private[3:]  # owns no data, but lies in private memory: MADV_DONTNEED would zero it
     assert release(Search(view, 0.1)) == 0
     assert view[12345] == 12348 and private.sum(dtype=np.float64) == float(np.arange(16 << 20, dtype=np.float64).sum())
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("source", ["table", "counter", "lowrank"])
+def test_a_candidate_written_block_by_block_is_the_same_bits_and_reads_all_of_theta(source):
+    """With `read`, θ is added THETA_BLOCK entries at a time and each block is reported once
+    read: the candidate is bit for bit the one written whole, and the blocks cover θ."""
+    from es_ray.optimizers.counter_noise import CounterNoise
+    from es_ray.optimizers.lowrank import LowRankLayout, LowRankNoise
+    from es_ray.optimizers.noise import THETA_BLOCK, NoiseTable, Perturbation
+    from es_ray.optimizers.search import IsotropicSearch
+
+    shapes = [(3 * THETA_BLOCK // 2,), (40, 50), (7,)]
+    d = sum(int(np.prod(s)) for s in shapes)
+    table = np.random.default_rng(1).standard_normal(2 * d).astype(np.float32)
+    noise = {
+        "table": lambda: NoiseTable(table, d),
+        "counter": lambda: CounterNoise(5, shapes),
+        "lowrank": lambda: LowRankNoise(table, LowRankLayout(shapes, 2)),
+    }[source]()
+    search = IsotropicSearch(np.random.default_rng(2).standard_normal(d).astype(np.float32), 0.1)
+    for p in (Perturbation(11, 1), Perturbation(11, -1), Perturbation(0, 0)):
+        whole, blocks, seen = np.empty(d, np.float32), np.empty(d, np.float32), []
+        search.write(noise, p, out=whole)
+        search.write(noise, p, out=blocks, read=lambda lo, hi, seen=seen: seen.append((lo, hi)))
+        assert whole.tobytes() == blocks.tobytes()
+        covered = np.zeros(d, dtype=int)
+        for lo, hi in seen:
+            covered[lo:hi] += 1
+            assert hi - lo <= THETA_BLOCK
+        assert (covered == 1).all() and len(seen) >= 2

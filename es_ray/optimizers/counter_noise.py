@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from es_ray.optimizers.noise import Perturbation
+from es_ray.optimizers.noise import Perturbation, add_theta
 
 INDEX_RANGE = 1 << 63  # offspring indices are drawn from [0, INDEX_RANGE)
 
@@ -70,17 +70,18 @@ class CounterNoise:
             self.layer(index, k, out[a:b])
         return out
 
-    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray) -> np.ndarray:
+    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
         """Write θ + sign·σ·ε into `out`, one layer at a time: the same arithmetic per entry as
-        the table's (ε·(sign·σ), then + θ), so a layer's scratch is `out`'s own slice."""
+        the table's (ε·(sign·σ), then + θ), so a layer's scratch is `out`'s own slice.
+        `read(lo, hi)`: called as θ is read (es_ray.optimizers.noise.add_theta)."""
         if p.sign == 0:
-            np.copyto(out, theta)
+            add_theta(out, theta, 0, read, copy=True)
             return out
         scale = np.float32(p.sign * sigma)
         for k, (a, b) in enumerate(self.layers):
             part = self.layer(p.index, k, out[a:b])
             part *= scale
-            part += theta[a:b]
+            add_theta(part, theta[a:b], a, read)
         return out
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:

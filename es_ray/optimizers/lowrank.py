@@ -27,7 +27,7 @@ import numpy as np
 
 from es_ray.config import Config, noise_seed
 from es_ray.optimizers.counter_noise import CounterNoise, counter_indices, keyed_normal
-from es_ray.optimizers.noise import NoiseTable
+from es_ray.optimizers.noise import NoiseTable, add_theta
 
 NOISE_KINDS = ("full", "lowrank")
 
@@ -109,13 +109,14 @@ class LowRankNoise(NoiseTable):
     def get(self, index: int) -> np.ndarray:
         return self.layout.expand(self.slice(index), np.empty(self.dim, dtype=np.float32))
 
-    def perturb(self, theta: np.ndarray, p, sigma: float, out: np.ndarray) -> np.ndarray:
+    def perturb(self, theta: np.ndarray, p, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
+        """θ + sign·σ·ε, ε expanded from its factors; `read(lo, hi)`: see noise.add_theta."""
         if p.sign == 0:
-            np.copyto(out, theta)
+            add_theta(out, theta, 0, read, copy=True)
             return out
         self.layout.expand(self.slice(p.index), out)
         out *= np.float32(p.sign * sigma)
-        out += theta
+        add_theta(out, theta, 0, read)
         return out
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:

@@ -34,6 +34,26 @@ class Perturbation:
     parent: int = 0
 
 
+THETA_BLOCK = 1 << 20  # entries of θ added at a time when the caller lets go of them as they are read
+
+
+def add_theta(out: np.ndarray, theta: np.ndarray, offset: int, read=None, copy: bool = False) -> None:
+    """out += θ (out = θ with `copy`), elementwise, so the same bits whole or a block at a time;
+    with `read`, a block of THETA_BLOCK entries at a time, calling `read(lo, hi)` once θ[lo:hi]
+    (offsets in the whole θ, from `offset`) has been read: a worker lets go of θ_t's pages as it
+    goes (es_ray.play.pages), instead of holding all of them and its candidate at once."""
+    if read is None:
+        np.copyto(out, theta) if copy else np.add(out, theta, out=out)
+        return
+    for lo in range(0, out.size, THETA_BLOCK):
+        hi = min(lo + THETA_BLOCK, out.size)
+        if copy:
+            np.copyto(out[lo:hi], theta[lo:hi])
+        else:
+            np.add(out[lo:hi], theta[lo:hi], out=out[lo:hi])
+        read(offset + lo, offset + hi)
+
+
 class NoiseTable:
     """Read-only view of the table with the two operations ES needs."""
 
@@ -50,13 +70,13 @@ class NoiseTable:
     def get(self, index: int) -> np.ndarray:
         return self.table[index : index + self.dim]
 
-    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray) -> np.ndarray:
-        """Write θ + sign·σ·ε into `out` without allocating."""
+    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
+        """Write θ + sign·σ·ε into `out` without allocating; `read(lo, hi)`: see `add_theta`."""
         if p.sign == 0:
-            np.copyto(out, theta)
+            add_theta(out, theta, 0, read, copy=True)
         else:
             np.multiply(self.get(p.index), np.float32(p.sign * sigma), out=out)
-            out += theta
+            add_theta(out, theta, 0, read)
         return out
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from es_ray.optimizers.noise import NoiseTable, Perturbation
+from es_ray.optimizers.noise import NoiseTable, Perturbation, add_theta
 
 
 @dataclass(frozen=True)
@@ -20,11 +20,14 @@ class IsotropicSearch:
     mean: np.ndarray
     sigma: float
 
-    def write(self, noise: NoiseTable | None, p: Perturbation, out: np.ndarray) -> np.ndarray:
+    def write(self, noise: NoiseTable | None, p: Perturbation, out: np.ndarray, read=None) -> np.ndarray:
+        """`read(lo, hi)`: called as θ[lo:hi] is read (es_ray.optimizers.noise.add_theta)."""
         if p.sign == 0:
-            np.copyto(out, self.mean)
+            add_theta(out, self.mean, 0, read, copy=True)
             return out
-        return noise.perturb(self.mean, p, self.sigma, out=out)
+        if read is None:  # the noises' one signature; `read` where the caller passes it
+            return noise.perturb(self.mean, p, self.sigma, out=out)
+        return noise.perturb(self.mean, p, self.sigma, out=out, read=read)
 
     def mean_scale(self) -> float:
         """The mean per-coordinate mutation scale, for logs: σ."""

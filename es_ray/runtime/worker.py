@@ -9,10 +9,10 @@ import time
 import ray
 
 from es_ray.config import Config
+from es_ray.play.pages import release
 from es_ray.play.players import make_evaluator, policy_facts
 from es_ray.play.protocol import PolicyFacts, Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
-from es_ray.runtime.pages import release
 
 
 class NotAttached(RuntimeError):
@@ -90,7 +90,7 @@ class Worker:
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
         # and its pages: the store's arena stays mapped, so the pages read would stay counted in
-        # this process for generations after (es_ray.runtime.pages)
+        # this process for generations after (es_ray.play.pages)
         release(search)
         del search
         return TaskResult(task.generation, self.index, scores, time.perf_counter() - t0)

@@ -1,4 +1,4 @@
-"""Letting go of a mapped object-store buffer's pages once a task is done with them.
+"""Letting go of a mapped object-store buffer's pages once a task (or a part of it) is done with them.
 
 A worker maps each generation's search state (θ_t) from the node's object store, zero-copy.
 Dropping the reference does not unmap it: the store's arena stays mapped in the worker, and
@@ -51,6 +51,35 @@ def arrays_of(value) -> list[np.ndarray]:
     return []
 
 
+def _in_shared_mapping(a: np.ndarray, ranges) -> bool:
+    start = a.__array_interface__["data"][0]
+    return any(lo <= start and start + a.nbytes <= hi for lo, hi in ranges)
+
+
+def _madvise(a: np.ndarray, libc) -> int:
+    """MADV_DONTNEED on the pages wholly inside `a`; the bytes of them."""
+    page = mmap.PAGESIZE
+    start = a.__array_interface__["data"][0]
+    lo, hi = -(-start // page) * page, (start + a.nbytes) // page * page
+    if hi > lo and libc.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_DONTNEED) == 0:
+        return hi - lo
+    return 0
+
+
+class Releaser:
+    """`release(lo, hi)` lets go of `array[lo:hi]`'s whole pages, for a reader that is done with
+    them part by part (a candidate written a block at a time); a no-op unless `array` lies in a
+    shared mapping."""
+
+    def __init__(self, array: np.ndarray):
+        self.array = array if _in_shared_mapping(array, shared_ranges()) else None
+        self._libc = ctypes.CDLL(None, use_errno=True) if self.array is not None else None
+
+    def __call__(self, lo: int, hi: int) -> None:
+        if self.array is not None:
+            _madvise(self.array[lo:hi], self._libc)
+
+
 def release(value) -> int:
     """Drop this process's mapping of the whole pages of each large array in `value` that lies
     in a shared mapping; the bytes released."""
@@ -59,13 +88,16 @@ def release(value) -> int:
         return 0
     ranges = shared_ranges()
     libc = ctypes.CDLL(None, use_errno=True)
-    page, released = mmap.PAGESIZE, 0
-    for a in arrays:
-        start = a.__array_interface__["data"][0]
-        end = start + a.nbytes
-        if not any(lo <= start and end <= hi for lo, hi in ranges):
-            continue  # private memory (or a mapping that does not hold it whole): never
-        lo, hi = -(-start // page) * page, end // page * page  # the pages wholly inside it
-        if hi > lo and libc.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_DONTNEED) == 0:
-            released += hi - lo
-    return released
+    # private memory (or a mapping that does not hold the array whole): never
+    return sum(_madvise(a, libc) for a in arrays if _in_shared_mapping(a, ranges))
+
+
+def write_candidate(search, noise, perturbation, out: np.ndarray) -> np.ndarray:
+    """`search.write` of the candidate into `out`; for an isotropic search (θ_t + σε), θ_t's
+    pages let go of as they are read, so that the worker holds its candidate and one block of
+    θ_t at a time, not both whole (the other searches write as before)."""
+    from es_ray.optimizers.search import IsotropicSearch
+
+    if isinstance(search, IsotropicSearch) and search.mean.nbytes >= MIN_BYTES:  # a small θ: not worth a syscall
+        return search.write(noise, perturbation, out=out, read=Releaser(search.mean))
+    return search.write(noise, perturbation, out=out)
