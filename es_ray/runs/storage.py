@@ -106,7 +106,8 @@ class RemoteDir:
 def _aws_credentials_found() -> bool:
     """Whether the standard chain has AWS credentials: the environment, a profile's files, a
     web identity or container role; else botocore's whole chain (the instance role too) where
-    botocore is installed."""
+    botocore is installed. Without botocore an instance role cannot be ruled out here, so
+    pyarrow's own chain is left to find one (True)."""
     env = os.environ
     if env.get("AWS_ACCESS_KEY_ID") and env.get("AWS_SECRET_ACCESS_KEY"):
         return True
@@ -120,7 +121,7 @@ def _aws_credentials_found() -> bool:
     try:
         import botocore.session
     except ImportError:
-        return False
+        return True
     try:
         return botocore.session.Session().get_credentials() is not None
     except Exception:  # a broken profile: no credentials, as far as a run can tell
