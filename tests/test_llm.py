@@ -279,7 +279,8 @@ def test_low_rank_candidates_in_lockstep_learn_countdown_and_theta_is_the_same_o
 ):
     """examples/llm_countdown.py's run with low-rank noise (counters), 4 candidates a batched
     `generate`: the reward rises as on the full-rank path; θ is the same on one worker and on
-    two whose node holds θ, stopped and resumed (batches are fixed by offspring, not by dealing)."""
+    two whose node holds θ, stopped and resumed (batches are fixed by offspring, not by dealing),
+    and a fork of it without changes goes on as the run did."""
     from es_ray.api import train
     from es_ray.runs import checkpoint
     from tests.helpers import assert_same_theta, quiet
@@ -296,3 +297,10 @@ def test_low_rank_candidates_in_lockstep_learn_countdown_and_theta_is_the_same_o
     at_four = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 4]
     assert_same_theta(one, at_four[0])
     assert [r["train_mean"] for r in one.metrics] == [r["train_mean"] for r in rows[:4]]
+
+    # a fork of generation 4 without changes (lockstep, θ on the node) goes on as the run did
+    source = learnt.path / "checkpoints" / "gen_000004"
+    forked = train(fork=source, out=tmp_path / "fork", overrides={"stop.generations": 6}, echo=quiet)
+    at_six = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 6]
+    assert_same_theta(forked, at_six[0])
+    assert [r["train_mean"] for r in forked.metrics] == [r["train_mean"] for r in rows[:6]]
