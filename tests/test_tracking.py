@@ -121,6 +121,40 @@ def test_tracking_without_its_extra_is_one_error_line(monkeypatch, tmp_path):
         assert not (tmp_path / key).exists()
 
 
+def test_a_tracker_is_opened_with_the_first_row_and_named_in_the_drivers_run_json(tmp_path, monkeypatch):
+    """Startup may outlast the retry interval: the tracking thread wakes before the driver has
+    written run.json, and must not name its run in a file the driver then overwrites. A driver
+    restarted before its first checkpoint creates run.json again and keeps the name."""
+    from es_ray.runs import tracking as tracking_module
+    from es_ray.runs.rundir import RunDir
+
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    monkeypatch.setattr(tracking_module, "RETRY_S", 0.02)
+    config = _config(**{"tracking.wandb.project": "es-ray-test", "tracking.wandb.mode": "offline"})
+    out = tmp_path / "run"
+    out.mkdir()
+    tracking = tracking_module.Tracking(config, out, str(out), warn=print)
+    try:
+        time.sleep(2.0)  # the thread has woken ~100 times with nothing to send (a W&B open takes ~0.6 s)
+        assert not (out / "run.json").exists() and not (out / "wandb").exists()
+        RunDir(out).create(config, {"config": "the driver's"})
+        tracking.row({"generation": 0, "train_mean": 1.5})
+        deadline = time.time() + 120
+        while "tracking" not in json.loads((out / "run.json").read_text()):
+            assert time.time() < deadline, "the tracker was not opened in 120 s"
+            time.sleep(0.05)
+        named = json.loads((out / "run.json").read_text())
+        assert named["config"] == "the driver's" and set(named["tracking"]) == {"wandb"}
+        RunDir(out).create(config, {"config": "the restarted driver's"})
+        again = json.loads((out / "run.json").read_text())
+        assert again == {"config": "the restarted driver's", "tracking": named["tracking"]}
+    finally:
+        tracking.close()
+    run_id = named["tracking"]["wandb"]
+    (file,) = (out / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb")
+    assert [float(h["train_mean"]) for h in wandb_history(file)] == [1.5]
+
+
 def _runs(uri: str, experiment: str):
     from mlflow.tracking import MlflowClient
 

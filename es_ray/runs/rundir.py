@@ -74,9 +74,13 @@ class RunDir:
         self.path = Path(path)
 
     def create(self, config: Config, run_info: dict) -> None:
+        """A new run's config.yaml and run.json. A driver restarted before its first checkpoint
+        creates the run again: the tracker runs already named in run.json stay its own."""
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / "config.yaml").write_text(dump_yaml(config))
-        self.write_json("run.json", run_info)
+        earlier = self.path / "run.json"
+        tracking = json.loads(earlier.read_text()).get("tracking") if earlier.is_file() else None
+        self.write_json("run.json", {**run_info, **({"tracking": tracking} if tracking else {})})
 
     def write_json(self, name: str, data: dict) -> None:
         tmp = self.path / f".{name}.tmp"

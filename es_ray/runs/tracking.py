@@ -216,6 +216,10 @@ class Tracking:
         per failing spell) if that failed."""
         with self._cond:
             rows = list(self._rows[tracker.name])
+        if not rows and tracker.name not in self._open:
+            # opened with the first committed generation's row, so that run.json is the
+            # driver's by then: the run is named in it, not in a file the driver overwrites
+            return True
         try:
             if tracker.name not in self._open:
                 self._open_tracker(tracker)
