@@ -15,6 +15,21 @@ def rss_kib() -> int:
         return next(int(line.split()[1]) for line in f if line.startswith("Rss:"))
 
 
+def resident_kib(array: np.ndarray) -> int:
+    """The resident KiB of the mapping that holds `array`, in this process (/proc/self/smaps)."""
+    start = array.__array_interface__["data"][0]
+    inside = False
+    with open("/proc/self/smaps") as f:
+        for line in f:
+            head = line.split()[0]
+            if "-" in head and ":" not in head:
+                lo, hi = (int(x, 16) for x in head.split("-"))
+                inside = lo <= start < hi
+            elif inside and head == "Rss:":
+                return int(line.split()[1])
+    raise AssertionError("no mapping holds the array")
+
+
 @dataclass(frozen=True)
 class Search:
     mean: np.ndarray
@@ -73,3 +88,33 @@ def test_a_candidate_written_block_by_block_is_the_same_bits_and_reads_all_of_th
             covered[lo:hi] += 1
             assert hi - lo <= THETA_BLOCK
         assert (covered == 1).all() and len(seen) >= 2
+
+
+@pytest.mark.unit
+def test_a_candidate_lets_go_of_the_shared_tables_slice_and_is_the_same_bits():
+    """A worker reads another slice of the table for every candidate: once the candidate is
+    written, the slice's pages are let go of (the table keeps its bytes)."""
+    from es_ray.optimizers.noise import NoiseTable, Perturbation
+    from es_ray.optimizers.search import IsotropicSearch
+    from es_ray.play.pages import write_candidate
+
+    d, n = 4 << 20, 12 << 20  # θ of 16 MiB, a table of 48 MiB in shared memory
+    store = mmap.mmap(-1, n * 4, flags=mmap.MAP_SHARED)
+    table = np.frombuffer(store, dtype=np.float32)
+    table[:] = np.random.default_rng(0).standard_normal(n, dtype=np.float32)
+    noise = NoiseTable(table, d)
+    search = IsotropicSearch(np.random.default_rng(1).standard_normal(d).astype(np.float32), 0.1)  # private
+    private = NoiseTable(np.array(table), d)  # the same table in private memory, for the expected bits
+    out, expected = np.empty(d, np.float32), np.empty(d, np.float32)
+    before = resident_kib(table)  # the whole table: it was just written
+    for index in (0, d, 2 * d):  # three slices: the whole table read
+        write_candidate(search, noise, Perturbation(index, -1), out)
+        search.write(private, Perturbation(index, -1), out=expected)
+        assert out.tobytes() == expected.tobytes()
+    after = resident_kib(table)
+    assert before >= 48 * 1024 and after <= 2 * mmap.PAGESIZE // 1024, (before, after)  # pages at the seams
+    assert np.array_equal(table[d - 5 : d + 5], private.table[d - 5 : d + 5])  # and its bytes are kept
+    write_candidate(search, noise, Perturbation(0, 0), out)  # θ itself reads no table
+    assert out.tobytes() == search.mean.tobytes()
+    del table, noise
+    store.close()

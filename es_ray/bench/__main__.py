@@ -105,14 +105,17 @@ def main(argv=None, prog: str = "python -m es_ray.bench") -> int:
 
         results["l_language_models"] = lm_rows = language_models(quick, cores)
         for r in lm_rows:
-            full, low, base = r["full_rank"], r["lowrank_lockstep"], r["plain"]
+            full, table, low, base = r["full_rank"], r["full_rank_table"], r["lowrank_lockstep"], r["plain"]
             show(
                 f"l. GPT-2 shape {r['size']} ({r['weights_mib']:.0f} MiB), λ = {r['lambda']} × "
                 f"{r['problems']} problems × {r['max_new_tokens']} tokens",
                 f"plain batched generate {base['tokens_per_s']:.0f} tokens/s; ES full rank {full['tokens_per_s']:.0f} "
-                f"({r['full_rank_over_plain']:.2f} of plain), low-rank lockstep K = {low['lockstep']} "
+                f"({r['full_rank_over_plain']:.2f} of plain), with the table {table['tokens_per_s']:.0f} "
+                f"({r['full_rank_table_over_plain']:.2f}), its ceiling {r['full_rank_ceiling']['tokens_per_s']:.0f} "
+                f"({r['ceiling_over_plain']:.2f}); low-rank lockstep K = {low['lockstep']} "
                 f"{low['tokens_per_s']:.0f} ({r['lowrank_over_plain']:.2f}); worker peak PSS "
-                f"{max(full['worker_peak_pss_mib']):.0f} / {max(low['worker_peak_pss_mib']):.0f} MiB",
+                f"{max(full['worker_peak_pss_mib']):.0f} / {max(table['worker_peak_pss_mib']):.0f} / "
+                f"{max(low['worker_peak_pss_mib']):.0f} MiB",
             )
 
     if "m" in parts:

@@ -95,9 +95,16 @@ def release(value) -> int:
 def write_candidate(search, noise, perturbation, out: np.ndarray) -> np.ndarray:
     """`search.write` of the candidate into `out`; for an isotropic search (θ_t + σε), θ_t's
     pages let go of as they are read, so that the worker holds its candidate and one block of
-    θ_t at a time, not both whole (the other searches write as before)."""
+    θ_t at a time, not both whole (the other searches write as before). The table's slice ε
+    (a shared table's, in the node's store) is let go of once read, too: every candidate reads
+    another d entries of the table, and without this a worker came to hold all of its pages."""
+    from es_ray.optimizers.noise import NoiseTable
     from es_ray.optimizers.search import IsotropicSearch
 
     if isinstance(search, IsotropicSearch) and search.mean.nbytes >= MIN_BYTES:  # a small θ: not worth a syscall
-        return search.write(noise, perturbation, out=out, read=Releaser(search.mean))
-    return search.write(noise, perturbation, out=out)
+        written = search.write(noise, perturbation, out=out, read=Releaser(search.mean))
+    else:
+        written = search.write(noise, perturbation, out=out)
+    if type(noise) is NoiseTable and perturbation.sign != 0:  # a low-rank table's slices are small
+        release(noise.get(perturbation.index))
+    return written
