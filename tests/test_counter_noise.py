@@ -65,6 +65,27 @@ def test_perturb_and_weighted_sums_do_the_tables_arithmetic_on_the_same_noise():
     assert np.array_equal(stacked, noise.weighted_sum(indices, coeffs, batch_size=3))  # the same bits again
 
 
+@pytest.mark.unit
+def test_an_update_summed_on_threads_is_the_tables_sum_to_the_bit(monkeypatch):
+    """A θ of some MiB has its update's layers shared out over threads: each layer's terms are
+    still summed in order by one thread, so the sum is the table's (one thread) bit for bit."""
+    from es_ray.optimizers import counter_noise
+
+    shapes = [(700, 900), (3000,), (512, 1024), (5,), (1200, 333), ()]
+    noise = CounterNoise(9, shapes)
+    assert noise.dim >= counter_noise.SUM_THREADED_FROM
+    indices, coeffs = [3, 2**61 + 1, 77], [0.75, -0.5, 0.3]
+    table = np.concatenate([noise.get(i) for i in indices])
+    expected = NoiseTable(table, noise.dim).weighted_sum([k * noise.dim for k in range(3)], coeffs)
+    used = []
+    real = counter_noise.ThreadPoolExecutor
+    monkeypatch.setattr(counter_noise, "ThreadPoolExecutor", lambda n, **kw: used.append(n) or real(n, **kw))
+    for threads in (1, 2, 4):
+        monkeypatch.setattr(counter_noise, "sum_threads", lambda threads=threads: threads)
+        assert noise.weighted_sum(indices, coeffs).tobytes() == expected.tobytes(), threads
+    assert used == [2, 4]  # one thread sums alone, without a pool
+
+
 @pytest.mark.parametrize(
     "strategy",
     [

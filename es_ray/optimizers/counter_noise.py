@@ -16,7 +16,9 @@ offspring of a run share their noise by accident, as slices of a table may overl
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -86,16 +88,12 @@ class CounterNoise:
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
         """Σ_k coeffs_k · ε(indices_k), layer by layer with one layer's scratch: one term after
-        the other (batch_size None), or at most `batch_size` rows of a layer stacked per matrix
-        product (OpenAI ES's λ/2)."""
+        the other (batch_size None; the layers shared out over SUM_THREADS threads), or at most
+        `batch_size` rows of a layer stacked per matrix product (OpenAI ES's λ/2)."""
         total = np.zeros(self.dim, dtype=np.float32)
         widest = max((b - a for a, b in self.layers), default=0)
         if batch_size is None:
-            scratch = np.empty(widest, dtype=np.float32)
-            for k, (a, b) in enumerate(self.layers):
-                eps, part = scratch[: b - a], total[a:b]
-                for i, c in zip(indices, coeffs, strict=True):
-                    part += np.float32(c) * self.layer(int(i), k, eps)
+            self._sum_layers(indices, coeffs, total)
             return total
         rows = np.empty((min(batch_size, len(indices)), widest), dtype=np.float32)
         for k, (a, b) in enumerate(self.layers):
@@ -107,3 +105,50 @@ class CounterNoise:
                     self.layer(int(i), k, block[row])
                 total[a:b] += c @ block
         return total
+
+    def _sum_layers(self, indices, coeffs, total: np.ndarray) -> None:
+        """total[layer] = Σ_k coeffs_k · ε(indices_k)[layer], each layer's terms in their order,
+        the layers shared out over threads: making ε is most of the update's time, NumPy's
+        generators let go of the GIL as they fill, and the update runs while the workers wait
+        for θ_{t+1}, so their cores are free. A layer is summed by one thread in the same order
+        as by one thread alone: the same bits with any number of threads."""
+        terms = [(int(i), np.float32(c)) for i, c in zip(indices, coeffs, strict=True)]
+        order = sorted(range(len(self.layers)), key=lambda k: self.layers[k][0] - self.layers[k][1])  # widest first
+        threads = min(sum_threads(), len(order))
+        if threads <= 1 or self.dim < SUM_THREADED_FROM:
+            shares = [order]
+        else:  # the widest layers first, each to the least loaded thread
+            shares, loads = [[] for _ in range(threads)], [0] * threads
+            for k in order:
+                t = loads.index(min(loads))
+                shares[t].append(k)
+                loads[t] += self.layers[k][1] - self.layers[k][0]
+
+        def run(share: list[int]) -> None:
+            widest = max((self.layers[k][1] - self.layers[k][0] for k in share), default=0)
+            scratch = np.empty(widest, dtype=np.float32)
+            for k in share:
+                a, b = self.layers[k]
+                eps, part = scratch[: b - a], total[a:b]
+                for i, c in terms:
+                    part += c * self.layer(i, k, eps)
+
+        if len(shares) == 1:
+            run(shares[0])
+            return
+        with ThreadPoolExecutor(len(shares), thread_name_prefix="es_ray-noise-sum") as pool:
+            for done in [pool.submit(run, share) for share in shares]:
+                done.result()
+
+
+SUM_THREADED_FROM = 1 << 20  # a smaller θ's update is over before threads would pay
+
+
+def sum_threads() -> int:
+    """The threads of an update's sum: the CPUs this process may run on, at most 8 (each holds
+    one layer's scratch)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(8, cpus))
