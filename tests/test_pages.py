@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from es_ray.play.pages import release
+from es_ray.play.pages import release, release_mappings
 
 
 def rss_kib() -> int:
@@ -48,6 +48,26 @@ def test_a_shared_mapping_loses_its_pages_and_keeps_its_bytes():
     assert released >= (n * 4 - 2 * mmap.PAGESIZE) and before - after > 60 * 1024, (before, after, released)
     assert theta[12345] == 12345 and np.array_equal(theta[:1000], np.arange(1000, dtype=np.float32))
     del theta
+    store.close()
+
+
+@pytest.mark.unit
+def test_after_a_task_the_whole_arena_holding_theta_lets_go_of_its_pages():
+    """The pages of other objects in the store's mapping (one this worker wrote, as worker 0
+    returns θ₀) go with θ_t's; the bytes stay; an array in private memory releases nothing."""
+    n = 8 << 20  # 32 MiB of float32 each: θ_t, and an object written earlier in the same arena
+    store = mmap.mmap(-1, 2 * n * 4, flags=mmap.MAP_SHARED)
+    arena = np.frombuffer(store, dtype=np.float32)
+    theta, written = arena[:n], arena[n:]
+    theta[:] = 1.5
+    written[:] = np.arange(n, dtype=np.float32)
+    assert resident_kib(theta) >= 64 * 1024
+    assert release_mappings(Search(theta, 0.1)) == 1
+    assert resident_kib(theta) == 0
+    assert theta[n // 2] == 1.5 and written[12345] == 12345  # read back: the bytes are kept
+    private = np.ones(n, dtype=np.float32)
+    assert release_mappings(Search(private[1:], 0.1)) == 0 and private[1:].sum() == n - 1
+    del arena, theta, written
     store.close()
 
 

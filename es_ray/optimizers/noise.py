@@ -71,12 +71,22 @@ class NoiseTable:
         return self.table[index : index + self.dim]
 
     def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
-        """Write θ + sign·σ·ε into `out` without allocating; `read(lo, hi)`: see `add_theta`."""
+        """Write θ + sign·σ·ε into `out` without allocating; `read(lo, hi)`: see `add_theta`.
+        With `read`, ε·(sign·σ) + θ a block at a time, `read(lo, hi)` once both ε[lo:hi] and
+        θ[lo:hi] are read (the same bits: each entry's arithmetic is the same)."""
+        scale = np.float32(p.sign * sigma)
         if p.sign == 0:
             add_theta(out, theta, 0, read, copy=True)
+        elif read is None:
+            np.multiply(self.get(p.index), scale, out=out)
+            add_theta(out, theta, 0)
         else:
-            np.multiply(self.get(p.index), np.float32(p.sign * sigma), out=out)
-            add_theta(out, theta, 0, read)
+            eps = self.get(p.index)
+            for lo in range(0, out.size, THETA_BLOCK):
+                hi = min(lo + THETA_BLOCK, out.size)
+                np.multiply(eps[lo:hi], scale, out=out[lo:hi])
+                np.add(out[lo:hi], theta[lo:hi], out=out[lo:hi])
+                read(lo, hi)
         return out
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:

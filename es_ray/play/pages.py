@@ -8,7 +8,9 @@ more, each counted in its PSS (and RSS) though it reads only one. `release` drop
 process's page-table entries of an array's whole pages with madvise(MADV_DONTNEED): on a
 shared mapping that touches nothing but this process's view (the store keeps the bytes; a
 later read maps them again). On private memory MADV_DONTNEED would discard the data, so only
-arrays lying wholly in a shared mapping (/proc/self/maps: 's') are released.
+arrays lying wholly in a shared mapping (/proc/self/maps: 's') are released. After a task a
+worker releases the whole mapping that holds θ_t (`release_mappings`): the arena, with the
+pages of everything else it touched there, such as the θ₀ that training worker 0 returns.
 """
 
 from __future__ import annotations
@@ -92,6 +94,28 @@ def release(value) -> int:
     return sum(_madvise(a, libc) for a in arrays if _in_shared_mapping(a, ranges))
 
 
+def release_mappings(value) -> int:
+    """Drop this process's page-table entries of every page of the shared mappings that hold
+    `value`'s large arrays: the store's arena, so that the pages of whatever else this worker
+    ever read or wrote there go too (the θ₀ it returned as worker 0, a table's slices, an
+    earlier θ_t). Data-safe for any of them: on a shared mapping MADV_DONTNEED keeps the bytes,
+    and a later read or write maps the page again. The number of mappings released."""
+    arrays = [a for a in arrays_of(value) if a.nbytes >= MIN_BYTES and not a.flags.owndata]
+    if not arrays:
+        return 0
+    page = mmap.PAGESIZE
+    held = set()
+    for a in arrays:
+        start = a.__array_interface__["data"][0]
+        held.update((lo, hi) for lo, hi in shared_ranges() if lo <= start and start + a.nbytes <= hi)
+    libc = ctypes.CDLL(None, use_errno=True)
+    released = 0
+    for lo, hi in held:
+        lo, hi = -(-lo // page) * page, hi // page * page  # a mapping's bounds are pages already
+        released += libc.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_DONTNEED) == 0
+    return released
+
+
 def write_candidate(search, noise, perturbation, out: np.ndarray) -> np.ndarray:
     """`search.write` of the candidate into `out`; for an isotropic search (θ_t + σε), θ_t's
     pages let go of as they are read, so that the worker holds its candidate and one block of
@@ -101,10 +125,20 @@ def write_candidate(search, noise, perturbation, out: np.ndarray) -> np.ndarray:
     from es_ray.optimizers.noise import NoiseTable
     from es_ray.optimizers.search import IsotropicSearch
 
+    # a table's slice (not a low-rank table's: its slices are small) is read with θ_t, block by block
+    table = type(noise) is NoiseTable and perturbation.sign != 0 and noise.dim * 4 >= MIN_BYTES
     if isinstance(search, IsotropicSearch) and search.mean.nbytes >= MIN_BYTES:  # a small θ: not worth a syscall
-        written = search.write(noise, perturbation, out=out, read=Releaser(search.mean))
-    else:
-        written = search.write(noise, perturbation, out=out)
-    if type(noise) is NoiseTable and perturbation.sign != 0:  # a low-rank table's slices are small
+        theta_read = Releaser(search.mean)
+        if not table:
+            return search.write(noise, perturbation, out=out, read=theta_read)
+        at, eps_read = perturbation.index, Releaser(noise.table)
+
+        def read(lo: int, hi: int) -> None:
+            theta_read(lo, hi)
+            eps_read(at + lo, at + hi)
+
+        return search.write(noise, perturbation, out=out, read=read)
+    written = search.write(noise, perturbation, out=out)
+    if table:
         release(noise.get(perturbation.index))
     return written

@@ -9,7 +9,7 @@ import time
 import ray
 
 from es_ray.config import Config
-from es_ray.play.pages import release
+from es_ray.play.pages import release_mappings
 from es_ray.play.players import make_evaluator, policy_facts
 from es_ray.play.protocol import PolicyFacts, Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
@@ -89,9 +89,9 @@ class Worker:
         search = ray.get(task.search)
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
-        # and its pages: the store's arena stays mapped, so the pages read would stay counted in
-        # this process for generations after (es_ray.play.pages)
-        release(search)
+        # and the arena's pages: the store's arena stays mapped, so every page of it this worker
+        # read or wrote would stay counted in it for generations after (es_ray.play.pages)
+        release_mappings(search)
         del search
         return TaskResult(task.generation, self.index, scores, time.perf_counter() - t0)
 
