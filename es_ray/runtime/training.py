@@ -193,7 +193,7 @@ class Training:
             return pending
         if self.opt is None:
             if self.facts is None:  # worker 0 is up and has made them, or is finishing them
-                self.facts, self.facts_ref = ray.get(self.facts_ref), None  # worker 0's copy goes
+                self.facts, self.facts_ref = ray.get(ray.get(self.facts_ref)), None  # worker 0's copy goes
             self._make_strategy()
         self.started = True
         self.startup["workers"] = time.time()

@@ -11,7 +11,7 @@ import ray
 from es_ray.config import Config
 from es_ray.play.pages import release_mappings
 from es_ray.play.players import make_evaluator, policy_facts
-from es_ray.play.protocol import PolicyFacts, Task, TaskResult, WorkerInfo
+from es_ray.play.protocol import Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
 
 
@@ -62,13 +62,19 @@ class Worker:
             self.evaluator.use_noise_table(ray.get(noise_ref))
         return self.info()
 
-    def policy_facts(self, fresh: bool, config: Config, index: int) -> PolicyFacts:
-        """The run's θ₀, parameter shapes, statistic and (`fresh`) first policy state, for the
-        driver, which imports no torch (es_ray.runtime.training). `config`, `index`: the run's,
-        as for `attach` (a worker that Ray restarted holds the arguments it was made with)."""
+    def policy_facts(self, fresh: bool, config: Config, index: int) -> ray.ObjectRef:
+        """A reference to the run's θ₀, parameter shapes, statistic and (`fresh`) first policy
+        state (a PolicyFacts), for the driver, which imports no torch (es_ray.runtime.training).
+        `config`, `index`: the run's, as for `attach` (a worker that Ray restarted holds the
+        arguments it was made with)."""
         if (config, index) != (self.config, self.index):
             self.reset(config, index)
-        return policy_facts(self.config, fresh)
+        # put here, and a reference returned: this process writes θ₀ into the store through its
+        # own mapping, and lets go of those pages at once (a language model's θ₀ is its whole
+        # size) rather than at the end of its first task
+        held = ray.put(policy_facts(self.config, fresh))
+        release_mappings(ray.get(held).theta0)
+        return held
 
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid(), self.numerics)
