@@ -58,14 +58,24 @@ def _in_shared_mapping(a: np.ndarray, ranges) -> bool:
     return any(lo <= start and start + a.nbytes <= hi for lo, hi in ranges)
 
 
-def _madvise(a: np.ndarray, libc) -> int:
-    """MADV_DONTNEED on the pages wholly inside `a`; the bytes of them."""
+def _madvise_span(start: int, end: int, libc) -> int:
+    """MADV_DONTNEED on the pages wholly inside [start, end); the bytes of them."""
     page = mmap.PAGESIZE
-    start = a.__array_interface__["data"][0]
-    lo, hi = -(-start // page) * page, (start + a.nbytes) // page * page
+    lo, hi = -(-start // page) * page, end // page * page
     if hi > lo and libc.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_DONTNEED) == 0:
         return hi - lo
     return 0
+
+
+def _madvise(a: np.ndarray, libc) -> int:
+    """MADV_DONTNEED on the pages wholly inside `a`; the bytes of them."""
+    start = a.__array_interface__["data"][0]
+    return _madvise_span(start, start + a.nbytes, libc)
+
+
+def _mapped_views(value) -> list[np.ndarray]:
+    """The large arrays in `value` that are views of memory they do not own (a mapped object)."""
+    return [a for a in arrays_of(value) if a.nbytes >= MIN_BYTES and not a.flags.owndata]
 
 
 class Releaser:
@@ -85,7 +95,7 @@ class Releaser:
 def release(value) -> int:
     """Drop this process's mapping of the whole pages of each large array in `value` that lies
     in a shared mapping; the bytes released."""
-    arrays = [a for a in arrays_of(value) if a.nbytes >= MIN_BYTES and not a.flags.owndata]
+    arrays = _mapped_views(value)
     if not arrays:
         return 0
     ranges = shared_ranges()
@@ -100,20 +110,13 @@ def release_mappings(value) -> int:
     ever read or wrote there go too (the θ₀ it returned as worker 0, a table's slices, an
     earlier θ_t). Data-safe for any of them: on a shared mapping MADV_DONTNEED keeps the bytes,
     and a later read or write maps the page again. The number of mappings released."""
-    arrays = [a for a in arrays_of(value) if a.nbytes >= MIN_BYTES and not a.flags.owndata]
+    arrays = _mapped_views(value)
     if not arrays:
         return 0
-    page = mmap.PAGESIZE
-    held = set()
-    for a in arrays:
-        start = a.__array_interface__["data"][0]
-        held.update((lo, hi) for lo, hi in shared_ranges() if lo <= start and start + a.nbytes <= hi)
+    ranges = shared_ranges()
+    held = {(lo, hi) for a in arrays for lo, hi in ranges if _in_shared_mapping(a, [(lo, hi)])}
     libc = ctypes.CDLL(None, use_errno=True)
-    released = 0
-    for lo, hi in held:
-        lo, hi = -(-lo // page) * page, hi // page * page  # a mapping's bounds are pages already
-        released += libc.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_DONTNEED) == 0
-    return released
+    return sum(_madvise_span(lo, hi, libc) > 0 for lo, hi in held)
 
 
 def write_candidate(search, noise, perturbation, out: np.ndarray) -> np.ndarray:
