@@ -82,6 +82,32 @@ def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generat
 
 
 @pytest.mark.unit
+def test_the_facts_hand_over_the_loaded_buffer_as_theta0_without_a_second_copy(tmp_path):
+    # worker 0 makes the facts of a language model run: a second θ-sized copy at that moment
+    # would be a whole model's worth of memory more, beside the object-store copy of θ₀
+    import tracemalloc
+
+    from transformers import AutoModelForCausalLM
+
+    from es_ray.play.players import policy_facts
+    from es_ray.policies.causal_lm import make_random_model
+
+    model = make_random_model(tmp_path / "m", seed=1, n_embd=256, n_layer=4, n_head=4)
+    reference = AutoModelForCausalLM.from_pretrained(model)
+    expected = np.concatenate([p.detach().numpy().ravel() for p in reference.parameters()])
+    del reference
+    tracemalloc.start()  # numpy's buffers are traced (torch's own are not)
+    try:
+        facts = policy_facts(load_config(None, [f"llm.model={model}"]), fresh=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert np.array_equal(facts.theta0, expected)  # the model as loaded, in parameters() order
+    assert facts.fresh_state == {}
+    assert peak < 1.5 * expected.nbytes, f"{peak / expected.nbytes:.2f} θ traced at the peak"
+
+
+@pytest.mark.unit
 def test_a_candidate_is_written_from_theta_so_nothing_is_left_to_restore(tiny_model):
     """A worker writes θ_t + σε into the model's buffer from θ_t, which it only reads (the node's
     copy in the object store, read-only): after any candidates the buffer is θ_t again to the

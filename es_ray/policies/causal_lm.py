@@ -137,7 +137,11 @@ class LanguageModelParams:
         return list(self.shapes)
 
     def init_theta(self, rng: np.random.Generator) -> np.ndarray:
-        return self.theta0.copy()  # fine-tuning starts from the model as loaded
+        """θ₀, the model as loaded (fine-tuning starts there): the loaded buffer itself, not a
+        copy. These parameters exist to hand θ₀ over (es_ray.play.players.policy_facts), and a
+        copy would hold a second model's worth of memory at once in worker 0, beside the
+        object-store copy that the hand-over makes."""
+        return self.theta0
 
     def initial_state(self, env, rng: np.random.Generator) -> dict:
         return {}
