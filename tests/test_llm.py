@@ -5,7 +5,8 @@ well-formed attempt and anything else apart; a tiny GPT-2 made here (random weig
 save_pretrained) loads with its weights as views of θ's buffer, so that writing a candidate
 there is the model; its greedy completion is `generate`'s; bad `llm` keys are one error. With
 Ray: the pipeline end to end, its reward rising from zero on a task the tiny model can learn,
-and θ bit-identical on 1 worker and on 2 whose node holds θ (`workers.theta: node`), resumed.
+θ bit-identical on 1 worker and on 2 whose node holds θ (`workers.theta: node`), resumed, and
+training worker 0 handing θ₀ over by reference with none of its pages kept.
 """
 
 import numpy as np
@@ -260,6 +261,44 @@ def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
     check_playable(load_config(None, [f"llm.model={tiny_model}", *node]))
     with pytest.raises(ConfigError, match="workers.theta: node with workers.lockstep: 4 .*llm"):
         load_config(None, node)
+
+
+def _shared_rss(pid: int) -> int:
+    """The bytes of a process's shared mappings resident in it (the object store's arena)."""
+    total, shared = 0, False
+    with open(f"/proc/{pid}/smaps") as f:
+        for line in f:
+            head = line.split()
+            if not head[0].endswith(":"):  # a mapping's first line: its range and permissions
+                shared = head[1][3] == "s"
+            elif head[0] == "Rss:" and shared:
+                total += int(head[1]) * 1024
+    return total
+
+
+def test_training_worker_0_returns_theta0_by_reference_and_keeps_none_of_its_pages(ray_local, tmp_path):
+    # worker 0 writes θ₀ into the object store through its own mapping; kept, those pages (a
+    # whole model's size) stay counted in the worker until its first task ends
+    import ray
+    from transformers import AutoModelForCausalLM
+
+    from es_ray.policies.causal_lm import make_random_model
+    from es_ray.runtime.worker import Worker
+
+    model = make_random_model(tmp_path / "m", seed=1, n_embd=256, n_layer=4, n_head=4)
+    expected = np.concatenate(
+        [p.detach().numpy().ravel() for p in AutoModelForCausalLM.from_pretrained(model).parameters()]
+    )
+    config = load_config(None, [f"llm.model={model}"])
+    worker = Worker.remote(config, 0)
+    try:
+        held = ray.get(worker.policy_facts.remote(True, config, 0))
+        assert isinstance(held, ray.ObjectRef)  # a reference: the driver maps θ₀ from the store
+        assert np.array_equal(ray.get(held).theta0, expected)
+        pid = ray.get(worker.info.remote()).pid
+        assert _shared_rss(pid) < expected.nbytes / 4, f"{_shared_rss(pid) / expected.nbytes:.2f} θ₀ in the worker"
+    finally:
+        ray.kill(worker)
 
 
 def _sets(model, generations: int, workers: int, theta: str) -> dict:
