@@ -55,6 +55,19 @@ def tiny_model(tmp_path_factory):
     return make_random_model(tmp_path_factory.mktemp("llm") / "tiny", seed=0)
 
 
+@pytest.fixture(scope="module")
+def model_and_theta(tmp_path_factory):
+    """A 3.3M-parameter GPT-2 made here, large enough that its θ stands out of a process's other
+    memory, and its weights as `from_pretrained` loads them, in parameters() order."""
+    from transformers import AutoModelForCausalLM
+
+    from es_ray.policies.causal_lm import make_random_model
+
+    model = make_random_model(tmp_path_factory.mktemp("llm") / "medium", seed=1, n_embd=256, n_layer=4, n_head=4)
+    params = AutoModelForCausalLM.from_pretrained(model).parameters()
+    return model, np.concatenate([p.detach().numpy().ravel() for p in params])
+
+
 @pytest.mark.unit
 def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generate(tiny_model):
     import torch
@@ -83,20 +96,14 @@ def test_the_models_weights_are_views_of_thetas_buffer_and_it_decodes_as_generat
 
 
 @pytest.mark.unit
-def test_the_facts_hand_over_the_loaded_buffer_as_theta0_without_a_second_copy(tmp_path):
+def test_the_facts_hand_over_the_loaded_buffer_as_theta0_without_a_second_copy(model_and_theta):
     # worker 0 makes the facts of a language model run: a second θ-sized copy at that moment
     # would be a whole model's worth of memory more, beside the object-store copy of θ₀
     import tracemalloc
 
-    from transformers import AutoModelForCausalLM
-
     from es_ray.play.players import policy_facts
-    from es_ray.policies.causal_lm import make_random_model
 
-    model = make_random_model(tmp_path / "m", seed=1, n_embd=256, n_layer=4, n_head=4)
-    reference = AutoModelForCausalLM.from_pretrained(model)
-    expected = np.concatenate([p.detach().numpy().ravel() for p in reference.parameters()])
-    del reference
+    model, expected = model_and_theta
     tracemalloc.start()  # numpy's buffers are traced (torch's own are not)
     try:
         facts = policy_facts(load_config(None, [f"llm.model={model}"]), fresh=True)
@@ -276,19 +283,14 @@ def _shared_rss(pid: int) -> int:
     return total
 
 
-def test_training_worker_0_returns_theta0_by_reference_and_keeps_none_of_its_pages(ray_local, tmp_path):
+def test_training_worker_0_returns_theta0_by_reference_and_keeps_none_of_its_pages(ray_local, model_and_theta):
     # worker 0 writes θ₀ into the object store through its own mapping; kept, those pages (a
     # whole model's size) stay counted in the worker until its first task ends
     import ray
-    from transformers import AutoModelForCausalLM
 
-    from es_ray.policies.causal_lm import make_random_model
     from es_ray.runtime.worker import Worker
 
-    model = make_random_model(tmp_path / "m", seed=1, n_embd=256, n_layer=4, n_head=4)
-    expected = np.concatenate(
-        [p.detach().numpy().ravel() for p in AutoModelForCausalLM.from_pretrained(model).parameters()]
-    )
+    model, expected = model_and_theta
     config = load_config(None, [f"llm.model={model}"])
     worker = Worker.remote(config, 0)
     try:
