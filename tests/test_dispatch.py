@@ -70,6 +70,25 @@ def test_dispatch_groups_split_a_node_into_groups_of_at_most_sixteen_in_index_or
 
 
 @pytest.mark.unit
+def test_groups_stay_stable_when_a_member_leaves_and_comes_back():
+    """Worker 3 of a 24-worker node is lost: no other member moves between the node's two
+    groups (ranking by index would move 16 into the first). Back, it takes its old place; one
+    new on the node fills a group with room, else a group of its own."""
+    node = [(w, "a") for w in range(24)]
+    first = dispatch_groups(node)
+    where = {w: k for k, ws in first.items() for w in ws}
+    without = dispatch_groups([m for m in node if m[0] != 3], where)
+    assert without == {("a", 0): [w for w in range(16) if w != 3], ("a", 1): list(range(16, 24))}
+    assert dispatch_groups(node, where) == first
+    moved = dispatch_groups([m for m in node if m[0] != 3] + [(30, "a")], where)  # a newcomer fills 3's room
+    assert moved[("a", 0)] == [w for w in range(16) if w != 3] + [30] and moved[("a", 1)] == list(range(16, 24))
+    # worker 3 back on another node: a group there; its old place is not kept from others
+    assert dispatch_groups([*[m for m in node if m[0] != 3], (3, "b")], where)[("b", 0)] == [3]
+    full = dispatch_groups([(w, "a") for w in range(32)] + [(40, "a")], {w: ("a", w // 16) for w in range(32)})
+    assert full[("a", 2)] == [40]
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("workers,lam,chunk", [(8, 16, None), (64, 128, None), (64, 798, None), (5, 37, 3)])
 def test_the_model_with_no_costs_is_the_harness_zero_cost_makespan(workers, lam, chunk):
     d = np.random.default_rng(workers + lam).lognormal(np.log(0.5), 0.5, lam)

@@ -28,9 +28,10 @@ and the scores are indexed by offspring, never by arrival: θ does not depend on
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
-from collections.abc import Callable, Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 IN_FLIGHT_PER_WORKER = 2  # the most chunks a member holds at once (when `Pace` says a second pays)
@@ -94,16 +95,33 @@ def batch_size(
     return max(1, min(left, max(fill, half_share)))
 
 
-def dispatch_groups(members: list[tuple[int, str]]) -> dict[tuple[str, int], list[int]]:
-    """The node dispatchers' groups of (member, node id) pairs: each node's members in index
-    order, WORKERS_PER_DISPATCHER at a time, keyed (node id, group on that node). A dispatcher
-    sends its workers' requests one after the other, so a node of 72 workers gets 5 of them."""
+def dispatch_groups(
+    members: list[tuple[int, str]], previous: Mapping[int, tuple[str, int]] | None = None
+) -> dict[tuple[str, int], list[int]]:
+    """The node dispatchers' groups of (member, node id) pairs, keyed (node id, group on that
+    node), at most WORKERS_PER_DISPATCHER members each: a dispatcher sends its workers' requests
+    one after the other, so a node of 72 workers gets 5 of them. Groups are stable: a member
+    stays in its group of `previous` (member -> key, the last grouping) while it is on the same
+    node, and one that is new there (or back, its place taken) joins the node's first group with
+    room, else a new one. Without `previous`, each node's members in index order. Ordered by
+    their first member."""
+    previous = previous or {}
     groups: dict[tuple[str, int], list[int]] = {}
-    on_node: dict[str, int] = {}
+    newcomers = []
     for w, node in sorted(members):
-        rank = on_node[node] = on_node.get(node, -1) + 1
-        groups.setdefault((node, rank // WORKERS_PER_DISPATCHER), []).append(w)
-    return groups
+        key = previous.get(w)
+        if key is not None and key[0] == node and len(groups.get(key, ())) < WORKERS_PER_DISPATCHER:
+            groups.setdefault(key, []).append(w)
+        else:
+            newcomers.append((w, node))
+    for w, node in newcomers:
+        mine = sorted(k for k in groups if k[0] == node)
+        key = next((k for k in mine if len(groups[k]) < WORKERS_PER_DISPATCHER), None)
+        if key is None:
+            taken = {k[1] for k in mine} | {k[1] for k in previous.values() if k[0] == node}
+            key = (node, next(i for i in itertools.count() if i not in taken))
+        groups.setdefault(key, []).append(w)
+    return {k: sorted(ws) for k, ws in sorted(groups.items(), key=lambda kw: min(kw[1]))}
 
 
 def relay_groups(groups: dict[tuple, list[int]], per_relay: int) -> dict[tuple, list[tuple]]:

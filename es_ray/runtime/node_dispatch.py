@@ -113,7 +113,9 @@ class NodeDispatcher:
                 break
             if batch.more and self.dealer.hungry():
                 break
-            if not batch.more and self.dealer.idle():
+            # with nothing more to come, a chunk still in flight counts too, also one of a member
+            # that moved to another group meanwhile: the driver holds its offspring as this group's
+            if not batch.more and self.dealer.idle() and not self.inflight:
                 break
             self._collect()
         returned: tuple[Offspring, ...] = ()

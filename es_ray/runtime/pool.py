@@ -182,6 +182,7 @@ class WorkerPool:
         self.relays: dict[tuple, object] = {}  # ("relay", node id, group) -> its Relay (relayed)
         self.deals = 0  # calls of `dispatch`, so that a relay tells one dealing from the next
         self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
+        self.group_of: dict[int, tuple] = {}  # member -> its (node id, group) when last grouped: groups are stable
         self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
         self.pace = Pace()  # what an offspring plays and a round trip costs, for how many chunks a member holds
         self.in_flight = 1  # chunks a member held at once in the last dealing
@@ -328,8 +329,7 @@ class WorkerPool:
 
         def deal() -> None:
             if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
-                available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
-                groups = dispatch_groups(available)
+                groups = self._node_groups(members)
                 relays = grouped[2]
                 if relays is None and (setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)):
                     relays = relay_groups(groups, per_relay)
@@ -419,6 +419,14 @@ class WorkerPool:
             deal()
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
+    def _node_groups(self, members: Sequence[int]) -> dict[tuple, list[int]]:
+        """The available `members` in node groups (`dispatch_groups`), each member kept in the
+        group it had, so that one lost or back moves no other between its node's dispatchers."""
+        available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
+        groups = dispatch_groups(available, self.group_of)
+        self.group_of.update((w, key) for key, ws in groups.items() for w in ws)
+        return groups
+
     def _regroup(self, key: tuple[str, int], group: Sequence[int]) -> tuple:
         """The dispatcher of group `key` (made if none), and the members that joined it and left
         it since it was last told: it holds `group` from now on."""
@@ -475,8 +483,7 @@ class WorkerPool:
         meanwhile goes (with its node, its workers are brought back elsewhere)."""
         if not self.infos:
             return
-        available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
-        for key in dispatch_groups(available):
+        for key in self._node_groups(members):
             if key not in self.dispatchers:
                 self._new_dispatcher(key)
         for key in list(self.held):

@@ -1,0 +1,100 @@
+"""Faults in the middle of a generation, replayed on a virtual clock (tests/sim_ray.py) through
+the pool's own dealing loops: direct, per_node and relayed. Every generation completes with
+every offspring scored once, in offspring order, whatever dies, stops, leaves or rejoins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from es_ray.config import load_config
+from es_ray.play.protocol import Offspring
+from es_ray.runtime import node_dispatch, pool
+from es_ray.runtime.node_dispatch import NodeDispatcher, Relay
+from tests.sim_ray import ActorFactory, SimRay, SimWorker
+
+pytestmark = pytest.mark.unit
+
+
+def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations, *sets: str, slow=None):
+    sim = SimRay()
+    monkeypatch.setattr(pool, "ray", sim)
+    monkeypatch.setattr(node_dispatch, "ray", sim)
+    monkeypatch.setattr(pool, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
+    monkeypatch.setattr(pool, "RelayActor", ActorFactory(sim, Relay))
+    made: list[SimWorker] = []
+
+    class Workers:
+        @staticmethod
+        def options(**_):
+            return Workers
+
+        @staticmethod
+        def remote(config, i):
+            made.append(SimWorker(sim, i, f"{i // per_node:056x}", durations, slow=(slow or {}).get(i, 1.0)))
+            return made[-1]
+
+    monkeypatch.setattr(pool, "Worker", Workers)
+    relays = ["workers.dispatchers_per_relay=2"] if dispatch == "relayed" else []
+    config = load_config(None, [f"workers.dispatch={dispatch}", *relays, *sets])
+    members = pool.Members((1.0,) * workers, tuple(f"worker {i}" for i in range(workers)), f"{workers} workers")
+    lines: list[str] = []
+    p = pool.WorkerPool(config, [None], members, lines.append)
+    assert p.start(10.0) == 0
+    return sim, p, made, lines
+
+
+def generation(p, lam: int, gen: int = 0):
+    offspring = [Offspring(k, None, k) for k in range(lam)]
+    p.collect_pings(timeout=0)  # as es_ray.runtime.training does: workers back from a restart take work
+    scores = p.dispatch(gen, None, offspring, range(len(p.members)), None)
+    assert [s.id for s in scores] == list(range(lam))
+    return scores
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node", "relayed"])
+@pytest.mark.parametrize("per_node", [24, 40])
+def test_workers_killed_mid_generation_on_nodes_of_two_or_three_groups(monkeypatch, dispatch, per_node):
+    """A tenth of the workers SIGKILLed in the second generation, restarted by Ray, rejoining in
+    the third: every generation completes. On nodes of more than 16 workers, a member lost or
+    back would once move others between its node's two groups, and the old group's dispatcher
+    answered without the chunk it still had in flight: the driver dealt to it forever."""
+    workers = 2 * per_node
+    durations = np.random.default_rng(per_node).lognormal(-1.0, 1.0, 2 * workers)
+    sim, p, made, lines = sim_pool(monkeypatch, workers, per_node, dispatch, durations)
+    generation(p, 2 * workers)
+    for w in range(1, workers, 10):
+        sim.at(sim.now + 0.3, "kill", made[w])
+    generation(p, 2 * workers, 1)
+    assert sum("died" in line or "restarted" in line for line in lines) >= workers // 10
+    for gen in (2, 3):
+        sim.now += 2.0  # they are back from their restart
+        generation(p, 2 * workers, gen)
+    assert all(p.available)
+
+
+def fault_script(seed: int, workers: int, per_node: int, dispatch: str, monkeypatch):
+    """One seeded schedule: λ of 2, 4 or 6 a worker, lognormal episodes, one worker of node 0's
+    second group slower, a tenth of the workers killed at random moments of generations 1-3."""
+    rng = np.random.default_rng(seed)
+    lam = int(rng.choice([2, 4, 6])) * workers
+    slow = {int(rng.integers(16, per_node)): float(rng.choice([1.0, 5.0, 20.0]))}
+    sim, p, made, lines = sim_pool(monkeypatch, workers, per_node, dispatch, rng.lognormal(-1, 1, lam), slow=slow)
+    generation(p, lam)
+    for w in rng.choice(workers, workers // 10, replace=False):
+        sim.at(sim.now + float(rng.uniform(0, 1.5)), "kill", made[int(w)])
+    for gen in (1, 2, 3):
+        generation(p, lam, gen)
+        sim.now += float(rng.uniform(0, 1))
+    return p, lines
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node", "relayed"])
+@pytest.mark.parametrize("per_node", [24, 40])
+def test_random_kills_on_nodes_of_several_dispatchers_never_hang(monkeypatch, dispatch, per_node):
+    """Nodes of 24 and 40 workers have two or three dispatchers each. A member lost or back
+    regroups its node; a member that moved to another group while its old one still counted
+    its chunk in flight once left that dispatcher answering the driver without it, and the
+    driver dealt it empty batches for ever (3 of these 5 schedules hung, per_node and relayed)."""
+    for seed in range(5):
+        fault_script(seed, 2 * per_node, per_node, dispatch, monkeypatch)
