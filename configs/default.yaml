@@ -58,6 +58,7 @@ workers:
   num: null              # training workers; null = one per CPU minus one for evaluation
   chunk_size: null       # offspring per request; null = decreasing, ceil(left / (4 · workers)) (few requests, single ones last); lockstep: max(K, ceil(λ / workers))
   timeout_s: null        # a request unanswered this long: restart its worker, hand it out again
+  stall_s: 60.0          # a worker or node dispatcher holding work that answers no heartbeat this long: restarted, its offspring handed out again; a generation with nobody to play it this long ends the run
   episode_retries: 3     # an episode whose environment raises is retried this often, then the run stops
   lockstep: 1            # K: a worker plays K training episodes at once, one batched forward (needs optimizer.noise: lowrank)
   dispatch: auto         # who deals offspring: direct (the driver, a request each chunk) | per_node (a dispatcher per 16 workers on each node, the driver sends it batches) | relayed (per_node, the batches going through relays of dispatchers_per_relay dispatchers each) | auto (per_node from 32 workers, relayed from 48 dispatchers)

@@ -54,8 +54,8 @@ class SimRay:
 
     ObjectRef = Ref
 
-    def __init__(self, spin_limit: int = 5000):
-        self.now = 0.0
+    def __init__(self, spin_limit: int = 5000, horizon: float = 5000.0):
+        self.now, self.horizon = 0.0, horizon
         self.faults: list[tuple[float, str, object]] = []  # (time, what, worker), sorted
         self.spin_limit, self.spins = spin_limit, 0
         self.lock = threading.Lock()
@@ -101,6 +101,8 @@ class SimRay:
                 self.now = max(self.now, t)
                 worker.fault(what, self.now)
             self.now, self.spins = max(self.now, later), 0
+            if self.now > self.horizon and self.hung is None:
+                self.hung = f"the clock passed {self.horizon:g} s: the loops wait without end"
 
     def _park(self, ready, next_time) -> None:
         me = self._me()
@@ -113,8 +115,9 @@ class SimRay:
         if self.hung is not None:
             raise Hung(self.hung)
 
-    def spawn(self, name: str, fn) -> Ref:
-        """`fn()` in a simulated process of its own, as an actor runs a call; its Ref."""
+    def spawn(self, name: str, fn, owner=None) -> Ref:
+        """`fn()` in a simulated process of its own, as an actor runs a call; its Ref (never
+        answered if `owner` was stopped meanwhile)."""
         ref = Ref(math.inf)
         thread = _Thread(name)
 
@@ -129,7 +132,7 @@ class SimRay:
             except BaseException as exc:  # noqa: BLE001 - Ray hands an actor's exception to its caller
                 ref.error = exc if isinstance(exc, RayTaskError) else RayTaskError(name, "", exc)
             with self.lock:
-                ref.done_at = self.now
+                ref.done_at = math.inf if getattr(owner, "stopped", False) else self.now
                 self._pass_baton()
 
         with self.lock:
@@ -267,7 +270,7 @@ class SimActor:
     process of its own, one call at a time (a later call starts once the earlier one answered)."""
 
     def __init__(self, sim: SimRay, obj):
-        self.sim, self.obj, self.dead = sim, obj, False
+        self.sim, self.obj, self.dead, self.stopped = sim, obj, False, False
         self.last: Ref | None = None
         for name in ("take", "hold", "advance", "heartbeat"):
             if hasattr(obj, name):
@@ -277,6 +280,10 @@ class SimActor:
         def remote(*args):
             if self.dead:
                 return Ref(self.sim.now, error=actor_died(f"{type(self.obj).__name__} died"))
+            if self.stopped:
+                return Ref(math.inf)
+            if name == "heartbeat":  # its own thread: answered at once, beside a take
+                return Ref(self.sim.now, method())
             before = self.last
 
             def run():
@@ -286,13 +293,17 @@ class SimActor:
                     raise actor_died(f"{type(self.obj).__name__} died")
                 return method(*args)
 
-            self.last = self.sim.spawn(f"{type(self.obj).__name__}.{name}", run)
+            self.last = self.sim.spawn(f"{type(self.obj).__name__}.{name}", run, owner=self)
             return self.last
 
         return remote
 
     def killed(self, now: float, restart: bool = False) -> None:
         self.dead = True
+
+    def fault(self, what: str, now: float) -> None:
+        """SIGSTOP ("stop"): its answers and heartbeats never come."""
+        self.stopped = True
 
 
 class ActorFactory:

@@ -73,7 +73,7 @@ def offspring(lam):
 def pool_sends(workers, lam, depth, order, monkeypatch):
     sent = []
     p = pool.WorkerPool.__new__(pool.WorkerPool)  # the pool's state without its actors
-    p.config = SimpleNamespace(workers=SimpleNamespace(timeout_s=None, dispatch="direct"), env=None)
+    p.config = SimpleNamespace(workers=SimpleNamespace(timeout_s=None, stall_s=60.0, dispatch="direct"), env=None)
     p.members = [FakeWorker(w, sent) for w in range(workers)]
     p.available, p.pings, p.infos, p.theta = [True] * workers, {}, [], "driver"
     p.requests = p.worker_requests = p.deals = 0

@@ -16,10 +16,12 @@ from tests.sim_ray import ActorFactory, SimRay, SimWorker
 pytestmark = pytest.mark.unit
 
 
-def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations, *sets: str, slow=None):
+def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations, *sets: str, slow=None, restart_s=0.5):
     sim = SimRay()
     monkeypatch.setattr(pool, "ray", sim)
     monkeypatch.setattr(node_dispatch, "ray", sim)
+    for module in (pool, node_dispatch):
+        monkeypatch.setattr(module, "clock", lambda: sim.now)
     monkeypatch.setattr(pool, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
     monkeypatch.setattr(pool, "RelayActor", ActorFactory(sim, Relay))
     made: list[SimWorker] = []
@@ -31,7 +33,8 @@ def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations,
 
         @staticmethod
         def remote(config, i):
-            made.append(SimWorker(sim, i, f"{i // per_node:056x}", durations, slow=(slow or {}).get(i, 1.0)))
+            node = f"{i // per_node:056x}"
+            made.append(SimWorker(sim, i, node, durations, restart_s=restart_s, slow=(slow or {}).get(i, 1.0)))
             return made[-1]
 
     monkeypatch.setattr(pool, "Worker", Workers)
@@ -98,3 +101,44 @@ def test_random_kills_on_nodes_of_several_dispatchers_never_hang(monkeypatch, di
     driver dealt it empty batches for ever (3 of these 5 schedules hung, per_node and relayed)."""
     for seed in range(5):
         fault_script(seed, 2 * per_node, per_node, dispatch, monkeypatch)
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node", "relayed"])
+def test_a_stopped_worker_is_found_restarted_and_its_offspring_dealt_again(monkeypatch, dispatch):
+    """SIGSTOP leaves a worker alive to Ray but silent: its heartbeat goes unanswered for
+    workers.stall_s, the loop that deals to it restarts it and hands its chunk to another."""
+    sim, p, made, lines = sim_pool(monkeypatch, 40, 20, dispatch, np.full(80, 1.0), "workers.stall_s=10")
+    sim.at(0.5, "stop", made[7])
+    generation(p, 80)
+    assert [line for line in lines if "worker 7" in line and "no heartbeat" in line]
+    assert 10.0 <= sim.now < 20.0  # found within the bound, not at the end of time
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node"])
+def test_a_long_episode_that_answers_its_heartbeats_is_never_cut(monkeypatch, dispatch):
+    sim, p, made, lines = sim_pool(monkeypatch, 8, 8, dispatch, np.full(16, 1.0), "workers.stall_s=10", slow={3: 100.0})
+    generation(p, 16)
+    assert sim.now >= 100.0 and not [line for line in lines if "heartbeat" in line or "died" in line]
+
+
+@pytest.mark.parametrize("dispatch", ["per_node", "relayed"])
+def test_a_stopped_dispatcher_is_found_and_its_offspring_dealt_again(monkeypatch, dispatch):
+    sim, p, made, lines = sim_pool(monkeypatch, 48, 24, dispatch, np.full(96, 1.0), "workers.stall_s=10")
+    generation(p, 96)  # the dispatchers are made
+    dispatcher = next(d for d in pool.NodeDispatcherActor.made if 5 in d.obj.members)
+    sim.at(sim.now + 0.5, "stop", dispatcher)
+    generation(p, 96, 1)
+    assert [line for line in lines if "no heartbeat" in line and "dispatcher" in line or "relay" in line]
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node"])
+def test_a_generation_nobody_can_finish_ends_in_one_line(monkeypatch, dispatch):
+    """Every worker killed and none back from its restart: after workers.stall_s the run ends
+    with one line naming the generation, the offspring missing and since when."""
+    sim, p, made, lines = sim_pool(
+        monkeypatch, 4, 4, dispatch, np.full(8, 1.0), "workers.stall_s=10", restart_s=float("inf")
+    )
+    for w in made:
+        sim.at(0.5, "kill", w)
+    with pytest.raises(pool.GenerationStalled, match=r"generation 0 cannot finish: 8 offspring \(0, 1, .*since"):
+        generation(p, 8)

@@ -240,6 +240,13 @@ class WorkersConfig:
         "a request unanswered this long: restart its worker, hand out again",
         Range(0, open_low=True, allowed="a number > 0, or null"),
     )
+    stall_s: float = key(
+        60.0,
+        "a worker or node dispatcher that holds work and answers no heartbeat this long is stuck: it is "
+        "restarted and its offspring handed out again; a generation whose offspring have had no worker "
+        "this long ends the run with one error line",
+        Range(0, open_low=True, allowed="a number > 0 (seconds)"),
+    )
     episode_retries: int = key(
         3,
         "an episode whose environment raises is retried this often, then the run stops",

@@ -250,6 +250,10 @@ class Dealer:
         """Nothing queued, nothing held."""
         return not self.queue and not any(self.held.values())
 
+    def pending_items(self) -> list:
+        """Every item not answered yet: queued or held."""
+        return [item for chunk in [*self.queue, *(c for held in self.held.values() for c in held)] for item in chunk]
+
     def take_queue(self) -> list:
         """Every queued item, in order, the queue emptied (no member left to play them)."""
         items = [item for chunk in self.queue for item in chunk]

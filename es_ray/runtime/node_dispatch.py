@@ -43,6 +43,8 @@ from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
 from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Score, Task
 from es_ray.runtime.dealing import Dealer, NodeDealer, group_of
+from es_ray.runtime.liveness import TICK_S, Liveness
+from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.worker import NotAttached
 
 
@@ -51,8 +53,9 @@ class NodeDispatcher:
     that tests/test_dealer.py drives its loop without Ray); one `take` at a time (the driver
     waits for the answer before it sends the next), so it needs no lock."""
 
-    def __init__(self, timeout_s: float | None):
+    def __init__(self, timeout_s: float | None, stall_s: float = 60.0):
         self.timeout_s = timeout_s
+        self.live = Liveness(stall_s)  # its workers' heartbeats (es_ray.runtime.liveness)
         self.members: dict[int, object] = {}  # pool index -> Worker handle
         self.dealer = Dealer()  # the node's chunks and who holds which
         self.inflight: dict = {}  # ref -> (member, task, submit time, whether the member held nothing then)
@@ -64,6 +67,11 @@ class NodeDispatcher:
         self.generation = 0  # the last batch's
         self.replica: Replica | None = None  # the node's copy of the search (workers.theta: node)
         self.search_ref = None  # its search state, put on this node
+
+    @ray.method(concurrency_group="heartbeat")
+    def heartbeat(self) -> float:
+        """A sign of life for the driver, answered while a `take` waits on the workers."""
+        return time.time()
 
     def hold(self, config, state: ReplicaState, noise: list) -> NodeHeld:
         """Become the node's copy of the search at `state` (the driver's), reading the run's
@@ -131,13 +139,14 @@ class NodeDispatcher:
             self.inflight[self.members[s.member].evaluate.remote(task(s.chunk))] = (
                 s.member,
                 s.chunk,
-                time.time(),
+                clock(),
                 s.behind == 0,
             )
             self.requests += 1
 
     def _drop(self, w: int, why: str) -> None:
         """Member `w` is out: its chunks go back to the front of the queue."""
+        self.live.forget(w)
         chunks = [self.inflight.pop(r)[1] for r in [r for r, (x, *_) in self.inflight.items() if x == w]]
         self.dealer.leave(w)
         self.dealer.requeue(chunks)
@@ -145,12 +154,16 @@ class NodeDispatcher:
         self.lost.append((w, why))
 
     def _collect(self) -> None:
-        """Wait for at least one answer (or a timeout), and take every one that is in."""
-        refs = list(self.inflight)
-        ready, _ = ray.wait(refs, num_returns=1, timeout=1.0 if self.timeout_s else None)
+        """Wait for at least one answer (TICK_S at most), take every one that is in, then look
+        after the workers: heartbeats, the silent ones and those past workers.timeout_s."""
+        refs = list(self.inflight) + list(self.live.beats)
+        ready, _ = ray.wait(refs, num_returns=1, timeout=TICK_S)
         if ready:
             ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
         for ref in ready:
+            if ref in self.live.beats:
+                self.live.heard(ref, clock(), ray.get)
+                continue
             if ref not in self.inflight:  # its member was dropped by an earlier answer of this batch
                 continue
             w, chunk, sent, was_idle = self.inflight[ref]
@@ -167,18 +180,25 @@ class NodeDispatcher:
                 continue
             del self.inflight[ref]
             self.dealer.done(w, chunk)  # a member moved to another group meanwhile: its scores count all the same
+            self.live.seen(w, clock())
             self.finished.extend(result.scores)
             self.play_s += result.play_s
             if was_idle:
-                self.waits.append(time.time() - sent - result.play_s)
+                self.waits.append(clock() - sent - result.play_s)
+        now = clock()
+        handles = {w: h for w, h in self.members.items()}
+        holding = {w for w, *_ in self.inflight.values() if w in handles}
+        for w in self.live.watch(holding, now, lambda w: handles[w].heartbeat.remote()):
+            quiet = self.live.quiet_s(w, now)
+            ray.kill(self.members[w], no_restart=False)
+            self._drop(w, f"answered no heartbeat for {quiet:.0f} s (stopped, or stuck where it cannot answer)")
         if self.timeout_s:
-            now = time.time()
-            for w in {w for w, _, t0, _ in self.inflight.values() if now - t0 > self.timeout_s}:
+            for w in {w for w, _, t0, _ in self.inflight.values() if now - t0 > self.timeout_s and w in self.members}:
                 ray.kill(self.members[w], no_restart=False)
                 self._drop(w, f"exceeded workers.timeout_s = {self.timeout_s:g} s")
 
 
-NodeDispatcherActor = ray.remote(num_cpus=0, max_restarts=0)(NodeDispatcher)
+NodeDispatcherActor = ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"heartbeat": 1})(NodeDispatcher)
 
 
 class Relay:
@@ -194,7 +214,8 @@ class Relay:
     hands its offspring back here, its workers go into the answer as lost and its key into
     `dead`. One `take` at a time, as a node dispatcher."""
 
-    def __init__(self):
+    def __init__(self, stall_s: float = 60.0):
+        self.live = Liveness(stall_s)  # its dispatchers' heartbeats (es_ray.runtime.liveness)
         self.handles: dict = {}  # child key -> its NodeDispatcher
         self.members: dict = {}  # child key -> its workers
         self.changes: dict = {}  # child key -> (joined, left) not yet sent to it
@@ -203,6 +224,11 @@ class Relay:
         self.calls: dict = {}  # ref of a child's take -> child key
         self.template: NodeBatch | None = None
         self.search_ref = None  # this dealing's θ_t, put on this node for the dispatchers' nodes
+
+    @ray.method(concurrency_group="heartbeat")
+    def heartbeat(self) -> float:
+        """A sign of life for the driver, answered while a `take` waits on the dispatchers."""
+        return time.time()
 
     def take(self, relay: RelayBatch) -> NodeReport:
         batch = relay.batch
@@ -247,18 +273,21 @@ class Relay:
                 self.calls[self.handles[b.group].take.remote(request)] = b.group
             if lost or not self.handles or self.dealer.should_answer(self.handles):
                 break
-            ready, _ = ray.wait(list(self.calls), num_returns=1)
+            ready, _ = ray.wait(list(self.calls) + list(self.live.beats), num_returns=1, timeout=TICK_S)
             for ref in ready:
+                if ref in self.live.beats:
+                    self.live.heard(ref, clock(), ray.get)
+                    continue
+                if ref not in self.calls:  # its dispatcher was found silent meanwhile
+                    continue
                 key = self.calls.pop(ref)
                 try:
                     report = ray.get(ref)
                 except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
-                    self.dealer.lose(key)
-                    gone = self.members.pop(key, ())
-                    self.handles.pop(key, None)
-                    lost.extend((w, f"lost its node dispatcher ({type(exc).__name__})") for w in gone)
+                    lost.extend(self._lose_child(key, f"lost its node dispatcher ({type(exc).__name__})"))
                     dead.append(key)
                     continue
+                self.live.seen(key, clock())
                 finished.extend(report.scores)
                 self.dealer.answered(key, (s.id for s in report.scores), report.returned)
                 lost.extend(report.lost)
@@ -266,6 +295,15 @@ class Relay:
                 play_s += report.play_s
                 if report.round_trip_s is not None:
                     waits.append(report.round_trip_s)
+            now = clock()
+            busy = {k for k in self.calls.values() if k in self.handles}
+            for key in self.live.watch(busy, now, lambda k: self.handles[k].heartbeat.remote()):
+                quiet = self.live.quiet_s(key, now)
+                ray.kill(self.handles[key])
+                for ref in [r for r, k in self.calls.items() if k == key]:
+                    del self.calls[ref]
+                lost.extend(self._lose_child(key, f"lost its node dispatcher (no heartbeat for {quiet:.0f} s)"))
+                dead.append(key)
         returned = ()
         if not self.handles:  # no dispatcher left to deal to: the driver deals them elsewhere
             returned = tuple(self.dealer.pending)
@@ -273,5 +311,12 @@ class Relay:
         wait = sum(waits) / len(waits) if waits else None
         return NodeReport(tuple(finished), returned, tuple(lost), requests, play_s, wait, tuple(dead))
 
+    def _lose_child(self, key, why: str) -> list:
+        """Dispatcher `key` is gone: its offspring come back here, its workers are lost."""
+        self.dealer.lose(key)
+        self.live.forget(key)
+        self.handles.pop(key, None)
+        return [(w, why) for w in self.members.pop(key, ())]
 
-RelayActor = ray.remote(num_cpus=0, max_restarts=0)(Relay)
+
+RelayActor = ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"heartbeat": 1})(Relay)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import ray
 from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostError, RayActorError, RayTaskError
@@ -28,6 +28,8 @@ from es_ray.play.numerics import mismatch_line
 from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, RelayBatch, RelayChild, Score, Task, WorkerInfo
 from es_ray.runtime import resources
 from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, group_of, keep_relays, relay_groups
+from es_ray.runtime.liveness import TICK_S, Liveness, Starved, pause
+from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
 from es_ray.runtime.worker import NotAttached, Worker
 
@@ -65,6 +67,24 @@ NUMERICS_FIX = (
 def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | None:
     """One line naming the nodes whose workers' numeric fingerprints differ, or None."""
     return mismatch_line([(i.node_id, name, i.numerics) for i, name in zip(infos, names, strict=True)])
+
+
+class GenerationStalled(RunError):
+    """A generation cannot finish: its offspring have had no member to play them past
+    workers.stall_s (every one lost, none back)."""
+
+
+def stalled_line(generation: int, where: str, missing: Sequence, stuck_s: float, stall_s: float) -> str:
+    """The one line of a GenerationStalled: the generation, who deals it, the offspring still
+    missing (a few ids, their number) and since when."""
+    ids = sorted(o.id for o in missing)
+    shown = ", ".join(map(str, ids[:8])) + (", …" if len(ids) > 8 else "")
+    since = time.strftime("%H:%M:%S", time.localtime(time.time() - stuck_s))
+    return (
+        f"generation {generation} cannot finish: {len(ids)} offspring ({shown}) dealt by {where} have had no "
+        f"worker to play them since {since} ({stuck_s:.0f} s, workers.stall_s = {stall_s:g}): every worker "
+        "that could play them is lost and none came back; see the lines above for why, then --resume"
+    )
 
 
 class RunFailed(RunError):
@@ -137,6 +157,16 @@ def answering(spare) -> list:
             pass
         ray.kill(worker)
     return up
+
+
+@dataclass
+class Grouping:
+    """A node dealing's groups (`dispatch_groups`) and, when relayed, their relays
+    (`relay_groups`), and the pool's membership count they were made for."""
+
+    membership: int | None = None
+    groups: dict = field(default_factory=dict)  # (node id, group) -> members
+    relays: dict | None = None  # relay key -> its groups' keys
 
 
 class WorkerPool:
@@ -250,7 +280,7 @@ class WorkerPool:
         def send() -> None:
             for s in dealer.deal():
                 task = Task(generation, search_ref, s.chunk, policy_state_ref, training, behaviour)
-                inflight[self.members[s.member].evaluate.remote(task)] = (s.member, s.chunk, time.time(), s.behind == 0)
+                inflight[self.members[s.member].evaluate.remote(task)] = (s.member, s.chunk, clock(), s.behind == 0)
                 self.requests += 1
                 self.worker_requests += 1
 
@@ -260,13 +290,17 @@ class WorkerPool:
                 del inflight[ref]
             dealer.lose(w)
 
+        live, starved = Liveness(self.config.workers.stall_s), Starved(self.config.workers.stall_s)
         send()
         while inflight or not dealer.idle():
-            waiting = list(inflight) + list(self.pings)
-            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if timeout or self.pings or not inflight else None)
+            waiting = list(inflight) + list(self.pings) + list(live.beats)
+            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
             for ref in ready:
                 if ref in self.pings:
                     self._answer_ping(ref)
+                    continue
+                if ref in live.beats:
+                    live.heard(ref, clock(), ray.get)
                     continue
                 if ref not in inflight:  # its member was dropped by an earlier answer
                     continue
@@ -292,13 +326,25 @@ class WorkerPool:
                     continue
                 del inflight[ref]
                 dealer.done(w, chunk)
-                self.pace.saw(len(chunk), reply.play_s, time.time() - sent - reply.play_s if was_idle else None)
+                live.seen(w, clock())
+                self.pace.saw(len(chunk), reply.play_s, clock() - sent - reply.play_s if was_idle else None)
                 for s in reply.scores:
                     results[s.id] = s
+            now = clock()
+            holding = {w for w, *_ in inflight.values()}
+            for w in live.watch(holding, now, lambda w: self.members[w].heartbeat.remote()):
+                quiet = live.quiet_s(w, now)
+                drop(w)
+                live.forget(w)
+                self.restart(w)
+                self.say(
+                    f"{self.names[w]} answered no heartbeat for {quiet:.0f} s in generation {generation} "
+                    "(stopped, or stuck where it cannot answer); restarted, its offspring handed out again"
+                )
             if timeout:
-                now = time.time()
                 for w in {w for w, _, t0, _ in inflight.values() if now - t0 > timeout}:
                     drop(w)
+                    live.forget(w)
                     self.restart(w)
                     self.say(
                         f"{self.names[w]} exceeded workers.timeout_s = {timeout:g} s in generation "
@@ -308,6 +354,11 @@ class WorkerPool:
                 if self.available[w]:
                     dealer.join(w)
             send()
+            stuck = starved.check(not inflight and not dealer.idle(), now)
+            if stuck is not None:
+                raise GenerationStalled(
+                    stalled_line(generation, "the pool", dealer.pending_items(), stuck, self.config.workers.stall_s)
+                )
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
     def _dispatch_by_node(
@@ -324,21 +375,21 @@ class WorkerPool:
         self.in_flight = depth
         calls: dict = {}  # ref of a take -> group
         results: dict[int, Score] = {}
-        grouped: list = [None, {}, None]  # (the membership they were made for, the groups, their relays)
+        grouping = Grouping()
         setting, per_relay = self.config.workers.dispatch, self.config.workers.dispatchers_per_relay
 
         def deal() -> None:
-            if grouped[0] != self.membership:  # made once, and again only when a member comes or goes
+            if grouping.membership != self.membership:  # made once, and again only when a member comes or goes
                 groups = self._node_groups(members)
-                relays = grouped[2]
+                relays = grouping.relays
                 if relays is None and (setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)):
                     relays = relay_groups(groups, per_relay)
                     for key in [k for k in self.relays if k not in relays]:  # the last dealing's, unused now
                         ray.kill(self.relays.pop(key))
                 elif relays is not None:  # a dispatcher keeps its relay for the whole dealing
                     relays = keep_relays(relays, groups)
-                grouped[:] = [self.membership, groups, relays]
-            groups, relays = grouped[1], grouped[2]
+                grouping.membership, grouping.groups, grouping.relays = self.membership, groups, relays
+            groups, relays = grouping.groups, grouping.relays
             targets = groups
             if relays is not None:
                 targets = {r: [w for k in keys for w in groups[k]] for r, keys in relays.items()}
@@ -366,43 +417,58 @@ class WorkerPool:
                     calls[relay.take.remote(RelayBatch(request, children, self.deals))] = b.group
                 self.requests += 1
 
+        def gone(key: tuple, why: str) -> None:
+            """The dispatcher or relay of `key` died or went silent: its unscored offspring are
+            handed out again; a dispatcher's workers restart (its node may be gone with it)."""
+            back = dealer.lose(key)
+            live.forget(key)
+            if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
+                ray.kill(self.relays.pop(key))
+                for k in grouping.relays.pop(key, ()):
+                    if k in self.dispatchers:
+                        ray.kill(self.dispatchers[k])
+                    # the relay's own node may be gone with it, and the workers of its
+                    # dispatcher there: they restart (a live one is attached again)
+                    self._drop_dispatcher(k, lose_members=k[0] == key[1])
+                # its other groups go under another relay (keep_relays), never again
+                # under one placed on a node that may be gone
+                grouping.membership = None
+                self.say(
+                    f"the relay on node {key[1][:12]} {why} in generation {generation}; "
+                    f"its {len(back)} offspring are handed out again"
+                )
+                return
+            if key in self.dispatchers:
+                ray.kill(self.dispatchers[key])
+            self._drop_dispatcher(key, lose_members=True)
+            self.say(
+                f"the dispatcher of node {key[0][:12]} {why} in generation {generation}; "
+                f"its {len(back)} offspring are handed out again, its workers restart"
+            )
+
+        live, starved = Liveness(self.config.workers.stall_s), Starved(self.config.workers.stall_s)
         deal()
         while calls or dealer.pending:
-            waiting = list(calls) + list(self.pings)
-            ready, _ = ray.wait(waiting, num_returns=1, timeout=1.0 if self.pings else None)
+            waiting = list(calls) + list(self.pings) + list(live.beats)
+            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
             for ref in ready:
                 if ref in self.pings:
                     self._answer_ping(ref)
+                    continue
+                if ref in live.beats:
+                    live.heard(ref, clock(), ray.get)
+                    continue
+                if ref not in calls:  # its dispatcher was found silent meanwhile
                     continue
                 key = calls.pop(ref)
                 try:
                     report = ray.get(ref)
                 except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
-                    back = dealer.lose(key)
-                    if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
-                        self.relays.pop(key)
-                        for k in grouped[2].pop(key, ()):
-                            if k in self.dispatchers:
-                                ray.kill(self.dispatchers[k])
-                            # the relay's own node may be gone with it, and the workers of its
-                            # dispatcher there: they restart (a live one is attached again)
-                            self._drop_dispatcher(k, lose_members=k[0] == key[1])
-                        # its other groups go under another relay (keep_relays), never again
-                        # under one placed on a node that may be gone
-                        grouped[0] = None
-                        self.say(
-                            f"the relay on node {key[1][:12]} died in generation {generation} "
-                            f"({type(exc).__name__}); its {len(back)} offspring are handed out again"
-                        )
-                        continue
-                    self._drop_dispatcher(key, lose_members=True)
-                    self.say(
-                        f"the dispatcher of node {key[0][:12]} died in generation {generation} "
-                        f"({type(exc).__name__}); its {len(back)} offspring are handed out again, its workers restart"
-                    )
+                    gone(key, f"died ({type(exc).__name__})")
                     continue
                 except RayTaskError as exc:
                     raise run_failed(exc, self.config.env.id) from None
+                live.seen(key, clock())
                 for s in report.scores:
                     results[s.id] = s
                 dealer.answered(key, (s.id for s in report.scores), report.returned)
@@ -416,7 +482,21 @@ class WorkerPool:
                     if self.available[w]:
                         self.lost(w)
                         self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
+            now = clock()
+            busy = {k for k in calls.values() if k in self.relays or k in self.dispatchers}
+            ask = lambda k: (self.relays.get(k) or self.dispatchers[k]).heartbeat.remote()  # noqa: E731
+            for key in live.watch(busy, now, ask):
+                quiet = live.quiet_s(key, now)
+                for ref in [r for r, k in calls.items() if k == key]:
+                    del calls[ref]
+                gone(key, f"answered no heartbeat for {quiet:.0f} s (stopped, or stuck where it cannot answer)")
             deal()
+            stuck = starved.check(not calls and bool(dealer.pending), now)
+            if stuck is not None:
+                where = "node dispatchers " + ", ".join(f"{k[0][:12]}/{k[1]}" for k in grouping.groups) or "no node"
+                raise GenerationStalled(
+                    stalled_line(generation, where, list(dealer.pending), stuck, self.config.workers.stall_s)
+                )
         return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
 
     def _node_groups(self, members: Sequence[int]) -> dict[tuple, list[int]]:
@@ -449,7 +529,7 @@ class WorkerPool:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         on_node = NodeAffinitySchedulingStrategy(key[1], soft=False)  # its first dispatcher's node
-        self.relays[key] = RelayActor.options(scheduling_strategy=on_node).remote()
+        self.relays[key] = RelayActor.options(scheduling_strategy=on_node).remote(self.config.workers.stall_s)
         return self.relays[key]
 
     def _new_dispatcher(self, key: tuple[str, int]):
@@ -457,7 +537,8 @@ class WorkerPool:
 
         # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
         on_node = NodeAffinitySchedulingStrategy(key[0], soft=False)
-        dispatcher = NodeDispatcherActor.options(scheduling_strategy=on_node).remote(self.config.workers.timeout_s)
+        workers = self.config.workers
+        dispatcher = NodeDispatcherActor.options(scheduling_strategy=on_node).remote(workers.timeout_s, workers.stall_s)
         self.dispatchers[key] = dispatcher
         self.node_members[key] = set()
         if self.theta == "node":  # before its first batch: an actor runs one caller's calls in order
@@ -488,8 +569,11 @@ class WorkerPool:
                 self._new_dispatcher(key)
         for key in list(self.held):
             try:
-                held = ray.get(self.held[key])
-            except (RayActorError, ActorUnschedulableError):
+                held = ray.get(self.held[key], timeout=self.config.workers.stall_s)
+            except (RayActorError, ActorUnschedulableError, GetTimeoutError) as exc:
+                if isinstance(exc, GetTimeoutError):  # alive but silent (stopped): it goes as a dead one would
+                    ray.kill(self.dispatchers[key])
+                    self.say(f"the dispatcher of node {key[0][:12]} did not answer for workers.stall_s; restarted")
                 self.held.pop(key)
                 self.dispatchers.pop(key, None)
                 for w in sorted(self.node_members.pop(key, set())):
@@ -531,11 +615,21 @@ class WorkerPool:
         or ran past workers.timeout_s, which restarts it."""
         if ref is None:
             return None
+        timeout, live, t0 = self.config.workers.timeout_s, Liveness(self.config.workers.stall_s), clock()
+        while ref not in (ready := ray.wait([ref, *live.beats], num_returns=1, timeout=TICK_S)[0]):
+            for beat in ready:
+                live.heard(beat, clock(), ray.get)
+            now = clock()
+            if timeout and now - t0 > timeout:
+                self.restart(w)
+                self.say(f"{self.names[w]} exceeded workers.timeout_s; restarted, its result is dropped")
+                return None
+            if live.watch({w}, now, lambda w: self.members[w].heartbeat.remote()):
+                self.restart(w)
+                self.say(f"{self.names[w]} answered no heartbeat (workers.stall_s); restarted, its result is dropped")
+                return None
         try:
-            return ray.get(ref, timeout=self.config.workers.timeout_s)
-        except GetTimeoutError:
-            self.restart(w)
-            self.say(f"{self.names[w]} exceeded workers.timeout_s; restarted, its result is dropped")
+            return ray.get(ref)
         except RayActorError:
             self.lost(w)
             self.say(f"{self.names[w]} died; its result is dropped")

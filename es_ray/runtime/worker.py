@@ -19,7 +19,8 @@ class NotAttached(RuntimeError):
     """The worker was restarted by Ray and has not been given the shared arrays again."""
 
 
-@ray.remote(num_cpus=1, max_restarts=-1)
+# `heartbeat` runs on a thread of its own, beside the episode being played (es_ray.runtime.liveness)
+@ray.remote(num_cpus=1, max_restarts=-1, concurrency_groups={"heartbeat": 1})
 class Worker:
     """Holds one environment and one network for its whole life; `attach` hands it the noise
     table. It comes by a method call, not the constructor, so that Ray can restart the actor
@@ -75,6 +76,12 @@ class Worker:
         held = ray.put(policy_facts(self.config, fresh))
         release_mappings(ray.get(held).theta0)
         return held
+
+    @ray.method(concurrency_group="heartbeat")
+    def heartbeat(self) -> float:
+        """A sign of life, answered while an episode plays (es_ray.runtime.liveness): a process
+        that cannot answer this (stopped, or stuck holding the GIL) is restarted."""
+        return time.time()
 
     def info(self) -> WorkerInfo:
         return WorkerInfo(self.index, ray.get_runtime_context().get_node_id(), os.getpid(), self.numerics)
