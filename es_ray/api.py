@@ -123,14 +123,17 @@ def resume_config(run: Path, overrides: list[str]) -> Config:
     return load_config(run / "config.yaml", overrides, saved=True)
 
 
-def check_resumable(run: Path) -> None:
-    """Before any actor starts: the run has a valid checkpoint to resume from; otherwise one
-    ConfigError that names each checkpoint and why it cannot be used."""
+def check_resumable(run: Path) -> bool:
+    """Before any actor starts: whether the run has a valid checkpoint to resume from (True), or
+    none was written yet (False: a run stopped while it started begins again from generation 0,
+    on the same θ). Checkpoints that are all damaged are one ConfigError naming each and why."""
     from es_ray.runs import checkpoint as ckpt
 
     skipped: list[str] = []
     if ckpt.latest_valid(run, warn=skipped.append) is not None:
-        return  # the driver skips the damaged ones again, and says so
+        return True  # the driver skips the damaged ones again, and says so
+    if not skipped:
+        return False
     why = "; ".join(line.removeprefix("warning: skipping corrupt checkpoint: ") for line in skipped)
     raise ConfigError(
         "--resume",
@@ -140,7 +143,9 @@ def check_resumable(run: Path) -> None:
 
 
 def check_out_dir(out: Path | None) -> None:
-    if out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
+    """A new or empty directory; one that holds only config.yaml (a run refused before it
+    started, that wrote its config first) counts as empty, its config replaced."""
+    if out is not None and out.exists() and (not out.is_dir() or {p.name for p in out.iterdir()} - {"config.yaml"}):
         raise ConfigError(
             "--out",
             f"{str(out)!r} exists and is not an empty directory",
@@ -158,6 +163,7 @@ class Prepared:
     run_dir: Path
     storage: RemoteDir | None = None
     pulled: Mapping[str, str] | None = None
+    from_checkpoint: bool = False  # the run goes on from a checkpoint of its directory (a resume or a fork)
 
     def where(self) -> dict:
         """run_training's keywords for where the run directory lives."""
@@ -187,23 +193,33 @@ def prepare_run(
     """The config and run directory of a run `train` would start, checked (plug-ins imported,
     the environment made once, a URI's store answering) without starting Ray; a fork's
     directory is written; a resumed URI's run is pulled into its local copy."""
-    from es_ray.runs.storage import fresh_staging, open_remote, pull
+    from es_ray.runs.rundir import RunDir
+    from es_ray.runs.storage import fresh_staging, open_remote, pull, reconcile_staging
 
     sets = _as_overrides(overrides)
     if runtime_env is not None:
         sets.append(f"ray.runtime_env={json.dumps(dict(runtime_env))}")
-    storage, pulled = None, None
+    storage, pulled, from_checkpoint = None, None, False
     if resume is not None:
         if config is not None or out is not None or fork is not None:
             raise ConfigError("resume", "takes the config and directory of the run", "no config, out or fork with it")
         if is_uri(str(resume)):
             storage = open_remote(str(resume), "--resume", must_exist=True)
+            reconcile_staging(storage, echo)  # what a killed run left in its local copy reaches the URI first
             run_dir = fresh_staging(storage.uri, "--resume")
             pulled = pull(storage, run_dir, echo)
         else:
             run_dir = Path(resume)
         chosen = resume_config(run_dir, sets)
-        check_resumable(run_dir)
+        from_checkpoint = check_resumable(run_dir)
+        if chosen.stop.time_s is not None:
+            echo(
+                f"note: stop.time_s = {chosen.stop.time_s:g} counts wall time across resumes: where the run stops "
+                "depends on how fast this machine is now, and so may θ; generations or frames stop it at the same θ"
+            )
+        if not from_checkpoint:  # stopped while it started: it begins again, its rows so far go
+            echo("note: the run has no checkpoint yet (it was stopped while it started); it starts from generation 0")
+            RunDir(run_dir).truncate_metrics(0)
     elif fork is not None:
         from es_ray.runs.fork import fork as fork_run
         from es_ray.runs.fork import forked_config, source_checkpoint
@@ -234,7 +250,11 @@ def prepare_run(
         check_playable(chosen)
     if run_dir is None:
         run_dir = fresh_staging(storage.uri, "--out") if storage is not None else new_run_dir(chosen.name)
-    return Prepared(chosen, run_dir, storage, pulled)
+    if resume is None and fork is None:  # resumable from now on: its config first, whole or not at all
+        RunDir(run_dir).write_config(chosen)
+        if storage is not None:
+            storage.upload(run_dir / "config.yaml", "config.yaml")
+    return Prepared(chosen, run_dir, storage, pulled, from_checkpoint=fork is not None or from_checkpoint)
 
 
 def _fork_source(fork: str | Path, echo) -> Path:
@@ -314,7 +334,7 @@ def train(
         prepared.run_dir,
         address,
         echo=echo,
-        resume=resume is not None or fork is not None,
+        resume=prepared.from_checkpoint,
         handle_signals=handle_signals,
         callbacks=tuple(callbacks),
         actors=actors,

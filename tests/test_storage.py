@@ -212,6 +212,7 @@ def test_a_run_on_s3_interrupted_and_resumed_from_the_uri_elsewhere_ends_on_an_u
         "workers.num=1",
         "noise.size=1000000",
         "stop.eval_return=null",
+        "stop.time_s=null",  # a wall-clock budget stops a loaded machine's run sooner: θ would differ
         "checkpoint.every=null",
         "eval.episodes=0",
         "policy.hidden=[8]",

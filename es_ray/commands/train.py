@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
 
     catch_signals()  # until Ray starts; run_training sets them again after ray.init
     try:
-        resume = bool(args.resume or args.fork)
+        resume = run.from_checkpoint
         run_training(run.config, run.run_dir, args.address, resume=resume, handle_signals=True, **run.where())
     except Interrupted as exc:
         print(exc.resume_line, file=sys.stderr)

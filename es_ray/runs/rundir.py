@@ -7,6 +7,7 @@ import contextlib
 import errno
 import json
 import math
+import os
 import platform
 import time
 from importlib import metadata
@@ -76,11 +77,21 @@ class RunDir:
     def create(self, config: Config, run_info: dict) -> None:
         """A new run's config.yaml and run.json. A driver restarted before its first checkpoint
         creates the run again: the tracker runs already named in run.json stay its own."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        (self.path / "config.yaml").write_text(dump_yaml(config))
+        self.write_config(config)
         earlier = self.path / "run.json"
         tracking = json.loads(earlier.read_text()).get("tracking") if earlier.is_file() else None
         self.write_json("run.json", {**run_info, **({"tracking": tracking} if tracking else {})})
+
+    def write_config(self, config: Config) -> None:
+        """config.yaml, written to a temporary name, synced, then renamed: a reader (a resume, the
+        mirror) never sees half of it."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        tmp = self.path / ".config.yaml.tmp"
+        with open(tmp, "w") as f:
+            f.write(dump_yaml(config))
+            f.flush()
+            os.fsync(f.fileno())
+        tmp.replace(self.path / "config.yaml")
 
     def write_json(self, name: str, data: dict) -> None:
         tmp = self.path / f".{name}.tmp"
@@ -139,7 +150,7 @@ class RunDir:
         )
         info["workers"], info["eval_worker"] = run_info["workers"], run_info["eval_worker"]
         info["driver_host"], info["driver_pid"] = run_info.get("driver_host"), run_info.get("driver_pid")
-        (self.path / "config.yaml").write_text(dump_yaml(config))
+        self.write_config(config)
         self.write_json("run.json", info)
 
     def read_metrics(self) -> list[dict]:

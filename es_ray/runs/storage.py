@@ -232,6 +232,38 @@ def fresh_staging(uri: str, key: str, reading: bool = False) -> Path:
     return local
 
 
+def reconcile_staging(remote: RemoteDir, warn=print) -> None:
+    """A run's local copy of `remote` that a killed run left ahead of the URI (no UPLOADED
+    mark): if its newest complete checkpoint is newer than the URI's, what the URI lacks is
+    uploaded now (files, then each checkpoint's manifest last, as the run's own mirror does),
+    so that the resume starts from it; else the URI's is the newer and the copy is left to
+    `fresh_staging` to clear. Either way the newest complete checkpoint of the two wins."""
+    from es_ray.runs.checkpoint import latest_valid
+
+    local = staging_dir(remote.uri)
+    if not local.is_dir() or (local / UPLOADED).exists() or not any(local.iterdir()):
+        return
+    newest = latest_valid(local, warn=lambda line: None)
+    here = -1 if newest is None else newest.generation
+    there = max((int(c[4:]) for c in remote_checkpoints(remote)), default=-1)
+    if here <= there:
+        warn(f"note: the local copy {local} of {remote.uri} is not ahead of it; the URI's checkpoints are used")
+    else:
+        warn(f"note: uploading checkpoint gen_{here:06d} and what else a stopped run left in {local} to {remote.uri}")
+        mirror = Mirror(remote, local, {c: None for c in remote_checkpoints(remote)}, warn=warn)
+        mirror.sync()
+    (local / UPLOADED).touch()
+
+
+def remote_checkpoints(remote: RemoteDir) -> list[str]:
+    """The checkpoints at `remote` that count: those whose manifest was uploaded."""
+    return sorted(
+        name
+        for rel in remote.files()
+        if (name := checkpoint_of(rel)) is not None and rel == f"checkpoints/{name}/{MANIFEST}"
+    )
+
+
 def checkpoint_of(rel: str) -> str | None:
     """'gen_000012' for a path below checkpoints/gen_000012/, else None."""
     parts = rel.split("/")
