@@ -70,6 +70,7 @@ def moto_server(env: dict):
         AWS_REGION="us-east-1",
         AWS_EC2_METADATA_DISABLED="true",
     )
+    os.environ.update({k: v for k, v in env.items() if k.startswith("AWS_")})  # this process reads the URIs too
     deadline = time.time() + 60
     while True:
         try:
@@ -99,8 +100,6 @@ def run(args: list[str], env: dict, cwd: Path, limit: float = RUN_LIMIT_S) -> su
 
 def final_theta(where: str, env: dict) -> str | None:
     if where.startswith("s3://"):
-        for key, value in env.items():
-            os.environ[key] = value
         from es_ray.runs.storage import open_remote
 
         try:

@@ -227,3 +227,40 @@ def test_a_signal_that_ray_wraps_while_it_deserialises_is_still_an_interrupt(
         launch.run_training(config, tmp_path / "run", echo=quiet, actors=kept_actors)
     assert stop.value.exit_code == 128 + signum
     assert "--resume" in stop.value.resume_line and "gen_000003" in stop.value.resume_line
+
+
+def test_a_run_stopped_while_it_started_resumes_from_generation_0(tmp_path):
+    """Its directory holds config.yaml (written first, before Ray starts) and maybe rows, no
+    checkpoint: `--resume` begins again from generation 0, its rows so far dropped; a directory
+    that holds only a config is still a fresh `--out`."""
+    from es_ray.api import check_out_dir, prepare_run
+    from es_ray.runs.rundir import RunDir
+
+    fresh = prepare_run(overrides=["stop.generations=2"], out=tmp_path / "run", echo=quiet)
+    assert (tmp_path / "run" / "config.yaml").is_file() and not fresh.from_checkpoint
+    check_out_dir(tmp_path / "run")  # only its config: not refused
+    RunDir(tmp_path / "run").append_metrics({"generation": 0})
+    lines = []
+    again = prepare_run(resume=tmp_path / "run", echo=lines.append)
+    assert not again.from_checkpoint and any("starts from generation 0" in line for line in lines)
+    assert RunDir(tmp_path / "run").read_metrics() == []
+    assert again.config == fresh.config
+
+
+@pytest.mark.slow
+def test_a_short_kill_point_sweep_resumes_every_kill_on_the_uninterrupted_theta(tmp_path):
+    """benchmarks/kill_sweep.py at its smallest: one SIGINT and one SIGKILL (of the process
+    group) at random moments, for a local run directory and one on moto_server, with a process
+    spinning on the CPUs; each resumed from another working directory ends on the reference θ."""
+    out = tmp_path / "sweep.json"
+    rc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "kill_sweep.py"), "--kills", "1", "--generations", "6"]
+        + ["--seed", "3", "--budget-s", "900", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        cwd=tmp_path,
+    )
+    assert rc.returncode == 0, rc.stdout[-3000:] + rc.stderr[-3000:]
+    outcomes = json.loads(out.read_text())["outcomes"]
+    assert len(outcomes) == 4 and all(o["result"] in ("equal", "no run directory yet") for o in outcomes), outcomes

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from es_ray.config import load_config
+from es_ray.config import dump_yaml, load_config
 from es_ray.runs import checkpoint as ckpt
 from es_ray.runs.storage import Mirror, RemoteDir, open_remote, pull
 
@@ -271,3 +271,37 @@ def test_a_run_on_s3_interrupted_and_resumed_from_the_uri_elsewhere_ends_on_an_u
     )
     assert rc.returncode == 0, rc.stderr
     assert resumed.tobytes() == np.load(local / "theta.npy").tobytes()
+
+
+def test_a_local_copy_left_ahead_of_its_uri_is_uploaded_by_the_resume_itself(s3, tmp_path):
+    """A run killed (SIGKILL) before its mirror uploaded its newest checkpoint leaves its local
+    copy ahead of the URI, without the uploaded mark: `--resume URI` reconciles it (the newer
+    checkpoint of the two wins, what the URI lacks goes up) instead of asking for a sync by hand."""
+    from es_ray.api import prepare_run
+    from es_ray.runs.storage import UPLOADED, staging_dir
+
+    uri = f"s3://{s3}/runs/killed"
+    remote = open_remote(uri)
+    local = staging_dir(uri)
+    _a_run(local, generations=(1,))
+    (local / "config.yaml").write_text(dump_yaml(load_config(None, ["objective.function=sphere", "objective.dim=5"])))
+    Mirror(remote, local).sync()  # the URI has generation 1
+    ckpt.save(local, _checkpoint(2, np.full(5, 2, dtype=np.float32)))  # then the run wrote 2 and was killed
+    assert not (local / UPLOADED).exists()
+    lines = []
+    prepared = prepare_run(resume=uri, echo=lines.append)
+    assert any("uploading checkpoint gen_000002" in line for line in lines), lines
+    assert "checkpoints/gen_000002/manifest.json" in remote.files()
+    assert prepared.from_checkpoint and ckpt.latest_valid(prepared.run_dir).generation == 2
+
+    # the URI ahead of the copy: the copy goes, the URI's checkpoint is resumed
+    Mirror(remote, local).sync()
+    ckpt.save(local, _checkpoint(3, np.full(5, 3, dtype=np.float32)))
+    Mirror(remote, local).sync()  # the URI has 3
+    import shutil
+
+    shutil.rmtree(local / "checkpoints" / "gen_000003")
+    (local / UPLOADED).unlink(missing_ok=True)
+    lines.clear()
+    prepared = prepare_run(resume=uri, echo=lines.append)
+    assert any("not ahead" in line for line in lines) and ckpt.latest_valid(prepared.run_dir).generation == 3
