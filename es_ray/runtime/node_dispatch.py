@@ -43,7 +43,7 @@ from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
 from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Score, Task
 from es_ray.runtime.dealing import Dealer, NodeDealer, group_of
-from es_ray.runtime.liveness import TICK_S, Liveness
+from es_ray.runtime.liveness import TICK_S, Liveness, pause
 from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.worker import NotAttached
 
@@ -157,7 +157,7 @@ class NodeDispatcher:
         """Wait for at least one answer (TICK_S at most), take every one that is in, then look
         after the workers: heartbeats, the silent ones and those past workers.timeout_s."""
         refs = list(self.inflight) + list(self.live.beats)
-        ready, _ = ray.wait(refs, num_returns=1, timeout=TICK_S)
+        ready = ray.wait(refs, num_returns=1, timeout=TICK_S)[0] if refs else pause(TICK_S)
         if ready:
             ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
         for ref in ready:
@@ -273,7 +273,8 @@ class Relay:
                 self.calls[self.handles[b.group].take.remote(request)] = b.group
             if lost or not self.handles or self.dealer.should_answer(self.handles):
                 break
-            ready, _ = ray.wait(list(self.calls) + list(self.live.beats), num_returns=1, timeout=TICK_S)
+            waiting = list(self.calls) + list(self.live.beats)
+            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
             for ref in ready:
                 if ref in self.live.beats:
                     self.live.heard(ref, clock(), ray.get)
