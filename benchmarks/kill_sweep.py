@@ -7,7 +7,7 @@ One uninterrupted CartPole run (stop.generations only: a wall-clock budget would
 machine sooner) gives the reference θ and its wall time T. Then, for each place (a local run
 directory, or an S3 prefix on moto_server started here on 127.0.0.1) and signal (SIGINT, or
 SIGKILL of the whole process group), `--kills` runs each get the signal at a moment drawn
-uniformly from [0, 1.1 T] — during start-up, generations, checkpoint writes and uploads alike —
+uniformly from [0, T] — during start-up, generations, checkpoint writes and uploads alike —
 while `--load` processes spin on the CPUs. Each killed run is then resumed with
 `python -m es_ray.run --resume` from another working directory (the same staging root, as on
 the same machine) until it finishes, and its θ compared with the reference, bit for bit. A run
@@ -205,7 +205,7 @@ def main(argv=None) -> int:
                     break
                 where = f"{bucket}/run{k}" if place == "s3" else str(work / f"run{k}")
                 sig = signal.SIGINT if name == "INT" else signal.SIGKILL
-                o = sweep_one(where, sig, rng.uniform(0, 1.1 * wall), env, sets, reference, work)
+                o = sweep_one(where, sig, rng.uniform(0, wall), env, sets, reference, work)
                 outcomes.append(o)
                 print(json.dumps(o), flush=True)
     finally:

@@ -250,10 +250,6 @@ def prepare_run(
         check_playable(chosen)
     if run_dir is None:
         run_dir = fresh_staging(storage.uri, "--out") if storage is not None else new_run_dir(chosen.name)
-    if resume is None and fork is None:  # resumable from now on: its config first, whole or not at all
-        RunDir(run_dir).write_config(chosen)
-        if storage is not None:
-            storage.upload(run_dir / "config.yaml", "config.yaml")
     return Prepared(chosen, run_dir, storage, pulled, from_checkpoint=fork is not None or from_checkpoint)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from es_ray.bench.model import Costs, simulate_detail, steady_in_flight
 from es_ray.play.protocol import NodeBatch, Offspring, Score, TaskResult
-from es_ray.runtime import node_dispatch, pool
+from es_ray.runtime import node_dispatch, pool, transport
 from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, PREFETCH_BELOW, Pace, in_flight
 
 pytestmark = pytest.mark.unit
@@ -80,6 +80,7 @@ def pool_sends(workers, lam, depth, order, monkeypatch):
     p.group_size = 1
     p.pace, p.say = FixedPace(depth), print
     monkeypatch.setattr(pool, "ray", ScriptedRay(order))
+    monkeypatch.setattr(transport, "ray", pool.ray)
     scores = p.dispatch(0, None, offspring(lam), list(range(workers)), None)
     assert [s.id for s in scores] == list(range(lam))  # offspring order, whatever the arrival
     return sent
@@ -88,6 +89,7 @@ def pool_sends(workers, lam, depth, order, monkeypatch):
 def dispatcher_sends(workers, lam, depth, order, monkeypatch):
     sent = []
     monkeypatch.setattr(node_dispatch, "ray", ScriptedRay(order))
+    monkeypatch.setattr(transport, "ray", node_dispatch.ray)
     d = node_dispatch.NodeDispatcher(timeout_s=None)
     joined = tuple((w, FakeWorker(w, sent)) for w in range(workers))
     report = d.take(NodeBatch(0, None, tuple(offspring(lam)), joined=joined, in_flight=depth))

@@ -9,7 +9,8 @@ import pytest
 
 from es_ray.config import load_config
 from es_ray.play.protocol import Offspring
-from es_ray.runtime import node_dispatch, pool
+from es_ray.runtime import node_dispatch, pool, transport
+from es_ray.runtime.dealing_loop import GenerationStalled
 from es_ray.runtime.node_dispatch import NodeDispatcher, Relay
 from tests.sim_ray import ActorFactory, SimRay, SimWorker
 
@@ -20,7 +21,8 @@ def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations,
     sim = SimRay()
     monkeypatch.setattr(pool, "ray", sim)
     monkeypatch.setattr(node_dispatch, "ray", sim)
-    for module in (pool, node_dispatch):
+    monkeypatch.setattr(transport, "ray", sim)
+    for module in (pool, transport):
         monkeypatch.setattr(module, "clock", lambda: sim.now)
     monkeypatch.setattr(pool, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
     monkeypatch.setattr(pool, "RelayActor", ActorFactory(sim, Relay))
@@ -140,5 +142,5 @@ def test_a_generation_nobody_can_finish_ends_in_one_line(monkeypatch, dispatch):
     )
     for w in made:
         sim.at(0.5, "kill", w)
-    with pytest.raises(pool.GenerationStalled, match=r"generation 0 cannot finish: 8 offspring \(0, 1, .*since"):
+    with pytest.raises(GenerationStalled, match=r"generation 0 cannot finish: 8 offspring \(0, 1, .*since"):
         generation(p, 8)

@@ -35,17 +35,16 @@ from collections import deque
 from dataclasses import replace
 
 import ray
-from ray.exceptions import ActorUnschedulableError, RayActorError, RayTaskError
+from ray.exceptions import RayTaskError
 
 from es_ray.optimizers import make_optimizer
 from es_ray.optimizers.lowrank import noise_of_config
 from es_ray.optimizers.plan import StepPlan
 from es_ray.optimizers.replica import Replica, ReplicaState
-from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Score, Task
+from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Task
 from es_ray.runtime.dealing import Dealer, NodeDealer, group_of
-from es_ray.runtime.liveness import TICK_S, Liveness, pause
-from es_ray.runtime.liveness import now as clock
-from es_ray.runtime.worker import NotAttached
+from es_ray.runtime.dealing_loop import BatchDealing, ChunkDealing, DealingLoop
+from es_ray.runtime.transport import GroupTransport, WorkerTransport
 
 
 class NodeDispatcher:
@@ -54,17 +53,13 @@ class NodeDispatcher:
     waits for the answer before it sends the next), so it needs no lock."""
 
     def __init__(self, timeout_s: float | None, stall_s: float = 60.0):
-        self.timeout_s = timeout_s
-        self.live = Liveness(stall_s)  # its workers' heartbeats (es_ray.runtime.liveness)
         self.members: dict[int, object] = {}  # pool index -> Worker handle
         self.dealer = Dealer()  # the node's chunks and who holds which
-        self.inflight: dict = {}  # ref -> (member, task, submit time, whether the member held nothing then)
-        self.finished: list[Score] = []
-        self.play_s = 0.0  # the workers' time on the finished scores' tasks
+        self.generation = 0  # the last batch's
+        # its calls to its workers outlive a take: their answers count in the next
+        self.loop = DealingLoop(WorkerTransport(self.members, lambda: self.generation), stall_s, timeout_s)
         self.waits: list[float] = []  # round trips of chunks sent to idle workers, since the last answer
         self.lost: list[tuple[int, str]] = []  # (member, what happened), since the last answer
-        self.requests = 0  # tasks sent to workers, since the last answer
-        self.generation = 0  # the last batch's
         self.replica: Replica | None = None  # the node's copy of the search (workers.theta: node)
         self.search_ref = None  # its search state, put on this node
 
@@ -115,87 +110,36 @@ class NodeDispatcher:
         def task(chunk) -> Task:
             return Task(batch.generation, search, chunk, batch.policy_state, batch.training, batch.behaviour)
 
-        while True:
-            self._send(task)
+        def lost(w: int, why: str, restarted: bool) -> None:
+            self.members.pop(w, None)
+            self.lost.append((w, why))
+
+        def done() -> bool:
             if self.lost or not self.members:
-                break
-            if batch.more and self.dealer.hungry():
-                break
+                return True
+            if batch.more:
+                return self.dealer.hungry()
             # with nothing more to come, a chunk still in flight counts too, also one of a member
             # that moved to another group meanwhile: the driver holds its offspring as this group's
-            if not batch.more and self.dealer.idle() and not self.inflight:
-                break
-            self._collect()
+            return self.dealer.idle() and not self.loop.calls
+
+        dealing = ChunkDealing(self.dealer, task, lost, saw=self._saw)
+        try:
+            self.loop.run(dealing, done, watched=lambda w: w in self.members, generation=batch.generation)
+        except RayTaskError as exc:
+            raise exc.as_instanceof_cause() from None  # an environment that keeps raising: the run stops
         returned: tuple[Offspring, ...] = ()
         if not self.members:  # nobody left here to play them: the driver deals them elsewhere
             returned = tuple(self.dealer.take_queue())
+        scores, play_s, requests = dealing.take_scores()
         wait = sum(self.waits) / len(self.waits) if self.waits else None
-        report = NodeReport(tuple(self.finished), returned, tuple(self.lost), self.requests, self.play_s, wait)
-        self.finished, self.lost, self.requests, self.play_s, self.waits = [], [], 0, 0.0, []
+        report = NodeReport(tuple(scores), returned, tuple(self.lost), requests, play_s, wait)
+        self.lost, self.waits = [], []
         return report
 
-    def _send(self, task) -> None:
-        for s in self.dealer.deal():
-            self.inflight[self.members[s.member].evaluate.remote(task(s.chunk))] = (
-                s.member,
-                s.chunk,
-                clock(),
-                s.behind == 0,
-            )
-            self.requests += 1
-
-    def _drop(self, w: int, why: str) -> None:
-        """Member `w` is out: its chunks go back to the front of the queue."""
-        self.live.forget(w)
-        chunks = [self.inflight.pop(r)[1] for r in [r for r, (x, *_) in self.inflight.items() if x == w]]
-        self.dealer.leave(w)
-        self.dealer.requeue(chunks)
-        self.members.pop(w, None)
-        self.lost.append((w, why))
-
-    def _collect(self) -> None:
-        """Wait for at least one answer (TICK_S at most), take every one that is in, then look
-        after the workers: heartbeats, the silent ones and those past workers.timeout_s."""
-        refs = list(self.inflight) + list(self.live.beats)
-        ready = ray.wait(refs, num_returns=1, timeout=TICK_S)[0] if refs else pause(TICK_S)
-        if ready:
-            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
-        for ref in ready:
-            if ref in self.live.beats:
-                self.live.heard(ref, clock(), ray.get)
-                continue
-            if ref not in self.inflight:  # its member was dropped by an earlier answer of this batch
-                continue
-            w, chunk, sent, was_idle = self.inflight[ref]
-            try:
-                result = ray.get(ref)
-            except RayActorError as exc:
-                self._drop(w, f"died in generation {self.generation} ({type(exc).__name__})")
-                continue
-            except RayTaskError as exc:
-                cause = exc.as_instanceof_cause()
-                if not isinstance(cause, NotAttached):
-                    raise cause from None  # an environment that keeps raising: the run stops
-                self._drop(w, "was restarted by Ray")
-                continue
-            del self.inflight[ref]
-            self.dealer.done(w, chunk)  # a member moved to another group meanwhile: its scores count all the same
-            self.live.seen(w, clock())
-            self.finished.extend(result.scores)
-            self.play_s += result.play_s
-            if was_idle:
-                self.waits.append(clock() - sent - result.play_s)
-        now = clock()
-        handles = {w: h for w, h in self.members.items()}
-        holding = {w for w, *_ in self.inflight.values() if w in handles}
-        for w in self.live.watch(holding, now, lambda w: handles[w].heartbeat.remote()):
-            quiet = self.live.quiet_s(w, now)
-            ray.kill(self.members[w], no_restart=False)
-            self._drop(w, f"answered no heartbeat for {quiet:.0f} s (stopped, or stuck where it cannot answer)")
-        if self.timeout_s:
-            for w in {w for w, _, t0, _ in self.inflight.values() if now - t0 > self.timeout_s and w in self.members}:
-                ray.kill(self.members[w], no_restart=False)
-                self._drop(w, f"exceeded workers.timeout_s = {self.timeout_s:g} s")
+    def _saw(self, offspring: int, play_s: float, round_trip_s: float | None) -> None:
+        if round_trip_s is not None:
+            self.waits.append(round_trip_s)
 
 
 NodeDispatcherActor = ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"heartbeat": 1})(NodeDispatcher)
@@ -215,13 +159,13 @@ class Relay:
     `dead`. One `take` at a time, as a node dispatcher."""
 
     def __init__(self, stall_s: float = 60.0):
-        self.live = Liveness(stall_s)  # its dispatchers' heartbeats (es_ray.runtime.liveness)
         self.handles: dict = {}  # child key -> its NodeDispatcher
         self.members: dict = {}  # child key -> its workers
         self.changes: dict = {}  # child key -> (joined, left) not yet sent to it
         self.dealer = NodeDealer(deque())
         self.deal_id = None
-        self.calls: dict = {}  # ref of a child's take -> child key
+        self.stall_s = stall_s
+        self.loop = DealingLoop(GroupTransport(self.handles.get), stall_s)  # its calls outlive a take
         self.template: NodeBatch | None = None
         self.search_ref = None  # this dealing's θ_t, put on this node for the dispatchers' nodes
 
@@ -233,7 +177,8 @@ class Relay:
     def take(self, relay: RelayBatch) -> NodeReport:
         batch = relay.batch
         if relay.deal != self.deal_id:  # a new dealing: nothing of the last one is open (it ended scored)
-            self.deal_id, self.calls = relay.deal, {}
+            self.deal_id = relay.deal
+            self.loop = DealingLoop(GroupTransport(self.handles.get), self.stall_s)
             self.dealer = NodeDealer(
                 deque(),
                 batch.chunk_size,
@@ -257,67 +202,42 @@ class Relay:
         self.dealer.chunk_size, self.dealer.in_flight = batch.chunk_size, batch.in_flight
         self.dealer.pending.extend(batch.offspring)
         self.dealer.upstream_more = batch.more
-        finished, lost, dead, requests, play_s, waits = [], [], [], 0, 0.0, []
-        while True:
-            for b in self.dealer.deal({k: self.members[k] for k in self.handles}):
-                joined, left = self.changes.pop(b.group, ((), ()))
-                request = replace(
-                    self.template,
-                    offspring=b.offspring,
-                    chunk_size=b.chunk_size,
-                    more=b.more,
-                    joined=joined,
-                    left=left,
-                    in_flight=b.in_flight,
-                )
-                self.calls[self.handles[b.group].take.remote(request)] = b.group
-            if lost or not self.handles or self.dealer.should_answer(self.handles):
-                break
-            waiting = list(self.calls) + list(self.live.beats)
-            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
-            for ref in ready:
-                if ref in self.live.beats:
-                    self.live.heard(ref, clock(), ray.get)
-                    continue
-                if ref not in self.calls:  # its dispatcher was found silent meanwhile
-                    continue
-                key = self.calls.pop(ref)
-                try:
-                    report = ray.get(ref)
-                except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
-                    lost.extend(self._lose_child(key, f"lost its node dispatcher ({type(exc).__name__})"))
-                    dead.append(key)
-                    continue
-                self.live.seen(key, clock())
-                finished.extend(report.scores)
-                self.dealer.answered(key, (s.id for s in report.scores), report.returned)
-                lost.extend(report.lost)
-                requests += report.requests
-                play_s += report.play_s
-                if report.round_trip_s is not None:
-                    waits.append(report.round_trip_s)
-            now = clock()
-            busy = {k for k in self.calls.values() if k in self.handles}
-            for key in self.live.watch(busy, now, lambda k: self.handles[k].heartbeat.remote()):
-                quiet = self.live.quiet_s(key, now)
-                ray.kill(self.handles[key])
-                for ref in [r for r, k in self.calls.items() if k == key]:
-                    del self.calls[ref]
-                lost.extend(self._lose_child(key, f"lost its node dispatcher (no heartbeat for {quiet:.0f} s)"))
-                dead.append(key)
+        lost, dead, waits = [], [], []
+        counts = {"requests": 0, "play_s": 0.0}
+
+        def request(b) -> NodeBatch:
+            joined, left = self.changes.pop(b.group, ((), ()))
+            return replace(
+                self.template,
+                offspring=b.offspring,
+                chunk_size=b.chunk_size,
+                more=b.more,
+                joined=joined,
+                left=left,
+                in_flight=b.in_flight,
+            )
+
+        def report(key, r: NodeReport) -> None:
+            lost.extend(r.lost)
+            counts["requests"] += r.requests
+            counts["play_s"] += r.play_s
+            if r.round_trip_s is not None:
+                waits.append(r.round_trip_s)
+
+        def gone(key, why: str, restarted: bool) -> None:  # its workers go into the answer as lost
+            lost.extend((w, f"lost its node dispatcher ({why})") for w in self.members.pop(key, ()))
+            self.handles.pop(key, None)
+            dead.append(key)
+
+        dealing = BatchDealing(self.dealer, lambda: {k: self.members[k] for k in self.handles}, request, report, gone)
+        self.loop.run(dealing, lambda: bool(lost) or not self.handles or self.dealer.should_answer(self.handles))
         returned = ()
         if not self.handles:  # no dispatcher left to deal to: the driver deals them elsewhere
             returned = tuple(self.dealer.pending)
             self.dealer.pending.clear()
         wait = sum(waits) / len(waits) if waits else None
-        return NodeReport(tuple(finished), returned, tuple(lost), requests, play_s, wait, tuple(dead))
-
-    def _lose_child(self, key, why: str) -> list:
-        """Dispatcher `key` is gone: its offspring come back here, its workers are lost."""
-        self.dealer.lose(key)
-        self.live.forget(key)
-        self.handles.pop(key, None)
-        return [(w, why) for w in self.members.pop(key, ())]
+        scores = tuple(dealing.scores.values())
+        return NodeReport(scores, returned, tuple(lost), counts["requests"], counts["play_s"], wait, tuple(dead))
 
 
 RelayActor = ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"heartbeat": 1})(Relay)

@@ -13,7 +13,6 @@ offspring order, whatever the arrival order.
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -25,12 +24,24 @@ from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.play.kinds import kind_of
 from es_ray.play.numerics import mismatch_line
-from es_ray.play.protocol import EpisodeError, NodeBatch, Offspring, RelayBatch, RelayChild, Score, Task, WorkerInfo
+from es_ray.play.protocol import (
+    EpisodeError,
+    NodeBatch,
+    NodeReport,
+    Offspring,
+    RelayBatch,
+    RelayChild,
+    Score,
+    Task,
+    WorkerInfo,
+)
 from es_ray.runtime import resources
 from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, group_of, keep_relays, relay_groups
-from es_ray.runtime.liveness import TICK_S, Liveness, Starved, pause
+from es_ray.runtime.dealing_loop import BatchDealing, ChunkDealing, DealingLoop, in_order
+from es_ray.runtime.liveness import TICK_S, Liveness
 from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
+from es_ray.runtime.transport import GroupTransport, WorkerTransport
 from es_ray.runtime.worker import NotAttached, Worker
 
 PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
@@ -67,24 +78,6 @@ NUMERICS_FIX = (
 def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | None:
     """One line naming the nodes whose workers' numeric fingerprints differ, or None."""
     return mismatch_line([(i.node_id, name, i.numerics) for i, name in zip(infos, names, strict=True)])
-
-
-class GenerationStalled(RunError):
-    """A generation cannot finish: its offspring have had no member to play them past
-    workers.stall_s (every one lost, none back)."""
-
-
-def stalled_line(generation: int, where: str, missing: Sequence, stuck_s: float, stall_s: float) -> str:
-    """The one line of a GenerationStalled: the generation, who deals it, the offspring still
-    missing (a few ids, their number) and since when."""
-    ids = sorted(o.id for o in missing)
-    shown = ", ".join(map(str, ids[:8])) + (", …" if len(ids) > 8 else "")
-    since = time.strftime("%H:%M:%S", time.localtime(time.time() - stuck_s))
-    return (
-        f"generation {generation} cannot finish: {len(ids)} offspring ({shown}) dealt by {where} have had no "
-        f"worker to play them since {since} ({stuck_s:.0f} s, workers.stall_s = {stall_s:g}): every worker "
-        "that could play them is lost and none came back; see the lines above for why, then --resume"
-    )
 
 
 class RunFailed(RunError):
@@ -269,97 +262,39 @@ class WorkerPool:
             return self._dispatch_by_node(
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
-        timeout = self.config.workers.timeout_s
         group = group_of(self.group_size, lambda o: o.id)
         dealer = Dealer((w for w in members if self.available[w]), self.pace.in_flight(chunk_size or 1), group)
         dealer.add(offspring, chunk_size)
         self.in_flight = dealer.in_flight
-        inflight: dict = {}  # ref -> (member, chunk, submit time, whether the member held nothing then)
-        results: dict[int, Score] = {}
 
-        def send() -> None:
-            for s in dealer.deal():
-                task = Task(generation, search_ref, s.chunk, policy_state_ref, training, behaviour)
-                inflight[self.members[s.member].evaluate.remote(task)] = (s.member, s.chunk, clock(), s.behind == 0)
-                self.requests += 1
-                self.worker_requests += 1
+        def task(chunk) -> Task:
+            return Task(generation, search_ref, chunk, policy_state_ref, training, behaviour)
 
-        def drop(w: int) -> None:
-            """Member `w` is out: everything it holds goes back to the front of the queue."""
-            for ref in [r for r, (x, *_) in inflight.items() if x == w]:
-                del inflight[ref]
-            dealer.lose(w)
+        def lost(w: int, why: str, restarted: bool) -> None:
+            if restarted:  # restarted by the loop (silent, or past workers.timeout_s)
+                self.lost(w)
+                self.say(f"{self.names[w]} {why} in generation {generation}; restarted, its offspring dealt again")
+            elif self.available[w]:
+                self.lost(w)
+                self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
 
-        live, starved = Liveness(self.config.workers.stall_s), Starved(self.config.workers.stall_s)
-        send()
-        while inflight or not dealer.idle():
-            waiting = list(inflight) + list(self.pings) + list(live.beats)
-            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
-            for ref in ready:
-                if ref in self.pings:
-                    self._answer_ping(ref)
-                    continue
-                if ref in live.beats:
-                    live.heard(ref, clock(), ray.get)
-                    continue
-                if ref not in inflight:  # its member was dropped by an earlier answer
-                    continue
-                w, chunk, sent, was_idle = inflight[ref]
-                try:
-                    reply = ray.get(ref)
-                except RayActorError as exc:
-                    drop(w)
-                    if self.available[w]:
-                        self.lost(w)
-                        self.say(
-                            f"{self.names[w]} died in generation {generation} ({type(exc).__name__}); "
-                            f"its offspring are handed out again, the worker restarts"
-                        )
-                    continue
-                except RayTaskError as exc:
-                    if not isinstance(exc.as_instanceof_cause(), NotAttached):
-                        raise run_failed(exc, self.config.env.id) from None
-                    drop(w)  # it was restarted while idle: attach it again first
-                    if self.available[w]:
-                        self.lost(w)
-                        self.say(f"{self.names[w]} was restarted by Ray; attaching it again")
-                    continue
-                del inflight[ref]
-                dealer.done(w, chunk)
-                live.seen(w, clock())
-                self.pace.saw(len(chunk), reply.play_s, clock() - sent - reply.play_s if was_idle else None)
-                for s in reply.scores:
-                    results[s.id] = s
-            now = clock()
-            holding = {w for w, *_ in inflight.values()}
-            for w in live.watch(holding, now, lambda w: self.members[w].heartbeat.remote()):
-                quiet = live.quiet_s(w, now)
-                drop(w)
-                live.forget(w)
-                self.restart(w)
-                self.say(
-                    f"{self.names[w]} answered no heartbeat for {quiet:.0f} s in generation {generation} "
-                    "(stopped, or stuck where it cannot answer); restarted, its offspring handed out again"
-                )
-            if timeout:
-                for w in {w for w, _, t0, _ in inflight.values() if now - t0 > timeout}:
-                    drop(w)
-                    live.forget(w)
-                    self.restart(w)
-                    self.say(
-                        f"{self.names[w]} exceeded workers.timeout_s = {timeout:g} s in generation "
-                        f"{generation}; restarted, its offspring handed out again"
-                    )
-            for w in members:  # back from a restart: it takes chunks again
-                if self.available[w]:
-                    dealer.join(w)
-            send()
-            stuck = starved.check(not inflight and not dealer.idle(), now)
-            if stuck is not None:
-                raise GenerationStalled(
-                    stalled_line(generation, "the pool", dealer.pending_items(), stuck, self.config.workers.stall_s)
-                )
-        return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+        dealing = ChunkDealing(
+            dealer, task, lost, saw=self.pace.saw, joining=lambda: [w for w in members if self.available[w]]
+        )
+        workers = self.config.workers
+        loop = DealingLoop(WorkerTransport(self.members, lambda: generation), workers.stall_s, workers.timeout_s)
+        try:
+            loop.run(dealing, lambda: not loop.calls and dealer.idle(), self._ping_answers, generation=generation)
+        except RayTaskError as exc:
+            raise run_failed(exc, self.config.env.id) from None
+        scores, _, requests = dealing.take_scores()
+        self.requests += requests
+        self.worker_requests += requests
+        return in_order(offspring, {s.id: s for s in scores})
+
+    def _ping_answers(self) -> dict:
+        """The pings of restarting members, each with what to do with its answer (the loop's `extra`)."""
+        return {ref: self._answer_ping for ref in self.pings}
 
     def _dispatch_by_node(
         self, generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
@@ -373,12 +308,10 @@ class WorkerPool:
         group = group_of(self.group_size, lambda o: o.id)
         dealer = NodeDealer(deque(offspring), chunk_size, depth, ident=lambda o: o.id, group=group)
         self.in_flight = depth
-        calls: dict = {}  # ref of a take -> group
-        results: dict[int, Score] = {}
         grouping = Grouping()
         setting, per_relay = self.config.workers.dispatch, self.config.workers.dispatchers_per_relay
 
-        def deal() -> None:
+        def targets() -> dict:
             if grouping.membership != self.membership:  # made once, and again only when a member comes or goes
                 groups = self._node_groups(members)
                 relays = grouping.relays
@@ -389,39 +322,50 @@ class WorkerPool:
                 elif relays is not None:  # a dispatcher keeps its relay for the whole dealing
                     relays = keep_relays(relays, groups)
                 grouping.membership, grouping.groups, grouping.relays = self.membership, groups, relays
-            groups, relays = grouping.groups, grouping.relays
-            targets = groups
-            if relays is not None:
-                targets = {r: [w for k in keys for w in groups[k]] for r, keys in relays.items()}
-            for b in dealer.deal(targets):
-                request = NodeBatch(
-                    generation,
-                    search_ref,
-                    b.offspring,
-                    policy_state_ref,
-                    training,
-                    behaviour,
-                    b.chunk_size,
-                    b.more,
-                    in_flight=b.in_flight,
-                    group_size=self.group_size,
-                )
-                if relays is None:
-                    dispatcher, joined, gone = self._regroup(b.group, b.members)
-                    request = replace(request, joined=joined, left=gone)
-                    calls[dispatcher.take.remote(request)] = b.group
-                else:
-                    keys = relays[b.group]
-                    children = tuple(RelayChild(k, tuple(groups[k]), *self._regroup(k, groups[k])) for k in keys)
-                    relay = self.relays.get(b.group) or self._new_relay(b.group)
-                    calls[relay.take.remote(RelayBatch(request, children, self.deals))] = b.group
-                self.requests += 1
+            if grouping.relays is None:
+                return grouping.groups
+            return {r: [w for k in keys for w in grouping.groups[k]] for r, keys in grouping.relays.items()}
 
-        def gone(key: tuple, why: str) -> None:
+        def request(b):
+            self.requests += 1
+            batch = NodeBatch(
+                generation,
+                search_ref,
+                b.offspring,
+                policy_state_ref,
+                training,
+                behaviour,
+                b.chunk_size,
+                b.more,
+                in_flight=b.in_flight,
+                group_size=self.group_size,
+            )
+            if grouping.relays is None:
+                _, joined, gone = self._regroup(b.group, b.members)
+                return replace(batch, joined=joined, left=gone)
+            groups = grouping.groups
+            keys = grouping.relays[b.group]
+            children = tuple(RelayChild(k, tuple(groups[k]), *self._regroup(k, groups[k])) for k in keys)
+            if b.group not in self.relays:
+                self._new_relay(b.group)
+            return RelayBatch(batch, children, self.deals)
+
+        def report(key, r: NodeReport) -> None:
+            self.pace.saw(len(r.scores), r.play_s, r.round_trip_s)
+            self.worker_requests += r.requests
+            for k in r.dead:  # a relay's dispatcher that died: its workers are in `lost`
+                self._drop_dispatcher(k)
+            for w, why in r.lost:
+                for held in self.node_members.values():
+                    held.discard(w)
+                if self.available[w]:
+                    self.lost(w)
+                    self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
+
+        def gone(key: tuple, why: str, restarted: bool) -> None:
             """The dispatcher or relay of `key` died or went silent: its unscored offspring are
             handed out again; a dispatcher's workers restart (its node may be gone with it)."""
             back = dealer.lose(key)
-            live.forget(key)
             if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
                 ray.kill(self.relays.pop(key))
                 for k in grouping.relays.pop(key, ()):
@@ -446,58 +390,20 @@ class WorkerPool:
                 f"its {len(back)} offspring are handed out again, its workers restart"
             )
 
-        live, starved = Liveness(self.config.workers.stall_s), Starved(self.config.workers.stall_s)
-        deal()
-        while calls or dealer.pending:
-            waiting = list(calls) + list(self.pings) + list(live.beats)
-            ready = ray.wait(waiting, num_returns=1, timeout=TICK_S)[0] if waiting else pause(TICK_S)
-            for ref in ready:
-                if ref in self.pings:
-                    self._answer_ping(ref)
-                    continue
-                if ref in live.beats:
-                    live.heard(ref, clock(), ray.get)
-                    continue
-                if ref not in calls:  # its dispatcher was found silent meanwhile
-                    continue
-                key = calls.pop(ref)
-                try:
-                    report = ray.get(ref)
-                except (RayActorError, ActorUnschedulableError) as exc:  # the node (or the dispatcher) is gone
-                    gone(key, f"died ({type(exc).__name__})")
-                    continue
-                except RayTaskError as exc:
-                    raise run_failed(exc, self.config.env.id) from None
-                live.seen(key, clock())
-                for s in report.scores:
-                    results[s.id] = s
-                dealer.answered(key, (s.id for s in report.scores), report.returned)
-                self.pace.saw(len(report.scores), report.play_s, report.round_trip_s)
-                self.worker_requests += report.requests
-                for k in report.dead:  # a relay's dispatcher that died: its workers are in `lost`
-                    self._drop_dispatcher(k)
-                for w, why in report.lost:
-                    for held in self.node_members.values():
-                        held.discard(w)
-                    if self.available[w]:
-                        self.lost(w)
-                        self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
-            now = clock()
-            busy = {k for k in calls.values() if k in self.relays or k in self.dispatchers}
-            ask = lambda k: (self.relays.get(k) or self.dispatchers[k]).heartbeat.remote()  # noqa: E731
-            for key in live.watch(busy, now, ask):
-                quiet = live.quiet_s(key, now)
-                for ref in [r for r, k in calls.items() if k == key]:
-                    del calls[ref]
-                gone(key, f"answered no heartbeat for {quiet:.0f} s (stopped, or stuck where it cannot answer)")
-            deal()
-            stuck = starved.check(not calls and bool(dealer.pending), now)
-            if stuck is not None:
-                where = "node dispatchers " + ", ".join(f"{k[0][:12]}/{k[1]}" for k in grouping.groups) or "no node"
-                raise GenerationStalled(
-                    stalled_line(generation, where, list(dealer.pending), stuck, self.config.workers.stall_s)
-                )
-        return [results[o.id] for o in offspring]  # offspring order, whatever the arrival order
+        dealing = BatchDealing(dealer, targets, request, report, gone)
+        handle = lambda key: self.relays.get(key) or self.dispatchers.get(key)  # noqa: E731
+        loop = DealingLoop(GroupTransport(handle), self.config.workers.stall_s)
+        try:
+            loop.run(
+                dealing,
+                lambda: not loop.calls and not dealer.pending,
+                self._ping_answers,
+                generation=generation,
+                where="the node dispatchers",
+            )
+        except RayTaskError as exc:
+            raise run_failed(exc, self.config.env.id) from None
+        return in_order(offspring, dealing.scores)
 
     def _node_groups(self, members: Sequence[int]) -> dict[tuple, list[int]]:
         """The available `members` in node groups (`dispatch_groups`), each member kept in the
