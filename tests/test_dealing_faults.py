@@ -9,7 +9,7 @@ import pytest
 
 from es_ray.config import load_config
 from es_ray.play.protocol import Offspring
-from es_ray.runtime import node_dispatch, pool, transport
+from es_ray.runtime import node_dispatch, node_groups, pool, transport
 from es_ray.runtime.dealing_loop import GenerationStalled
 from es_ray.runtime.node_dispatch import NodeDispatcher, Relay
 from tests.sim_ray import ActorFactory, SimRay, SimWorker
@@ -24,8 +24,9 @@ def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations,
     monkeypatch.setattr(transport, "ray", sim)
     for module in (pool, transport):
         monkeypatch.setattr(module, "clock", lambda: sim.now)
-    monkeypatch.setattr(pool, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
-    monkeypatch.setattr(pool, "RelayActor", ActorFactory(sim, Relay))
+    monkeypatch.setattr(node_groups, "ray", sim)
+    monkeypatch.setattr(node_groups, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
+    monkeypatch.setattr(node_groups, "RelayActor", ActorFactory(sim, Relay))
     made: list[SimWorker] = []
 
     class Workers:
@@ -127,7 +128,7 @@ def test_a_long_episode_that_answers_its_heartbeats_is_never_cut(monkeypatch, di
 def test_a_stopped_dispatcher_is_found_and_its_offspring_dealt_again(monkeypatch, dispatch):
     sim, p, made, lines = sim_pool(monkeypatch, 48, 24, dispatch, np.full(96, 1.0), "workers.stall_s=10")
     generation(p, 96)  # the dispatchers are made
-    dispatcher = next(d for d in pool.NodeDispatcherActor.made if 5 in d.obj.members)
+    dispatcher = next(d for d in node_groups.NodeDispatcherActor.made if 5 in d.obj.members)
     sim.at(sim.now + 0.5, "stop", dispatcher)
     generation(p, 96, 1)
     assert [line for line in lines if "no heartbeat" in line and "dispatcher" in line or "relay" in line]

@@ -209,7 +209,7 @@ def _store_bytes_used(at_most: int, wait_s: float = 10.0) -> int:
 def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_stops_the_run(no_ray, tmp_path):
     import ray
 
-    from es_ray.runtime.pool import ReplicaDiverged
+    from es_ray.runtime.node_groups import ReplicaDiverged
     from es_ray.runtime.training import Training
 
     dim = 2_000_000  # 8 MB of θ: far above every other object of the run

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from es_ray.errors import RunError
-from es_ray.play.protocol import NodeReport, Offspring, Score, TaskResult
+from es_ray.play.protocol import EpisodeError, NodeReport, Offspring, Score, TaskResult
 from es_ray.runtime.dealing import Dealer, NodeDealer
 from es_ray.runtime.liveness import TICK_S, Liveness, Starved
 
@@ -77,6 +77,18 @@ class Dealing(Protocol):
     def lost(self, member: Hashable, why: str, calls: list[Call], restarted: bool) -> None: ...
     def starving(self) -> bool: ...  # work to give and nobody to give it to
     def missing(self) -> list[Offspring]: ...  # what is not scored yet
+
+
+class RunFailed(RunError):
+    """The job cannot go on (an environment kept raising); the message says why."""
+
+
+def run_failed(exc, env_id: str) -> RunFailed:
+    """A member's own failure (a Ray task error: an environment that kept raising) as the run's."""
+    cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+    if isinstance(cause, EpisodeError):
+        return RunFailed(str(cause.args[0]) if cause.args else str(cause))
+    return RunFailed(f"env {env_id}: worker raised {type(cause).__name__}: {cause}")
 
 
 def stalled_line(generation: int, where: str, missing: Sequence, stuck_s: float, stall_s: float) -> str:

@@ -3,49 +3,43 @@
 Each member is an `es_ray.runtime.worker.Worker` (one environment, one network, the noise table). The
 pool starts them in the background (`start`, which a caller can poll to say what it waits for),
 hands out chunks of offspring to whichever member is free first (`dispatch`, driving the one
-dealer of es_ray.runtime.dealing: episode lengths vary 100×, so a static split would wait on the
-slowest; by default the chunks shrink towards the end of a generation, and a member holds a
-second chunk only where a round trip costs more than a twentieth of a chunk's play), hands out
-again a chunk whose member died or ran past `workers.timeout_s`,
-and lets a member that Ray restarted rejoin once it answers a ping. Scores come back in
-offspring order, whatever the arrival order.
+dealing loop of es_ray.runtime.dealing_loop with the dealer of es_ray.runtime.dealing: episode
+lengths vary 100×, so a static split would wait on the slowest; by default the chunks shrink
+towards the end of a generation, and a member holds a second chunk only where a round trip costs
+more than a twentieth of a chunk's play), or through node dispatchers (es_ray.runtime.node_groups);
+hands out again a chunk whose member died, went silent (workers.stall_s) or ran past
+`workers.timeout_s`, and lets a member that Ray restarted rejoin once it answers a ping. Scores
+come back in offspring order, whatever the arrival order.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import ray
-from ray.exceptions import ActorUnschedulableError, GetTimeoutError, ObjectLostError, RayActorError, RayTaskError
+from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
 from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.play.kinds import kind_of
 from es_ray.play.numerics import mismatch_line
 from es_ray.play.protocol import (
-    EpisodeError,
-    NodeBatch,
-    NodeReport,
     Offspring,
-    RelayBatch,
-    RelayChild,
     Score,
     Task,
     WorkerInfo,
 )
 from es_ray.runtime import resources
-from es_ray.runtime.dealing import Dealer, NodeDealer, Pace, dispatch_groups, group_of, keep_relays, relay_groups
-from es_ray.runtime.dealing_loop import BatchDealing, ChunkDealing, DealingLoop, in_order
+from es_ray.runtime.dealing import Dealer, Pace, group_of
+from es_ray.runtime.dealing_loop import ChunkDealing, DealingLoop, in_order, run_failed
 from es_ray.runtime.liveness import TICK_S, Liveness
 from es_ray.runtime.liveness import now as clock
-from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
-from es_ray.runtime.transport import GroupTransport, WorkerTransport
+from es_ray.runtime.node_groups import NodeGroups
+from es_ray.runtime.transport import WorkerTransport
 from es_ray.runtime.worker import NotAttached, Worker
 
 PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
-RELAY_FROM = 48  # and through relays from this many node dispatchers (es_ray.bench.model's predictions)
 
 
 def dispatch_mode(setting: str, members: int, theta: str = "driver") -> str:
@@ -58,10 +52,6 @@ def dispatch_mode(setting: str, members: int, theta: str = "driver") -> str:
     if setting == "auto":
         return "per_node" if members >= PER_NODE_FROM or theta == "node" else "direct"
     return setting
-
-
-class ReplicaDiverged(RunError):
-    """A node's copy of θ (`workers.theta: node`) is not the driver's to the bit."""
 
 
 class NumericsDiffer(RunError):
@@ -78,17 +68,6 @@ NUMERICS_FIX = (
 def numerics_line(infos: Sequence[WorkerInfo], names: Sequence[str]) -> str | None:
     """One line naming the nodes whose workers' numeric fingerprints differ, or None."""
     return mismatch_line([(i.node_id, name, i.numerics) for i, name in zip(infos, names, strict=True)])
-
-
-class RunFailed(RunError):
-    """The job cannot go on (an environment kept raising); the message says why."""
-
-
-def run_failed(exc: RayTaskError, env_id: str) -> RunFailed:
-    cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
-    if isinstance(cause, EpisodeError):
-        return RunFailed(str(cause.args[0]) if cause.args else str(cause))
-    return RunFailed(f"env {env_id}: worker raised {type(cause).__name__}: {cause}")
 
 
 @dataclass(frozen=True)
@@ -152,16 +131,6 @@ def answering(spare) -> list:
     return up
 
 
-@dataclass
-class Grouping:
-    """A node dealing's groups (`dispatch_groups`) and, when relayed, their relays
-    (`relay_groups`), and the pool's membership count they were made for."""
-
-    membership: int | None = None
-    groups: dict = field(default_factory=dict)  # (node id, group) -> members
-    relays: dict | None = None  # relay key -> its groups' keys
-
-
 class WorkerPool:
     def __init__(
         self,
@@ -201,19 +170,12 @@ class WorkerPool:
         self.group_size = config.workers.lockstep if kind_of(config).whole_lockstep_groups else 1
         self.pings: dict = {}  # ping ref -> member index
         self.refs, self.starting, self.infos = None, [], []
-        self.dispatchers: dict[tuple, object] = {}  # (node id, group) -> its NodeDispatcher (per_node)
-        self.relays: dict[tuple, object] = {}  # ("relay", node id, group) -> its Relay (relayed)
         self.deals = 0  # calls of `dispatch`, so that a relay tells one dealing from the next
-        self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
-        self.group_of: dict[int, tuple] = {}  # member -> its (node id, group) when last grouped: groups are stable
         self.requests = self.worker_requests = 0  # Ray calls the driver / anyone made to play offspring
         self.pace = Pace()  # what an offspring plays and a round trip costs, for how many chunks a member holds
         self.in_flight = 1  # chunks a member held at once in the last dealing
-        # workers.theta: node: the dispatchers hold θ; `replica_state` (from the caller, `hold_theta`)
-        # puts the driver's for a new one, `held` has each dispatcher's last answer (a NodeHeld ref)
-        self.theta = theta
-        self.replica_state: Callable[[], object] | None = None
-        self.held: dict[tuple, object] = {}
+        self.theta = theta  # workers.theta: node: the node dispatchers hold θ (es_ray.runtime.node_groups)
+        self.nodes = NodeGroups(self)  # its node dispatchers and relays, for per_node and relayed dealing
         if refs is not None:
             self.attach(refs)
 
@@ -259,7 +221,7 @@ class WorkerPool:
         `behaviour`. Dealt by the driver itself, or through node dispatchers (`dispatch_mode`)."""
         self.deals += 1
         if self.infos and dispatch_mode(self.config.workers.dispatch, len(members), self.theta) != "direct":
-            return self._dispatch_by_node(
+            return self.nodes.dispatch(
                 generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
             )
         group = group_of(self.group_size, lambda o: o.id)
@@ -296,212 +258,18 @@ class WorkerPool:
         """The pings of restarting members, each with what to do with its answer (the loop's `extra`)."""
         return {ref: self._answer_ping for ref in self.pings}
 
-    def _dispatch_by_node(
-        self, generation, search_ref, offspring, members, chunk_size, policy_state_ref, training, behaviour
-    ) -> list[Score]:
-        """`dispatch` through node dispatchers, one for each group of at most
-        WORKERS_PER_DISPATCHER available members on a node (`dispatch_groups`): each group gets
-        batches (dealing.batch_size) and answers with their scores; a group whose dispatcher dies
-        (with its node) has its unscored offspring handed out again to the others."""
-        members = list(members)
-        depth = self.pace.in_flight(chunk_size or 1)
-        group = group_of(self.group_size, lambda o: o.id)
-        dealer = NodeDealer(deque(offspring), chunk_size, depth, ident=lambda o: o.id, group=group)
-        self.in_flight = depth
-        grouping = Grouping()
-        setting, per_relay = self.config.workers.dispatch, self.config.workers.dispatchers_per_relay
-
-        def targets() -> dict:
-            if grouping.membership != self.membership:  # made once, and again only when a member comes or goes
-                groups = self._node_groups(members)
-                relays = grouping.relays
-                if relays is None and (setting == "relayed" or (setting == "auto" and len(groups) >= RELAY_FROM)):
-                    relays = relay_groups(groups, per_relay)
-                    for key in [k for k in self.relays if k not in relays]:  # the last dealing's, unused now
-                        ray.kill(self.relays.pop(key))
-                elif relays is not None:  # a dispatcher keeps its relay for the whole dealing
-                    relays = keep_relays(relays, groups)
-                grouping.membership, grouping.groups, grouping.relays = self.membership, groups, relays
-            if grouping.relays is None:
-                return grouping.groups
-            return {r: [w for k in keys for w in grouping.groups[k]] for r, keys in grouping.relays.items()}
-
-        def request(b):
-            self.requests += 1
-            batch = NodeBatch(
-                generation,
-                search_ref,
-                b.offspring,
-                policy_state_ref,
-                training,
-                behaviour,
-                b.chunk_size,
-                b.more,
-                in_flight=b.in_flight,
-                group_size=self.group_size,
-            )
-            if grouping.relays is None:
-                _, joined, gone = self._regroup(b.group, b.members)
-                return replace(batch, joined=joined, left=gone)
-            groups = grouping.groups
-            keys = grouping.relays[b.group]
-            children = tuple(RelayChild(k, tuple(groups[k]), *self._regroup(k, groups[k])) for k in keys)
-            if b.group not in self.relays:
-                self._new_relay(b.group)
-            return RelayBatch(batch, children, self.deals)
-
-        def report(key, r: NodeReport) -> None:
-            self.pace.saw(len(r.scores), r.play_s, r.round_trip_s)
-            self.worker_requests += r.requests
-            for k in r.dead:  # a relay's dispatcher that died: its workers are in `lost`
-                self._drop_dispatcher(k)
-            for w, why in r.lost:
-                for held in self.node_members.values():
-                    held.discard(w)
-                if self.available[w]:
-                    self.lost(w)
-                    self.say(f"{self.names[w]} {why}; its offspring are handed out again, the worker restarts")
-
-        def gone(key: tuple, why: str, restarted: bool) -> None:
-            """The dispatcher or relay of `key` died or went silent: its unscored offspring are
-            handed out again; a dispatcher's workers restart (its node may be gone with it)."""
-            back = dealer.lose(key)
-            if key in self.relays:  # its dispatchers' open calls answer no one now: they are made again
-                ray.kill(self.relays.pop(key))
-                for k in grouping.relays.pop(key, ()):
-                    if k in self.dispatchers:
-                        ray.kill(self.dispatchers[k])
-                    # the relay's own node may be gone with it, and the workers of its
-                    # dispatcher there: they restart (a live one is attached again)
-                    self._drop_dispatcher(k, lose_members=k[0] == key[1])
-                # its other groups go under another relay (keep_relays), never again
-                # under one placed on a node that may be gone
-                grouping.membership = None
-                self.say(
-                    f"the relay on node {key[1][:12]} {why} in generation {generation}; "
-                    f"its {len(back)} offspring are handed out again"
-                )
-                return
-            if key in self.dispatchers:
-                ray.kill(self.dispatchers[key])
-            self._drop_dispatcher(key, lose_members=True)
-            self.say(
-                f"the dispatcher of node {key[0][:12]} {why} in generation {generation}; "
-                f"its {len(back)} offspring are handed out again, its workers restart"
-            )
-
-        dealing = BatchDealing(dealer, targets, request, report, gone)
-        handle = lambda key: self.relays.get(key) or self.dispatchers.get(key)  # noqa: E731
-        loop = DealingLoop(GroupTransport(handle), self.config.workers.stall_s)
-        try:
-            loop.run(
-                dealing,
-                lambda: not loop.calls and not dealer.pending,
-                self._ping_answers,
-                generation=generation,
-                where="the node dispatchers",
-            )
-        except RayTaskError as exc:
-            raise run_failed(exc, self.config.env.id) from None
-        return in_order(offspring, dealing.scores)
-
-    def _node_groups(self, members: Sequence[int]) -> dict[tuple, list[int]]:
-        """The available `members` in node groups (`dispatch_groups`), each member kept in the
-        group it had, so that one lost or back moves no other between its node's dispatchers."""
-        available = [(w, self.infos[w].node_id) for w in members if self.available[w]]
-        groups = dispatch_groups(available, self.group_of)
-        self.group_of.update((w, key) for key, ws in groups.items() for w in ws)
-        return groups
-
-    def _regroup(self, key: tuple[str, int], group: Sequence[int]) -> tuple:
-        """The dispatcher of group `key` (made if none), and the members that joined it and left
-        it since it was last told: it holds `group` from now on."""
-        dispatcher = self.dispatchers.get(key) or self._new_dispatcher(key)
-        have = self.node_members[key]
-        joined = tuple((w, self.members[w]) for w in group if w not in have)
-        gone = tuple(sorted(have - set(group)))
-        self.node_members[key] = set(group)
-        return dispatcher, joined, gone
-
-    def _drop_dispatcher(self, key: tuple, lose_members: bool = False) -> None:
-        """Forget the dispatcher of `key` (it died); with `lose_members`, its workers restart."""
-        self.dispatchers.pop(key, None)
-        self.held.pop(key, None)
-        for w in sorted(self.node_members.pop(key, set())):
-            if lose_members and self.available[w]:
-                self.lost(w)
-
-    def _new_relay(self, key: tuple):
-        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
-        on_node = NodeAffinitySchedulingStrategy(key[1], soft=False)  # its first dispatcher's node
-        self.relays[key] = RelayActor.options(scheduling_strategy=on_node).remote(self.config.workers.stall_s)
-        return self.relays[key]
-
-    def _new_dispatcher(self, key: tuple[str, int]):
-        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
-        # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
-        on_node = NodeAffinitySchedulingStrategy(key[0], soft=False)
-        workers = self.config.workers
-        dispatcher = NodeDispatcherActor.options(scheduling_strategy=on_node).remote(workers.timeout_s, workers.stall_s)
-        self.dispatchers[key] = dispatcher
-        self.node_members[key] = set()
-        if self.theta == "node":  # before its first batch: an actor runs one caller's calls in order
-            self.held[key] = dispatcher.hold.remote(self.config, self.replica_state(), self.refs)
-        return dispatcher
-
-    # ------------------------------------------------ workers.theta: node (the dispatchers hold θ)
+    # ------------------------------------------------ workers.theta: node (es_ray.runtime.node_groups)
     def hold_theta(self, replica_state: Callable[[], object]) -> None:
-        """θ lives on the nodes: `replica_state()` gives the ref of the driver's ReplicaState at
-        its current generation, for each dispatcher made from now on."""
-        self.replica_state = replica_state
+        self.nodes.hold_theta(replica_state)
 
     def advance_theta(self, plan) -> None:
-        """Every dispatcher applies the driver's StepPlan (put once), while the driver applies it
-        too; `sync_theta` collects their answers."""
-        plan_ref = ray.put(plan)
-        for key, dispatcher in self.dispatchers.items():
-            self.held[key] = dispatcher.advance.remote(plan_ref)
+        self.nodes.advance_theta(plan)
 
     def sync_theta(self, generation: int, checksum: int, members: Sequence[int]) -> None:
-        """Before a generation's dealing: a dispatcher for every node group of `members`, each at
-        θ_generation with the driver's `checksum`; else ReplicaDiverged. A dispatcher that died
-        meanwhile goes (with its node, its workers are brought back elsewhere)."""
-        if not self.infos:
-            return
-        for key in self._node_groups(members):
-            if key not in self.dispatchers:
-                self._new_dispatcher(key)
-        for key in list(self.held):
-            try:
-                held = ray.get(self.held[key], timeout=self.config.workers.stall_s)
-            except (RayActorError, ActorUnschedulableError, GetTimeoutError) as exc:
-                if isinstance(exc, GetTimeoutError):  # alive but silent (stopped): it goes as a dead one would
-                    ray.kill(self.dispatchers[key])
-                    self.say(f"the dispatcher of node {key[0][:12]} did not answer for workers.stall_s; restarted")
-                self.held.pop(key)
-                self.dispatchers.pop(key, None)
-                for w in sorted(self.node_members.pop(key, set())):
-                    if self.available[w]:
-                        self.lost(w)
-                continue
-            if held.generation != generation or held.checksum != checksum:
-                raise ReplicaDiverged(
-                    f"the dispatcher of node {key[0][:12]} holds θ_{held.generation} with checksum "
-                    f"{held.checksum:#x}, the driver θ_{generation} with {checksum:#x}: the node computes "
-                    "the update differently: give every node the same numeric settings (cluster/README.md, "
-                    "'The same numbers on every node') or set workers.theta: driver"
-                )
+        self.nodes.sync_theta(generation, checksum, members)
 
     def theta_ref(self, w: int):
-        """The ref of θ_t as held on member `w`'s node (another node's if none holds it there):
-        for the evaluation worker, with `workers.theta: node`, after `sync_theta`."""
-        node = self.infos[w].node_id if self.infos else None
-        keys = sorted(self.held, key=lambda k: k[0] != node)
-        if not keys:
-            raise RuntimeError("no node dispatcher holds θ: sync_theta first")
-        return ray.get(self.held[keys[0]]).search[0]
+        return self.nodes.theta_ref(w)
 
     def take_requests(self) -> tuple[int, int]:
         """(the driver's requests, every request to a worker) since the last call."""
@@ -586,17 +354,12 @@ class WorkerPool:
     def kill(self) -> None:
         for m in self.members:
             ray.kill(m)
-        self._end_dispatchers()
-
-    def _end_dispatchers(self) -> None:
-        for d in [*self.dispatchers.values(), *self.relays.values()]:
-            ray.kill(d)
-        self.dispatchers, self.node_members, self.held, self.relays = {}, {}, {}, {}
+        self.nodes.end()
 
     def release(self) -> list:
         """End the run keeping the members for another (es_ray.runtime.kept): (cpus, Worker)
         of each that is up and idle; one that is restarting or was lost ends."""
-        self._end_dispatchers()
+        self.nodes.end()
         kept = []
         for w, (member, cpus) in enumerate(zip(self.members, self.cpus, strict=True)):
             if self.available[w] and not self.starting:
