@@ -33,6 +33,7 @@ noise table is small (its size does not change the dispatch). Reads no torch.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import math
@@ -167,10 +168,14 @@ def node_of_pid(pid: int, cluster) -> str | None:
 FAULT_DELAY_S = 0.3  # into a generation, when a fault strikes
 
 
+FAULT_STALL_S = 5.0  # workers.stall_s of a run with faults
+
+
 def inject_faults(generation: int, info: dict, cluster, done: list[str]) -> None:
     """In a thread, FAULT_DELAY_S into `generation`: in generation 2 kill a tenth of the
-    workers (SIGKILL, every tenth), in generation 4 remove one node that does not hold the
-    driver; `done` gets what was done."""
+    workers (SIGKILL, every tenth), in generation 3 stop one (SIGSTOP: alive to Ray, silent:
+    its dealer restarts it after workers.stall_s), in generation 4 remove one node that does
+    not hold the driver; `done` gets what was done."""
     import signal
     import threading
 
@@ -181,6 +186,11 @@ def inject_faults(generation: int, info: dict, cluster, done: list[str]) -> None
             for pid in pids:
                 os.kill(pid, signal.SIGKILL)
             done.append(f"generation 2: killed {len(pids)} of {len(info['workers'])} workers")
+        elif generation == 3:
+            pid = info["workers"][-1]["pid"]
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGSTOP)
+                done.append(f"generation 3: stopped worker pid {pid} (SIGSTOP)")
         elif generation == 4:
             driver_node = node_of_pid(info["driver_pid"], cluster)
             doomed = next(n for n in cluster.worker_nodes if n.node_id != driver_node)
@@ -188,7 +198,7 @@ def inject_faults(generation: int, info: dict, cluster, done: list[str]) -> None
             cluster.remove_node(doomed)
             done.append(f"generation 4: removed a node holding {held} workers")
 
-    if generation in (2, 4):
+    if generation in (2, 3, 4):
         threading.Thread(target=strike, daemon=True).start()
 
 
@@ -204,6 +214,7 @@ def measure(
     faults: bool = False,
     timeline: bool = False,
     per_relay: int = 16,
+    theta: str = "driver",
 ) -> dict:
     """One run of `lam` sleeping candidates a generation on `workers` workers, dealt by
     `dispatch` (workers.dispatch; `per_relay`: workers.dispatchers_per_relay); its figures.
@@ -235,6 +246,8 @@ def measure(
         "workers.num": workers,
         "workers.dispatch": dispatch,
         **({"workers.dispatchers_per_relay": per_relay} if dispatch in ("relayed", "auto") else {}),
+        "workers.theta": theta,
+        **({"workers.stall_s": FAULT_STALL_S} if faults else {}),  # the stopped worker is found in seconds
         "eval.episodes": 0,
         "noise.size": 1_000_000,
         "checkpoint.every": None,
@@ -417,6 +430,7 @@ def main(argv=None) -> int:
         action="store_true",
         help="record every episode's start and end, and say per generation where the time went",
     )
+    p.add_argument("--theta", default="driver", choices=["driver", "node"], help="workers.theta of each run")
     p.add_argument("--json", help="write every figure here")
     args = p.parse_args(argv)
     scaled = {"time_scale": args.time_scale} if args.time_scale != 1 else {}
@@ -431,7 +445,18 @@ def main(argv=None) -> int:
         def run(w: int, lam: int, dispatch: str, tag: str, generations: int, faults=False, timeline=False) -> dict:
             out = Path(tmp) / f"w{w}-{dispatch}{tag}"
             return measure(
-                w, lam, generations, args.per_node, spec, args.dim, out, dispatch, faults, timeline, args.per_relay
+                w,
+                lam,
+                generations,
+                args.per_node,
+                spec,
+                args.dim,
+                out,
+                dispatch,
+                faults,
+                timeline,
+                args.per_relay,
+                args.theta,
             )
 
         for w in args.workers:
@@ -475,10 +500,12 @@ def main(argv=None) -> int:
                     clean = r if gens == args.generations else run(w, lam, dispatch, "-c", gens)
                     f["theta_equals_fault_free"] = f["theta_sha256"] == clean["theta_sha256"]
                     f["every_generation_in_full"] = all(n == lam for n in f["episodes_per_generation"])
+                    f["stopped_worker_found"] = any("no heartbeat" in e for e in f["events"])
                     walls = ", ".join(f"{g['wall_s']:.2f}" for g in f["generations"])
                     print(
                         f"  faults: {'; '.join(f['faults'])}; "
                         f"every generation in full: {f['every_generation_in_full']}; "
+                        f"stopped worker found: {f['stopped_worker_found']}; "
                         f"θ equals the fault-free run's: {f['theta_equals_fault_free']}; walls {walls} s",
                         flush=True,
                     )

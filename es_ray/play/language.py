@@ -31,7 +31,7 @@ from es_ray.config import Config
 from es_ray.optimizers.lowrank import LowRankNoise, noise_of_config, noise_of_run
 from es_ray.optimizers.search import IsotropicSearch
 from es_ray.play.pages import write_candidate
-from es_ray.play.protocol import Offspring, Score
+from es_ray.play.protocol import Offspring, Score, lockstep_group
 from es_ray.play.timings import Timings
 from es_ray.registry import TASKS
 
@@ -136,5 +136,5 @@ def lockstep_groups(offspring, k: int) -> list[list[Offspring]]:
     """`offspring` in groups of the same id // k, in order: the batches of lockstep play."""
     groups: dict[int, list[Offspring]] = {}
     for o in offspring:
-        groups.setdefault(o.id // k, []).append(o)
+        groups.setdefault(lockstep_group(o.id, k), []).append(o)
     return list(groups.values())

@@ -26,6 +26,13 @@ class Offspring:
     env_seed: int
 
 
+def lockstep_group(offspring_id: int, k: int) -> int:
+    """The lockstep batch an offspring plays in: ids K·g … K·g + K − 1 are batch g. The dealer
+    never splits one (es_ray.runtime.dealing.group_of), a language model plays one as one
+    batched `generate` (es_ray.play.language)."""
+    return offspring_id // k
+
+
 @dataclass(frozen=True)
 class Task:
     generation: int

@@ -34,6 +34,8 @@ from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+from es_ray.play.protocol import lockstep_group
+
 IN_FLIGHT_PER_WORKER = 2  # the most chunks a member holds at once (when `Pace` says a second pays)
 PREFETCH_BELOW = 20  # a second chunk in flight while a chunk plays in under this many round trips
 WORKERS_PER_DISPATCHER = 16  # a node dispatcher's workers at most (more on a node: more dispatchers)
@@ -79,7 +81,7 @@ def cut(items: Sequence, sizes: Iterable[int], group: Callable | None = None) ->
 def group_of(group_size: int, ident: Callable = lambda item: item) -> Callable | None:
     """An item's lockstep group, id // `group_size`, where groups are dealt whole (a language
     model's lockstep batches: es_ray.play.language); None where any split will do."""
-    return None if group_size <= 1 else (lambda item: ident(item) // group_size)
+    return None if group_size <= 1 else (lambda item: lockstep_group(ident(item), group_size))
 
 
 def batch_size(
