@@ -145,3 +145,24 @@ def test_a_generation_nobody_can_finish_ends_in_one_line(monkeypatch, dispatch):
         sim.at(0.5, "kill", w)
     with pytest.raises(GenerationStalled, match=r"generation 0 cannot finish: 8 offspring \(0, 1, .*since"):
         generation(p, 8)
+
+
+def test_one_script_of_faults_gives_the_same_results_through_every_way_of_dealing(monkeypatch):
+    """The same generation and the same faults (two workers killed, one stopped, all rejoining)
+    dealt directly, per node and through relays: the same scores, in offspring order, and the
+    same workers lost; only who played what differs."""
+    outcomes = {}
+    for dispatch in ("direct", "per_node", "relayed"):
+        durations = np.random.default_rng(5).lognormal(-1, 1, 192)
+        sim, p, made, lines = sim_pool(monkeypatch, 48, 24, dispatch, durations, "workers.stall_s=5")
+        sim.at(0.4, "kill", made[3])
+        sim.at(0.6, "kill", made[30])
+        sim.at(0.8, "stop", made[17])
+        first = generation(p, 192)
+        sim.now += 5.0
+        second = generation(p, 192, 1)
+        lost = sorted({w for w in range(48) for line in lines if line.startswith(f"worker {w} ")})
+        outcomes[dispatch] = ([(s.id, s.ret) for s in first + second], lost)
+        monkeypatch.undo()
+    assert outcomes["direct"] == outcomes["per_node"] == outcomes["relayed"]
+    assert outcomes["direct"][1] == [3, 17, 30]
