@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from es_ray.bench.model import Costs, simulate_detail, steady_in_flight
+from es_ray.bench.simulation import Costs, simulate_detail, steady_in_flight
 from es_ray.play.protocol import NodeBatch, Offspring, Score, TaskResult
 from es_ray.runtime import node_dispatch, pool, transport
 from es_ray.runtime.dealing import IN_FLIGHT_PER_WORKER, PREFETCH_BELOW, Pace, in_flight

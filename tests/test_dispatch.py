@@ -15,8 +15,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from es_ray.bench.model import IDLE_PROCESS_CPU, Costs, fit, harness_slowdown, simulate, simulate_detail
+from es_ray.bench.fitting import IDLE_PROCESS_CPU, fit, harness_slowdown
 from es_ray.bench.scale import node_of_pid, socket_bytes
+from es_ray.bench.simulation import Costs, simulate, simulate_detail
 from es_ray.bench.sleeping import oracle_bound
 from es_ray.config import load_config
 from es_ray.runtime.dealing import (

@@ -12,7 +12,8 @@ import statistics
 
 import numpy as np
 
-from es_ray.bench.model import DATA, Costs, simulate
+from es_ray.bench.model import DATA
+from es_ray.bench.simulation import Costs, simulate
 from es_ray.bench.sleeping import episode_duration, oracle_bound
 
 RECORDED = ("pong_late_scripted", "pong_early", "qbert_early", "halfcheetah_early")

@@ -225,7 +225,7 @@ def measure(
     from ray.cluster_utils import Cluster
 
     from es_ray.api import train
-    from es_ray.bench.model import Costs, simulate, simulate_detail
+    from es_ray.bench.simulation import Costs, simulate, simulate_detail
     from es_ray.runtime.pool import dispatch_mode
 
     nodes = math.ceil(workers / per_node)
