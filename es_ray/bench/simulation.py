@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from es_ray.play.protocol import TaskResult
 from es_ray.runtime.dealing import Dealer, NodeDealer, dispatch_groups, in_flight
+from es_ray.runtime.dealing_loop import ChunkDealing, DealingLoop
 
 DISPATCHERS_PER_RELAY = 16  # workers.dispatchers_per_relay's default
 
@@ -212,34 +215,70 @@ def simulate_detail(
     )
 
 
+class _Answer:
+    """An answer on its way to the model's driver: when it arrives, in which order it was sent."""
+
+    def __init__(self, arrive: float, seq: int, value):
+        self.arrive, self.seq, self.value = arrive, seq, value
+
+
+class _ModelDriver:
+    """The model's driver as the transport of the one dealing loop (es_ray.runtime.dealing_loop):
+    each request it sends costs it `send_s` of serial CPU, each answer `receive_s`; a chunk
+    reaches its worker a latency later, its answer comes back a latency after its play. Its
+    clock is when the driver is free."""
+
+    def __init__(self, g: _Generation):
+        self.g, self.clock = g, 0.0
+
+    def send(self, member, chunk) -> _Answer:
+        g = self.g
+        self.clock = g.cpu(self.clock, g.c.send_s)
+        g.driver_busy_s += g.c.send_s
+        g.driver_requests += 1
+        g.worker_requests += 1
+        g.sent.append((member, chunk))
+        arrive = g.play(member, chunk, self.clock + g.latency()) + g.latency()
+        return _Answer(arrive, next(g.seq), TaskResult(0, member, (), 0.0))
+
+    def heartbeat(self, member) -> _Answer:  # answered at once, at no cost
+        return _Answer(self.clock, next(self.g.seq), self.clock)
+
+    def wait(self, refs: list, timeout: float) -> list:
+        """The next answer to arrive, the clock at it (the model never waits on nothing)."""
+        first = min(refs, key=lambda r: (r.arrive, r.seq))
+        self.clock = max(self.clock, first.arrive)
+        return [first]
+
+    def get(self, ref: _Answer):
+        if isinstance(ref.value, TaskResult):
+            self.clock = self.g.cpu(self.clock, self.g.c.receive_s)
+            self.g.driver_busy_s += self.g.c.receive_s
+        return ref.value
+
+    def restart(self, member) -> None:  # no faults in the model
+        raise AssertionError("the model's workers never stall")
+
+    def now(self) -> float:
+        return self.clock
+
+
 def _direct(g: _Generation) -> float:
-    c, workers = g.c, len(g.worker_free)
-    dealer = Dealer(range(workers), g.in_flight)
+    """The driver deals every chunk itself (`workers.dispatch: direct`), through the one dealing
+    loop, as the pool does; the generation ends with its last answer taken in."""
+    dealer = Dealer(range(len(g.worker_free)), g.in_flight)
     dealer.add(list(range(len(g.d))), g.chunk_size)
-    driver = 0.0  # when the driver is free
+    driver = _ModelDriver(g)
+    dealing = ChunkDealing(dealer, lambda chunk: chunk, lambda *lost: None, chunk_of=lambda chunk: chunk)
 
-    def send(now: float) -> float:
-        t = max(now, driver)
-        for s in dealer.deal():
-            t = g.cpu(t, c.send_s)
-            g.driver_busy_s += c.send_s
-            g.driver_requests += 1
-            g.worker_requests += 1
-            g.sent.append((s.member, s.chunk))
-            g.at(g.play(s.member, s.chunk, t + g.latency()) + g.latency(), s.member, s.chunk)
-        return t
+    def answered(call, answer, now: float) -> None:
+        g.answered.append((call.member, call.work))
+        dealer.done(call.member, call.work)
 
-    driver = send(0.0)
-    end = 0.0
-    while g.events:
-        t, _, w, chunk = heapq.heappop(g.events)
-        g.answered.append((w, chunk))
-        driver = g.cpu(max(t, driver), c.receive_s)
-        g.driver_busy_s += c.receive_s
-        dealer.done(w, chunk)
-        end = driver
-        driver = send(driver)
-    return end
+    dealing.answered = answered
+    loop = DealingLoop(driver, stall_s=math.inf)
+    loop.run(dealing, lambda: not loop.calls and dealer.idle())
+    return driver.clock
 
 
 def _per_node(g: _Generation) -> float:

@@ -201,6 +201,7 @@ class ChunkDealing:
     task: Callable[[tuple], Any]
     on_lost: Callable[[Hashable, str, bool], None]
     saw: Callable[[int, float, float | None], None] = lambda n, play, wait: None  # es_ray.runtime.dealing.Pace
+    chunk_of: Callable[[Any], tuple] = lambda task: task.offspring  # the chunk a sent task carries
     joining: Callable[[], Iterable[Hashable]] = tuple  # members (back) to deal to from now on
     scores: list[Score] = field(default_factory=list)  # answered since `take_scores`
     play_s: float = 0.0  # the workers' time on those
@@ -215,14 +216,14 @@ class ChunkDealing:
 
     def answered(self, call: Call, answer: TaskResult, now: float) -> None:
         # a member that moved to another group meanwhile: its scores count all the same
-        self.dealer.done(call.member, call.work.offspring)
+        self.dealer.done(call.member, self.chunk_of(call.work))
         self.scores.extend(answer.scores)
         self.play_s += answer.play_s
         self.saw(len(answer.scores), answer.play_s, now - call.sent - answer.play_s if call.idle else None)
 
     def lost(self, member: Hashable, why: str, calls: list[Call], restarted: bool) -> None:
         self.dealer.leave(member)
-        self.dealer.requeue([c.work.offspring for c in calls])
+        self.dealer.requeue([self.chunk_of(c.work) for c in calls])
         self.on_lost(member, why, restarted)
 
     def starving(self) -> bool:
