@@ -436,3 +436,72 @@ def test_jittered_latencies_reorder_who_gets_the_next_chunk_and_are_seeded():
     assert len(walls) > 1
     again = simulate_detail(d, 8, 8, "direct", 1, c, np.random.default_rng(3)).wall_s
     assert again == simulate_detail(d, 8, 8, "direct", 1, c, np.random.default_rng(3)).wall_s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta,dispatch", [("driver", "per_node"), ("node", "relayed")])
+def test_nodes_of_24_workers_lose_a_tenth_and_a_stopped_one_and_keep_theta(no_ray, tmp_path, theta, dispatch):
+    """Two nodes of 24 workers, so two node dispatchers a node (the hang's setting): a tenth of
+    the workers SIGKILLed in generation 1 (regrouping as they rejoin), one SIGSTOP'd in
+    generation 2 (found by its dealer after workers.stall_s, restarted); every generation is
+    scored in full and θ equals the run on one worker."""
+    import os
+    import signal
+
+    from ray.cluster_utils import Cluster
+
+    sets = {
+        "seed": 5,
+        "objective.function": "es_ray.bench.sleeping:sleep_episode",
+        "objective.dim": 20,
+        "objective.kwargs": {"median": 0.1, "sigma": 0.3},
+        "optimizer.name": "canonical",
+        "optimizer.lam": 96,
+        "optimizer.mu": 24,
+        "optimizer.sigma": 0.1,
+        "workers.num": 48,
+        "workers.dispatch": dispatch,
+        **({"workers.dispatchers_per_relay": 2} if dispatch == "relayed" else {}),
+        "workers.theta": theta,
+        "workers.stall_s": 5.0,
+        "eval.episodes": 0,
+        "noise.size": 100_000,
+        "checkpoint.every": None,
+        "stop.generations": 5,
+        "stop.eval_return": None,
+    }
+    alone = {k: v for k, v in sets.items() if k != "workers.dispatchers_per_relay"}
+    clean = _run({**alone, "workers.dispatch": "direct", "workers.num": 1, "workers.theta": "driver"}, tmp_path / "c")
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    for _ in range(2):
+        cluster.add_node(num_cpus=24)
+    cluster.wait_for_nodes()
+    out, events, faults = tmp_path / "faulty", [], []
+
+    def inject(row):
+        info = json.loads((out / "run.json").read_text())
+        gen = row["generation"] + 1
+        events.extend(row.get("events", ()))
+
+        def later():
+            time.sleep(0.15)
+            if gen == 1:
+                for w in info["workers"][1::10]:
+                    os.kill(w["pid"], signal.SIGKILL)
+                faults.append("kill")
+            elif gen == 2:
+                os.kill(info["workers"][20]["pid"], signal.SIGSTOP)
+                faults.append("stop")
+
+        if gen in (1, 2):
+            threading.Thread(target=later, daemon=True).start()
+
+    try:
+        run = _run(sets, out, cluster.address, callbacks=[inject])
+    finally:
+        cluster.shutdown()
+    assert faults == ["kill", "stop"]
+    assert all(r["episodes"] == 96 for r in run.metrics) and len(run.metrics) == 5
+    assert sum("died" in e for e in events) >= 5, events
+    assert any("no heartbeat" in e for e in events), events
+    assert_same_theta(run, clean)
