@@ -166,3 +166,15 @@ def test_one_script_of_faults_gives_the_same_results_through_every_way_of_dealin
         monkeypatch.undo()
     assert outcomes["direct"] == outcomes["per_node"] == outcomes["relayed"]
     assert outcomes["direct"][1] == [3, 17, 30]
+
+
+@pytest.mark.parametrize("dispatch", ["direct", "per_node", "relayed"])
+def test_a_chunk_past_workers_timeout_s_is_dealt_again_however_alive_its_worker(monkeypatch, dispatch):
+    """workers.timeout_s caps a chunk: worker 9 answers its heartbeats but plays 50 times too
+    slowly; past 3 s it is restarted and its chunk played by another, on a node of 24."""
+    sim, p, made, lines = sim_pool(
+        monkeypatch, 48, 24, dispatch, np.full(96, 0.5), "workers.timeout_s=3", slow={9: 50.0}
+    )
+    generation(p, 96)
+    assert [line for line in lines if line.startswith("worker 9 exceeded workers.timeout_s = 3 s")], lines
+    assert sim.now < 10.0
