@@ -230,7 +230,11 @@ class Relay:
             dead.append(key)
 
         dealing = BatchDealing(self.dealer, lambda: {k: self.members[k] for k in self.handles}, request, report, gone)
-        self.loop.run(dealing, lambda: bool(lost) or not self.handles or self.dealer.should_answer(self.handles))
+        self.loop.run(
+            dealing,
+            lambda: bool(lost) or not self.handles or self.dealer.should_answer(self.handles),
+            watched=lambda key: key in self.handles,  # one regrouped elsewhere is the driver's to watch
+        )
         returned = ()
         if not self.handles:  # no dispatcher left to deal to: the driver deals them elsewhere
             returned = tuple(self.dealer.pending)

@@ -163,6 +163,7 @@ class NodeGroups:
                 dealing,
                 lambda: not loop.calls and not dealer.pending,
                 self.pool._ping_answers,
+                watched=lambda key: handle(key) is not None,
                 generation=generation,
                 where="the node dispatchers",
             )
