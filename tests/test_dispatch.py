@@ -484,17 +484,16 @@ def test_nodes_of_24_workers_lose_a_tenth_and_a_stopped_one_and_keep_theta(no_ra
         events.extend(row.get("events", ()))
 
         def later():
-            time.sleep(0.15)
-            if gen == 1:
-                for w in info["workers"][1::10]:
-                    os.kill(w["pid"], signal.SIGKILL)
-                faults.append("kill")
-            elif gen == 2:
-                os.kill(info["workers"][20]["pid"], signal.SIGSTOP)
-                faults.append("stop")
+            time.sleep(0.15)  # into the generation
+            for w in info["workers"][1::10]:
+                os.kill(w["pid"], signal.SIGKILL)
+            faults.append("kill")
 
-        if gen in (1, 2):
+        if gen == 1:
             threading.Thread(target=later, daemon=True).start()
+        elif gen == 2:  # before it starts: it holds work as soon as the generation is dealt
+            os.kill(info["workers"][20]["pid"], signal.SIGSTOP)
+            faults.append("stop")
 
     try:
         run = _run(sets, out, cluster.address, callbacks=[inject])

@@ -13,17 +13,20 @@ the driver's step plan each generation, checked against the driver's checksum.
 
 from __future__ import annotations
 
+import contextlib
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import ray
-from ray.exceptions import ActorUnschedulableError, GetTimeoutError, RayActorError, RayTaskError
+from ray.exceptions import ActorUnschedulableError, RayActorError, RayTaskError
 
 from es_ray.errors import RunError
 from es_ray.play.protocol import NodeBatch, NodeReport, RelayBatch, RelayChild, Score
 from es_ray.runtime.dealing import NodeDealer, dispatch_groups, group_of, keep_relays, relay_groups
 from es_ray.runtime.dealing_loop import BatchDealing, DealingLoop, in_order, run_failed
+from es_ray.runtime.liveness import TICK_S, Liveness
+from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
 from es_ray.runtime.transport import GroupTransport
 
@@ -204,7 +207,7 @@ class NodeGroups:
         self.relays[key] = RelayActor.options(scheduling_strategy=on_node).remote(self.pool.config.workers.stall_s)
         return self.relays[key]
 
-    def _new_dispatcher(self, key: tuple[str, int]):
+    def _new_dispatcher(self, key: tuple[str, int], dealing: bool = True):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         # hard affinity: with soft, Ray places it elsewhere whenever the node has no CPU free (measured)
@@ -215,6 +218,9 @@ class NodeGroups:
         self.node_members[key] = set()
         if self.pool.theta == "node":  # before its first batch: an actor runs one caller's calls in order
             self.held[key] = dispatcher.hold.remote(self.pool.config, self.replica_state(), self.pool.refs)
+            if dealing:  # a relay's batch would not wait for the driver's `hold`: it is done first
+                with contextlib.suppress(RayActorError, ActorUnschedulableError):
+                    self._held(key)  # one that died meanwhile fails its first batch: the loop deals it again
         return dispatcher
 
     # ------------------------------------------------ workers.theta: node (the dispatchers hold θ)
@@ -238,14 +244,11 @@ class NodeGroups:
             return
         for key in self._node_groups(members):
             if key not in self.dispatchers:
-                self._new_dispatcher(key)
+                self._new_dispatcher(key, dealing=False)  # their holds are awaited together below
         for key in list(self.held):
             try:
-                held = ray.get(self.held[key], timeout=self.pool.config.workers.stall_s)
-            except (RayActorError, ActorUnschedulableError, GetTimeoutError) as exc:
-                if isinstance(exc, GetTimeoutError):  # alive but silent (stopped): it goes as a dead one would
-                    ray.kill(self.dispatchers[key])
-                    self.pool.say(f"the dispatcher of node {key[0][:12]} did not answer for workers.stall_s; restarted")
+                held = self._held(key)
+            except (RayActorError, ActorUnschedulableError):
                 self.held.pop(key)
                 self.dispatchers.pop(key, None)
                 for w in sorted(self.node_members.pop(key, set())):
@@ -259,6 +262,23 @@ class NodeGroups:
                     "the update differently: give every node the same numeric settings (cluster/README.md, "
                     "'The same numbers on every node') or set workers.theta: driver"
                 )
+
+    def _held(self, key: tuple):
+        """Dispatcher `key`'s answer to its last `hold` or `advance` (a NodeHeld), waited for as
+        long as it answers heartbeats (making a large θ takes a while); one silent for
+        workers.stall_s is killed, and raises as a dead one does."""
+        ref, dispatcher = self.held[key], self.dispatchers[key]
+        live = Liveness(self.pool.config.workers.stall_s)
+        while ref not in (ready := ray.wait([ref, *live.beats], num_returns=1, timeout=TICK_S)[0]):
+            for beat in ready:
+                live.heard(beat, clock(), ray.get)
+            if live.watch({key}, clock(), lambda k: dispatcher.heartbeat.remote()):
+                ray.kill(dispatcher)
+                self.pool.say(
+                    f"the dispatcher of node {key[0][:12]} answered no heartbeat for workers.stall_s; made anew"
+                )
+                raise RayActorError()
+        return ray.get(ref)
 
     def theta_ref(self, w: int):
         """The ref of θ_t as held on member `w`'s node (another node's if none holds it there):
