@@ -469,6 +469,7 @@ def test_nodes_of_24_workers_lose_a_tenth_and_a_stopped_one_and_keep_theta(no_ra
         "checkpoint.every": None,
         "stop.generations": 5,
         "stop.eval_return": None,
+        "stop.time_s": None,  # configs/cartpole.yaml's 60 s would stop a loaded machine's run sooner
     }
     alone = {k: v for k, v in sets.items() if k != "workers.dispatchers_per_relay"}
     clean = _run({**alone, "workers.dispatch": "direct", "workers.num": 1, "workers.theta": "driver"}, tmp_path / "c")

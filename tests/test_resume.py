@@ -230,7 +230,7 @@ def test_a_signal_that_ray_wraps_while_it_deserialises_is_still_an_interrupt(
 
 
 def test_a_run_stopped_while_it_started_resumes_from_generation_0(tmp_path):
-    """Its directory holds config.yaml (run_training writes it first, before Ray starts) and maybe rows, no
+    """Its directory holds config.yaml (run_training writes it first, before any actor starts) and maybe rows, no
     checkpoint: `--resume` begins again from generation 0, its rows so far dropped; a directory
     that holds only a config is still a fresh `--out`."""
     from es_ray.api import check_out_dir, prepare_run
@@ -238,7 +238,7 @@ def test_a_run_stopped_while_it_started_resumes_from_generation_0(tmp_path):
 
     fresh = prepare_run(overrides=["stop.generations=2"], out=tmp_path / "run", echo=quiet)
     assert not fresh.from_checkpoint
-    RunDir(tmp_path / "run").write_config(fresh.config)  # as run_training does first, before Ray starts
+    RunDir(tmp_path / "run").write_config(fresh.config)  # as run_training does first, before any actor starts
     check_out_dir(tmp_path / "run")  # only its config: not refused
     RunDir(tmp_path / "run").append_metrics({"generation": 0})
     lines = []

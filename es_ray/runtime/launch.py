@@ -101,15 +101,15 @@ def run_training(
         cpus = resources.local_cpus()
         members = Members.training(config, resources.num_workers(config, cpus))
         members.check(False, fixes=resources.run_fixes(config, cpus), echo=echo, have=cpus)
-    if not resume:  # resumable from now on, before Ray starts: its config first, whole or not at all
-        RunDir(out).write_config(config)
-        if storage is not None:
-            storage.upload(Path(out) / "config.yaml", "config.yaml")
     # made while Ray starts (es_ray.runtime.noise_table); counter noise has none
     noise_table = None if in_trial or config.noise.source == "counter" else NoiseTableMaker(config)
     # a trial runs in Tune's Ray, which has the sweep's runtime_env already
     with resources.ray_session(address, None if in_trial else config.ray.runtime_env) as ray_connection:
         launched["ray"] = time.time()
+        if not resume:  # resumable from now on, before any actor starts: its config first, whole or not at all
+            RunDir(out).write_config(config)
+            if storage is not None:
+                storage.upload(Path(out) / "config.yaml", "config.yaml")
         if handle_signals:
             catch_signals()
         actors = actors if actors is not None and not ray_connection.connected else None  # a Ray of the caller's
