@@ -22,8 +22,7 @@ def sim_pool(monkeypatch, workers: int, per_node: int, dispatch: str, durations,
     monkeypatch.setattr(pool, "ray", sim)
     monkeypatch.setattr(node_dispatch, "ray", sim)
     monkeypatch.setattr(transport, "ray", sim)
-    for module in (pool, transport):
-        monkeypatch.setattr(module, "clock", lambda: sim.now)
+    monkeypatch.setattr(transport, "clock", lambda: sim.now)
     monkeypatch.setattr(node_groups, "ray", sim)
     monkeypatch.setattr(node_groups, "NodeDispatcherActor", ActorFactory(sim, NodeDispatcher))
     monkeypatch.setattr(node_groups, "RelayActor", ActorFactory(sim, Relay))

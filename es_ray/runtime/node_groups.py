@@ -25,10 +25,8 @@ from es_ray.errors import RunError
 from es_ray.play.protocol import NodeBatch, NodeReport, RelayBatch, RelayChild, Score
 from es_ray.runtime.dealing import NodeDealer, dispatch_groups, group_of, keep_relays, relay_groups
 from es_ray.runtime.dealing_loop import BatchDealing, DealingLoop, in_order, run_failed
-from es_ray.runtime.liveness import TICK_S, Liveness
-from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.node_dispatch import NodeDispatcherActor, RelayActor
-from es_ray.runtime.transport import GroupTransport
+from es_ray.runtime.transport import GroupTransport, wait_alive
 
 RELAY_FROM = 48  # `workers.dispatch: auto` deals through relays from this many dispatchers (es_ray.bench.model)
 
@@ -268,16 +266,10 @@ class NodeGroups:
         long as it answers heartbeats (making a large θ takes a while); one silent for
         workers.stall_s is killed, and raises as a dead one does."""
         ref, dispatcher = self.held[key], self.dispatchers[key]
-        live = Liveness(self.pool.config.workers.stall_s)
-        while ref not in (ready := ray.wait([ref, *live.beats], num_returns=1, timeout=TICK_S)[0]):
-            for beat in ready:
-                live.heard(beat, clock(), ray.get)
-            if live.watch({key}, clock(), lambda k: dispatcher.heartbeat.remote()):
-                ray.kill(dispatcher)
-                self.pool.say(
-                    f"the dispatcher of node {key[0][:12]} answered no heartbeat for workers.stall_s; made anew"
-                )
-                raise RayActorError()
+        if wait_alive(ref, dispatcher.heartbeat.remote, self.pool.config.workers.stall_s) is not None:
+            ray.kill(dispatcher)
+            self.pool.say(f"the dispatcher of node {key[0][:12]} answered no heartbeat for workers.stall_s; made anew")
+            raise RayActorError()
         return ray.get(ref)
 
     def theta_ref(self, w: int):

@@ -33,10 +33,8 @@ from es_ray.play.protocol import (
 from es_ray.runtime import resources
 from es_ray.runtime.dealing import Dealer, Pace, group_of
 from es_ray.runtime.dealing_loop import ChunkDealing, DealingLoop, in_order, run_failed
-from es_ray.runtime.liveness import TICK_S, Liveness
-from es_ray.runtime.liveness import now as clock
 from es_ray.runtime.node_groups import NodeGroups
-from es_ray.runtime.transport import WorkerTransport
+from es_ray.runtime.transport import WorkerTransport, wait_alive
 from es_ray.runtime.worker import NotAttached, Worker
 
 PER_NODE_FROM = 32  # `workers.dispatch: auto` deals through node dispatchers from this many members
@@ -289,19 +287,13 @@ class WorkerPool:
         or ran past workers.timeout_s, which restarts it."""
         if ref is None:
             return None
-        timeout, live, t0 = self.config.workers.timeout_s, Liveness(self.config.workers.stall_s), clock()
-        while ref not in (ready := ray.wait([ref, *live.beats], num_returns=1, timeout=TICK_S)[0]):
-            for beat in ready:
-                live.heard(beat, clock(), ray.get)
-            now = clock()
-            if timeout and now - t0 > timeout:
-                self.restart(w)
-                self.say(f"{self.names[w]} exceeded workers.timeout_s; restarted, its result is dropped")
-                return None
-            if live.watch({w}, now, lambda w: self.members[w].heartbeat.remote()):
-                self.restart(w)
-                self.say(f"{self.names[w]} answered no heartbeat (workers.stall_s); restarted, its result is dropped")
-                return None
+        workers = self.config.workers
+        late = wait_alive(ref, self.members[w].heartbeat.remote, workers.stall_s, workers.timeout_s)
+        if late is not None:
+            self.restart(w)
+            why = "exceeded workers.timeout_s" if late == "timeout" else "answered no heartbeat (workers.stall_s)"
+            self.say(f"{self.names[w]} {why}; restarted, its result is dropped")
+            return None
         try:
             return ray.get(ref)
         except RayActorError:

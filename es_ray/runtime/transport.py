@@ -13,8 +13,8 @@ import ray
 from ray.exceptions import ActorUnschedulableError, RayActorError, RayTaskError
 
 from es_ray.runtime.dealing_loop import Lost
+from es_ray.runtime.liveness import TICK_S, Liveness, pause
 from es_ray.runtime.liveness import now as clock
-from es_ray.runtime.liveness import pause
 from es_ray.runtime.worker import NotAttached
 
 
@@ -26,6 +26,22 @@ def wait(refs: list, timeout: float) -> list:
     if ready and len(refs) > 1:
         ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
     return ready
+
+
+def wait_alive(ref, heartbeat: Callable[[], object], stall_s: float, timeout_s: float | None = None) -> str | None:
+    """Wait for the one call `ref` as long as its actor answers `heartbeat()` (a call on its own
+    thread): None once `ref` is ready, "silent" when a heartbeat went unanswered for `stall_s`,
+    "timeout" past `timeout_s`. Every wait wakes at TICK_S."""
+    live, t0 = Liveness(stall_s), clock()
+    while ref not in (ready := ray.wait([ref, *live.beats], num_returns=1, timeout=TICK_S)[0]):
+        for beat in ready:
+            live.heard(beat, clock(), ray.get)
+        now = clock()
+        if timeout_s and now - t0 > timeout_s:
+            return "timeout"
+        if live.watch({"it"}, now, lambda _: heartbeat()):
+            return "silent"
+    return None
 
 
 class WorkerTransport:
