@@ -84,7 +84,8 @@ def list_schedule_makespan(durations: Sequence[float], chunks: Sequence[int], wo
     long a generation takes when the chunks (sizes, in the order they are handed out) are dealt
     breadth first, each worker holding up to `in_flight` chunks, a freed place refilled at once,
     each worker playing its chunks one candidate after the other (with chunks of one and
-    `in_flight` = 1: greedy list scheduling in offspring order)."""
+    `in_flight` = 1: greedy list scheduling in offspring order). A worker takes a chunk behind
+    another only while more chunks than workers wait: the last wave goes to whoever is free."""
     starts = np.concatenate([[0], np.cumsum(chunks)])
     work = [float(np.sum(durations[starts[i] : starts[i + 1]])) for i in range(len(chunks))]
     queue = list(range(len(chunks)))
@@ -95,7 +96,7 @@ def list_schedule_makespan(durations: Sequence[float], chunks: Sequence[int], wo
     def fill(now: float) -> None:
         for depth in range(in_flight):
             for w in range(workers):
-                if queue and load[w] <= depth:
+                if queue and load[w] <= depth and (depth == 0 or len(queue) > workers):
                     c = queue.pop(0)
                     busy_until[w] = max(busy_until[w], now) + work[c]
                     load[w] += 1

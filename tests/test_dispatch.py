@@ -45,6 +45,16 @@ def test_batch_size_fills_a_node_first_then_shares_what_is_left():
     assert batch_size(3, 16, 64, held=40) == 1  # at least one
     dealer = Dealer([0, 1], in_flight=2)
     dealer.add([10, 11, 12, 13, 14], 1)
+    # a second chunk while more than one a member waits; the last wave (13, 14) to whoever is free
+    assert [(s.member, s.chunk, s.behind) for s in dealer.deal()] == [(0, (10,), 0), (1, (11,), 0), (0, (12,), 1)]
+    assert not dealer.hungry()  # two queued
+    dealer.done(0, (10,))
+    assert [(s.member, s.chunk) for s in dealer.deal()] == [] and not dealer.hungry()  # 0 holds 12
+    dealer.last = False  # more to come (a dispatcher's batch with others after it): prefetch all
+    assert [(s.member, s.chunk, s.behind) for s in dealer.deal()] == [(0, (13,), 1), (1, (14,), 1)]
+    dealer = Dealer([0, 1], in_flight=2)
+    dealer.last = False
+    dealer.add([10, 11, 12, 13, 14], 1)
     assert [(s.member, s.chunk, s.behind) for s in dealer.deal()] == [
         (0, (10,), 0),
         (1, (11,), 0),

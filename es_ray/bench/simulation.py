@@ -351,7 +351,7 @@ def _per_node(g: _Generation) -> float:
             more[x], open_call[x] = b.more, True
             t = g.cpu(max(t, free_at[x]), node_receive)
             if isinstance(x, int):
-                nodes[x].in_flight = b.in_flight
+                nodes[x].in_flight, nodes[x].last = b.in_flight, not b.more  # as NodeDispatcher.take
                 nodes[x].add(b.offspring, b.chunk_size)
                 free_at[x] = node_send_chunks(x, t)
             else:

@@ -20,7 +20,9 @@ loop (es_ray.runtime.pool, `workers.dispatch: direct`), each node dispatcher's a
   before anyone knows how long the first will play: with λ = 2W it deals the whole generation
   at the start and the generation lasts as long as its worst *pair* of episodes (late Pong:
   half the greedy rate). So a member holds a second chunk only where the round trip matters,
-  when a chunk plays in under PREFETCH_BELOW round trips (the pool measures both as it deals).
+  when a chunk plays in under PREFETCH_BELOW round trips (the pool measures both as it deals),
+  and only while more chunks are queued than there are members: the generation's last wave is
+  dealt greedily, one chunk to whoever is free, so that no chunk of it waits behind another.
 
 Which member plays an offspring never changes its score (a pure function of θ_t and its seed),
 and the scores are indexed by offspring, never by arrival: θ does not depend on any of this.
@@ -195,13 +197,17 @@ class Dealer:
     """Chunks of items to members, greedily: each member holds up to `in_flight` chunks, a
     member that answers takes the next chunk in order. Members are served in the order they
     joined (the pool's index order), breadth first: every free member gets a chunk before any
-    its second, so that as few chunks as members (lockstep's) still go one to each."""
+    its second, so that as few chunks as members (lockstep's) still go one to each. A second
+    chunk is dealt only while more chunks than members are queued, or while more is to come
+    (`last` False: a node dispatcher's batch with others after it): the generation's last wave
+    goes greedily."""
 
     def __init__(self, members: Iterable[Hashable] = (), in_flight: int = 1, group: Callable | None = None):
         self.in_flight = in_flight
         self.group = group  # `group_of`: chunks are cut on group boundaries
         self.queue: deque[tuple] = deque()
         self.held: dict[Hashable, list[tuple]] = {m: [] for m in members}  # each member's chunks, oldest first
+        self.last = True  # what is queued ends the generation
 
     def add(self, items: Sequence, chunk_size: int | None) -> None:
         """Deal `items` after what is queued, cut by `chunk_sizes` over the present members."""
@@ -235,7 +241,13 @@ class Dealer:
         sends = []
         for depth in range(self.in_flight):
             for member, held in self.held.items():
-                if self.queue and len(held) <= depth:
+                # behind another chunk only what is not the last wave (committed before the
+                # first one's length is known, a last-wave chunk would end the generation late)
+                if (
+                    self.queue
+                    and len(held) <= depth
+                    and (depth == 0 or not self.last or len(self.queue) > len(self.held))
+                ):
                     chunk = self.queue.popleft()
                     sends.append(Send(member, chunk, len(held)))
                     held.append(chunk)

@@ -103,7 +103,7 @@ class NodeDispatcher:
                 at = None if self.replica is None else self.replica.generation
                 raise RuntimeError(f"a batch of generation {search.generation} for a node dispatcher at θ_{at}")
             search = self.search_ref
-        self.dealer.in_flight = batch.in_flight
+        self.dealer.in_flight, self.dealer.last = batch.in_flight, not batch.more
         self.dealer.group = group_of(batch.group_size, lambda o: o.id)
         self.dealer.add(batch.offspring, batch.chunk_size)
 
