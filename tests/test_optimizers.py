@@ -36,9 +36,9 @@ def test_canonical_exact_update_by_hand():
     w1 = (np.log(2.5) - np.log(1)) / ((np.log(2.5) - np.log(1)) + (np.log(2.5) - np.log(2)))
     w2 = 1 - w1
     expected = theta0 + 0.5 * (w1 * np.array([0, 0, 2]) + w2 * np.array([0, 2, 0]))
-    step = opt.tell(offspring, scores)
+    step_norm = opt.tell(offspring, scores)  # θ is stepped in place, a block at a time: the norm comes back
     np.testing.assert_allclose(opt.theta, expected, rtol=1e-6)
-    np.testing.assert_allclose(step, expected - theta0, rtol=1e-6)
+    assert step_norm == pytest.approx(np.linalg.norm(expected - theta0), rel=1e-6)
 
 
 def test_canonical_nan_scores_rank_worst():

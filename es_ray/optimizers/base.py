@@ -208,8 +208,10 @@ class ESOptimizer:
         return sanitize(scores)
 
     def state_dict(self) -> dict:
-        """Everything `tell` changes, as numpy arrays and numbers (a checkpoint's optimizer.npz)."""
-        return {"theta": self.theta.copy(), "sigma": self.sigma}
+        """Everything `tell` changes, as numpy arrays and numbers (a checkpoint's optimizer.npz):
+        the strategy's own arrays, not copies (a θ-sized copy each is what a large model cannot
+        spare), so write or put them before the next `tell`."""
+        return {"theta": self.theta, "sigma": self.sigma}
 
     def load_state_dict(self, state: dict) -> None:
         """Back to a `state_dict` (a resume): the next `tell` is the one the saved run would have made."""

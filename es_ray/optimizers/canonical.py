@@ -14,6 +14,7 @@ negligibly at d = 1.7M, so it is off by default.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -71,7 +72,8 @@ class CanonicalES(ESOptimizer):
     def ask(self, rng: np.random.Generator) -> list[Perturbation]:
         return [Perturbation(int(i), +1) for i in self.noise.sample_indices(rng, self.lam)]
 
-    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> np.ndarray:
+    def tell(self, offspring: Sequence[Perturbation], scores: Sequence[float]) -> float:
+        """The update; returns the step's norm (see `apply`)."""
         return self.apply(self.plan(offspring, scores))
 
     def plan(self, offspring: Sequence[Perturbation], scores: Sequence[float], generation: int = 0) -> StepPlan:
@@ -82,25 +84,40 @@ class CanonicalES(ESOptimizer):
         coeffs = [w * offspring[k].sign for w, k in zip(self.weights, best_first, strict=True)]
         return make_plan(generation, indices, coeffs, self.lr * self.sigma)
 
-    def apply(self, plan: StepPlan) -> np.ndarray:
-        # Σ_j w_j ε_j over the top μ only: μ slices read, never λ (low-rank: from the factors)
-        z = self.noise.weighted_sum(plan.indices, plan.coeffs)
-        if self.csa:  # the path reads z before it becomes the step
-            self._adapt_sigma(z)
-        z *= np.float32(plan.scale)  # in place: one array of size d for the update, not two
-        self.theta += z
-        return z
+    def apply(self, plan: StepPlan) -> float:
+        """θ += lr·σ·Σ_j w_j ε_j over the top μ only (μ slices read, never λ; low-rank: from the
+        factors), a block at a time as the noise makes the sum (`accumulate`): no d-vector
+        besides θ (and the CSA path). Returns the step's norm ‖θ_{t+1} − θ_t‖."""
+        scale, squares = np.float32(plan.scale), {}
 
-    def _adapt_sigma(self, z: np.ndarray) -> None:
-        self.path *= np.float32(1 - self.c_sigma)
-        self.path += np.float32(self.path_scale) * z
-        norm = float(np.linalg.norm(self.path.astype(np.float64)))
-        self.sigma *= float(np.exp(self.c_sigma / self.d_sigma * (norm / self.chi_d - 1)))
+        def step(lo: int, hi: int, z: np.ndarray) -> None:
+            if self.csa:  # the path reads z before it becomes the step
+                path = self.path[lo:hi]
+                path *= np.float32(1 - self.c_sigma)
+                path += np.float32(self.path_scale) * z
+            z *= scale
+            self.theta[lo:hi] += z
+            squares[lo] = float(np.dot(z, z))
+
+        self.noise.accumulate(plan.indices, plan.coeffs, step)
+        if self.csa:
+            norm = path_norm(self.path)
+            self.sigma *= float(np.exp(self.c_sigma / self.d_sigma * (norm / self.chi_d - 1)))
+        return math.sqrt(sum(squares[lo] for lo in sorted(squares)))  # in block order, whatever the threads did
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "path": self.path.copy()}
+        return {**super().state_dict(), "path": self.path}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         if self.csa or np.any(state["path"]):  # without CSA the path stays zero: its pages are never touched
             self.path[:] = state["path"]
+
+
+def path_norm(path: np.ndarray, block: int = 1 << 18) -> float:
+    """‖path‖ in float64, a block at a time (a float64 copy of the whole path would be 2 θ's)."""
+    return math.sqrt(
+        sum(
+            float(np.dot(b, b)) for b in (path[lo : lo + block].astype(np.float64) for lo in range(0, path.size, block))
+        )
+    )

@@ -22,18 +22,22 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from es_ray.optimizers.noise import Perturbation, add_theta
+from es_ray.optimizers.noise import SUM_BLOCK, Perturbation, add_theta
 
 INDEX_RANGE = 1 << 63  # offspring indices are drawn from [0, INDEX_RANGE)
 
 
-def keyed_normal(seed: int, index: int, stream: int, out: np.ndarray) -> np.ndarray:
-    """Fill `out` (float32) with N(0, 1) draws of stream `stream` of the key (seed, index):
-    Philox-4×64 keyed by both, its counter starting at (0, stream, 0, 0)."""
+def keyed_generator(seed: int, index: int, stream: int) -> np.random.Generator:
+    """Stream `stream` of the key (seed, index): Philox-4×64 keyed by both, its counter starting
+    at (0, stream, 0, 0). Its draws made a block at a time are the same bits as made at once."""
     key = np.array([int(seed) % (1 << 64), int(index) % (1 << 64)], dtype=np.uint64)
     counter = np.array([0, stream, 0, 0], dtype=np.uint64)
-    rng = np.random.Generator(np.random.Philox(key=key, counter=counter))
-    return rng.standard_normal(out.size, dtype=np.float32, out=out)
+    return np.random.Generator(np.random.Philox(key=key, counter=counter))
+
+
+def keyed_normal(seed: int, index: int, stream: int, out: np.ndarray) -> np.ndarray:
+    """Fill `out` (float32) with N(0, 1) draws of stream `stream` of the key (seed, index)."""
+    return keyed_generator(seed, index, stream).standard_normal(out.size, dtype=np.float32, out=out)
 
 
 def counter_indices(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -86,6 +90,33 @@ class CounterNoise:
             add_theta(part, theta[a:b], a, read)
         return out
 
+    def accumulate(self, indices, coeffs, visit) -> None:
+        """`visit(lo, hi, z)` for blocks [lo, hi) covering [0, dim), z = Σ_k coeffs_k ·
+        ε(indices_k)[lo:hi] summed in the terms' order: the same bits as `weighted_sum`'s, with
+        two blocks of scratch a thread instead of a d-vector and a layer. Each term's layer is
+        drawn from its own generator a block at a time (the same draws as at once). The layers
+        are shared out over threads as in `weighted_sum`: `visit` is called from several
+        threads, on disjoint blocks."""
+        terms = [(int(i), np.float32(c)) for i, c in zip(indices, coeffs, strict=True)]
+
+        def run(share: list[int]) -> None:
+            widest = min(SUM_BLOCK, max((self.layers[k][1] - self.layers[k][0] for k in share), default=0))
+            z, scratch = np.empty(widest, dtype=np.float32), np.empty(widest, dtype=np.float32)
+            for k in share:
+                a, b = self.layers[k]
+                streams = [(keyed_generator(self.seed, i, k), c) for i, c in terms]
+                for lo in range(a, b, SUM_BLOCK):
+                    hi = min(lo + SUM_BLOCK, b)
+                    block, eps = z[: hi - lo], scratch[: hi - lo]
+                    block.fill(0)
+                    for stream, c in streams:
+                        stream.standard_normal(hi - lo, dtype=np.float32, out=eps)
+                        eps *= c
+                        block += eps
+                    visit(lo, hi, block)
+
+        self._over_threads(run)
+
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
         """Σ_k coeffs_k · ε(indices_k), layer by layer with one layer's scratch: one term after
         the other (batch_size None; the layers shared out over SUM_THREADS threads), or at most
@@ -113,16 +144,6 @@ class CounterNoise:
         for θ_{t+1}, so their cores are free. A layer is summed by one thread in the same order
         as by one thread alone: the same bits with any number of threads."""
         terms = [(int(i), np.float32(c)) for i, c in zip(indices, coeffs, strict=True)]
-        order = sorted(range(len(self.layers)), key=lambda k: self.layers[k][0] - self.layers[k][1])  # widest first
-        threads = min(sum_threads(), len(order))
-        if threads <= 1 or self.dim < SUM_THREADED_FROM:
-            shares = [order]
-        else:  # the widest layers first, each to the least loaded thread
-            shares, loads = [[] for _ in range(threads)], [0] * threads
-            for k in order:
-                t = loads.index(min(loads))
-                shares[t].append(k)
-                loads[t] += self.layers[k][1] - self.layers[k][0]
 
         def run(share: list[int]) -> None:
             widest = max((self.layers[k][1] - self.layers[k][0] for k in share), default=0)
@@ -133,6 +154,21 @@ class CounterNoise:
                 for i, c in terms:
                     part += c * self.layer(i, k, eps)
 
+        self._over_threads(run)
+
+    def _over_threads(self, run) -> None:
+        """`run(share)` for shares of the layers, one a thread (SUM_THREADS of them, the widest
+        layers first, each to the least loaded thread); one share where threads would not pay."""
+        order = sorted(range(len(self.layers)), key=lambda k: self.layers[k][0] - self.layers[k][1])  # widest first
+        threads = min(sum_threads(), len(order))
+        if threads <= 1 or self.dim < SUM_THREADED_FROM:
+            shares = [order]
+        else:  # the widest layers first, each to the least loaded thread
+            shares, loads = [[] for _ in range(threads)], [0] * threads
+            for k in order:
+                t = loads.index(min(loads))
+                shares[t].append(k)
+                loads[t] += self.layers[k][1] - self.layers[k][0]
         if len(shares) == 1:
             run(shares[0])
             return

@@ -122,21 +122,39 @@ class LowRankNoise(NoiseTable):
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
         """Σ_k coeffs_k · ε(indices_k) from the factors: per matrix one (rows × n·r)·(n·r × cols)
         product of the stacked, weighted A's and the stacked B's; `batch_size` is not needed."""
+        total = np.empty(self.dim, dtype=np.float32)
+        self._sum_blocks(indices, coeffs, lambda block: total[block.offset : block.offset + block.size])
+        return total
+
+    def accumulate(self, indices, coeffs, visit) -> None:
+        """`visit(lo, hi, z)` a parameter array at a time (see NoiseTable.accumulate): the same
+        bits as `weighted_sum`, with one array's scratch (the widest) instead of a d-vector."""
+        widest = max((b.size for b in self.layout.blocks), default=0)
+        scratch = np.empty(widest, dtype=np.float32)
+        self._sum_blocks(
+            indices,
+            coeffs,
+            lambda block: scratch[: block.size],
+            lambda block, z: visit(block.offset, block.offset + block.size, z),
+        )
+
+    def _sum_blocks(self, indices, coeffs, target_of, done=lambda block, z: None) -> None:
+        """Each parameter array's Σ_k coeffs_k · ε(indices_k) into `target_of(block)`, then `done(block, it)`."""
         layout = self.layout
         slices = np.stack([self.slice(int(i)) for i in indices])  # n × noise_dim, never n × d
         c = np.asarray(coeffs, dtype=np.float32)
-        total = np.empty(self.dim, dtype=np.float32)
         for i, block in enumerate(layout.blocks):
-            start, target = layout.noise_offsets[i], total[block.offset : block.offset + block.size]
+            start, target = layout.noise_offsets[i], target_of(block)
             if not block.is_matrix:
                 target[:] = c @ slices[:, start : start + block.rows]
+                done(block, target)
                 continue
             r, rows, cols = layout.rank, block.rows, block.cols
             a = slices[:, start : start + rows * r].reshape(-1, rows, r)  # n × rows × r
             b = slices[:, start + rows * r : start + r * (rows + cols)].reshape(-1, cols, r)
             weighted_a = (a * (c * layout.inv_sqrt_rank)[:, None, None]).transpose(1, 0, 2).reshape(rows, -1)
             np.matmul(weighted_a, b.transpose(0, 2, 1).reshape(-1, cols), out=target.reshape(rows, cols))
-        return total
+            done(block, target)
 
 
 class CounterLowRankNoise(LowRankNoise):

@@ -35,6 +35,7 @@ class Perturbation:
 
 
 THETA_BLOCK = 1 << 20  # entries of θ added at a time when the caller lets go of them as they are read
+SUM_BLOCK = 1 << 18  # entries of Σ c ε made at a time by `accumulate` (1 MiB of float32, twice)
 
 
 def add_theta(out: np.ndarray, theta: np.ndarray, offset: int, read=None, copy: bool = False) -> None:
@@ -88,6 +89,22 @@ class NoiseTable:
                 np.add(out[lo:hi], theta[lo:hi], out=out[lo:hi])
                 read(lo, hi)
         return out
+
+    def accumulate(self, indices, coeffs, visit) -> None:
+        """`visit(lo, hi, z)` for consecutive blocks [lo, hi) covering [0, dim), z = Σ_k coeffs_k ·
+        ε(indices_k)[lo:hi] summed one term after the other: the same bits as
+        `weighted_sum(indices, coeffs)[lo:hi]`, with two blocks of scratch instead of a d-vector,
+        so that a strategy steps θ a block at a time (`z` is scratch: the next block overwrites it)."""
+        terms = [(int(i), np.float32(c)) for i, c in zip(indices, coeffs, strict=True)]
+        z, scratch = np.empty(min(SUM_BLOCK, self.dim), np.float32), np.empty(min(SUM_BLOCK, self.dim), np.float32)
+        for lo in range(0, self.dim, SUM_BLOCK):
+            hi = min(lo + SUM_BLOCK, self.dim)
+            block, term = z[: hi - lo], scratch[: hi - lo]
+            block.fill(0)
+            for i, c in terms:
+                np.multiply(self.table[i + lo : i + hi], c, out=term)
+                block += term
+            visit(lo, hi, block)
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:
         """Σ_k coeffs_k · ε(indices_k): one slice after the other (batch_size None: Canonical

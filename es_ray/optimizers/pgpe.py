@@ -102,7 +102,7 @@ class PGPE(ESOptimizer):
 
     def state_dict(self) -> dict:
         rule = {f"step_{k}": v for k, v in self.step_rule.state_dict().items()}
-        return {**super().state_dict(), "scale": self.scale.copy(), **rule}
+        return {**super().state_dict(), "scale": self.scale, **rule}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)

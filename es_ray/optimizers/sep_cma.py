@@ -99,9 +99,9 @@ class SepCMAES(ESOptimizer):
     def state_dict(self) -> dict:
         return {
             **super().state_dict(),
-            "cov": self.cov.copy(),
-            "path_sigma": self.path_sigma.copy(),
-            "path_c": self.path_c.copy(),
+            "cov": self.cov,
+            "path_sigma": self.path_sigma,
+            "path_c": self.path_c,
             "generations": self.generations,
         }
 

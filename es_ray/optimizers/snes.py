@@ -89,7 +89,7 @@ class SNES(ESOptimizer):
         return step
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "scale": self.scale.copy()}
+        return {**super().state_dict(), "scale": self.scale}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)

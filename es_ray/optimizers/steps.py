@@ -60,7 +60,7 @@ class Adam:
         return (-self._a * m / (np.sqrt(v) + self.eps)).astype(np.float32)
 
     def state_dict(self) -> dict:
-        return {"m": self.m.copy(), "v": self.v.copy(), "t": self.t}
+        return {"m": self.m, "v": self.v, "t": self.t}
 
     def load_state_dict(self, state: dict) -> None:
         self.m[:] = state["m"]
@@ -92,7 +92,7 @@ class SGDMomentum:
         return (-self.lr * v).astype(np.float32)
 
     def state_dict(self) -> dict:
-        return {"v": self.v.copy()}
+        return {"v": self.v}
 
     def load_state_dict(self, state: dict) -> None:
         self.v[:] = state["v"]
@@ -130,7 +130,7 @@ class ClipUp:
         return self.v.copy()
 
     def state_dict(self) -> dict:
-        return {"v": self.v.copy()}
+        return {"v": self.v}
 
     def load_state_dict(self, state: dict) -> None:
         self.v[:] = state["v"]

@@ -356,7 +356,8 @@ class Training:
                 step = self.opt.apply(plan)
             else:
                 step = self.opt.tell(perturbations, returns, **told)
-            step_norm = float(np.linalg.norm(step))
+            # a strategy's step, or its norm where it stepped θ a block at a time (Canonical ES)
+            step_norm = float(step) if np.ndim(step) == 0 else float(np.linalg.norm(step))
         state = policy_state.advance(self.facts.statistic, self.policy_state, scores)
         if state is not self.policy_state:  # what the episodes accumulated, for the next generation
             self.policy_state, self.policy_state_ref = state, ray.put(state)
@@ -402,13 +403,14 @@ class Training:
         return [float(r) for r in returns.mean(axis=1)]
 
     def _snapshot(self, mark: str | None = None) -> ckpt.Checkpoint:
-        """The last finished generation, as a checkpoint holds it (call with the commit lock held)."""
+        """The last finished generation, as a checkpoint holds it (call with the commit lock held,
+        and write it before letting go: it holds the strategy's own arrays, not copies)."""
         return ckpt.Checkpoint(
             self.generation,
             self.frames,
             self.episodes,
             round(self.committed_elapsed, 3),
-            self.opt.theta.copy(),
+            self.opt.theta,
             self.opt.state_dict(),
             self.committed_rng_state,
             self.cfg,
