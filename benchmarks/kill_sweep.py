@@ -1,14 +1,17 @@
 """A kill-point sweep: runs killed at random moments and resumed end on the uninterrupted θ.
 
     python benchmarks/kill_sweep.py [--kills 50] [--signals INT KILL] [--where local s3]
-                                    [--generations 12] [--load 1] [--seed 0] [--out results.json]
+                                    [--generations 12] [--load 1] [--seed 0] [--window start]
+                                    [--out results.json]
 
 One uninterrupted CartPole run (stop.generations only: a wall-clock budget would stop a loaded
 machine sooner) gives the reference θ and its wall time T. Then, for each place (a local run
 directory, or an S3 prefix on moto_server started here on 127.0.0.1) and signal (SIGINT, or
 SIGKILL of the whole process group), `--kills` runs each get the signal at a moment drawn
 uniformly from [0, T] — during start-up, generations, checkpoint writes and uploads alike —
-while `--load` processes spin on the CPUs. Each killed run is then resumed with
+(`--window directory`: from [T_dir, T], T_dir when the reference run's config.yaml appeared,
+so that every kill can leave a directory to resume) while `--load` processes spin on the CPUs
+(the reference run's too). Each killed run is then resumed with
 `python -m es_ray.run --resume` from another working directory (the same staging root, as on
 the same machine) until it finishes, and its θ compared with the reference, bit for bit. A run
 killed before its directory exists has nothing to resume and is counted apart.
@@ -118,6 +121,27 @@ def exists(where: str, env: dict) -> bool:
     return Path(where).exists()
 
 
+def timed_reference(out: Path, env: dict, sets: list[str]) -> tuple[subprocess.CompletedProcess, float]:
+    """The uninterrupted run, and how many seconds after its start its config.yaml appeared
+    (from then on a kill leaves a run directory to resume)."""
+    t0 = time.time()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "es_ray.run", "--out", str(out), *sets],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    dir_s = None
+    while proc.poll() is None and time.time() - t0 < RUN_LIMIT_S:
+        if dir_s is None and (out / "config.yaml").exists():
+            dir_s = time.time() - t0
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=RUN_LIMIT_S)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, "", err), dir_s or 0.0
+
+
 def killed_run(where: str, sig: int, at_s: float, env: dict, sets: list[str], cwd: Path) -> str:
     """Start a run at `where`, send `sig` to its process group after `at_s`; how it ended."""
     proc = subprocess.Popen(
@@ -178,23 +202,34 @@ def main(argv=None) -> int:
     p.add_argument("--load", type=int, default=1, help="processes spinning on the CPUs meanwhile")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--budget-s", type=float, default=3 * 3600)
+    p.add_argument(
+        "--window",
+        choices=["start", "directory"],
+        default="start",
+        help="kill moments from the command's start (default), or from when the reference run's directory appeared",
+    )
     p.add_argument("--out", type=Path)
     args = p.parse_args(argv)
     rng = random.Random(args.seed)
     sets = [a for s in [*SETS, f"stop.generations={args.generations}"] for a in ("--set", s)]
     work = Path(tempfile.mkdtemp(prefix="kill_sweep-"))
     env = {**os.environ, "ES_RAY_STAGING": str(work / "staging"), "PYTHONPATH": str(ROOT)}
-    t0 = time.time()
-    ref = run(["--out", str(work / "reference"), *sets], env, ROOT)
-    wall = time.time() - t0
-    if ref.returncode != 0:
-        print(ref.stderr, file=sys.stderr)
-        return 1
-    reference = final_theta(str(work / "reference"), env)
-    print(f"reference θ {reference} in {wall:.1f} s ({args.generations} generations)", flush=True)
     load = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     outcomes = []
     try:
+        t0 = time.time()
+        ref, dir_s = timed_reference(work / "reference", env, sets)
+        wall = time.time() - t0
+        if ref.returncode != 0:
+            print(ref.stderr, file=sys.stderr)
+            return 1
+        reference = final_theta(str(work / "reference"), env)
+        first = dir_s if args.window == "directory" else 0.0
+        print(
+            f"reference θ {reference} in {wall:.1f} s ({args.generations} generations, loaded), its directory "
+            f"at {dir_s:.1f} s; kills drawn from [{first:.1f}, {wall:.1f}] s",
+            flush=True,
+        )
         with contextlib.ExitStack() as stack:
             bucket = stack.enter_context(moto_server(env)) if "s3" in args.where else None
             trials = [(w, s) for w in args.where for s in args.signals for _ in range(args.kills)]
@@ -205,7 +240,7 @@ def main(argv=None) -> int:
                     break
                 where = f"{bucket}/run{k}" if place == "s3" else str(work / f"run{k}")
                 sig = signal.SIGINT if name == "INT" else signal.SIGKILL
-                o = sweep_one(where, sig, rng.uniform(0, wall), env, sets, reference, work)
+                o = sweep_one(where, sig, rng.uniform(first, wall), env, sets, reference, work)
                 outcomes.append(o)
                 print(json.dumps(o), flush=True)
     finally:
@@ -216,9 +251,10 @@ def main(argv=None) -> int:
         key = f"{'s3' if o['where'].startswith('s3://') else 'local'} SIG{o['signal'][3:]}"
         summary.setdefault(key, {}).setdefault(o["result"], 0)
         summary[key][o["result"]] += 1
-    print(json.dumps({"reference": reference, "wall_s": round(wall, 1), "summary": summary}, indent=1))
+    head = {"reference": reference, "wall_s": round(wall, 1), "directory_s": round(dir_s, 1), "window": args.window}
+    print(json.dumps({**head, "summary": summary}, indent=1))
     if args.out:
-        args.out.write_text(json.dumps({"reference": reference, "outcomes": outcomes, "summary": summary}, indent=1))
+        args.out.write_text(json.dumps({**head, "outcomes": outcomes, "summary": summary}, indent=1))
     return 0 if all(o["result"] in ("equal", "no run directory yet") for o in outcomes) else 1
 
 

@@ -101,3 +101,34 @@ def test_canonical_steps_as_the_update_written_on_whole_arrays(kind, csa, small_
         assert norm == pytest.approx(float(np.linalg.norm(step.astype(np.float64))), rel=1e-5)
         assert opt.sigma == pytest.approx(sigma, rel=1e-12)
     assert path_norm(opt.path) == pytest.approx(float(np.linalg.norm(path.astype(np.float64))), rel=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["table", "counter", "lowrank"])
+@pytest.mark.parametrize("rule", ["adam", "sgd"])
+def test_openai_es_one_term_at_a_time_steps_as_on_whole_arrays(kind, rule, small_blocks):
+    """OpenAI ES with batch_size 1 (the Countdown config's) steps θ a block at a time: θ and the
+    rule's state to the bit against the whole-array rule (its sum made by `weighted_sum`)."""
+    from es_ray.optimizers.openai import OpenAIES
+
+    noise = noises()[kind]
+    theta0 = np.random.default_rng(4).standard_normal(DIM).astype(np.float32)
+    opt = OpenAIES(theta0.copy(), noise, lam=6, sigma=0.05, lr=0.01, step=rule, momentum=0.8, batch_size=1)
+    theta, m, v = theta0.copy(), np.zeros(DIM, np.float32), np.zeros(DIM, np.float32)
+    rng, scores = np.random.default_rng(5), np.random.default_rng(6)
+    for t in range(1, 4):
+        offspring = opt.ask(rng)
+        plan = opt.plan(offspring, scores.standard_normal(len(offspring)), t)
+        g = noise.weighted_sum(plan.indices, plan.coeffs, 1) / np.float32(plan.scale)
+        grad = -g + np.float32(0.005) * theta
+        if rule == "adam":
+            a = 0.01 * np.sqrt(1 - 0.999**t) / (1 - 0.9**t)
+            m = m * np.float32(0.9) + (1 - 0.9) * grad
+            v = v * np.float32(0.999) + (1 - 0.999) * (grad * grad)
+            change = (-a * m / (np.sqrt(v) + 1e-8)).astype(np.float32)
+        else:
+            v = v * np.float32(0.8) + (1 - 0.8) * grad
+            change = (-0.01 * v).astype(np.float32)
+        theta = theta + change
+        norm = opt.apply(plan)
+        assert np.array_equal(opt.theta.view(np.uint32), theta.view(np.uint32))
+        assert norm == pytest.approx(float(np.linalg.norm(change.astype(np.float64))), rel=1e-5)

@@ -1,7 +1,7 @@
 """`python -m es_ray.bench [--quick] [--json FILE] [--parts LETTERS]`: throughput, driver cost
 and memory, one module a part (plain_limit a, generations b, driver_cost c, memory d,
 atari_step e, references f, mujoco g, lockstep h, startup s, atari_reset r, dealing k,
-worker_memory m, language l; `__main__` runs them).
+node_memory m, language l; `__main__` runs them).
 
     s. the start: `python -m es_ray.run` with configs/default.yaml (CartPole, the 1 GB noise
        table) in a fresh process, 5 times — when each part of its start was ready, seconds
@@ -50,9 +50,11 @@ worker_memory m, language l; `__main__` runs them).
        node, beside two chunks in flight a worker (the dealing before greedy) and greedy list
        scheduling; medians of 9 draws.
 
-    m. a worker's memory: the peak PSS of each of 2 training workers over a short run of the
-       sphere with counter noise at d = 1,000 and d = 30M (114 MiB), θ on the driver and on the
-       node (es_ray.bench.worker_memory); what the large θ adds a worker, in θ's.
+    m. a node's memory (es_ray.bench.node_memory): the peak over a whole run (start-up,
+       generations, a checkpoint each) of every process's USS plus the object store's
+       resident bytes, the sphere with d = 1,000 and d = 30M (114 MiB), Canonical ES, on 1 and
+       2 workers, θ on the driver and on the node, counter noise and the noise table; what
+       the large θ adds, in θ's, beside the ideal (2 + W θ, one more for θ on the node).
 
     l. language models (es_ray.bench.language): ES tokens/s of whole generations (2 workers, full
        rank and low-rank lockstep) against one plain batched `generate` of as many prompts and

@@ -119,15 +119,17 @@ def main(argv=None, prog: str = "python -m es_ray.bench") -> int:
             )
 
     if "m" in parts:
-        from es_ray.bench.worker_memory import worker_memory
+        from es_ray.bench.node_memory import node_memory
 
-        results["m_worker_memory"] = m = worker_memory(quick)
+        results["m_node_memory"] = m = node_memory(quick)
         for r in m:
+            roles = ", ".join(f"{k} {v:.0f}" for k, v in list(r["large_by_role_mib"].items())[:4])
             show(
-                f"m. objective d = {r['dim']:,} ({r['theta_mib']:.0f} MiB), θ on the {r['theta']}",
-                f"worker peak PSS {', '.join(f'{x:.0f}' for x in r['large_peak_pss_mib'])} MiB against "
-                f"{', '.join(f'{x:.0f}' for x in r['small_peak_pss_mib'])} MiB at d = 1,000: "
-                f"+{', '.join(f'{x:.2f}' for x in r['theta_per_worker'])} θ a worker",
+                f"m. objective d = {r['dim']:,} ({r['theta_mib']:.0f} MiB), {r['workers']} worker(s), "
+                f"θ on the {r['theta']}, {r['noise']} noise",
+                f"node peak {r['large_peak_mib']:.0f} MiB against {r['small_peak_mib']:.0f} MiB at d = 1,000: "
+                f"+{r['above_small_thetas']:.2f} θ, ideal {r['ideal_thetas']:g} θ ({r['of_ideal']:.2f} of it); "
+                f"at the peak (MiB): {roles}",
             )
 
     if not parts & {"b", "g", "h", "c", "r"}:

@@ -204,15 +204,17 @@ def objective_run(dim: int, workers: int, theta: str, noise: str, out, noise_siz
 
 
 def node_memory(quick: bool = False, settings=None) -> list[dict]:
-    """For each setting (workers, θ's place, noise): the run at d = 1,000 and at d = 30M (quick:
-    3M), the large one's node peak less the small one's in θ's, beside `ideal_thetas`."""
+    """For each setting (workers, θ's place, noise; quick: two of them): the run at d = 1,000
+    and at d = 30M (quick: 3M), the large one's node peak less the small one's in θ's, beside
+    `ideal_thetas`."""
     import tempfile
     import time
     from pathlib import Path
 
     large = 3_000_000 if quick else 30_000_000
     theta_bytes = large * 4
-    settings = settings or [(w, t, n) for n in ("counter", "table") for t in ("driver", "node") for w in (1, 2)]
+    every = [(w, t, n) for n in ("counter", "table") for t in ("driver", "node") for w in (1, 2)]
+    settings = settings or ([(1, "driver", "counter"), (2, "node", "table")] if quick else every)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for k, (workers, theta, noise) in enumerate(settings):

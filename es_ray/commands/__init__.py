@@ -44,5 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         given = f"unknown subcommand {name!r}" if name else "no subcommand given"
         print(f"error: {given} (allowed: {', '.join(SUBCOMMANDS)}; see es-ray --help)", file=sys.stderr)
         return 2
-    module = importlib.import_module(SUBCOMMANDS[name][0])
+    try:  # a Ctrl-C while the libraries load: one line, as later in the command
+        module = importlib.import_module(SUBCOMMANDS[name][0])
+    except KeyboardInterrupt:
+        print(f"interrupted (SIGINT) before es-ray {name} started", file=sys.stderr)
+        return 130
     return module.main(rest, prog=f"es-ray {name}")

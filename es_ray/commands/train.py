@@ -58,16 +58,18 @@ def parse_args(argv: list[str] | None, prog: str = "es-ray train") -> argparse.N
 
 def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
     args = parse_args(argv, prog)
+    catch_signals()  # from here a Ctrl-C is one line and 130; run_training sets them again after ray.init
     try:
         runtime_env = read_runtime_env(args.runtime_env) if args.runtime_env else None
         run = prepare_run(
             args.config, overrides=args.set, out=args.out, resume=args.resume, fork=args.fork, runtime_env=runtime_env
         )
+        import ray
     except ConfigError as exc:
         return fail(exc)
-    import ray
-
-    catch_signals()  # until Ray starts; run_training sets them again after ray.init
+    except Interrupted as exc:
+        print(exc.resume_line, file=sys.stderr)
+        return exc.exit_code
     try:
         resume = run.from_checkpoint
         run_training(run.config, run.run_dir, args.address, resume=resume, handle_signals=True, **run.where())

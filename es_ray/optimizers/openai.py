@@ -16,6 +16,7 @@ with the paper's 1/σ at σ = 0.02, c = 0.005 decays 50× less than in the start
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -100,10 +101,25 @@ class OpenAIES(ESOptimizer):
         unique, coeffs = mirrored_coefficients(offspring, r)
         return make_plan(generation, unique, coeffs, self.sigma * self.lam if self.divide_by_sigma else self.lam)
 
-    def apply(self, plan: StepPlan) -> np.ndarray:
+    def apply(self, plan: StepPlan) -> np.ndarray | float:
+        """The step of `plan`: the step itself, or (an elementwise rule summing one term at a
+        time, batch_size 1) its norm, θ stepped a block at a time as the noise makes the sum
+        (`accumulate`: the same bits), with no d-vector besides θ and the rule's state."""
+        decay, rule = np.float32(self.weight_decay), self.stepper
+        if rule.elementwise and self.batch_size == 1:
+            scale, squares = np.float32(plan.scale), {}
+
+            def step_block(lo: int, hi: int, z: np.ndarray) -> None:
+                z /= scale
+                step = rule.step_slice(-z + decay * self.theta[lo:hi], slice(lo, hi))
+                self.theta[lo:hi] += step
+                squares[lo] = float(np.dot(step, step))
+
+            rule.begin()
+            self.noise.accumulate(plan.indices, plan.coeffs, step_block)
+            return math.sqrt(sum(squares[lo] for lo in sorted(squares)))
         g = self.noise.weighted_sum(plan.indices, plan.coeffs, self.batch_size)
         g /= np.float32(plan.scale)
-        decay, rule = np.float32(self.weight_decay), self.stepper
         if not rule.elementwise:  # a rule that needs the whole gradient (ClipUp's norms)
             step = rule.step(-g + decay * self.theta)
             self.theta += step

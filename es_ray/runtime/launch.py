@@ -9,7 +9,6 @@ finished generation each time), or an error.
 
 from __future__ import annotations
 
-import signal
 import time
 from pathlib import Path
 
@@ -20,15 +19,7 @@ from es_ray.errors import RunError
 from es_ray.runs.metrics import format_row
 from es_ray.runs.rundir import RunDir
 from es_ray.runtime import resources
-
-
-class Interrupted(Exception):
-    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.exit_code = 128 + signum
-        self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
+from es_ray.runtime.signals import Interrupted, catch_signals
 
 
 class DriverLost(RunError):
@@ -39,19 +30,6 @@ class DriverLost(RunError):
 class CallbackError(RuntimeError):
     """A callback raised: the run stopped with a checkpoint of the last finished generation.
     The message is the one line that names the callback, its error and how to resume."""
-
-
-def raise_interrupted(signum, frame):
-    # A second signal while the checkpoint is being written is ignored, so that it completes.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise Interrupted(signum)
-
-
-def catch_signals() -> None:
-    """SIGINT and SIGTERM raise `Interrupted` (after ray.init, which installs its own SIGTERM handler)."""
-    signal.signal(signal.SIGINT, raise_interrupted)
-    signal.signal(signal.SIGTERM, raise_interrupted)
 
 
 def callback_name(callback) -> str:

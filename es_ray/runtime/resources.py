@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import ray
 
 from es_ray.config import Config, ConfigError
+from es_ray.runtime.signals import deferred_signals
 
 REPORT_S = 30.0  # how often a job waiting for CPUs says so
 
@@ -135,11 +136,13 @@ def ray_session(address: str | None, runtime_env: dict | None = None) -> Iterato
     """The one way `run`, `evaluate`, `tune` and the Python API reach Ray: connect (`connect_ray`:
     join `address`, or start a new Ray here), hand over the Connection, and shut down on the way
     out the Ray that this call started or joined (never one the caller had initialised)."""
-    connection = connect_ray(address, runtime_env)
+    connection = None
     try:
+        with deferred_signals():  # a Ctrl-C while Ray starts is raised once it has, and Ray shut down below
+            connection = connect_ray(address, runtime_env)
         yield connection
     finally:
-        if connection.connected:
+        if connection is not None and connection.connected:
             ray.shutdown()
 
 

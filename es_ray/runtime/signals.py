@@ -1,0 +1,63 @@
+"""SIGINT and SIGTERM: a run stops with a checkpoint of its last finished generation.
+
+`catch_signals` makes both raise `Interrupted`, a BaseException as KeyboardInterrupt is, so
+that no `except Exception` on the way (Ray's start-up logs and goes on past one) swallows the
+user's Ctrl-C. While Ray starts (`deferred_signals`, around `ray.init`) a signal is only
+recorded: raised in the middle of Ray's start-up it would leave Ray's processes half made;
+it is raised as soon as `ray.init` returns, where the caller shuts that Ray down again.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+from contextlib import contextmanager
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+        self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
+
+
+def raise_interrupted(signum, frame):
+    # A second signal while the checkpoint is being written is ignored, so that it completes.
+    for s in SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
+def catch_signals() -> None:
+    """SIGINT and SIGTERM raise `Interrupted` (after ray.init, which installs its own SIGTERM handler)."""
+    for s in SIGNALS:
+        signal.signal(s, raise_interrupted)
+
+
+@contextmanager
+def deferred_signals():
+    """SIGINT and SIGTERM recorded, not acted on, inside the block; on the way out the handlers
+    are back as they were and the first signal recorded goes to its handler then (raising
+    `Interrupted` or KeyboardInterrupt). Outside the main thread, where Python runs no signal
+    handler, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen: list[int] = []
+    before = {s: signal.signal(s, lambda signum, frame: seen.append(signum)) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        if seen:
+            handler = before[seen[0]]
+            if callable(handler):
+                handler(seen[0], None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), seen[0])
