@@ -44,7 +44,7 @@ def test_a_signal_while_ray_starts_is_raised_once_it_has(handlers, signum, code)
             time.sleep(0.2)
             reached.append("the rest of the block")  # not cut in the middle
     assert reached and caught.value.exit_code == code
-    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # the handler ran: a second Ctrl-C waits for the checkpoint
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # handled: a second Ctrl-C waits for the checkpoint
 
 
 @pytest.mark.unit
