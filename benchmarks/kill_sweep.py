@@ -9,8 +9,9 @@ machine sooner) gives the reference θ and its wall time T. Then, for each place
 directory, or an S3 prefix on moto_server started here on 127.0.0.1) and signal (SIGINT, or
 SIGKILL of the whole process group), `--kills` runs each get the signal at a moment drawn
 uniformly from [0, T] — during start-up, generations, checkpoint writes and uploads alike —
-(`--window directory`: from [T_dir, T], T_dir when the reference run's config.yaml appeared,
-so that every kill can leave a directory to resume) while `--load` processes spin on the CPUs
+(`--window directory`: from [0, T − T_dir] after the killed run's config.yaml appeared, T_dir
+when the reference run's did, so that every kill leaves a directory to resume, however long
+the loaded machine takes to start) while `--load` processes spin on the CPUs
 (the reference run's too). Each killed run is then resumed with
 `python -m es_ray.run --resume` from another working directory (the same staging root, as on
 the same machine) until it finishes, and its θ compared with the reference, bit for bit. A run
@@ -113,6 +114,14 @@ def final_theta(where: str, env: dict) -> str | None:
     return theta_hash(path.read_bytes()) if path.is_file() else None
 
 
+def has_config(where: str) -> bool:
+    if where.startswith("s3://"):
+        from es_ray.runs.storage import open_remote
+
+        return "config.yaml" in open_remote(where).files()
+    return (Path(where) / "config.yaml").exists()
+
+
 def exists(where: str, env: dict) -> bool:
     if where.startswith("s3://"):
         from es_ray.runs.storage import open_remote
@@ -142,8 +151,11 @@ def timed_reference(out: Path, env: dict, sets: list[str]) -> tuple[subprocess.C
     return subprocess.CompletedProcess(proc.args, proc.returncode, "", err), dir_s or 0.0
 
 
-def killed_run(where: str, sig: int, at_s: float, env: dict, sets: list[str], cwd: Path) -> str:
-    """Start a run at `where`, send `sig` to its process group after `at_s`; how it ended."""
+def killed_run(
+    where: str, sig: int, at_s: float, env: dict, sets: list[str], cwd: Path, after_dir: bool = False
+) -> str:
+    """Start a run at `where`, send `sig` to its process group after `at_s` (`after_dir`: after
+    its config.yaml appeared, however long the loaded machine took to get there); how it ended."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "es_ray.run", "--out", where, *sets],
         cwd=cwd,
@@ -153,6 +165,9 @@ def killed_run(where: str, sig: int, at_s: float, env: dict, sets: list[str], cw
         text=True,
         start_new_session=True,
     )
+    t0 = time.time()
+    while after_dir and proc.poll() is None and not has_config(where) and time.time() - t0 < RUN_LIMIT_S:
+        time.sleep(0.05)
     try:
         proc.wait(timeout=at_s)
         return f"finished before the signal (rc {proc.returncode})"
@@ -174,9 +189,13 @@ def killed_run(where: str, sig: int, at_s: float, env: dict, sets: list[str], cw
     return f"stopped (rc {proc.returncode})"
 
 
-def sweep_one(where: str, sig: int, at_s: float, env: dict, sets: list[str], reference: str, work: Path) -> dict:
+def sweep_one(
+    where: str, sig: int, at_s: float, env: dict, sets: list[str], reference: str, work: Path, after_dir: bool = False
+) -> dict:
     outcome = {"where": where, "signal": signal.Signals(sig).name, "at_s": round(at_s, 2)}
-    outcome["run"] = killed_run(where, sig, at_s, env, sets, ROOT)
+    if after_dir:
+        outcome["after"] = "config.yaml"
+    outcome["run"] = killed_run(where, sig, at_s, env, sets, ROOT, after_dir)
     if not exists(where, env):
         return {**outcome, "result": "no run directory yet"}
     elsewhere = Path(tempfile.mkdtemp(dir=work))
@@ -227,7 +246,8 @@ def main(argv=None) -> int:
         first = dir_s if args.window == "directory" else 0.0
         print(
             f"reference θ {reference} in {wall:.1f} s ({args.generations} generations, loaded), its directory "
-            f"at {dir_s:.1f} s; kills drawn from [{first:.1f}, {wall:.1f}] s",
+            f"at {dir_s:.1f} s; kills drawn from "
+            + (f"[0, {wall - first:.1f}] s after a run's config.yaml appears" if first else f"[0, {wall:.1f}] s"),
             flush=True,
         )
         with contextlib.ExitStack() as stack:
@@ -240,7 +260,8 @@ def main(argv=None) -> int:
                     break
                 where = f"{bucket}/run{k}" if place == "s3" else str(work / f"run{k}")
                 sig = signal.SIGINT if name == "INT" else signal.SIGKILL
-                o = sweep_one(where, sig, rng.uniform(first, wall), env, sets, reference, work)
+                at = rng.uniform(0, wall - first) if args.window == "directory" else rng.uniform(0, wall)
+                o = sweep_one(where, sig, at, env, sets, reference, work, after_dir=args.window == "directory")
                 outcomes.append(o)
                 print(json.dumps(o), flush=True)
     finally:

@@ -93,6 +93,7 @@ class Sample:
 
     uss: dict[int, int]
     store: int
+    roles: dict[int, str] = field(default_factory=dict)
 
     @property
     def total(self) -> int:
@@ -108,7 +109,6 @@ class NodeMemory:
     every_s: float = 0.05
     peak: Sample | None = None
     samples: int = 0
-    roles: dict[int, str] = field(default_factory=dict)
 
     def __post_init__(self):
         self._stop = threading.Event()
@@ -116,15 +116,14 @@ class NodeMemory:
         self._shm0 = shm_used()
 
     def sample(self) -> Sample:
-        uss = {}
+        uss, roles = {}, {}
         for pid in [self.root, *children(self.root)]:
             try:
                 uss[pid] = uss_outside_shm(pid)
             except (OSError, ValueError):  # gone meanwhile
                 continue
-            if pid not in self.roles:
-                self.roles[pid] = role(pid)
-        return Sample(uss, max(shm_used() - self._shm0, 0))
+            roles[pid] = role(pid)  # each time: an actor's process is named for its class once it has one
+        return Sample(uss, max(shm_used() - self._shm0, 0), roles)
 
     def _run(self) -> None:
         while True:
@@ -153,7 +152,7 @@ class NodeMemory:
             return {}
         out: dict[str, int] = {"object store": self.peak.store}
         for pid, b in self.peak.uss.items():
-            name = self.roles.get(pid, "?")
+            name = self.peak.roles.get(pid, "?")
             out[name] = out.get(name, 0) + b
         return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
@@ -243,3 +242,57 @@ def node_memory(quick: bool = False, settings=None) -> list[dict]:
                 }
             )
     return rows
+
+
+def language_model_run(
+    model,
+    out,
+    theta: str,
+    lockstep: int = 1,
+    workers: int = 2,
+    lam: int = 4,
+    problems: int = 2,
+    max_new_tokens: int = 4,
+    generations: int = 2,
+) -> dict:
+    """`generations` of configs/llm/countdown_qwen.yaml (OpenAI ES, plain step, counter noise)
+    on `model` with `workers` workers, θ on the `theta`, full rank or (lockstep > 1) rank-1
+    noise played K = `lockstep` at a time, λ = `lam`, `problems` × `max_new_tokens` an
+    episode, a checkpoint each generation: node memory at its peak (by role) and tokens/s
+    of the generations after the first."""
+    import statistics
+    from pathlib import Path
+
+    import ray
+
+    from es_ray.api import train
+
+    sets = {
+        "llm.model": str(model),
+        "llm.problems": problems,
+        "llm.max_new_tokens": max_new_tokens,
+        "optimizer.lam": lam,
+        "workers.num": workers,
+        "workers.theta": theta,
+        "eval.episodes": 0,
+        "checkpoint.every": 1,
+        "stop.generations": generations,
+        "stop.time_s": None,
+    }
+    if lockstep > 1:
+        sets.update({"optimizer.noise": "lowrank", "optimizer.rank": 1, "workers.lockstep": lockstep})
+    config = Path(__file__).resolve().parents[2] / "configs" / "llm" / "countdown_qwen.yaml"  # a checkout's
+    try:
+        with NodeMemory(every_s=0.2) as sampler:
+            run = train(config=config, out=out, overrides=sets, echo=lambda *_: None)
+    finally:
+        ray.shutdown()
+    rows = run.metrics
+    rates = [(b["frames"] - a["frames"]) / (b["time_s"] - a["time_s"]) for a, b in zip(rows, rows[1:], strict=False)]
+    return {
+        "peak_mib": sampler.peak_bytes / MIB,
+        "by_role_mib": {k: v / MIB for k, v in sampler.by_role().items()},
+        "tokens_per_s": statistics.median(rates) if rates else rows[-1]["frames"] / rows[-1]["time_s"],
+        "generations": len(rows),
+        "run_s": rows[-1]["time_s"],
+    }

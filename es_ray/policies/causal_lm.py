@@ -150,6 +150,68 @@ class LanguageModelParams:
 EOS = "<|endoftext|>"
 
 
+# Qwen2.5's shapes (its released configs, tied embeddings, the 151,936-token vocabulary); with
+# random weights made here: no weights can be downloaded on a machine without the hub
+QWEN25_SHAPES = {
+    "0.5B": dict(
+        hidden_size=896, intermediate_size=4864, num_hidden_layers=24, num_attention_heads=14, num_key_value_heads=2
+    ),
+    "1.5B": dict(
+        hidden_size=1536, intermediate_size=8960, num_hidden_layers=28, num_attention_heads=12, num_key_value_heads=2
+    ),
+}
+
+
+def character_tokenizer(vocab_size: int | None = None):
+    """A character tokenizer over printable ASCII and end-of-text, padded with unused tokens to
+    `vocab_size` rows (a real model's embedding size with a tokenizer made here)."""
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    vocab = {EOS: 0, **{chr(c): i + 1 for i, c in enumerate(range(32, 127))}}
+    vocab.update({f"<unused{k}>": k for k in range(len(vocab), vocab_size or len(vocab))})
+    chars = Tokenizer(models.WordLevel(vocab, unk_token=EOS))
+    chars.pre_tokenizer = pre_tokenizers.Split(Regex("."), behavior="isolated")
+    chars.decoder = decoders.Fuse()
+    return PreTrainedTokenizerFast(tokenizer_object=chars, eos_token=EOS, unk_token=EOS, pad_token=EOS), len(vocab)
+
+
+def make_random_qwen2(path: str | Path, size: str = "0.5B", seed: int = 0, dtype: str = "float32") -> Path:
+    """A Qwen2-shaped model of Qwen2.5-`size`'s shape (QWEN25_SHAPES) with random weights from
+    `seed` and the character tokenizer at its 151,936-row vocabulary, saved in `path` with
+    save_pretrained (safetensors); returns the path."""
+    import torch
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    _quiet_transformers()
+    path = Path(path)
+    tokenizer, vocab_size = character_tokenizer(151_936)
+    config = Qwen2Config(
+        vocab_size=vocab_size,
+        max_position_embeddings=32_768,
+        tie_word_embeddings=True,
+        bos_token_id=0,
+        eos_token_id=0,
+        **QWEN25_SHAPES[size],
+    )
+    torch.manual_seed(seed)
+    with torch.device("meta"):  # no weights yet: made in place below, one tensor at a time
+        model = Qwen2ForCausalLM(config)
+    model = model.to_empty(device="cpu").to(getattr(torch, dtype))
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.endswith("norm.weight") or "layernorm" in name:
+                p.fill_(1.0)
+            elif name.endswith(".bias"):
+                p.zero_()
+            else:
+                p.normal_(0.0, config.initializer_range)
+    model.tie_weights()
+    model.save_pretrained(path)
+    tokenizer.save_pretrained(path)
+    return path
+
+
 def make_random_model(
     path: str | Path,
     seed: int = 0,
@@ -165,19 +227,13 @@ def make_random_model(
     GPT-2 small's shape (n_embd 768, 12 layers and heads, 1,024 positions, vocab_size 50,257,
     the tokens past the characters unused) makes its 124M parameters."""
     import torch
-    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers
-    from transformers import GPT2Config, GPT2LMHeadModel, PreTrainedTokenizerFast
+    from transformers import GPT2Config, GPT2LMHeadModel
 
     _quiet_transformers()
     path = Path(path)
-    vocab = {EOS: 0, **{chr(c): i + 1 for i, c in enumerate(range(32, 127))}}
-    vocab.update({f"<unused{k}>": k for k in range(len(vocab), vocab_size or len(vocab))})
-    chars = Tokenizer(models.WordLevel(vocab, unk_token=EOS))
-    chars.pre_tokenizer = pre_tokenizers.Split(Regex("."), behavior="isolated")
-    chars.decoder = decoders.Fuse()
-    tokenizer = PreTrainedTokenizerFast(tokenizer_object=chars, eos_token=EOS, unk_token=EOS, pad_token=EOS)
+    tokenizer, vocab_len = character_tokenizer(vocab_size)
     config = GPT2Config(
-        vocab_size=len(vocab),
+        vocab_size=vocab_len,
         n_positions=n_positions,
         n_embd=n_embd,
         n_layer=n_layer,
