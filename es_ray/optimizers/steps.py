@@ -77,7 +77,8 @@ class SGDMomentum:
 
     def __init__(self, dim: int, lr: float, momentum: float = 0.9):
         self.lr, self.momentum = lr, momentum
-        self.v = np.zeros(dim, dtype=np.float32)
+        # momentum 0 is the plain step −lr·grad: no velocity to hold (a θ-sized array at a large θ)
+        self.v = np.zeros(dim, dtype=np.float32) if momentum else None
 
     def step(self, grad: np.ndarray) -> np.ndarray:
         return self.step_slice(grad, slice(None))
@@ -86,16 +87,19 @@ class SGDMomentum:
         """A new step; then `step_slice` for each slice of θ (an elementwise rule)."""
 
     def step_slice(self, grad: np.ndarray, part: slice) -> np.ndarray:
+        if self.v is None:
+            return (-self.lr * grad).astype(np.float32)
         v = self.v[part]
         v *= self.momentum
         v += (1 - self.momentum) * grad
         return (-self.lr * v).astype(np.float32)
 
     def state_dict(self) -> dict:
-        return {"v": self.v}
+        return {} if self.v is None else {"v": self.v}
 
     def load_state_dict(self, state: dict) -> None:
-        self.v[:] = state["v"]
+        if self.v is not None:  # momentum 0 has none (an older checkpoint's is its last gradient)
+            self.v[:] = state["v"]
 
 
 class ClipUp:

@@ -18,7 +18,7 @@ from es_ray.config import Config
 from es_ray.errors import RunError
 from es_ray.runs.metrics import format_row
 from es_ray.runs.rundir import RunDir
-from es_ray.runtime import resources
+from es_ray.runtime import node_budget, resources
 from es_ray.runtime.signals import Interrupted, catch_signals
 
 
@@ -79,6 +79,7 @@ def run_training(
         cpus = resources.local_cpus()
         members = Members.training(config, resources.num_workers(config, cpus))
         members.check(False, fixes=resources.run_fixes(config, cpus), echo=echo, have=cpus)
+        node_budget.check(config, resources.num_workers(config, cpus))  # a θ this machine cannot hold
     # made while Ray starts (es_ray.runtime.noise_table); counter noise has none
     noise_table = None if in_trial or config.noise.source == "counter" else NoiseTableMaker(config)
     # a trial runs in Tune's Ray, which has the sweep's runtime_env already

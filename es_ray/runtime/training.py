@@ -162,8 +162,9 @@ class Training:
             config, list(facts.param_shapes), None if self.counter_noise else ray.get(self.noise_ref)
         )
         self.opt = make_optimizer(config.optimizer, facts.theta0, table)
-        # θ₀'s numbers are the strategy's θ now; with a large θ the copy mapped from the store matters
-        self.facts = dataclasses.replace(facts, theta0=None)
+        # θ₀'s numbers are the strategy's θ now; with a large θ the copy mapped from the store
+        # matters: let go of it (this frame's name too) before the replicas' state is put
+        self.facts = facts = dataclasses.replace(facts, theta0=None)
         named = self.opt.behaviour  # novelty search names how behaviours are characterised
         self.behaviour = behaviour_name(named, config.env.id) if named else None
         if self.start_point is not None:
