@@ -108,7 +108,8 @@ def test_openai_batched_sum_equals_plain_sum():
             lr=1.0,
             batch_size=batch,
         )
-        results.append(opt.tell(offspring, scores))
+        opt.tell(offspring, scores)
+        results.append(opt.theta.copy())  # θ₀ = 0 and lr 1: θ is the step (batch 1 returns only its norm)
     r = centered_ranks(scores)
     plain = sum(r[k] * p.sign * noise.get(p.index) for k, p in enumerate(offspring)) / (0.1 * 50)
     for step in results:
