@@ -186,6 +186,9 @@ def killed_run(
         return "did not stop within 120 s of SIGINT"
     if sig == signal.SIGKILL:  # what the group left behind (raylet, workers) goes with it
         time.sleep(1.0)
+    elif proc.returncode != 128 + sig:  # a Ctrl-C ends in one line and 130: what else it said
+        last = (proc.stderr.read() if proc.stderr else "").strip().splitlines()[-1:]
+        return f"stopped (rc {proc.returncode}): {last[0] if last else ''}"
     return f"stopped (rc {proc.returncode})"
 
 

@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -31,6 +32,41 @@ def test_an_interrupt_is_not_an_exception_that_a_library_swallows(handlers):
         except Exception:  # what Ray's services.py does
             swallowed = True
     assert not swallowed and caught.value.exit_code == 130
+
+
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_inside_ray_get_comes_out_as_that_signal(handlers, ray_local, signum, code):
+    """Ray's check for signals inside `ray.get` knows only KeyboardInterrupt: an exception of
+    another kind came out as a SystemError (a traceback and exit status 1 for a Ctrl-C), and the
+    KeyboardInterrupt it raises instead is not the handler's, so it must be made the signal again."""
+
+    @ray_local.remote
+    def slow():
+        time.sleep(30)
+
+    ref = slow.remote()
+    catch = catch_signals()
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signum))
+    timer.start()
+    t0 = time.time()
+    with pytest.raises(KeyboardInterrupt) as caught:
+        ray_local.get(ref, timeout=60)
+    timer.join()
+    ray_local.cancel(ref, force=True)
+    stop = catch.interrupted(caught.value)
+    assert time.time() - t0 < 20
+    assert isinstance(stop, Interrupted) and stop.exit_code == code
+
+
+@pytest.mark.unit
+def test_a_plain_keyboard_interrupt_is_only_made_a_signal_that_came(handlers):
+    catch = catch_signals()
+    ctrl_c = KeyboardInterrupt()
+    assert catch.interrupted(ctrl_c) is ctrl_c  # Python's own Ctrl-C: nothing seen here
+    with pytest.raises(Interrupted):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1)
+    assert catch.interrupted(ctrl_c).exit_code == 143
 
 
 @pytest.mark.unit

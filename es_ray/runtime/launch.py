@@ -89,8 +89,7 @@ def run_training(
             RunDir(out).write_config(config)
             if storage is not None:
                 storage.upload(Path(out) / "config.yaml", "config.yaml")
-        if handle_signals:
-            catch_signals()
+        catch = catch_signals() if handle_signals else None
         actors = actors if actors is not None and not ray_connection.connected else None  # a Ray of the caller's
         driver, finished = None, False
         mirror = tracking = None
@@ -157,13 +156,16 @@ def run_training(
             if isinstance(exc.cause, RunError):
                 raise exc.cause from None
             raise
-        except (Interrupted, KeyboardInterrupt) as stop:
+        except KeyboardInterrupt as caught:  # Interrupted too
+            stop = catch.interrupted(caught) if catch is not None else caught
             line = checkpoint_line(driver, out, f"interrupted ({stop or 'KeyboardInterrupt'})", shown=shown)
             if isinstance(stop, Interrupted):
                 stop.resume_line = line
             else:
                 echo(line)
-            raise
+            if stop is caught:
+                raise
+            raise stop from None
         finally:
             kept = driver is not None and finished and actors is not None and keep_actors(actors, driver)
             if driver is not None and not kept:

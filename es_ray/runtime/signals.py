@@ -1,10 +1,13 @@
 """SIGINT and SIGTERM: a run stops with a checkpoint of its last finished generation.
 
-`catch_signals` makes both raise `Interrupted`, a BaseException as KeyboardInterrupt is, so
-that no `except Exception` on the way (Ray's start-up logs and goes on past one) swallows the
-user's Ctrl-C. While Ray starts (`deferred_signals`, around `ray.init`) a signal is only
-recorded: raised in the middle of Ray's start-up it would leave Ray's processes half made;
-it is raised as soon as `ray.init` returns, where the caller shuts that Ray down again.
+`catch_signals` makes both raise `Interrupted`, a KeyboardInterrupt, so that no `except
+Exception` on the way (Ray's start-up logs and goes on past one) swallows the user's Ctrl-C, and
+so that Ray's own check for signals inside `ray.get` lets it through: that check knows only
+KeyboardInterrupt (any other exception leaves a SystemError) and answers with a KeyboardInterrupt
+of its own, which `SignalCatch.interrupted` turns back into the signal that arrived.
+While Ray starts (`deferred_signals`, around `ray.init`) a signal is only recorded: raised in
+the middle of Ray's start-up it would leave Ray's processes half made; it
+is raised as soon as `ray.init` returns, where the caller shuts that Ray down again.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from contextlib import contextmanager
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-class Interrupted(BaseException):
+class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
 
     def __init__(self, signum: int):
@@ -26,17 +29,34 @@ class Interrupted(BaseException):
         self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
 
 
-def raise_interrupted(signum, frame):
-    # A second signal while the checkpoint is being written is ignored, so that it completes.
-    for s in SIGNALS:
-        signal.signal(s, signal.SIG_IGN)
-    raise Interrupted(signum)
+class SignalCatch:
+    """The handler `catch_signals` installs: raises `Interrupted` and remembers which signal came."""
+
+    def __init__(self) -> None:
+        self.seen: int | None = None
+
+    def __call__(self, signum, frame):
+        # A second signal while the checkpoint is being written is ignored, so that it completes.
+        for s in SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        self.seen = signum
+        raise Interrupted(signum)
+
+    def interrupted(self, stop: KeyboardInterrupt) -> KeyboardInterrupt:
+        """`stop` as the `Interrupted` of the signal this handler saw: `ray.get` replaces the
+        handler's exception by a plain KeyboardInterrupt. A Ctrl-C this handler never saw (Python's
+        own handler was in place) stays what it is."""
+        if isinstance(stop, Interrupted) or self.seen is None:
+            return stop
+        return Interrupted(self.seen)
 
 
-def catch_signals() -> None:
+def catch_signals() -> SignalCatch:
     """SIGINT and SIGTERM raise `Interrupted` (after ray.init, which installs its own SIGTERM handler)."""
+    catch = SignalCatch()
     for s in SIGNALS:
-        signal.signal(s, raise_interrupted)
+        signal.signal(s, catch)
+    return catch
 
 
 @contextmanager
