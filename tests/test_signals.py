@@ -124,3 +124,15 @@ def test_ctrl_c_at_any_moment_of_the_start_stops_with_one_line_and_leaves_no_ray
         time.sleep(1)
         left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True).stdout.split()
         assert not left, f"SIGINT at {at} s left processes of the run: {left}"
+
+
+@pytest.mark.unit
+def test_a_signal_outside_the_generations_says_what_the_directory_holds(tmp_path):
+    """A Ctrl-C while Ray starts or shuts down has no checkpoint line of the driver's: the run
+    directory says whether there is something to resume (a config alone: generation 0)."""
+    from es_ray.runtime.launch import on_disk_line
+
+    assert on_disk_line(tmp_path, "interrupted (SIGINT)").endswith("nothing to resume")
+    (tmp_path / "config.yaml").write_text("seed: 0\n")
+    line = on_disk_line(tmp_path, "interrupted (SIGINT)", shown="s3://bucket/run")
+    assert "starts again at 0" in line and line.endswith("--resume s3://bucket/run")

@@ -5,8 +5,10 @@ checkpoints, evaluation): the sum over every process of the run (this process an
 descendants: Ray's own, the driver actor, node dispatchers, workers) of its USS, plus the bytes
 the object store holds resident. A page of the store is counted once, in the store: each
 process's private pages of shared-memory mappings (/dev/shm, where Ray's store lives) are left
-out of its USS, and the store's resident bytes are the growth of /dev/shm's used blocks since
-the sampler started (tmpfs allocates a page only when it is written). PSS would count the
+out of its USS, and the store's resident bytes are the blocks allocated to each shared-memory
+file the run's processes map, each file once (tmpfs allocates a page only when it is written;
+Ray unlinks its store's file, so it is reached through /proc/PID/map_files). Another Ray on
+the same machine, or anything else on /dev/shm, is not counted. PSS would count the
 store's pages that n workers map as 1/n in each and hide what the store itself holds; a
 worker that lets go of its mapped pages (madvise) lowers its PSS and the node keeps the bytes.
 
@@ -60,10 +62,21 @@ def uss_outside_shm(pid: int) -> int:
     return total
 
 
-def shm_used() -> int:
-    """Bytes in use on /dev/shm (the object store's resident pages, and anything else's there)."""
-    st = os.statvfs(SHM)
-    return (st.f_blocks - st.f_bfree) * st.f_frsize
+def shm_files(pid: int) -> dict[tuple[int, int], int]:
+    """The shared-memory files (/dev/shm, deleted or not) the process maps: (device, inode) to
+    the bytes allocated to each (its blocks, not its size: a page unwritten holds none)."""
+    out: dict[tuple[int, int], int] = {}
+    with open(f"/proc/{pid}/maps") as f:
+        for line in f:
+            if SHM not in line:
+                continue
+            span = line.split(maxsplit=1)[0]
+            try:
+                st = os.stat(f"/proc/{pid}/map_files/{span}")
+            except OSError:  # unmapped meanwhile
+                continue
+            out[(st.st_dev, st.st_ino)] = st.st_blocks * 512
+    return out
 
 
 def role(pid: int) -> str:
@@ -113,17 +126,17 @@ class NodeMemory:
     def __post_init__(self):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="node-memory")
-        self._shm0 = shm_used()
 
     def sample(self) -> Sample:
-        uss, roles = {}, {}
+        uss, roles, store = {}, {}, {}
         for pid in [self.root, *children(self.root)]:
             try:
                 uss[pid] = uss_outside_shm(pid)
+                store.update(shm_files(pid))
             except (OSError, ValueError):  # gone meanwhile
                 continue
             roles[pid] = role(pid)  # each time: an actor's process is named for its class once it has one
-        return Sample(uss, max(shm_used() - self._shm0, 0), roles)
+        return Sample(uss, sum(store.values()), roles)
 
     def _run(self) -> None:
         while True:

@@ -20,7 +20,7 @@ from es_ray.config import ConfigError
 from es_ray.errors import RunError
 from es_ray.registry import names_help
 from es_ray.runs.rundir import DiskWriteError
-from es_ray.runtime.launch import Interrupted, actor_error_reason, catch_signals, run_training
+from es_ray.runtime.launch import Interrupted, actor_error_reason, catch_signals, on_disk_line, run_training
 
 __all__ = ["main", "actor_error_reason", "Interrupted"]
 
@@ -68,13 +68,14 @@ def main(argv: list[str] | None = None, prog: str = "es-ray train") -> int:
     except ConfigError as exc:
         return fail(exc)
     except Interrupted as exc:
-        print(exc.resume_line, file=sys.stderr)
+        print(f"interrupted ({exc}) before the run started: nothing to resume", file=sys.stderr)
         return exc.exit_code
     try:
         resume = run.from_checkpoint
         run_training(run.config, run.run_dir, args.address, resume=resume, handle_signals=True, **run.where())
-    except Interrupted as exc:
-        print(exc.resume_line, file=sys.stderr)
+    except Interrupted as exc:  # its line from the checkpoint it asked for, or (Ray starting or ending) the disk
+        shown = run.storage.uri if run.storage is not None else run.run_dir
+        print(exc.resume_line or on_disk_line(run.run_dir, f"interrupted ({exc})", shown), file=sys.stderr)
         return exc.exit_code
     except ConfigError as exc:  # asked for more CPUs than this Ray has
         return fail(exc)

@@ -250,6 +250,16 @@ def newest_checkpoint(out: Path) -> str | None:
     return None if newest is None else f"gen_{newest.generation:06d}"
 
 
+def on_disk_line(out: Path, what: str, shown=None) -> str:
+    """How to continue a run stopped by `what`, from what its directory holds: its newest
+    checkpoint, or (a config and no checkpoint yet) generation 0."""
+    if not (Path(out) / "config.yaml").exists():
+        return f"{what} before the run started: nothing to resume"
+    point = newest_checkpoint(out)
+    where = f"checkpoint {point} is the newest" if point else "no generation had finished: it starts again at 0"
+    return f"{what}: {where}; continue with: python -m es_ray.run --resume {shown or out}"
+
+
 def lost_line(out: Path, reason: str, restarts: int, shown=None) -> str:
     times = f" after {restarts} restart{'s' if restarts != 1 else ''} (run.max_restarts)" if restarts else ""
     point = newest_checkpoint(out)
@@ -280,12 +290,7 @@ def checkpoint_line(driver, out: Path, what: str, in_flight: bool = True, shown=
     try:
         saved = ray.get(driver.save_interrupted.remote()) if driver is not None else None
     except ray.exceptions.RayActorError:  # the driver is gone: what is on disk is what there is
-        point = newest_checkpoint(out)
-        return (
-            f"{what}: checkpoint {point} is the newest; continue with: python -m es_ray.run --resume {shown or out}"
-            if point
-            else f"{what}: nothing to resume"
-        )
+        return on_disk_line(out, what, shown)
     if saved is None:
         return f"{what} before the first generation: nothing to resume"
     generation, path = saved

@@ -21,12 +21,13 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user."""
+    """SIGINT or SIGTERM arrived; `exit_code` is 130 or 143, `resume_line` what to tell the user
+    (None where the run's checkpoint was not asked for: its directory says what there is)."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.exit_code = 128 + signum
-        self.resume_line = f"interrupted ({self}) before the run started: nothing to resume"
+        self.resume_line: str | None = None
 
 
 class SignalCatch:
