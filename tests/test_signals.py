@@ -136,3 +136,26 @@ def test_a_signal_outside_the_generations_says_what_the_directory_holds(tmp_path
     (tmp_path / "config.yaml").write_text("seed: 0\n")
     line = on_disk_line(tmp_path, "interrupted (SIGINT)", shown="s3://bucket/run")
     assert "starts again at 0" in line and line.endswith("--resume s3://bucket/run")
+
+
+@pytest.mark.unit
+def test_ray_shuts_down_whole_when_a_signal_comes_meanwhile(handlers, monkeypatch):
+    """Cut in the middle of ray.shutdown, Ray's core worker ended the process with status 1."""
+    import ray
+
+    from es_ray.runtime import resources
+
+    done = []
+
+    def shutdown():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+        done.append("all of it")
+
+    monkeypatch.setattr(resources, "connect_ray", lambda *a: resources.Connection(connected=True, joined=False))
+    monkeypatch.setattr(ray, "shutdown", shutdown)
+    catch_signals()
+    with pytest.raises(Interrupted):
+        with resources.ray_session(None):
+            pass
+    assert done == ["all of it"]

@@ -143,7 +143,11 @@ def ray_session(address: str | None, runtime_env: dict | None = None) -> Iterato
         yield connection
     finally:
         if connection is not None and connection.connected:
-            ray.shutdown()
+            # Cut in the middle (its raylet stopped, this process still connected), Ray's core
+            # worker finds the raylet gone and ends the process with status 1, after the line
+            # that says how to resume: a signal meanwhile is raised once Ray is down.
+            with deferred_signals():
+                ray.shutdown()
 
 
 def connect_ray(address: str | None, runtime_env: dict | None = None) -> Connection:
