@@ -80,6 +80,9 @@ class NodeDispatcher:
     def advance(self, plan: StepPlan) -> NodeHeld:
         """θ_{g+1} from the driver's plan of generation g, put for the node's workers."""
         t0 = time.perf_counter()
+        # θ_g's stored copy goes before the step (which copies it out first): the store frees
+        # it while the step runs and puts θ_{g+1} in its place, not beside it
+        self.search_ref = None
         checksum = self.replica.apply(plan)
         return self._put_search(checksum, time.perf_counter() - t0)
 

@@ -231,6 +231,7 @@ class NodeGroups:
         """Every dispatcher applies the driver's StepPlan (put once), while the driver applies it
         too; `sync_theta` collects their answers."""
         plan_ref = ray.put(plan)
+        self.held.clear()  # with the answers to the last holds, the refs of θ_g: the store frees it during the step
         for key, dispatcher in self.dispatchers.items():
             self.held[key] = dispatcher.advance.remote(plan_ref)
 

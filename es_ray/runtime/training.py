@@ -269,6 +269,10 @@ class Training:
         self.deal_s = time.perf_counter() - t_deal  # the rest of the generation is the driver's own, serial
         validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
+        # θ_t's last refs go now, before the update: the store frees it while `tell` runs and
+        # puts θ_{t+1} in its place. Freed later, θ_{t+1} found it still there and the store
+        # grew by a θ for the rest of the run (Ray frees an object some ms after its last ref).
+        search_ref = eval_ref = task = None
         if evaluates and evaluation is None:
             self.events.append(f"generation {gen} has no eval_return")
         eval_return = float(np.mean([s.ret for s in evaluation.scores])) if evaluation else float("nan")
