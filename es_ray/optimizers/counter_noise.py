@@ -76,18 +76,17 @@ class CounterNoise:
             self.layer(index, k, out[a:b])
         return out
 
-    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
+    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray) -> np.ndarray:
         """Write θ + sign·σ·ε into `out`, one layer at a time: the same arithmetic per entry as
-        the table's (ε·(sign·σ), then + θ), so a layer's scratch is `out`'s own slice.
-        `read(lo, hi)`: called as θ is read (es_ray.optimizers.noise.add_theta)."""
+        the table's (ε·(sign·σ), then + θ), so a layer's scratch is `out`'s own slice."""
         if p.sign == 0:
-            add_theta(out, theta, 0, read, copy=True)
+            add_theta(out, theta, copy=True)
             return out
         scale = np.float32(p.sign * sigma)
         for k, (a, b) in enumerate(self.layers):
             part = self.layer(p.index, k, out[a:b])
             part *= scale
-            add_theta(part, theta[a:b], a, read)
+            add_theta(part, theta[a:b])
         return out
 
     def accumulate(self, indices, coeffs, visit) -> None:

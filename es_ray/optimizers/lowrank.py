@@ -109,14 +109,14 @@ class LowRankNoise(NoiseTable):
     def get(self, index: int) -> np.ndarray:
         return self.layout.expand(self.slice(index), np.empty(self.dim, dtype=np.float32))
 
-    def perturb(self, theta: np.ndarray, p, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
-        """θ + sign·σ·ε, ε expanded from its factors; `read(lo, hi)`: see noise.add_theta."""
+    def perturb(self, theta: np.ndarray, p, sigma: float, out: np.ndarray) -> np.ndarray:
+        """θ + sign·σ·ε, ε expanded from its factors."""
         if p.sign == 0:
-            add_theta(out, theta, 0, read, copy=True)
+            add_theta(out, theta, copy=True)
             return out
         self.layout.expand(self.slice(p.index), out)
         out *= np.float32(p.sign * sigma)
-        add_theta(out, theta, 0, read)
+        add_theta(out, theta)
         return out
 
     def weighted_sum(self, indices, coeffs, batch_size: int | None = None) -> np.ndarray:

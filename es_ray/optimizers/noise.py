@@ -34,25 +34,12 @@ class Perturbation:
     parent: int = 0
 
 
-THETA_BLOCK = 1 << 20  # entries of θ added at a time when the caller lets go of them as they are read
 SUM_BLOCK = 1 << 18  # entries of Σ c ε made at a time by `accumulate` (1 MiB of float32, twice)
 
 
-def add_theta(out: np.ndarray, theta: np.ndarray, offset: int, read=None, copy: bool = False) -> None:
-    """out += θ (out = θ with `copy`), elementwise, so the same bits whole or a block at a time;
-    with `read`, a block of THETA_BLOCK entries at a time, calling `read(lo, hi)` once θ[lo:hi]
-    (offsets in the whole θ, from `offset`) has been read: a worker lets go of θ_t's pages as it
-    goes (es_ray.play.pages), instead of holding all of them and its candidate at once."""
-    if read is None:
-        np.copyto(out, theta) if copy else np.add(out, theta, out=out)
-        return
-    for lo in range(0, out.size, THETA_BLOCK):
-        hi = min(lo + THETA_BLOCK, out.size)
-        if copy:
-            np.copyto(out[lo:hi], theta[lo:hi])
-        else:
-            np.add(out[lo:hi], theta[lo:hi], out=out[lo:hi])
-        read(offset + lo, offset + hi)
+def add_theta(out: np.ndarray, theta: np.ndarray, copy: bool = False) -> None:
+    """out += θ (out = θ with `copy`), elementwise: every noise's candidate ends with it."""
+    np.copyto(out, theta) if copy else np.add(out, theta, out=out)
 
 
 class NoiseTable:
@@ -71,23 +58,13 @@ class NoiseTable:
     def get(self, index: int) -> np.ndarray:
         return self.table[index : index + self.dim]
 
-    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray, read=None) -> np.ndarray:
-        """Write θ + sign·σ·ε into `out` without allocating; `read(lo, hi)`: see `add_theta`.
-        With `read`, ε·(sign·σ) + θ a block at a time, `read(lo, hi)` once both ε[lo:hi] and
-        θ[lo:hi] are read (the same bits: each entry's arithmetic is the same)."""
-        scale = np.float32(p.sign * sigma)
+    def perturb(self, theta: np.ndarray, p: Perturbation, sigma: float, out: np.ndarray) -> np.ndarray:
+        """Write θ + sign·σ·ε into `out` without allocating: ε·(sign·σ), then + θ."""
         if p.sign == 0:
-            add_theta(out, theta, 0, read, copy=True)
-        elif read is None:
-            np.multiply(self.get(p.index), scale, out=out)
-            add_theta(out, theta, 0)
+            add_theta(out, theta, copy=True)
         else:
-            eps = self.get(p.index)
-            for lo in range(0, out.size, THETA_BLOCK):
-                hi = min(lo + THETA_BLOCK, out.size)
-                np.multiply(eps[lo:hi], scale, out=out[lo:hi])
-                np.add(out[lo:hi], theta[lo:hi], out=out[lo:hi])
-                read(lo, hi)
+            np.multiply(self.get(p.index), np.float32(p.sign * sigma), out=out)
+            add_theta(out, theta)
         return out
 
     def accumulate(self, indices, coeffs, visit) -> None:

@@ -20,14 +20,11 @@ class IsotropicSearch:
     mean: np.ndarray
     sigma: float
 
-    def write(self, noise: NoiseTable | None, p: Perturbation, out: np.ndarray, read=None) -> np.ndarray:
-        """`read(lo, hi)`: called as θ[lo:hi] is read (es_ray.optimizers.noise.add_theta)."""
+    def write(self, noise: NoiseTable | None, p: Perturbation, out: np.ndarray) -> np.ndarray:
         if p.sign == 0:
-            add_theta(out, self.mean, 0, read, copy=True)
+            add_theta(out, self.mean, copy=True)
             return out
-        if read is None:  # the noises' one signature; `read` where the caller passes it
-            return noise.perturb(self.mean, p, self.sigma, out=out)
-        return noise.perturb(self.mean, p, self.sigma, out=out, read=read)
+        return noise.perturb(self.mean, p, self.sigma, out=out)
 
     def mean_scale(self) -> float:
         """The mean per-coordinate mutation scale, for logs: σ."""

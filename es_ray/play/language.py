@@ -30,7 +30,6 @@ import numpy as np
 from es_ray.config import Config
 from es_ray.optimizers.lowrank import LowRankNoise, noise_of_config, noise_of_run
 from es_ray.optimizers.search import IsotropicSearch
-from es_ray.play.pages import write_candidate
 from es_ray.play.protocol import Offspring, Score, lockstep_group
 from es_ray.play.timings import Timings
 from es_ray.registry import TASKS
@@ -86,7 +85,7 @@ class LanguageModelEvaluator:
         if self.noise is None and offspring.perturbation.sign != 0:
             raise ValueError("this evaluator has no noise table: it plays θ itself only")
         t0 = time.perf_counter()
-        write_candidate(search, self.noise, offspring.perturbation, self.lm.buffer)
+        search.write(self.noise, offspring.perturbation, out=self.lm.buffer)
         t1 = time.perf_counter()
         done = self.completions(offspring.env_seed)
         self.timings.perturb += t1 - t0

@@ -18,7 +18,6 @@ import numpy as np
 
 from es_ray.config import Config, ObjectiveConfig
 from es_ray.optimizers.lowrank import noise_of_config, noise_of_run
-from es_ray.play.pages import write_candidate
 from es_ray.play.protocol import Offspring, Score
 from es_ray.play.timings import Timings
 from es_ray.registry import OBJECTIVES
@@ -100,7 +99,7 @@ class ObjectiveEvaluator:
         if self.noise is None and offspring.perturbation.sign != 0:
             raise ValueError("this evaluator has no noise table: it plays θ itself only")
         t0 = time.perf_counter()
-        write_candidate(search, self.noise, offspring.perturbation, self.buffer)
+        search.write(self.noise, offspring.perturbation, out=self.buffer)
         t1 = time.perf_counter()
         value, error = self.call(offspring.env_seed)
         self.timings.perturb += t1 - t0

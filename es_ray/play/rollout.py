@@ -15,7 +15,6 @@ from es_ray.envs.make import episode_frames, make_env, make_fast_env
 from es_ray.optimizers.lowrank import LowRankNoise, noise_of_config, noise_of_run
 from es_ray.optimizers.noise import Perturbation
 from es_ray.optimizers.search import IsotropicSearch
-from es_ray.play.pages import write_candidate
 from es_ray.play.protocol import EpisodeError, Offspring, Score
 from es_ray.play.timings import Timings
 from es_ray.policies.base import Policy
@@ -123,7 +122,7 @@ class Evaluator:
             raise ValueError("this evaluator has no noise table: it plays θ itself only")
         if not self.policy.has_state():
             raise ValueError(f"this policy needs its policy state {list(self.policy.state_names)} before it plays")
-        write_candidate(search, self.noise, offspring.perturbation, self.policy.flat_numpy)
+        search.write(self.noise, offspring.perturbation, out=self.policy.flat_numpy)
         t1 = time.perf_counter()
         self.policy.refresh()
         self.timings.perturb += t1 - t0

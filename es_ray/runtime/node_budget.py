@@ -17,6 +17,7 @@ import struct
 from pathlib import Path
 
 from es_ray.config import Config, ConfigError
+from es_ray.play.kinds import LanguageModelRun, ObjectiveRun, kind_of
 
 GIB = 2**30
 PROCESS_BYTES = 600 * 2**20  # a worker's libraries and interpreter (torch, transformers), measured at d = 1,000
@@ -44,10 +45,11 @@ def model_parameters(model: str) -> int | None:
 def theta_bytes(config: Config) -> int | None:
     """θ's bytes, where they are known before anything is loaded: a language model's local
     weights, an objective's `dim`; None otherwise (a policy network's θ is small)."""
-    if config.llm.model:
+    kind = kind_of(config)
+    if issubclass(kind, LanguageModelRun):
         n = model_parameters(config.llm.model)
         return None if n is None else 4 * n
-    if config.objective.function and config.objective.dim:
+    if issubclass(kind, ObjectiveRun) and config.objective.dim:
         return 4 * int(config.objective.dim)
     return None
 
@@ -70,7 +72,9 @@ def needed(config: Config, workers: int) -> tuple[int, float, str] | None:
     theta = theta_bytes(config)
     if theta is None:
         return None
-    lockstep = config.llm.model and config.workers.lockstep > 1 and config.optimizer.lowrank_rank is not None
+    # a language model's lockstep slots play low-rank candidates on the shared θ_t: no copy a worker
+    lockstep = kind_of(config).whole_lockstep_groups and config.workers.lockstep > 1
+    lockstep = lockstep and config.optimizer.lowrank_rank is not None
     per_worker = 0 if lockstep else workers
     dispatchers = math.ceil(workers / DISPATCHER_GROUP) if config.workers.theta == "node" else 0
     state = state_thetas(config)

@@ -9,7 +9,6 @@ import time
 import ray
 
 from es_ray.config import Config
-from es_ray.play.pages import release_mappings
 from es_ray.play.players import make_evaluator, policy_facts
 from es_ray.play.protocol import Task, TaskResult, WorkerInfo
 from es_ray.play.timings import Timings
@@ -70,12 +69,9 @@ class Worker:
         arguments it was made with)."""
         if (config, index) != (self.config, self.index):
             self.reset(config, index)
-        # put here, and a reference returned: this process writes θ₀ into the store through its
-        # own mapping, and lets go of those pages at once (a language model's θ₀ is its whole
-        # size) rather than at the end of its first task
-        held = ray.put(policy_facts(self.config, fresh))
-        release_mappings(ray.get(held).theta0)
-        return held
+        # put here, and a reference returned: θ₀ (a language model's whole size) crosses to the
+        # driver through the store, never as a return value copied through this process's memory
+        return ray.put(policy_facts(self.config, fresh))
 
     @ray.method(concurrency_group="heartbeat")
     def heartbeat(self) -> float:
@@ -102,9 +98,6 @@ class Worker:
         search = ray.get(task.search)
         self._install_policy_state(task)
         scores = tuple(self.evaluator.play_chunk(search, task.offspring, task.training, task.behaviour))
-        # and the arena's pages: the store's arena stays mapped, so every page of it this worker
-        # read or wrote would stay counted in it for generations after (es_ray.play.pages)
-        release_mappings(search)
         del search
         return TaskResult(task.generation, self.index, scores, time.perf_counter() - t0)
 
