@@ -58,3 +58,53 @@ def test_the_ideal_counts_driver_store_search_state_workers_and_dispatchers():
     assert ideal_thetas(1) == 3  # the driver's θ, θ_t in the store, one candidate buffer
     assert ideal_thetas(2, search_state=2.0) == 6  # Adam's two moments
     assert ideal_thetas(2, node_dispatchers=1) == 5  # θ on the node: the dispatcher's θ
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", ["driver", "node"])
+def test_the_store_holds_one_theta_t_from_the_second_generation_on(no_ray, tmp_path, theta):
+    """Ray frees an object some ms after its last reference goes: θ_t's refs dropped only as the
+    generation ended left it in the store when θ_{t+1} came, and the store's file kept both.
+    With θ on the node, start-up (θ₀, the replica state, the dispatcher's θ_0) is not counted:
+    the blocks are read at the end of each generation and compared with the second's."""
+    import ray
+
+    from es_ray.api import train
+
+    dim = 20_000_000
+    sampler = NodeMemory()
+    stores: list[int] = []
+    sets = {
+        "seed": 0,
+        "objective.function": "sphere",
+        "objective.dim": dim,
+        "objective.theta0": 0.5,
+        "optimizer.name": "canonical",
+        "optimizer.lam": 4,
+        "optimizer.mu": 2,
+        "optimizer.sigma": 0.01,
+        "noise.source": "counter",
+        "workers.num": 1,
+        "workers.theta": theta,
+        "workers.dispatch": "direct" if theta == "driver" else "per_node",
+        "eval.episodes": 0,
+        "checkpoint.every": None,
+        "stop.generations": 5,
+        "stop.eval_return": None,
+        "stop.time_s": None,
+    }
+    try:
+        train(
+            config=None,
+            out=tmp_path / "run",
+            overrides=sets,
+            echo=lambda *_: None,
+            callbacks=[lambda row: stores.append(sampler.sample().store)],
+        )
+    finally:
+        ray.shutdown()
+    theta_bytes = dim * 4
+    assert len(stores) >= 4  # the rows of the generations that do not stop the run
+    if theta == "driver":
+        assert max(stores) <= 1.1 * theta_bytes, [s / theta_bytes for s in stores]
+    assert stores[-1] - stores[1] < 0.1 * theta_bytes, [s / theta_bytes for s in stores]
