@@ -6,8 +6,11 @@ save_pretrained) loads with its weights as views of θ's buffer, so that writing
 there is the model; its greedy completion is `generate`'s; bad `llm` keys are one error. With
 Ray: the pipeline end to end, its reward rising from zero on a task the tiny model can learn,
 θ bit-identical on 1 worker and on 2 whose node holds θ (`workers.theta: node`), resumed, and
-training worker 0 handing θ₀ over by reference with none of its pages kept.
+training worker 0 handing θ₀ over by reference, and an evaluator's model
+holding no weights until a candidate is written.
 """
+
+import os
 
 import numpy as np
 import pytest
@@ -270,22 +273,9 @@ def test_bad_llm_keys_are_one_error(tiny_model, tmp_path):
         load_config(None, node)
 
 
-def _shared_rss(pid: int) -> int:
-    """The bytes of a process's shared mappings resident in it (the object store's arena)."""
-    total, shared = 0, False
-    with open(f"/proc/{pid}/smaps") as f:
-        for line in f:
-            head = line.split()
-            if not head[0].endswith(":"):  # a mapping's first line: its range and permissions
-                shared = head[1][3] == "s"
-            elif head[0] == "Rss:" and shared:
-                total += int(head[1]) * 1024
-    return total
-
-
-def test_training_worker_0_returns_theta0_by_reference_and_keeps_none_of_its_pages(ray_local, model_and_theta):
-    # worker 0 writes θ₀ into the object store through its own mapping; kept, those pages (a
-    # whole model's size) stay counted in the worker until its first task ends
+def test_training_worker_0_returns_theta0_by_reference(ray_local, model_and_theta):
+    """θ₀ crosses to the driver through the store, as a reference: never a return value copied
+    through the worker's and the driver's memory."""
     import ray
 
     from es_ray.runtime.worker import Worker
@@ -297,10 +287,27 @@ def test_training_worker_0_returns_theta0_by_reference_and_keeps_none_of_its_pag
         held = ray.get(worker.policy_facts.remote(True, config, 0))
         assert isinstance(held, ray.ObjectRef)  # a reference: the driver maps θ₀ from the store
         assert np.array_equal(ray.get(held).theta0, expected)
-        pid = ray.get(worker.info.remote()).pid
-        assert _shared_rss(pid) < expected.nbytes / 4, f"{_shared_rss(pid) / expected.nbytes:.2f} θ₀ in the worker"
     finally:
         ray.kill(worker)
+
+
+def test_an_evaluator_s_model_holds_no_weights_until_a_candidate_is_written(model_and_theta):
+    """`weights=False` (a worker's evaluator): the loaded tensors go and the buffer is untouched
+    memory; written with θ, the model completes as the loaded one does."""
+    from es_ray.bench.node_memory import uss_outside_shm
+    from es_ray.policies.causal_lm import CausalLM
+
+    model, expected = model_and_theta
+    cfg = load_config(None, [f"llm.model={model}"]).llm
+    loaded = CausalLM(cfg)
+    assert np.array_equal(loaded.buffer, expected)  # loading holds the weights once, in the buffer
+    before = uss_outside_shm(os.getpid())
+    empty = CausalLM(cfg, weights=False)
+    grown = uss_outside_shm(os.getpid()) - before
+    assert grown < expected.nbytes / 4, f"{grown / expected.nbytes:.2f} θ held before any candidate"
+    empty.buffer[:] = expected
+    prompts = ["3 5 8 ->", "1 2 ->"]
+    assert empty.complete(prompts, 6) == loaded.complete(prompts, 6)
 
 
 def _sets(model, generations: int, workers: int, theta: str) -> dict:

@@ -43,7 +43,7 @@ class LanguageModelEvaluator:
         from es_ray.policies.causal_lm import CausalLM
 
         self.config, self.cfg = config, config.llm
-        self.lm = CausalLM(self.cfg)
+        self.lm = CausalLM(self.cfg, weights=False)  # every candidate is written into its buffer, or holds θ_t
         self.task = TASKS.get(self.cfg.task)(**self.cfg.task_kwargs)
         self.noise = noise_of_config(config, self.lm.param_shapes, table)  # counters need no table
         self.timings = Timings()

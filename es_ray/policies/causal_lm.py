@@ -30,9 +30,15 @@ def _quiet_transformers() -> None:
 
 class CausalLM:
     """The model and its tokenizer, loaded once; `buffer` (float32, d) holds θ of the
-    parameters in `model.parameters()` order (tied weights once), `param_shapes` their shapes."""
+    parameters in `model.parameters()` order (tied weights once), `param_shapes` their shapes.
 
-    def __init__(self, cfg):
+    Each loaded tensor is copied into its slice of the buffer and let go of at once, so loading
+    holds about one model (not the loaded one and the buffer whole, two). `weights=False`: the
+    loaded weights are not kept at all, and the buffer is memory not yet touched (a worker's
+    evaluator writes every candidate into it, or holds θ_t: the weights as loaded never play),
+    so a worker that plays low-rank candidates on θ_t never holds a model of its own."""
+
+    def __init__(self, cfg, weights: bool = True):
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
@@ -44,14 +50,15 @@ class CausalLM:
         self.params = list(model.parameters())
         self.param_shapes = [tuple(int(n) for n in p.shape) for p in self.params]
         self.dim = sum(p.numel() for p in self.params)
-        self._buffer = np.empty(self.dim, dtype=np.float32)
+        self._buffer = np.empty(self.dim, dtype=np.float32)  # its pages are taken as they are written
         flat = torch.from_numpy(self._buffer)
         offset = 0
-        for p in self.params:
+        for p in self.params:  # each a view of its slice: θ written there is the model's weights
             n = p.numel()
-            flat[offset : offset + n] = p.detach().reshape(-1)
+            if weights:
+                flat[offset : offset + n] = p.detach().reshape(-1)
+            p.data = flat[offset : offset + n].view(p.shape)  # the loaded tensor goes
             offset += n
-        self._point(self._buffer)  # the same memory: θ written there is the model's weights
         self.model = model
         self.eos = self.tokenizer.eos_token_id
         # a batch's prompts are padded on the left, so that every sequence's next token is last
