@@ -2,6 +2,7 @@
 
 import mmap
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -12,12 +13,18 @@ import pytest
 from es_ray.bench.node_memory import MIB, NodeMemory, ideal_thetas
 
 CHILD = """
-import mmap, os, sys, time
+import mmap, os, subprocess, sys, time
 fd = os.open(sys.argv[1], os.O_RDWR)
-shared = mmap.mmap(fd, 0)                    # the parent's file: its pages are the store's
+shared = mmap.mmap(fd, 0)                    # the test's file: its pages are the store's
+for i in range(0, 64 * 2**20, 4096):         # its written half read: mapped here too
+    shared[i]
 private = bytearray(48 * 2**20)              # 48 MiB of its own
 for i in range(0, len(private), 4096):
     private[i] = 1
+if len(sys.argv) > 2:                        # and a child of its own that maps the file as well
+    child = subprocess.Popen([sys.executable, "-c", sys.argv[2], sys.argv[1]], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    print(child.pid, flush=True)
 print("ready", flush=True)
 time.sleep(30)
 """
@@ -33,20 +40,26 @@ def test_a_shared_page_counts_once_and_another_s_file_not_at_all():
         shared = mmap.mmap(fd, 128 * MIB)
         for i in range(0, 64 * MIB, 4096):  # half the file written: only that half is allocated
             shared[i] = 1
-        child = subprocess.Popen([sys.executable, "-c", CHILD, path], stdout=subprocess.PIPE, text=True)
+        # the run: a process and its child, both mapping the file (this test process, whose
+        # descendants may hold a Ray of the suite's, is not the run's root)
+        child = subprocess.Popen(
+            [sys.executable, "-c", CHILD, path, CHILD], stdout=subprocess.PIPE, text=True, start_new_session=True
+        )
+        grandchild = int(child.stdout.readline())
         assert child.stdout.readline().strip() == "ready"
-        now = NodeMemory().sample()
+        now = NodeMemory(root=child.pid).sample()
+        assert set(now.uss) == {child.pid, grandchild}
         assert now.store == 64 * MIB  # mapped by both processes, counted once, in the store
-        assert 48 * MIB <= now.uss[child.pid] < 64 * MIB  # its own pages, none of the file's
-        assert now.roles[os.getpid()] != "gone"
-        with NodeMemory(every_s=0.01) as sampler:
+        for pid in (child.pid, grandchild):
+            assert 48 * MIB <= now.uss[pid] < 64 * MIB  # its own pages, none of the file's
+        with NodeMemory(root=child.pid, every_s=0.01) as sampler:
             time.sleep(0.3)
-        assert sampler.samples >= 2 and sampler.peak_bytes >= now.store + now.uss[child.pid]
+        assert sampler.samples >= 2 and sampler.peak_bytes >= now.store + 96 * MIB
         assert sampler.by_role()["object store"] == 64 * MIB
         shared.close()
     finally:
         if child is not None:
-            child.kill()
+            os.killpg(child.pid, signal.SIGKILL)  # with its child
             child.wait()
         for f, p in ((fd, path), (other_fd, other)):
             os.close(f)
