@@ -188,10 +188,11 @@ def test_theta_held_on_four_nodes_equals_one_workers_whose_driver_puts_it(no_ray
         cluster.shutdown()
 
 
-def _store_bytes_used(at_most: int, wait_s: float = 10.0) -> int:
+def _store_bytes_used(at_least: int, at_most: int, wait_s: float = 10.0) -> int:
     """The bytes of the objects alive in this (one-node) Ray's object store, as Ray counts them,
-    once they are `at_most` or after `wait_s` (Ray deletes the objects no one holds a little
-    after their last reference goes)."""
+    once they are between `at_least` and `at_most` or after `wait_s`: Ray deletes the objects no
+    one holds a little after their last reference goes, and a node dispatcher lets θ_g go before
+    it puts θ_{g+1}, so for a moment after a step the store may hold less than one θ."""
     import ray
     from ray._private.internal_api import node_stats
 
@@ -200,7 +201,7 @@ def _store_bytes_used(at_most: int, wait_s: float = 10.0) -> int:
     while True:
         stats = node_stats(node["NodeManagerAddress"], node["NodeManagerPort"], include_memory_info=False)
         used = stats.store_stats.object_store_bytes_used
-        if used <= at_most or time.monotonic() > deadline:
+        if at_least <= used <= at_most or time.monotonic() > deadline:
             return used
         time.sleep(0.2)
 
@@ -232,7 +233,7 @@ def test_the_node_stores_theta_once_and_a_node_whose_theta_is_not_the_drivers_st
             run.start(None)
             for _ in range(2):  # after each, the node holds θ_t, and the state it was made from is gone
                 run.step()
-                assert 4 * dim <= _store_bytes_used(at_most=int(1.25 * 4 * dim)) <= 1.25 * 4 * dim
+                assert 4 * dim <= _store_bytes_used(4 * dim, int(1.25 * 4 * dim)) <= 1.25 * 4 * dim
             run.opt.theta.view(np.uint32)[7] ^= 1  # one bit of the driver's θ_2
             with pytest.raises(ReplicaDiverged, match=r"holds θ_2 with checksum"):
                 run.step()
@@ -274,7 +275,7 @@ def test_the_node_stores_theta_once_when_worker_0_made_the_policy(no_ray, tmp_pa
             theta_bytes = 4 * run.opt.theta.size
             for _ in range(2):
                 run.step()
-                assert theta_bytes <= _store_bytes_used(at_most=int(1.25 * theta_bytes)) <= 1.25 * theta_bytes
+                assert theta_bytes <= _store_bytes_used(theta_bytes, int(1.25 * theta_bytes)) <= 1.25 * theta_bytes
         finally:
             run.close()
     finally:
