@@ -64,10 +64,15 @@ def test_a_copy_moved_by_the_plans_holds_the_strategys_theta_and_state_to_the_bi
     replica = None
     rng_a, rng_b, scores_rng = np.random.default_rng(1), np.random.default_rng(1), np.random.default_rng(2)
     for gen in range(6):
-        if gen == 2:  # made mid-run from the planner's state, as a dispatcher of a new node is
-            copy = _strategy(CASES[case], noise)
-            replica = Replica(copy, ReplicaState.of(planner, gen, SHAPES))
+        if gen == 2:  # made mid-run from the planner's state, as a dispatcher of a new node is:
+            # the state sent less θ, θ as the mean of the stored search state, kept from there
+            sent = ReplicaState.of(planner, gen, SHAPES).without_theta()
+            assert "theta" not in sent.optimizer and "theta" in planner.state_dict()
+            stored = _stored(planner.search_state())
+            replica = Replica(_strategy(CASES[case], noise), sent.with_theta(stored.mean))
             assert replica.checksum == theta_checksum(planner.theta)
+            replica.keep(stored)
+            assert replica.opt.theta is stored.mean
         offspring = told.ask(rng_a)
         assert offspring == planner.ask(rng_b)
         scores = scores_rng.standard_normal(len(offspring))

@@ -2,6 +2,7 @@
 and its own state, moved each generation by the driver's `StepPlan` instead of receiving θ.
 
     replica = Replica(make_optimizer(cfg, state.theta, noise), state)   # once, from the driver's state
+    state = sent.with_theta(search.mean)   # sent = state.without_theta(): θ went apart, as a search state
     replica.apply(plan)                                                 # each generation: θ_{t+1}
     replica.checksum == theta_checksum(driver.theta)                    # the same bits, or the run stops
     replica.keep(stored)                   # θ_t held once per node: the search state read back from its store
@@ -14,7 +15,7 @@ start, a new node, a resume). No Ray here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,6 +48,14 @@ class ReplicaState:
     def of(opt: ESOptimizer, generation: int, param_shapes) -> ReplicaState:
         shapes = tuple(tuple(int(n) for n in shape) for shape in param_shapes)
         return ReplicaState(int(generation), opt.state_dict(), shapes)
+
+    def without_theta(self) -> ReplicaState:
+        """This state less θ, for a caller that hands θ over apart (as the mean of a search state
+        its workers read anyway: one θ sent, not two); `with_theta` puts it back."""
+        return replace(self, optimizer={k: v for k, v in self.optimizer.items() if k != "theta"})
+
+    def with_theta(self, theta: np.ndarray) -> ReplicaState:
+        return replace(self, optimizer={**self.optimizer, "theta": theta})
 
 
 class PlanOutOfOrder(RuntimeError):

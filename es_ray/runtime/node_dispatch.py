@@ -68,14 +68,20 @@ class NodeDispatcher:
         """A sign of life for the driver, answered while a `take` waits on the workers."""
         return time.time()
 
-    def hold(self, config, state: ReplicaState, noise: list) -> NodeHeld:
-        """Become the node's copy of the search at `state` (the driver's), reading the run's
-        noise (`noise` = [the table's ref, or None with counters])."""
-        (noise_ref,) = noise
+    def hold(self, config, state: ReplicaState, search: list, noise: list) -> NodeHeld:
+        """Become the node's copy of the search at `state` (the driver's, less θ) and `search`
+        (= [the ref of the driver's search state at that generation]), reading the run's noise
+        (`noise` = [the table's ref, or None with counters]). The search state's mean is θ, and
+        it stays this node's θ_t until the first `advance`: the node stores θ once from the start."""
+        (noise_ref,), (search_ref,) = noise, search
         table = None if noise_ref is None else ray.get(noise_ref)
+        stored = ray.get(search_ref)
+        state = state.with_theta(stored.mean)
         run_noise = noise_of_config(config, list(state.param_shapes), table)
         self.replica = Replica(make_optimizer(config.optimizer, state.theta, run_noise), state)
-        return self._put_search(self.replica.checksum)
+        self.search_ref = search_ref
+        self.replica.keep(stored)  # the strategy's own copy goes: the node's one θ_t is the stored one
+        return NodeHeld(self.replica.generation, self.replica.checksum, [self.search_ref], 0.0)
 
     def advance(self, plan: StepPlan) -> NodeHeld:
         """θ_{g+1} from the driver's plan of generation g, put for the node's workers."""

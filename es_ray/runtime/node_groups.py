@@ -56,7 +56,7 @@ class NodeGroups:
         self.node_members: dict[tuple, set[int]] = {}  # (node id, group) -> the members its dispatcher holds
         self.group_of: dict[int, tuple] = {}  # member -> its (node id, group) when last grouped: groups are stable
         # workers.theta: node: the dispatchers hold θ; `replica_state` (from the caller, `hold_theta`)
-        # puts the driver's for a new one, `held` has each dispatcher's last answer (a NodeHeld ref)
+        # puts the driver's state for a new one, `held` has each dispatcher's last answer (a NodeHeld ref)
         self.replica_state: Callable[[], object] | None = None
         self.held: dict[tuple, object] = {}
 
@@ -215,7 +215,8 @@ class NodeGroups:
         self.dispatchers[key] = dispatcher
         self.node_members[key] = set()
         if self.pool.theta == "node":  # before its first batch: an actor runs one caller's calls in order
-            self.held[key] = dispatcher.hold.remote(self.pool.config, self.replica_state(), self.pool.refs)
+            state, search = self.replica_state()
+            self.held[key] = dispatcher.hold.remote(self.pool.config, state, [search], self.pool.refs)
             if dealing:  # a relay's batch would not wait for the driver's `hold`: it is done first
                 with contextlib.suppress(RayActorError, ActorUnschedulableError):
                     self._held(key)  # one that died meanwhile fails its first batch: the loop deals it again
@@ -223,8 +224,9 @@ class NodeGroups:
 
     # ------------------------------------------------ workers.theta: node (the dispatchers hold θ)
     def hold_theta(self, replica_state: Callable[[], object]) -> None:
-        """θ lives on the nodes: `replica_state()` gives the ref of the driver's ReplicaState at
-        its current generation, for each dispatcher made from now on."""
+        """θ lives on the nodes: `replica_state()` gives the refs of the driver's ReplicaState
+        (less θ) and of its search state at its current generation, for each dispatcher made
+        from now on."""
         self.replica_state = replica_state
 
     def advance_theta(self, plan) -> None:

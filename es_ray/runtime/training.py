@@ -106,7 +106,7 @@ class Training:
         # workers.theta: node: the node dispatchers hold θ and move it by each generation's step
         # plan; the driver's state is put only when a dispatcher is made (`_replica_state`)
         self.theta_at_node = config.workers.theta == "node"
-        self._replica_put: tuple[int, object] | None = None  # (generation, ref) of the last put
+        self._replica_put: tuple | None = None  # (generation, state's ref, search state's ref) of the last put
         self.behaviour = None
         self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
         self.deal_s = 0.0  # this generation's time from its first offspring sent to its last score in
@@ -174,12 +174,15 @@ class Training:
             self.pool.hold_theta(self._replica_state)
 
     def _replica_state(self):
-        """The ref of the driver's ReplicaState at this generation, put once however many
-        dispatchers are made in it."""
+        """The refs of the driver's ReplicaState at this generation, less θ, and of its search
+        state, whose mean is θ, put once however many dispatchers are made in it: a dispatcher
+        keeps the search state as its node's θ_t until its first step, so the store holds θ
+        once (and, on a cluster, a node's fetched copy beside the driver's until then)."""
         if self._replica_put is None or self._replica_put[0] != self.generation:
-            state = ReplicaState.of(self.opt, self.generation, self.facts.param_shapes)
-            self._replica_put = (self.generation, ray.put(state))
-        return self._replica_put[1]
+            search_ref = ray.put(self.opt.search_state())
+            state = ReplicaState.of(self.opt, self.generation, self.facts.param_shapes).without_theta()
+            self._replica_put = (self.generation, ray.put(state), search_ref)
+        return self._replica_put[1:]
 
     def start(self, timeout: float | None, noise: list | None = None) -> int:
         """Wait up to `timeout` s for the workers to start; return how many are still pending.
@@ -241,7 +244,7 @@ class Training:
         search = self.opt.search_state()
         if self.theta_at_node:  # θ_t is on every node already: check it is the driver's
             self.pool.sync_theta(gen, theta_checksum(self.opt.theta), range(self.num_workers))
-            self._replica_put = None  # every dispatcher has made its copy from it: θ and state leave the store
+            self._replica_put = None  # every dispatcher holds what it needs of them: the driver lets go
             search_ref = NodeTheta(gen)
         else:
             search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
