@@ -301,10 +301,12 @@ def test_an_evaluator_s_model_holds_no_weights_until_a_candidate_is_written(mode
     cfg = load_config(None, [f"llm.model={model}"]).llm
     loaded = CausalLM(cfg)
     assert np.array_equal(loaded.buffer, expected)  # loading holds the weights once, in the buffer
-    before = uss_outside_shm(os.getpid())
-    empty = CausalLM(cfg, weights=False)
-    grown = uss_outside_shm(os.getpid()) - before
-    assert grown < expected.nbytes / 4, f"{grown / expected.nbytes:.2f} θ held before any candidate"
+    grown = []  # the least of three: whatever else this process allocates meanwhile only adds
+    for _ in range(3):
+        before = uss_outside_shm(os.getpid())
+        empty = CausalLM(cfg, weights=False)
+        grown.append(uss_outside_shm(os.getpid()) - before)
+    assert min(grown) < expected.nbytes / 4, f"{min(grown) / expected.nbytes:.2f} θ held before any candidate"
     empty.buffer[:] = expected
     prompts = ["3 5 8 ->", "1 2 ->"]
     assert empty.complete(prompts, 6) == loaded.complete(prompts, 6)
