@@ -27,6 +27,9 @@ def small_blocks(monkeypatch):
     import es_ray.optimizers.counter_noise as counter
 
     monkeypatch.setattr(counter, "SUM_BLOCK", 256)
+    import es_ray.optimizers.lowrank as lowrank
+
+    monkeypatch.setattr(lowrank, "SUM_BLOCK", 256)
 
 
 def noises():
@@ -51,6 +54,8 @@ def gathered(noise, indices, coeffs) -> np.ndarray:
     spans = sorted(seen)
     assert spans[0][0] == 0 and spans[-1][1] == noise.dim
     assert all(a[1] == b[0] for a, b in zip(spans, spans[1:], strict=False))  # disjoint, no gap
+    # a visit's temporaries are a block's, never a whole layer's (a language model's embedding)
+    assert max(hi - lo for lo, hi in spans) <= noise_module.SUM_BLOCK
     return out
 
 

@@ -76,32 +76,18 @@ def test_the_ideal_counts_driver_store_search_state_workers_and_dispatchers():
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", ["driver", "node"])
 def test_the_store_holds_one_theta_t_from_the_second_generation_on(no_ray, tmp_path, theta):
-    """Ray frees an object some ms after its last reference goes: θ_t's refs dropped only as the
-    generation ended left it in the store when θ_{t+1} came, and the store's file kept both, in
-    every run, from the second generation on. With θ on the node, start-up (θ₀, the driver's
-    search state) is not counted: the blocks are read at the end of each generation and compared
-    with the second's. On a machine loaded by other tests a worker's borrowed reference can still
-    outlast the update: the store then keeps both from that generation on (with θ on the driver
-    in about one run in three, measured; the old code in every run, from the second generation),
-    so the run is made up to four times before the test fails."""
-    tries = []
-    for k in range(4):
-        tries.append(_store_per_generation(tmp_path / f"run{k}", theta))
-        if _one_theta_t(tries[-1], theta):
-            return
-    raise AssertionError(f"the store kept two θ's in every run: {tries}")
+    """Ray frees an object some time after its last reference goes (0.7 s after the owner's,
+    measured): a θ put in that time found the last one still there, and the store's file kept
+    both, θ_t beside θ_{t+1} (in about one run in three with θ on the driver) and, with θ on the
+    node, θ₀ beside the driver's search state from start-up. Each put of a θ now waits (bounded)
+    for the last one's room (es_ray.runtime.store_free): the blocks read at the end of every
+    generation hold one θ, from the first."""
+    stores = _store_per_generation(tmp_path / "run", theta)
+    assert len(stores) >= 4  # the rows of the generations that do not stop the run
+    assert max(stores) <= 1.1, f"the store held more than one θ: {stores}"
 
 
 THETA_DIM = 20_000_000
-
-
-def _one_theta_t(stores: list[float], theta: str) -> bool:
-    """Whether the store's size after each generation (in θ's) holds one θ_t: at most 1.1 θ
-    with θ on the driver, and no more from the second generation on than at the second."""
-    assert len(stores) >= 4  # the rows of the generations that do not stop the run
-    if theta == "driver" and max(stores) > 1.1:
-        return False
-    return stores[-1] - stores[1] < 0.1
 
 
 def _store_per_generation(out, theta: str) -> list[float]:

@@ -126,6 +126,30 @@ def test_a_replica_keeps_only_its_own_theta_from_the_store():
 
 
 @pytest.mark.unit
+def test_a_state_sent_without_theta_sends_an_all_zero_array_as_its_shape():
+    """Canonical ES without CSA keeps a path of zeros as large as θ: it crosses as its shape
+    (a θ of zeros in the store otherwise), and comes back equal; a path that moved is sent."""
+    from es_ray.optimizers.replica import Zeros
+
+    opt = _strategy(["optimizer.name=canonical", "optimizer.lam=12", "optimizer.mu=4"], "table")
+    sent = ReplicaState.of(opt, 0, SHAPES).without_theta()
+    assert "theta" not in sent.optimizer
+    assert sent.optimizer["path"] == Zeros((DIM,), opt.path.dtype.str)
+    back = sent.with_theta(opt.theta)
+    assert back.optimizer["path"].shape == opt.path.shape and not back.optimizer["path"].any()
+    assert back.optimizer["path"].dtype == opt.path.dtype
+    replica = Replica(_strategy(["optimizer.name=canonical", "optimizer.lam=12", "optimizer.mu=4"], "table"), back)
+    assert replica.checksum == theta_checksum(opt.theta)
+
+    moved = _strategy(CASES["canonical, CSA"], "table")
+    offspring = moved.ask(np.random.default_rng(0))
+    moved.tell(offspring, np.arange(len(offspring), dtype=float))
+    assert moved.path.any()
+    kept = ReplicaState.of(moved, 1, SHAPES).without_theta().optimizer["path"]
+    assert isinstance(kept, np.ndarray) and np.array_equal(kept, moved.path)
+
+
+@pytest.mark.unit
 def test_a_plan_is_a_few_numbers_per_offspring_whatever_the_size_of_theta():
     big = [(1000, 1000)]
     for sets in CASES.values():

@@ -27,7 +27,7 @@ import numpy as np
 
 from es_ray.config import Config, noise_seed
 from es_ray.optimizers.counter_noise import CounterNoise, counter_indices, keyed_normal
-from es_ray.optimizers.noise import NoiseTable, add_theta
+from es_ray.optimizers.noise import SUM_BLOCK, NoiseTable, add_theta
 
 NOISE_KINDS = ("full", "lowrank")
 
@@ -127,16 +127,19 @@ class LowRankNoise(NoiseTable):
         return total
 
     def accumulate(self, indices, coeffs, visit) -> None:
-        """`visit(lo, hi, z)` a parameter array at a time (see NoiseTable.accumulate): the same
-        bits as `weighted_sum`, with one array's scratch (the widest) instead of a d-vector."""
+        """`visit(lo, hi, z)` for blocks of at most SUM_BLOCK entries, a parameter array after
+        the other (see NoiseTable.accumulate): the same bits as `weighted_sum`, with one array's
+        scratch (the widest) instead of a d-vector, and `visit`'s own temporaries a block's size,
+        not an array's (a language model's embedding is a third of θ)."""
         widest = max((b.size for b in self.layout.blocks), default=0)
         scratch = np.empty(widest, dtype=np.float32)
-        self._sum_blocks(
-            indices,
-            coeffs,
-            lambda block: scratch[: block.size],
-            lambda block, z: visit(block.offset, block.offset + block.size, z),
-        )
+
+        def done(block, z: np.ndarray) -> None:
+            for lo in range(0, block.size, SUM_BLOCK):
+                hi = min(lo + SUM_BLOCK, block.size)
+                visit(block.offset + lo, block.offset + hi, z[lo:hi])
+
+        self._sum_blocks(indices, coeffs, lambda block: scratch[: block.size], done)
 
     def _sum_blocks(self, indices, coeffs, target_of, done=lambda block, z: None) -> None:
         """Each parameter array's Σ_k coeffs_k · ε(indices_k) into `target_of(block)`, then `done(block, it)`."""

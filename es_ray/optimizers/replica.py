@@ -51,11 +51,32 @@ class ReplicaState:
 
     def without_theta(self) -> ReplicaState:
         """This state less θ, for a caller that hands θ over apart (as the mean of a search state
-        its workers read anyway: one θ sent, not two); `with_theta` puts it back."""
-        return replace(self, optimizer={k: v for k, v in self.optimizer.items() if k != "theta"})
+        its workers read anyway: one θ sent, not two), and with each array that is all zeros
+        (Canonical ES's path without CSA, a θ of zeros) sent as its shape alone; `with_theta`
+        puts both back."""
+        return replace(self, optimizer={k: _zeros_as_shape(v) for k, v in self.optimizer.items() if k != "theta"})
 
     def with_theta(self, theta: np.ndarray) -> ReplicaState:
-        return replace(self, optimizer={**self.optimizer, "theta": theta})
+        """The whole state again from `without_theta`'s and θ (zeros made as untouched pages)."""
+        optimizer = {k: v.make() if isinstance(v, Zeros) else v for k, v in self.optimizer.items()}
+        return replace(self, optimizer={**optimizer, "theta": theta})
+
+
+@dataclass(frozen=True)
+class Zeros:
+    """An array of zeros, by its shape and dtype: what crosses instead of its bytes."""
+
+    shape: tuple[int, ...]
+    dtype: str
+
+    def make(self) -> np.ndarray:
+        return np.zeros(self.shape, self.dtype)  # calloc'd: no page is touched until written
+
+
+def _zeros_as_shape(value):
+    if isinstance(value, np.ndarray) and value.size > 1 and not value.any():
+        return Zeros(tuple(int(n) for n in value.shape), value.dtype.str)
+    return value
 
 
 class PlanOutOfOrder(RuntimeError):

@@ -44,6 +44,7 @@ from es_ray.optimizers.replica import Replica, ReplicaState
 from es_ray.play.protocol import NodeBatch, NodeHeld, NodeReport, NodeTheta, Offspring, RelayBatch, Task
 from es_ray.runtime.dealing import Dealer, NodeDealer, group_of
 from es_ray.runtime.dealing_loop import BatchDealing, ChunkDealing, DealingLoop
+from es_ray.runtime.store_free import StoreGauge
 from es_ray.runtime.transport import GroupTransport, WorkerTransport
 
 
@@ -62,6 +63,7 @@ class NodeDispatcher:
         self.lost: list[tuple[int, str]] = []  # (member, what happened), since the last answer
         self.replica: Replica | None = None  # the node's copy of the search (workers.theta: node)
         self.search_ref = None  # its search state, put on this node
+        self.store = StoreGauge()  # this node's object store: θ_{g+1} waits for θ_g's room
 
     @ray.method(concurrency_group="heartbeat")
     def heartbeat(self) -> float:
@@ -87,13 +89,12 @@ class NodeDispatcher:
         """θ_{g+1} from the driver's plan of generation g, put for the node's workers."""
         t0 = time.perf_counter()
         # θ_g's stored copy goes before the step (which copies it out first): the store frees
-        # it while the step runs and puts θ_{g+1} in its place, not beside it
+        # it while the step runs, and θ_{g+1} waits for that (a bounded time) to take its place
+        stored = self.store.release(self.search_ref, self.replica.opt.theta.nbytes)
         self.search_ref = None
         checksum = self.replica.apply(plan)
-        return self._put_search(checksum, time.perf_counter() - t0)
-
-    def _put_search(self, checksum: int, apply_s: float = 0.0) -> NodeHeld:
-        self.search_ref = None  # the last generation's goes first: a node holds one θ_t in its store
+        apply_s = time.perf_counter() - t0
+        stored.wait()
         self.search_ref = ray.put(self.replica.search_state())
         self.replica.keep(ray.get(self.search_ref))  # the node's one θ_t is the stored one
         return NodeHeld(self.replica.generation, checksum, [self.search_ref], apply_s)
@@ -177,6 +178,7 @@ class Relay:
         self.loop = DealingLoop(GroupTransport(self.handles.get), stall_s)  # its calls outlive a take
         self.template: NodeBatch | None = None
         self.search_ref = None  # this dealing's θ_t, put on this node for the dispatchers' nodes
+        self.store = StoreGauge()  # this node's object store: a dealing's θ_t waits for the last one's room
 
     @ray.method(concurrency_group="heartbeat")
     def heartbeat(self) -> float:
@@ -197,8 +199,12 @@ class Relay:
             )
             if isinstance(batch.search, ray.ObjectRef):  # θ_t put by the driver (workers.theta: driver):
                 # its dispatchers' nodes fetch it from here, not every node from the driver's
-                self.search_ref = None  # the last dealing's goes first
-                self.search_ref = ray.put(ray.get(batch.search))
+                stored = ray.get(batch.search)
+                last = self.store.release(self.search_ref, stored.mean.nbytes)
+                self.search_ref = None  # the last dealing's goes first, and this one takes its place
+                last.wait()
+                self.search_ref = ray.put(stored)
+                del stored
         if isinstance(batch.search, ray.ObjectRef):
             batch = replace(batch, search=self.search_ref)
         for child in relay.children:

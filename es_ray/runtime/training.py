@@ -42,6 +42,7 @@ from es_ray.runs.rundir import RunDir, disk_writes, versions
 from es_ray.runtime.noise_table import NoiseTableMaker, noise_seed
 from es_ray.runtime.pool import Members, WorkerPool
 from es_ray.runtime.resources import num_workers
+from es_ray.runtime.store_free import Released, StoreGauge, inert
 from es_ray.seeding import (
     BEHAVIOUR_EPISODE,
     EVAL_EPISODE,
@@ -107,6 +108,8 @@ class Training:
         # plan; the driver's state is put only when a dispatcher is made (`_replica_state`)
         self.theta_at_node = config.workers.theta == "node"
         self._replica_put: tuple | None = None  # (generation, state's ref, search state's ref) of the last put
+        self.store = StoreGauge()  # this node's object store: a θ put waits for the last one's room
+        self.theta_t_released = inert()  # the last θ_t put, freed before the next is put
         self.behaviour = None
         self.behaviour_episodes = 0  # this generation's behaviour episodes (metrics' episodes)
         self.deal_s = 0.0  # this generation's time from its first offspring sent to its last score in
@@ -152,9 +155,9 @@ class Training:
         self.policy_state_ref = ray.put(self.policy_state) if self.policy_state else None
         self.startup["policy"] = time.time()
 
-    def _make_strategy(self) -> None:
+    def _make_strategy(self, theta0: Released) -> None:
         """The strategy at θ_0 (self.facts), reading the noise table that the workers map too,
-        restored to the resume point if any."""
+        restored to the resume point if any; `theta0`: worker 0's stored θ_0, let go here."""
         facts = self.facts
         self._take_facts(facts)
         config = self.cfg
@@ -170,6 +173,7 @@ class Training:
         if self.start_point is not None:
             self.start_point.restore(self.opt, self.rng)
         self.committed_rng_state = self.rng.bit_generator.state
+        theta0.wait()  # the θ put next (the replicas' or θ_0's) takes the stored θ_0's place
         if self.theta_at_node:
             self.pool.hold_theta(self._replica_state)
 
@@ -196,9 +200,13 @@ class Training:
         if pending:
             return pending
         if self.opt is None:
+            theta0 = inert()
             if self.facts is None:  # worker 0 is up and has made them, or is finishing them
-                self.facts, self.facts_ref = ray.get(ray.get(self.facts_ref)), None  # worker 0's copy goes
-            self._make_strategy()
+                stored = ray.get(self.facts_ref)
+                self.facts, self.facts_ref = ray.get(stored), None
+                theta0 = self.store.release(stored, self.facts.theta0.nbytes)  # worker 0's copy goes
+                stored = None
+            self._make_strategy(theta0)
         self.started = True
         self.startup["workers"] = time.time()
         infos = list(self.pool.infos)
@@ -247,6 +255,7 @@ class Training:
             self._replica_put = None  # every dispatcher holds what it needs of them: the driver lets go
             search_ref = NodeTheta(gen)
         else:
+            self.theta_t_released.wait()  # θ_{t-1}'s room in the store is θ_t's
             search_ref = ray.put(search)  # θ_t (and its scale), once per generation, shared by every worker
         if not self._play_behaviours(gen, search_ref):
             return {"stop": "interrupted", "events": []}
@@ -272,9 +281,10 @@ class Training:
         self.deal_s = time.perf_counter() - t_deal  # the rest of the generation is the driver's own, serial
         validation = self._validate(gen, search_ref, perturbations, scores)
         evaluation = self.pool.result(eval_ref, self.eval_member)
-        # θ_t's last refs go now, before the update: the store frees it while `tell` runs and
-        # puts θ_{t+1} in its place. Freed later, θ_{t+1} found it still there and the store
-        # grew by a θ for the rest of the run (Ray frees an object some ms after its last ref).
+        # θ_t's last refs go now, before the update: the store frees it while `tell` runs, and
+        # θ_{t+1} waits for that (a bounded time) to take its place instead of growing the store
+        # by a θ for the rest of the run (Ray frees an object some ms after its last ref).
+        self.theta_t_released = self.store.release(search_ref, self.opt.theta.nbytes)
         search_ref = eval_ref = task = None
         if evaluates and evaluation is None:
             self.events.append(f"generation {gen} has no eval_return")
