@@ -380,3 +380,122 @@ def test_low_rank_candidates_in_lockstep_learn_countdown_and_theta_is_the_same_o
     at_six = [c for c in map(checkpoint.load, checkpoint.list_checkpoints(learnt.path)) if c.generation == 6]
     assert_same_theta(forked, at_six[0])
     assert [r["train_mean"] for r in forked.metrics] == [r["train_mean"] for r in rows[:6]]
+
+
+class RewardRaisingOnSevens:
+    """A Countdown whose reward raises on a completion with a 7 in it (a plug-in's bug that
+    only some completions reach) and returns None on one with a 9."""
+
+    def __init__(self, **kwargs):
+        from es_ray.envs.text_tasks import Countdown
+
+        self.inner = Countdown(**kwargs)
+
+    def problem(self, rng):
+        return self.inner.problem(rng)
+
+    def reward(self, problem, completion):
+        if "7" in completion:
+            raise KeyError("seven")
+        if "9" in completion:
+            return None
+        return self.inner.reward(problem, completion)
+
+
+class RewardAlwaysRaising(RewardRaisingOnSevens):
+    def reward(self, problem, completion):
+        raise ZeroDivisionError("no reward today")
+
+
+class RewardReturningText(RewardRaisingOnSevens):
+    def reward(self, problem, completion):
+        return "1.0"
+
+
+@pytest.mark.unit
+def test_a_reward_that_raises_or_gives_no_number_is_refused_before_ray_starts(tiny_model):
+    from es_ray.play.players import check_playable
+
+    for name, what in [
+        ("RewardAlwaysRaising", "raised ZeroDivisionError: no reward today"),
+        ("RewardReturningText", "returned '1.0' \\(str\\)"),
+    ]:
+        config = load_config(None, [f"llm.model={tiny_model}", f"llm.task=tests.test_llm:{name}"])
+        with pytest.raises(ConfigError, match=f"llm.task: tests.test_llm:{name}: reward {what}"):
+            check_playable(config)
+    check_playable(load_config(None, [f"llm.model={tiny_model}", "llm.task=tests.test_llm:RewardRaisingOnSevens"]))
+
+
+@pytest.mark.unit
+def test_a_tokenizer_without_a_pad_token_is_refused(tiny_model, tmp_path):
+    import shutil
+
+    from transformers import AutoTokenizer
+
+    from es_ray.play.players import check_playable
+    from es_ray.policies.causal_lm import CausalLM
+
+    bare = tmp_path / "no_pad"
+    shutil.copytree(tiny_model, bare)
+    tokenizer = AutoTokenizer.from_pretrained(bare)
+    tokenizer.pad_token = None
+    tokenizer.save_pretrained(bare)
+    assert AutoTokenizer.from_pretrained(bare).pad_token_id is None
+    config = load_config(None, [f"llm.model={bare}"])
+    with pytest.raises(ConfigError, match="llm.model: .*no_pad' has a tokenizer without a pad token"):
+        check_playable(config)
+    with pytest.raises(ConfigError, match="without a pad token"):  # a hub model, found by the worker
+        CausalLM(config.llm, weights=False)
+
+
+@pytest.mark.unit
+def test_llm_problems_below_one_is_one_error(tiny_model):
+    with pytest.raises(ConfigError, match="llm.problems: 0"):
+        load_config(None, [f"llm.model={tiny_model}", "llm.problems=0"])
+
+
+@pytest.mark.unit
+def test_a_reward_that_raises_mid_run_scores_that_completion_0_and_warns_once(tiny_model):
+    from es_ray.optimizers.noise import Perturbation
+    from es_ray.play.language import LanguageModelEvaluator
+    from es_ray.play.protocol import Offspring
+
+    config = load_config(None, [f"llm.model={tiny_model}", "llm.task=tests.test_llm:RewardRaisingOnSevens"])
+    evaluator = LanguageModelEvaluator(config, None)
+    problem = evaluator.problems(0)[0]
+    right = f"{problem.numbers[0]}"
+    done = [(problem, "7+7", 3), (problem, right, 1), (problem, "9", 1)]
+    with pytest.warns(RuntimeWarning) as caught:
+        score = evaluator._score(Offspring(0, Perturbation(0, 0, 0), 0), done)
+        again = evaluator._score(Offspring(1, Perturbation(0, 0, 0), 0), done)
+    expected = np.mean([0.0, evaluator.task.inner.reward(problem, right), 0.0])
+    assert score.ret == pytest.approx(expected) and again.ret == score.ret
+    assert len(caught) == 1  # once a worker, however many completions raise
+    line = str(caught[0].message)
+    assert "raised KeyError" in line and "'7+7'" in line and problem.prompt[:40] in line
+
+
+@pytest.mark.unit
+def test_a_lockstep_chunk_maps_theta_t_for_itself_only(tiny_model):
+    """In lockstep the weights are θ_t as the store holds it; kept after the chunk, they pinned
+    θ_t in the store beside θ_{t+1} (2 θ). After a chunk no weight maps θ_t, and the next
+    chunk plays as the first did."""
+    from es_ray.optimizers.noise import Perturbation
+    from es_ray.optimizers.search import IsotropicSearch
+    from es_ray.play.language import LanguageModelEvaluator
+    from es_ray.play.protocol import Offspring
+    from es_ray.policies.causal_lm import CausalLM
+
+    sets = [f"llm.model={tiny_model}", "optimizer.noise=lowrank", "optimizer.rank=1", "workers.lockstep=2"]
+    sets += ["noise.source=counter", "llm.problems=2", "llm.max_new_tokens=3"]
+    evaluator = LanguageModelEvaluator(load_config(None, sets), None)
+    theta = CausalLM(load_config(None, sets).llm).buffer.copy()
+    theta.flags.writeable = False  # as ray.get maps it
+    search = IsotropicSearch(theta, 0.01)
+    offspring = [Offspring(k, Perturbation(k // 2 + 1, 1 if k % 2 == 0 else -1, 0), 7 + k) for k in range(4)]
+    first = evaluator.play_chunk(search, offspring)
+    base = theta.__array_interface__["data"][0]
+    for p in evaluator.lm.params:
+        if p.numel():
+            assert not base <= p.data_ptr() < base + theta.nbytes, "a weight still maps θ_t"
+    assert evaluator.play_chunk(search, offspring) == first

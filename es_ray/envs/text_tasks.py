@@ -41,6 +41,56 @@ def check_task(obj) -> None:
         raise TypeError(f"{obj!r} is not a class with problem(rng) and reward(problem, completion) methods")
 
 
+def reward_number(value) -> float | None:
+    """A reward as a float, or None when it is not a finite real number (True and False count
+    as 1 and 0, as numpy's do)."""
+    if isinstance(value, (bool, np.bool_)):
+        return float(value)
+    if not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(float(value)):
+        return None
+    return float(value)
+
+
+def check_reward(task, rng: np.random.Generator) -> None:
+    """Before a run: `task`'s reward on a problem it makes, for an empty completion and for one
+    that is the problem's first number, is a finite number; ValueError saying what it did."""
+    problem = task.problem(rng)
+    numbers = getattr(problem, "numbers", ()) or ("1",)
+    for completion in ("", str(numbers[0])):
+        try:
+            value = task.reward(problem, completion)
+        except Exception as exc:  # noqa: BLE001  (a plug-in's reward: whatever it raises is named)
+            raise ValueError(f"reward raised {type(exc).__name__}: {exc} on the completion {completion!r}") from None
+        if reward_number(value) is None:
+            raise ValueError(f"reward returned {value!r} ({type(value).__name__}) on the completion {completion!r}")
+
+
+class SafeReward:
+    """A task's reward during a run: a completion whose reward raises, or is not a finite
+    number, scores 0, and the first such completion of this process is warned about, with its
+    problem (`warn`: one line), so that one bad completion does not stop a run of hours."""
+
+    def __init__(self, task, warn):
+        self.task, self.warn, self.warned = task, warn, False
+
+    def __call__(self, problem, completion: str) -> float:
+        try:
+            value = reward_number(self.task.reward(problem, completion))
+            why = None if value is not None else "did not return a finite number"
+        except Exception as exc:  # noqa: BLE001  (a plug-in's reward: whatever it raises scores 0)
+            value, why = None, f"raised {type(exc).__name__}: {exc}"
+        if value is not None:
+            return value
+        if not self.warned:
+            self.warned = True
+            prompt = getattr(problem, "prompt", problem)
+            self.warn(
+                f"reward of {type(self.task).__name__} {why} on the completion {completion!r} of the problem "
+                f"{prompt!r}: that completion scores 0 (said once per worker)"
+            )
+        return 0.0
+
+
 TEMPLATE = (
     "Using the numbers {numbers}, create an equation that equals {target}. You can use basic arithmetic "
     "operations (+, -, *, /) and each number can only be used once. Answer: "

@@ -17,6 +17,7 @@ import numpy as np
 
 from es_ray.config import Config, ConfigError, run_kind_name
 from es_ray.envs.make import check_env, make_env
+from es_ray.envs.text_tasks import check_reward
 from es_ray.extras import require
 from es_ray.registry import POLICIES, RUN_KINDS, TASKS
 
@@ -159,11 +160,27 @@ class LanguageModelRun(RunKind):
         if looks_local and not (Path(model).expanduser() / "config.json").is_file():
             raise ConfigError("llm.model", f"{model!r} holds no config.json", "a directory written by save_pretrained")
         try:
-            TASKS.get(config.llm.task)(**config.llm.task_kwargs)
+            task = TASKS.get(config.llm.task)(**config.llm.task_kwargs)
         except (TypeError, ValueError) as exc:
             raise ConfigError(
                 "llm.task_kwargs", f"{config.llm.task}: {exc}", "the keywords of the task's class"
             ) from None
+        try:
+            check_reward(task, np.random.default_rng(config.seed))
+        except ValueError as exc:
+            raise ConfigError(
+                "llm.task", f"{config.llm.task}: {exc}", "a task whose reward(problem, completion) returns a number"
+            ) from None
+        if looks_local:
+            from transformers import AutoTokenizer
+
+            tokenizer = AutoTokenizer.from_pretrained(Path(model).expanduser())
+            if tokenizer.pad_token_id is None:
+                raise ConfigError(
+                    "llm.model",
+                    f"{model!r} has a tokenizer without a pad token: a batch of prompts cannot be padded",
+                    "a tokenizer with a pad token (tokenizer.pad_token = tokenizer.eos_token, then save_pretrained)",
+                )
         if config.workers.lockstep > 1 and looks_local:
             # the model's layers, without its weights (the meta device): each one must take a term
             import torch

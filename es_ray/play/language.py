@@ -24,10 +24,12 @@ number of workers.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
 from es_ray.config import Config
+from es_ray.envs.text_tasks import SafeReward
 from es_ray.optimizers.lowrank import LowRankNoise, noise_of_config, noise_of_run
 from es_ray.optimizers.search import IsotropicSearch
 from es_ray.play.protocol import Offspring, Score, lockstep_group
@@ -45,6 +47,7 @@ class LanguageModelEvaluator:
         self.config, self.cfg = config, config.llm
         self.lm = CausalLM(self.cfg, weights=False)  # every candidate is written into its buffer, or holds θ_t
         self.task = TASKS.get(self.cfg.task)(**self.cfg.task_kwargs)
+        self.reward = SafeReward(self.task, lambda line: warnings.warn(line, RuntimeWarning, stacklevel=2))
         self.noise = noise_of_config(config, self.lm.param_shapes, table)  # counters need no table
         self.timings = Timings()
         self.lockstep = None  # an environment's lockstep player (es_ray.play.lockstep): none here
@@ -78,7 +81,7 @@ class LanguageModelEvaluator:
         return [(p, text, n) for p, (text, n) in zip(problems, done, strict=True)]
 
     def _score(self, offspring: Offspring, done) -> Score:
-        ret = float(np.mean([self.task.reward(p, text) for p, text, _ in done]))
+        ret = float(np.mean([self.reward(p, text) for p, text, _ in done]))
         return Score(offspring.id, ret, len(done), sum(n for _, _, n in done))
 
     def play(self, search, offspring: Offspring, training: bool = True, behaviour: str | None = None) -> Score:
@@ -99,11 +102,15 @@ class LanguageModelEvaluator:
         lowrank = isinstance(self.noise, LowRankNoise) and isinstance(search, IsotropicSearch)
         if not (k > 1 and training and lowrank):
             return [self.play(search, o, training, behaviour) for o in offspring]
-        # the weights are θ_t itself, as the node's object store holds it: no copy of its own
+        # the weights are θ_t itself, as the node's object store holds it: no copy of its own,
+        # and mapped for this chunk only (kept, it would pin θ_t beside θ_{t+1} in the store)
         self.lm.hold(search.mean)
         scores = {}
-        for group in lockstep_groups(offspring, k):
-            scores.update((s.id, s) for s in self._play_group(search, group))
+        try:
+            for group in lockstep_groups(offspring, k):
+                scores.update((s.id, s) for s in self._play_group(search, group))
+        finally:
+            self.lm.let_go()
         return [scores[o.id] for o in offspring]
 
     def _play_group(self, search: IsotropicSearch, group: list[Offspring]) -> list[Score]:

@@ -15,9 +15,12 @@ Needs the `[llm]` extra (transformers).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
+
+from es_ray.errors import ConfigError
 
 
 def _quiet_transformers() -> None:
@@ -44,8 +47,9 @@ class CausalLM:
 
         torch.set_num_threads(1)  # one CPU per worker, as Ray gives it
         _quiet_transformers()
-        self.tokenizer = AutoTokenizer.from_pretrained(cfg.model)
-        model = AutoModelForCausalLM.from_pretrained(cfg.model, dtype=torch.float32)
+        source = str(Path(cfg.model).expanduser()) if cfg.model.startswith("~") else cfg.model
+        self.tokenizer = AutoTokenizer.from_pretrained(source)
+        model = AutoModelForCausalLM.from_pretrained(source, dtype=torch.float32)
         model.eval()
         self.params = list(model.parameters())
         self.param_shapes = [tuple(int(n) for n in p.shape) for p in self.params]
@@ -63,9 +67,12 @@ class CausalLM:
         self.eos = self.tokenizer.eos_token_id
         # a batch's prompts are padded on the left, so that every sequence's next token is last
         self.tokenizer.padding_side = "left"
-        self.pad = self.eos if self.tokenizer.pad_token_id is None else self.tokenizer.pad_token_id
-        if self.tokenizer.pad_token_id is None:
-            self.tokenizer.pad_token_id = self.pad
+        if self.tokenizer.pad_token_id is None:  # a local model is refused before Ray starts (es_ray.play.kinds)
+            raise ConfigError(
+                "llm.model",
+                f"{cfg.model!r} has a tokenizer without a pad token: a batch of prompts cannot be padded",
+                "a tokenizer with a pad token (tokenizer.pad_token = tokenizer.eos_token, then save_pretrained)",
+            )
 
     def _point(self, theta: np.ndarray) -> None:
         """Every parameter tensor a view of its slice of `theta` (float32, d)."""
@@ -77,9 +84,9 @@ class CausalLM:
             warnings.simplefilter("ignore", UserWarning)
             flat = torch.from_numpy(theta)
         offset = 0
-        for p in self.params:
-            n = p.numel()
-            p.data = flat[offset : offset + n].view(p.shape)
+        for p, shape in zip(self.params, self.param_shapes, strict=True):  # shapes kept: `let_go` empties them
+            n = math.prod(shape)
+            p.data = flat[offset : offset + n].view(shape)
             offset += n
 
     @property
@@ -94,8 +101,18 @@ class CausalLM:
         """The weights become views of `theta` (θ_t as mapped from the node's object store,
         read-only, shared by the node's workers) and the model's own buffer is let go: a worker
         that only adds low-rank terms (es_ray.policies.lowrank_lm) holds no weights of its own.
-        θ_t stays mapped (and pinned in the store) until the next `hold` or `buffer`."""
+        θ_t stays mapped (and pinned in the store) until `let_go`, the next `hold` or `buffer`."""
         self._point(theta)
+        self._buffer = None
+
+    def let_go(self) -> None:
+        """The weights point at nothing until the next `hold` or `buffer`: a held θ_t is no
+        longer mapped, so the store can free it once the driver puts θ_{t+1}."""
+        import torch
+
+        empty = torch.empty(0)
+        for p in self.params:
+            p.data = empty
         self._buffer = None
 
     @property
@@ -103,29 +120,33 @@ class CausalLM:
         return self.buffer.copy()
 
     def complete(self, prompts: list[str], max_new_tokens: int) -> list[tuple[str, int]]:
-        """The greedy completions of `prompts`, in one batched `generate` (left padding, with
-        the attention mask; each sequence ends at its first end-of-text token or after
-        `max_new_tokens`): (text, tokens generated, the end-of-text token counted) for each.
-        A sequence's tokens depend on the whole batch (its padding, its companions' shapes in
-        the kernels), so a caller that needs the same tokens on every worker always completes
-        the same prompts together."""
-        import torch
+        """The greedy completions of `prompts` by this model (`greedy_completions`)."""
+        return greedy_completions(self.model, self.tokenizer, prompts, max_new_tokens)
 
-        ids = self.tokenizer(prompts, return_tensors="pt", padding=True)
-        with torch.inference_mode():
-            out = self.model.generate(
-                **ids,
-                max_new_tokens=max_new_tokens,
-                do_sample=False,
-                eos_token_id=self.eos,
-                pad_token_id=self.pad,
-            )
-        completions = []
-        for row in out[:, ids["input_ids"].shape[1] :]:
-            ends = (row == self.eos).nonzero()
-            n = int(ends[0, 0]) + 1 if len(ends) else int(row.numel())
-            completions.append((self.tokenizer.decode(row[:n], skip_special_tokens=True), n))
-        return completions
+
+def greedy_completions(model, tokenizer, prompts: list[str], max_new_tokens: int) -> list[tuple[str, int]]:
+    """The greedy completions of `prompts`, in one batched `generate` (left padding, with the
+    attention mask; each sequence ends at its first end-of-text token or after
+    `max_new_tokens`): (text, tokens generated, the end-of-text token counted) for each. A
+    sequence's tokens depend on the whole batch (its padding, its companions' shapes in the
+    kernels), so a caller that needs the same tokens on every worker always completes the same
+    prompts together. What every arm of a comparison evaluates with (benchmarks/es_vs_grpo.py)."""
+    import torch
+
+    eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
+    side, tokenizer.padding_side = tokenizer.padding_side, "left"  # every sequence's next token last
+    try:
+        ids = tokenizer(prompts, return_tensors="pt", padding=True)
+    finally:
+        tokenizer.padding_side = side
+    with torch.inference_mode():
+        out = model.generate(**ids, max_new_tokens=max_new_tokens, do_sample=False, eos_token_id=eos, pad_token_id=pad)
+    completions = []
+    for row in out[:, ids["input_ids"].shape[1] :]:
+        ends = (row == eos).nonzero()
+        n = int(ends[0, 0]) + 1 if len(ends) else int(row.numel())
+        completions.append((tokenizer.decode(row[:n], skip_special_tokens=True), n))
+    return completions
 
 
 class LanguageModelParams:

@@ -37,7 +37,7 @@ def model_parameters(model: str) -> int | None:
     """A language model's parameters from the headers of its safetensors files, for a local
     save_pretrained directory; None where that is not known without loading it (a hub id, weights
     in another format)."""
-    path = Path(model)
+    path = Path(model).expanduser()
     files = sorted(path.glob("*.safetensors")) if path.is_dir() else []
     return sum(safetensors_parameters(f) for f in files) if files else None
 
