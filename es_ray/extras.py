@@ -15,6 +15,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "mujoco": ("mujoco",),
     "analysis": ("rliable", "matplotlib", "tensorboardX"),
     "llm": ("transformers",),
+    "rl": ("trl",),
     "tracking": ("mlflow", "wandb"),
 }
 
