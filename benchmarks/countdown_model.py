@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TASK = {"count": 3, "low": 1, "high": 9, "max_target": 30, "template": "{numbers} to {target}: "}
 MODEL = {"n_embd": 128, "n_layer": 4, "n_head": 4, "n_positions": 64}
-TRAIN = {"steps": 1500, "batch": 64, "lr": 3e-3, "warmup": 100, "examples": 20_000, "seed": 0}
+TRAIN = {"steps": 300, "batch": 64, "lr": 3e-3, "warmup": 100, "examples": 20_000, "seed": 0}
 HELD_OUT_SEED = 10_007  # problems for the accuracy, apart from the training ones
 HELD_OUT = 256
 MAX_NEW_TOKENS = 12
