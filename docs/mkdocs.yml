@@ -66,6 +66,7 @@ nav:
   - Results:
       - Results: results.md
       - CartPole timings: results-cartpole.md
+      - ES against GRPO (Countdown): es-vs-grpo.md
   - Reference:
       - Config keys: reference/config.md
       - Python API: reference/api.md

@@ -44,8 +44,8 @@ def test_the_solver_finds_an_expression_every_countdown_problem_has():
 
 @pytest.mark.slow
 def test_both_arms_leave_run_directories_es_ray_reads(no_ray, tmp_path):
-    from es_ray.analysis.evaluations import load_eval
     from es_ray.analysis.curves import plot
+    from es_ray.analysis.evaluations import load_eval
 
     cm = _script("countdown_model")
     arms = _script("es_vs_grpo")
