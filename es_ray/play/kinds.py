@@ -174,13 +174,9 @@ class LanguageModelRun(RunKind):
         if looks_local:
             from transformers import AutoTokenizer
 
-            tokenizer = AutoTokenizer.from_pretrained(Path(model).expanduser())
-            if tokenizer.pad_token_id is None:
-                raise ConfigError(
-                    "llm.model",
-                    f"{model!r} has a tokenizer without a pad token: a batch of prompts cannot be padded",
-                    "a tokenizer with a pad token (tokenizer.pad_token = tokenizer.eos_token, then save_pretrained)",
-                )
+            from es_ray.policies.causal_lm import require_pad_token
+
+            require_pad_token(AutoTokenizer.from_pretrained(Path(model).expanduser()), model)
         if config.workers.lockstep > 1 and looks_local:
             # the model's layers, without its weights (the meta device): each one must take a term
             import torch

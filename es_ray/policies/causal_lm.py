@@ -67,12 +67,7 @@ class CausalLM:
         self.eos = self.tokenizer.eos_token_id
         # a batch's prompts are padded on the left, so that every sequence's next token is last
         self.tokenizer.padding_side = "left"
-        if self.tokenizer.pad_token_id is None:  # a local model is refused before Ray starts (es_ray.play.kinds)
-            raise ConfigError(
-                "llm.model",
-                f"{cfg.model!r} has a tokenizer without a pad token: a batch of prompts cannot be padded",
-                "a tokenizer with a pad token (tokenizer.pad_token = tokenizer.eos_token, then save_pretrained)",
-            )
+        require_pad_token(self.tokenizer, cfg.model)  # a local model is refused before Ray starts (es_ray.play.kinds)
 
     def _point(self, theta: np.ndarray) -> None:
         """Every parameter tensor a view of its slice of `theta` (float32, d)."""
@@ -122,6 +117,16 @@ class CausalLM:
     def complete(self, prompts: list[str], max_new_tokens: int) -> list[tuple[str, int]]:
         """The greedy completions of `prompts` by this model (`greedy_completions`)."""
         return greedy_completions(self.model, self.tokenizer, prompts, max_new_tokens)
+
+
+def require_pad_token(tokenizer, model: str) -> None:
+    """ConfigError on llm.model unless `tokenizer` pads: a batch of prompts needs a pad token."""
+    if tokenizer.pad_token_id is None:
+        raise ConfigError(
+            "llm.model",
+            f"{model!r} has a tokenizer without a pad token: a batch of prompts cannot be padded",
+            "a tokenizer with a pad token (tokenizer.pad_token = tokenizer.eos_token, then save_pretrained)",
+        )
 
 
 def greedy_completions(model, tokenizer, prompts: list[str], max_new_tokens: int) -> list[tuple[str, int]]:

@@ -66,7 +66,7 @@ class StoreGauge:
         """Watch `ref` (an ObjectRef, or None: nothing to wait for), of about `nbytes` bytes,
         whose last reference in this process is about to go."""
         if not isinstance(ref, ray.ObjectRef) or nbytes < min_bytes:
-            return Released(None, 0, None)
+            return inert()
         used = self.used()
         return Released(None if used is None else self, nbytes, used)
 
